@@ -1,0 +1,3 @@
+"""cotrainctl: declarative experiment management for sim-and-real cotraining of diffusion policies."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,53 @@
+"""What every command shares: consoles, error handling, exit codes."""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any
+
+from rich.console import Console
+
+from cotrainctl.errors import CotrainError
+
+#: data goes to stdout, diagnostics to stderr
+out = Console()
+err = Console(stderr=True)
+
+EXIT_OK, EXIT_TASK_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def debug_enabled() -> bool:
+    return os.environ.get("COTRAINCTL_DEBUG", "") not in ("", "0") or "--debug" in sys.argv
+
+
+def handle_errors(app: Any) -> int:
+    """Run the typer app; turn project errors into a message and an exit code."""
+    if "--debug" in sys.argv:
+        sys.argv.remove("--debug")
+        os.environ["COTRAINCTL_DEBUG"] = "1"
+    try:
+        app(standalone_mode=False)
+    except CotrainError as exc:
+        if debug_enabled():
+            raise
+        err.print(f"[bold red]error:[/] {exc}", highlight=False, markup=True)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        return EXIT_INTERRUPTED
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    except Exception as exc:  # click usage errors and the like
+        import click
+
+        if isinstance(exc, click.exceptions.Exit):
+            return exc.exit_code
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            return EXIT_USAGE
+        if isinstance(exc, click.exceptions.Abort):
+            err.print("aborted")
+            return EXIT_INTERRUPTED
+        raise
+    return EXIT_OK

@@ -1,0 +1,107 @@
+"""The runner contract: ``submit(work) → handle``, ``poll(handles) → states``, ``cancel(handle)``.
+
+A runner executes :class:`WorkItem` s somewhere (local worker processes, Slurm jobs) by calling
+:func:`cotrainctl.runners.execute.execute` on them, and reports how each one ended. It never
+writes the store: the coordinator does, from the :class:`WorkState` s that ``poll`` returns and
+from the task's ``events.jsonl``.
+
+Every runner must pass the conformance suite in ``tests/runners/conformance.py``.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import BaseModel
+
+from cotrainctl.tasks.base import Resources
+
+
+class WorkItem(BaseModel):
+    """Everything a worker needs to run one attempt of one task. JSON-serialisable."""
+
+    task_id: str
+    kind: str
+    params: dict[str, Any]
+    inputs: dict[str, dict[str, Any]]  # role → {task_id, kind, params, path}
+    workdir: str
+    artifact_dir: str
+    log_path: str
+    resources: Resources
+    attempt: int = 1
+
+
+class Phase(str, enum.Enum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+    LOST = "lost"  # the runner no longer knows the work (killed worker, vanished job)
+
+
+FINISHED = {Phase.SUCCEEDED, Phase.FAILED, Phase.CANCELLED, Phase.LOST}
+
+
+@dataclass
+class Handle:
+    """A runner's reference to submitted work; ``external_id`` is stored (e.g. a Slurm job id)."""
+
+    task_id: str
+    attempt: int
+    external_id: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class WorkState:
+    """How submitted work stands. ``summary`` is the TaskResult summary on success."""
+
+    phase: Phase
+    exit_code: int | None = None
+    message: str = ""
+    summary: dict[str, Any] | None = None
+    external_state: str = ""
+
+
+class Runner(ABC):
+    """Base of every runner. Implementations must be safe to call from one coordinator thread."""
+
+    #: free-form description shown by ``cotrainctl status``
+    name: str = "runner"
+
+    @abstractmethod
+    def capacity(self) -> Resources:
+        """Total resources this runner can use at once (a large number for clusters)."""
+
+    @abstractmethod
+    def submit(self, items: Sequence[WorkItem]) -> list[Handle]:
+        """Start the items (may batch them, e.g. as a job array). Returns one handle each."""
+
+    @abstractmethod
+    def poll(self, handles: Sequence[Handle]) -> list[WorkState]:
+        """The state of each handle, in order."""
+
+    @abstractmethod
+    def cancel(self, handle: Handle) -> None:
+        """Stop the work; a later poll reports CANCELLED (or SUCCEEDED if it won the race)."""
+
+    def reattach(self, handle: Handle) -> bool:
+        """Whether work submitted by an earlier coordinator can still be followed."""
+        return False
+
+    def can_run(self, resources: Resources) -> str | None:
+        """None if the request fits this runner, else a message saying why not."""
+        cap = self.capacity()
+        if resources.cpus > cap.cpus:
+            return f"asks for {resources.cpus} cpus, runner has {cap.cpus}"
+        if resources.gpus > cap.gpus:
+            return f"asks for {resources.gpus} gpus, runner has {cap.gpus}"
+        return None
+
+    def close(self) -> None:
+        """Release the runner's own resources (worker processes, threads)."""

@@ -1,0 +1,146 @@
+"""The task-kind contract: the only glue between the platform (plan, store, runners) and the domain.
+
+A task kind is a class with a name, a version, a pydantic ``Params`` model, the resources it
+needs and a ``run`` method. It runs inside a worker (a local worker process or a Slurm job),
+never touches the store, and talks to the coordinator only through its :class:`TaskContext`:
+
+* ``ctx.workdir`` persists across attempts: checkpoints live there, so a retried or resumed
+  task continues where the last attempt stopped;
+* ``ctx.output_dir`` is a staging folder inside the workdir; when ``run`` returns, the executor
+  writes a checksum manifest and renames it atomically to ``artifacts/<kind>/<task_id>``;
+* ``ctx.progress``, ``ctx.metric`` and ``ctx.record`` append events to ``events.jsonl`` in the
+  workdir, which the coordinator (the only writer of the store) reads and records. Records are
+  keyed, so an event written twice (after a resume) is stored once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict
+
+EVENTS_FILE = "events.jsonl"
+PROGRESS_FILE = "progress.json"
+MANIFEST_FILE = "MANIFEST.json"
+
+
+class Resources(BaseModel):
+    """What one task asks of a runner."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    cpus: int = 1
+    gpus: int = 0
+    memory_gb: float = 2.0
+    time_min: int = 60
+
+
+class TaskParams(BaseModel):
+    """Base of every kind's params: strict, frozen, JSON-serialisable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+@dataclass(frozen=True)
+class InputArtifact:
+    """One finished input of a task, as the task sees it."""
+
+    role: str
+    task_id: str
+    kind: str
+    params: Mapping[str, Any]
+    path: Path
+
+    def manifest(self) -> dict[str, Any]:
+        """The input's checksum manifest (written last by the executor)."""
+        return json.loads((self.path / MANIFEST_FILE).read_text())
+
+
+@dataclass
+class TaskContext:
+    """What a running task may use. Everything it reports goes through here."""
+
+    task_id: str
+    kind: str
+    workdir: Path
+    output_dir: Path
+    inputs: dict[str, InputArtifact]
+    resources: Resources
+    attempt: int = 1
+    _events: Any = field(default=None, repr=False)
+    _last_progress: float = field(default=0.0, repr=False)
+
+    # -- events -------------------------------------------------------------------------------
+    def _emit(self, event: dict[str, Any]) -> None:
+        if self._events is None:
+            self._events = open(self.workdir / EVENTS_FILE, "a", buffering=1)  # noqa: SIM115
+        self._events.write(json.dumps(event, separators=(",", ":")) + "\n")
+
+    def metric(self, name: str, value: float, step: int = 0) -> None:
+        """Record a scalar (loss at a step, offline metric of a checkpoint, …)."""
+        self._emit({"type": "metric", "name": name, "step": int(step), "value": float(value)})
+
+    def record(self, table: str, key: str, data: Mapping[str, Any]) -> None:
+        """Record one keyed row of a kind-specific table (e.g. ``trials``), idempotent by key."""
+        self._emit({"type": "record", "table": table, "key": key, "data": dict(data)})
+
+    def progress(self, done: float, total: float, **info: Any) -> None:
+        """Report progress; also the task's heartbeat. Cheap: rate-limited to 4 writes/s."""
+        now = time.time()
+        if now - self._last_progress < 0.25 and done < total:
+            return
+        self._last_progress = now
+        payload = {"done": done, "total": total, "time": now, "info": info}
+        tmp = self.workdir / (PROGRESS_FILE + ".tmp")
+        tmp.write_text(json.dumps(payload))
+        os.replace(tmp, self.workdir / PROGRESS_FILE)
+
+    def input(self, role: str) -> InputArtifact:
+        """The input with this role; a clear error if the plan gave none."""
+        try:
+            return self.inputs[role]
+        except KeyError:
+            have = ", ".join(sorted(self.inputs)) or "none"
+            raise KeyError(f"task {self.task_id} has no input '{role}' (inputs: {have})") from None
+
+    def close(self) -> None:
+        if self._events is not None:
+            self._events.close()
+            self._events = None
+
+
+@dataclass
+class TaskResult:
+    """What ``run`` returns: a small JSON summary stored with the task."""
+
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class TaskKind(ABC):
+    """A kind of work. Subclasses set ``name``, ``version`` and ``Params`` and implement ``run``.
+
+    Contract:
+      * ``run`` is idempotent and resumable from ``ctx.workdir``;
+      * it writes final outputs only under ``ctx.output_dir``;
+      * it never imports the store, the runners, the planner or the CLI.
+    Bump ``version`` when the outputs for the same params change: it is part of the task id.
+    """
+
+    name: ClassVar[str]
+    version: ClassVar[int] = 1
+    Params: ClassVar[type[TaskParams]]
+
+    def resources(self, params: TaskParams) -> Resources:
+        """Resources one task of this kind needs. Runner profiles may override per kind."""
+        return Resources()
+
+    @abstractmethod
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        """Do the work."""

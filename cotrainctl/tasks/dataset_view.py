@@ -1,0 +1,72 @@
+"""The ``dataset`` kind: the first N episodes of a generator's shards, as one dataset.
+
+Generation is sharded: shard ``k`` of a (env, shifts, expert, seed) generator holds its episodes
+``k·shard_size … (k+1)·shard_size − 1``, each drawn from its own seeded stream, so the first N
+episodes do not depend on how many were asked for. A dataset of N demos is a *view*: a manifest
+listing the shard stores and N; nothing is copied. Requests for 50 and 2000 demos of the same
+generator share their first shards — the prefix reuse of the planner.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from cotrainctl.data.episodes import EpisodeDataset
+from cotrainctl.tasks.base import (
+    InputArtifact,
+    Resources,
+    TaskContext,
+    TaskKind,
+    TaskParams,
+    TaskResult,
+)
+
+VIEW_FILE = "dataset.json"
+
+
+class DatasetViewParams(TaskParams):
+    n_episodes: int
+    #: inputs are named shard00000, shard00001, …; their order is the episode order
+    n_shards: int
+
+
+class DatasetViewTask(TaskKind):
+    name = "dataset"
+    version = 1
+    Params = DatasetViewParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        return Resources(cpus=1, memory_gb=0.5, time_min=5)
+
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        assert isinstance(params, DatasetViewParams)
+        stores = [str(store_path(ctx.input(shard_role(k)))) for k in range(params.n_shards)]
+        dataset = EpisodeDataset.open(stores, params.n_episodes)
+        view = {"stores": stores, "n_episodes": params.n_episodes, "attrs": dataset.attrs,
+                "frames": dataset.n_frames}
+        (ctx.output_dir / VIEW_FILE).write_text(json.dumps(view, indent=2))
+        ctx.progress(1, 1)
+        return TaskResult({"episodes": dataset.n_episodes, "frames": dataset.n_frames})
+
+
+def shard_role(index: int) -> str:
+    return f"shard{index:05d}"
+
+
+def store_path(artifact: InputArtifact) -> Path:
+    """The zarr store inside a ``datagen`` or ``import`` task's output."""
+    ref = artifact.path / "store.json"
+    if ref.exists():  # an import that references data in place
+        return Path(json.loads(ref.read_text())["path"])
+    return artifact.path / "episodes.zarr"
+
+
+def open_dataset(artifact: InputArtifact, *, validate: bool = False) -> EpisodeDataset:
+    """Open a dataset input: a ``dataset`` view, or a single ``datagen``/``import`` output."""
+    view_file = artifact.path / VIEW_FILE
+    if view_file.exists():
+        view: dict[str, Any] = json.loads(view_file.read_text())
+        return EpisodeDataset.open(view["stores"], view["n_episodes"], validate=validate)
+    return EpisodeDataset.open(store_path(artifact), validate=validate)

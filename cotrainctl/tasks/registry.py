@@ -1,0 +1,59 @@
+"""One explicit registry of task kinds, by name.
+
+Shipped kinds are listed here as ``module:Class`` strings and imported on first use, so that
+``cotrainctl validate`` and ``--help`` never import torch or Drake. Tests register their own
+test-only kinds with :func:`register`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from cotrainctl.errors import UsageError
+from cotrainctl.tasks.base import TaskKind
+
+SHIPPED_KINDS: dict[str, str] = {
+    "datagen": "cotrainctl.tasks.datagen:DatagenTask",
+    "import": "cotrainctl.tasks.import_dataset:ImportTask",
+    "dataset": "cotrainctl.tasks.dataset_view:DatasetViewTask",
+    "train": "cotrainctl.tasks.train:TrainTask",
+    "finetune": "cotrainctl.tasks.train:FinetuneTask",
+    "eval": "cotrainctl.tasks.eval:EvalTask",
+    "probe": "cotrainctl.tasks.analysis:ProbeTask",
+    "knn": "cotrainctl.tasks.analysis:KnnTask",
+}
+
+_loaded: dict[str, TaskKind] = {}
+_extra: dict[str, str | type[TaskKind]] = {}
+
+
+def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
+    """Register a kind class (or a ``module:Class`` path) under its name."""
+    if isinstance(kind, str):
+        if name is None:
+            raise ValueError("register('module:Class') needs name=")
+        _extra[name] = kind
+    else:
+        _extra[name or kind.name] = kind
+    _loaded.pop(name or getattr(kind, "name", ""), None)
+
+
+def known_kinds() -> list[str]:
+    return sorted({*SHIPPED_KINDS, *_extra})
+
+
+def get_kind(name: str) -> TaskKind:
+    """The kind instance for ``name``; lists the choices when the name is unknown."""
+    if name in _loaded:
+        return _loaded[name]
+    target = _extra.get(name) or SHIPPED_KINDS.get(name)
+    if target is None:
+        raise UsageError(f"unknown task kind '{name}'; known kinds: {', '.join(known_kinds())}")
+    if isinstance(target, str):
+        module_name, _, class_name = target.partition(":")
+        cls = getattr(importlib.import_module(module_name), class_name)
+    else:
+        cls = target
+    instance = cls()
+    _loaded[name] = instance
+    return instance
