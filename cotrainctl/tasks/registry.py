@@ -8,6 +8,7 @@ test-only kinds with :func:`register`.
 from __future__ import annotations
 
 import importlib
+import os
 
 from cotrainctl.errors import UsageError
 from cotrainctl.tasks.base import TaskKind
@@ -25,6 +26,22 @@ SHIPPED_KINDS: dict[str, str] = {
 
 _loaded: dict[str, TaskKind] = {}
 _extra: dict[str, str | type[TaskKind]] = {}
+_plugins_loaded = False
+#: comma-separated modules imported before kinds are looked up; they call :func:`register`
+PLUGINS_ENV = "COTRAINCTL_PLUGINS"
+
+
+def load_plugins() -> None:
+    """Import the modules named in ``$COTRAINCTL_PLUGINS`` (extra task kinds), once."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for module in filter(None, (m.strip() for m in os.environ.get(PLUGINS_ENV, "").split(","))):
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise UsageError(f"{PLUGINS_ENV}: cannot import plugin module '{module}': {exc}") from None
 
 
 def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
@@ -39,6 +56,7 @@ def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
 
 
 def known_kinds() -> list[str]:
+    load_plugins()
     return sorted({*SHIPPED_KINDS, *_extra})
 
 
@@ -46,6 +64,7 @@ def get_kind(name: str) -> TaskKind:
     """The kind instance for ``name``; lists the choices when the name is unknown."""
     if name in _loaded:
         return _loaded[name]
+    load_plugins()
     target = _extra.get(name) or SHIPPED_KINDS.get(name)
     if target is None:
         raise UsageError(f"unknown task kind '{name}'; known kinds: {', '.join(known_kinds())}")

@@ -1,0 +1,273 @@
+"""Expand a recipe's sweep into cells: cartesian axes, zipped groups, conditionals, symbols.
+
+Axes come from three places:
+
+* a list in ``datasets.target.demos`` / ``datasets.sim.demos``;
+* keys under ``sweep``: a dotted recipe path (``datasets.sim.shifts.color_mean``) or an alias
+  (``alpha``, ``seed``, ``target_demos``, ``sim_demos``, ``strategy``, ``cfg_weight``,
+  ``loss_weight``), each with a list of values;
+* ``sweep.zip``: groups of axes whose lists have equal length and vary together.
+
+``sweep.only_if`` keeps an axis value only in matching cells, e.g. α = 0.1 only where
+|D_T| = 10. The symbol ``natural`` for α resolves per cell to |D_T| / (|D_T| + |D_S|).
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+from collections.abc import Iterator
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from cotrainctl.errors import RecipeError
+from cotrainctl.recipe.loader import SourceMap, format_validation_error
+from cotrainctl.recipe.models import (
+    AnalysisSection,
+    CellConfig,
+    Datasets,
+    EvalSection,
+    FinetuneSection,
+    PolicySection,
+    Recipe,
+    TrainSection,
+)
+
+ALIASES: dict[str, str] = {
+    "alpha": "train.alpha",
+    "seed": "train.seed",
+    "target_demos": "datasets.target.demos",
+    "sim_demos": "datasets.sim.demos",
+    "strategy": "policy.strategy",
+    "cfg_weight": "eval.cfg_weight",
+    "loss_weight": "policy.loss_weight",
+}
+SECTIONS: dict[str, type[BaseModel]] = {
+    "datasets": Datasets,
+    "policy": PolicySection,
+    "train": TrainSection,
+    "finetune": FinetuneSection,
+    "eval": EvalSection,
+    "analysis": AnalysisSection,
+}
+#: fields whose values are free-form mappings: any sub-key may be swept
+_FREE_MAPPINGS = ("shifts",)
+
+
+def canonical_axis(name: str) -> str:
+    return ALIASES.get(name, name)
+
+
+def _check_path(path: str) -> str | None:
+    """None if ``path`` names a sweepable recipe field, else what is wrong."""
+    parts = path.split(".")
+    if parts[0] not in SECTIONS:
+        return f"'{parts[0]}' is not a sweepable section; sweep over {', '.join(SECTIONS)}"
+    model: Any = SECTIONS[parts[0]]
+    for i, part in enumerate(parts[1:], start=1):
+        if parts[i - 1] in _FREE_MAPPINGS:
+            return None if i == len(parts) - 1 else f"'{path}' goes below a shift value"
+        fields = getattr(model, "model_fields", None)
+        if fields is None or part not in fields:
+            allowed = ", ".join(sorted(fields)) if fields else "none"
+            return f"'{part}' is not a field of '{'.'.join(parts[:i])}' (fields: {allowed})"
+        model = _submodel(fields[part].annotation)
+    return None
+
+
+def _submodel(annotation: Any) -> Any:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()) or ():
+        found = _submodel(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def collect_axes(recipe: Recipe, source: SourceMap) -> tuple[dict[str, list[Any]], list[dict]]:
+    """The recipe's independent axes and zipped groups, keyed by canonical dotted path."""
+    problems: list[str] = []
+    axes: dict[str, list[Any]] = {}
+    where: dict[str, str] = {}
+    for role in ("target", "sim"):
+        spec = getattr(recipe.datasets, role)
+        if spec is not None and isinstance(spec.demos, list):
+            axes[f"datasets.{role}.demos"] = list(spec.demos)
+            where[f"datasets.{role}.demos"] = f"datasets.{role}.demos"
+    for name, values in recipe.sweep.axes().items():
+        path = canonical_axis(name)
+        loc = f"sweep.{name}"
+        problem = _check_path(path)
+        if problem:
+            problems.append(f"{source.where(loc)}: {loc}: {problem}")
+            continue
+        if not isinstance(values, list) or not values:
+            problems.append(f"{source.where(loc)}: {loc}: an axis needs a non-empty list of "
+                            f"values, got {values!r}")
+            continue
+        if path in axes:
+            problems.append(f"{source.where(loc)}: {loc}: axis '{path}' is already swept at "
+                            f"{where[path]}")
+            continue
+        axes[path] = values
+        where[path] = loc
+    groups: list[dict[str, list[Any]]] = []
+    for g, group in enumerate(recipe.sweep.zip):
+        loc = f"sweep.zip.{g}"
+        canonical = {canonical_axis(k): v for k, v in group.items()}
+        lengths = {k: len(v) if isinstance(v, list) else -1 for k, v in canonical.items()}
+        for key in canonical:
+            problem = _check_path(key)
+            if problem:
+                problems.append(f"{source.where(loc)}: {loc}.{key}: {problem}")
+            elif key in axes:
+                problems.append(f"{source.where(loc)}: {loc}.{key}: axis is also swept at "
+                                f"{where[key]}")
+        if -1 in lengths.values() or len(set(lengths.values())) != 1:
+            problems.append(f"{source.where(loc)}: {loc}: zipped axes need lists of equal "
+                            f"length, got {lengths}")
+        groups.append(canonical)
+    for c, cond in enumerate(recipe.sweep.only_if):
+        loc = f"sweep.only_if.{c}"
+        known = set(axes) | {k for g in groups for k in g}
+        for key in [cond.axis, *cond.when]:
+            if canonical_axis(key) not in known:
+                problems.append(f"{source.where(loc)}: {loc}: '{key}' is not a swept axis "
+                                f"(axes: {', '.join(sorted(known)) or 'none'})")
+    if problems:
+        raise RecipeError(problems)
+    return axes, groups
+
+
+def check_axes(recipe: Recipe, source: SourceMap) -> None:
+    """Raise :class:`RecipeError` if the sweep is malformed (cheap; no expansion)."""
+    collect_axes(recipe, source)
+
+
+def _combinations(axes: dict[str, list[Any]], groups: list[dict[str, list[Any]]],
+                  ) -> Iterator[dict[str, Any]]:
+    names = list(axes)
+    group_rows = [[{k: v[i] for k, v in g.items()} for i in range(len(next(iter(g.values()))))]
+                  for g in groups if g]
+    for values in itertools.product(*(axes[n] for n in names), *group_rows):
+        combo = dict(zip(names, values[: len(names)], strict=True))
+        for row in values[len(names):]:
+            combo.update(row)
+        yield combo
+
+
+def _keep(combo: dict[str, Any], recipe: Recipe) -> bool:
+    for cond in recipe.sweep.only_if:
+        if _same(combo.get(canonical_axis(cond.axis)), cond.value):
+            for key, allowed in cond.when.items():
+                if not any(_same(combo.get(canonical_axis(key)), a) for a in allowed):
+                    return False
+    return True
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return abs(float(a) - float(b)) < 1e-12
+    return a == b
+
+
+def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = data
+    for part in parts[:-1]:
+        if node.get(part) is None:
+            node[part] = {}
+        node = node[part]
+    node[parts[-1]] = value
+
+
+def natural_alpha(n_target: int, n_sim: int) -> float:
+    """|D_T| / (|D_T| + |D_S|): the share of target data in the pooled dataset."""
+    return n_target / (n_target + n_sim)
+
+
+def alpha_label(value: Any) -> str:
+    if value == "natural":
+        return "natural"
+    return f"{float(value):g}"
+
+
+class _SectionCache:
+    """Validates each distinct section override once (a 100k-cell grid has few distinct ones)."""
+
+    def __init__(self, recipe: Recipe, source: SourceMap, axis_locs: dict[str, str]) -> None:
+        self.base = {name: recipe.model_dump(mode="python")[name] for name in SECTIONS}
+        self.recipe = recipe
+        self.source = source
+        self.axis_locs = axis_locs
+        self.cache: dict[tuple[str, str], Any] = {}
+
+    def get(self, section: str, overrides: list[tuple[str, Any]]) -> Any:
+        if not overrides:
+            return getattr(self.recipe, section)
+        key = (section, json.dumps(overrides, sort_keys=True, default=str))
+        if key not in self.cache:
+            data = copy.deepcopy(self.base[section]) or {}
+            for path, value in overrides:
+                _set(data, path, value)
+            try:
+                self.cache[key] = SECTIONS[section].model_validate(data)
+            except ValidationError as exc:
+                problems = format_validation_error(exc, SourceMap(self.source.file), SECTIONS[section])
+                paths = ", ".join(f"{self.axis_locs.get(p, p)}={v!r}" for p, v in overrides)
+                raise RecipeError([f"{self.source.where(self.axis_locs.get(overrides[0][0], ''))}:"
+                                   f" the cell with {paths} is invalid: " + p.split(": ", 1)[1]
+                                   for p in problems]) from None
+        return self.cache[key]
+
+
+def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
+    """All cells of the recipe's grid, in a stable order."""
+    source = source or SourceMap("<recipe>")
+    axes, groups = collect_axes(recipe, source)
+    locs = {p: f"sweep.{p}" for p in axes} | {p: "sweep.zip" for g in groups for p in g}
+    for role in ("target", "sim"):
+        locs.setdefault(f"datasets.{role}.demos", f"datasets.{role}.demos")
+    sections = _SectionCache(recipe, source, locs)
+    cells: list[CellConfig] = []
+    for combo in _combinations(axes, groups):
+        if not _keep(combo, recipe):
+            continue
+        by_section: dict[str, list[tuple[str, Any]]] = {}
+        for path, value in combo.items():
+            section, _, rest = path.partition(".")
+            by_section.setdefault(section, []).append((rest, value))
+        parts = {name: sections.get(name, by_section.get(name, [])) for name in SECTIONS}
+        cells.append(_make_cell(len(cells), parts, combo, source))
+    return cells
+
+
+def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source: SourceMap,
+               ) -> CellConfig:
+    datasets: Datasets = parts["datasets"]
+    train: TrainSection = parts["train"]
+    n_target = datasets.target.demos if isinstance(datasets.target.demos, int) else None
+    n_sim = None
+    if datasets.sim is not None and isinstance(datasets.sim.demos, int):
+        n_sim = datasets.sim.demos
+    natural = natural_alpha(n_target, n_sim) if n_target and n_sim else None
+    if datasets.sim is None:
+        if train.alpha not in (1.0, "natural"):
+            raise RecipeError([f"{source.where('train.alpha')}: train.alpha: must be 1 when the "
+                               f"recipe has no sim dataset, got {train.alpha!r}"])
+        value = 1.0
+    elif train.alpha == "natural":
+        if natural is None:
+            raise RecipeError([f"{source.where('train.alpha')}: train.alpha: 'natural' needs "
+                               "datasets.target.demos and datasets.sim.demos as numbers"])
+        value = natural
+    else:
+        value = float(train.alpha)
+    return CellConfig.model_construct(
+        index=index, datasets=datasets, policy=parts["policy"], train=train,
+        finetune=parts["finetune"], eval=parts["eval"], analysis=parts["analysis"],
+        axes=combo, alpha_label=alpha_label(train.alpha), alpha_value=value,
+        natural_alpha=natural)

@@ -1,0 +1,208 @@
+"""The local runner: a pool of worker processes with CPU and GPU slots.
+
+CPU tasks go to long-lived pooled workers (no start-up cost per task) that see no GPU
+(``CUDA_VISIBLE_DEVICES=""``). A GPU task gets a fresh worker whose ``CUDA_VISIBLE_DEVICES``
+lists the GPU slots it was given; that worker exits after the task. A worker that dies
+mid-task (killed, out of memory) is reported as LOST and replaced.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from cotrainctl.runners.base import Handle, Phase, Runner, WorkItem, WorkState
+from cotrainctl.tasks.base import Resources
+
+
+class LocalProfile(BaseModel):
+    """``runners/local.yaml``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    type: Literal["local"] = "local"
+    cpus: int | Literal["auto"] = Field("auto", description="CPU slots (auto: all cores).")
+    gpus: int | Literal["auto"] = Field("auto", description="GPU slots (auto: count devices).")
+    memory_gb: float | Literal["auto"] = "auto"
+    lease_s: float = Field(60.0, gt=0, description="Coordinator lease length.")
+    overrides: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="Per-kind resource overrides, e.g. train: {cpus: 2}.")
+
+
+def count_gpus() -> int:
+    """Visible NVIDIA GPUs, without importing torch."""
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if visible is not None:
+        return len([v for v in visible.split(",") if v.strip()])
+    return len([p for p in Path("/dev").glob("nvidia[0-9]*")])
+
+
+def _memory_gb() -> float:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError):
+        return 8.0
+
+
+@dataclass
+class _Worker:
+    proc: subprocess.Popen[str]
+    gpu_ids: tuple[int, ...] = ()
+    buffer: str = ""
+    current: tuple[str, int] | None = None  # (task id, attempt)
+    answers: list[dict] = field(default_factory=list)
+
+    def read(self) -> None:
+        assert self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        while True:
+            try:
+                chunk = os.read(fd, 65536)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            self.buffer += chunk.decode()
+        *lines, self.buffer = self.buffer.split("\n")
+        for line in lines:
+            if line.strip():
+                self.answers.append(json.loads(line))
+
+
+class LocalRunner(Runner):
+    name = "local"
+
+    def __init__(self, profile: LocalProfile | None = None) -> None:
+        self.profile = profile or LocalProfile()
+        auto_cpus = os.cpu_count() or 1
+        self._cpus = auto_cpus if self.profile.cpus == "auto" else int(self.profile.cpus)
+        self._gpus = count_gpus() if self.profile.gpus == "auto" else int(self.profile.gpus)
+        self._memory = _memory_gb() if self.profile.memory_gb == "auto" else self.profile.memory_gb
+        self._idle: list[_Worker] = []
+        self._busy: dict[tuple[str, int], _Worker] = {}
+        self._free_gpus = list(range(self._gpus))
+        self._finished: dict[tuple[str, int], WorkState] = {}
+
+    def capacity(self) -> Resources:
+        return Resources(cpus=self._cpus, gpus=self._gpus, memory_gb=self._memory)
+
+    # -- workers ---------------------------------------------------------------------------------
+    def _spawn(self, gpu_ids: tuple[int, ...] = ()) -> _Worker:
+        env = {**os.environ, "CUDA_VISIBLE_DEVICES": ",".join(str(g) for g in gpu_ids)}
+        proc = subprocess.Popen([sys.executable, "-m", "cotrainctl.runners.worker"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                env=env, start_new_session=False)
+        assert proc.stdout is not None
+        os.set_blocking(proc.stdout.fileno(), False)
+        return _Worker(proc, gpu_ids)
+
+    def warm_up(self, n: int | None = None) -> None:
+        """Start ``n`` pooled workers now (default: one per CPU slot)."""
+        while len(self._idle) + len(self._busy) < (n or self._cpus):
+            self._idle.append(self._spawn())
+
+    def submit(self, items: Sequence[WorkItem]) -> list[Handle]:
+        handles = []
+        for item in items:
+            if item.resources.gpus > 0:
+                gpus = tuple(self._free_gpus[: item.resources.gpus])
+                del self._free_gpus[: item.resources.gpus]
+                worker = self._spawn(gpus)
+            else:
+                worker = self._idle.pop() if self._idle else self._spawn()
+            key = (item.task_id, item.attempt)
+            worker.current = key
+            assert worker.proc.stdin is not None
+            worker.proc.stdin.write(item.model_dump_json() + "\n")
+            worker.proc.stdin.flush()
+            self._busy[key] = worker
+            handles.append(Handle(item.task_id, item.attempt, external_id=str(worker.proc.pid),
+                                  data={"pid": worker.proc.pid}))
+        return handles
+
+    def _collect(self) -> None:
+        for key, worker in list(self._busy.items()):
+            worker.read()
+            answer = next((a for a in worker.answers
+                           if (a.get("task_id"), a.get("attempt")) == key), None)
+            if answer is not None:
+                worker.answers.clear()
+                state = (WorkState(Phase.SUCCEEDED, 0, summary=answer["summary"]) if answer["ok"]
+                         else WorkState(Phase.FAILED, 1, message=answer["error"]))
+                self._finish(key, worker, state, reuse=not worker.gpu_ids)
+            elif worker.proc.poll() is not None:
+                code = worker.proc.returncode
+                self._finish(key, worker, WorkState(
+                    Phase.LOST, code, message=f"worker process {worker.proc.pid} died "
+                                              f"(exit code {code})"), reuse=False)
+
+    def _finish(self, key: tuple[str, int], worker: _Worker, state: WorkState, *,
+                reuse: bool) -> None:
+        del self._busy[key]
+        self._finished[key] = state
+        self._free_gpus.extend(worker.gpu_ids)
+        worker.current = None
+        if reuse:
+            self._idle.append(worker)
+        else:
+            self._stop(worker)
+
+    def poll(self, handles: Sequence[Handle]) -> list[WorkState]:
+        self._collect()
+        states = []
+        for h in handles:
+            key = (h.task_id, h.attempt)
+            if key in self._finished:
+                states.append(self._finished.pop(key))
+            elif key in self._busy:
+                states.append(WorkState(Phase.RUNNING))
+            else:
+                states.append(WorkState(Phase.LOST, message="unknown to this runner"))
+        return states
+
+    def cancel(self, handle: Handle) -> None:
+        key = (handle.task_id, handle.attempt)
+        worker = self._busy.get(key)
+        if worker is None:
+            return
+        worker.proc.kill()
+        worker.proc.wait()
+        self._finish(key, worker, WorkState(Phase.CANCELLED, worker.proc.returncode,
+                                            message="cancelled"), reuse=False)
+
+    @staticmethod
+    def _stop(worker: _Worker) -> None:
+        if worker.proc.poll() is None:
+            if worker.proc.stdin is not None:
+                try:
+                    worker.proc.stdin.close()
+                except BrokenPipeError:
+                    pass
+            try:
+                worker.proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                worker.proc.kill()
+                worker.proc.wait()
+
+    def close(self) -> None:
+        for worker in list(self._busy.values()):
+            worker.proc.kill()
+            worker.proc.wait()
+        for worker in self._idle:
+            self._stop(worker)
+        self._idle.clear()
+        self._busy.clear()
+
+    def kill_worker(self, task_id: str, attempt: int) -> int:
+        """Kill the worker running a task (tests and fault injection). Returns its pid."""
+        worker = self._busy[(task_id, attempt)]
+        worker.proc.kill()
+        return worker.proc.pid

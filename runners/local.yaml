@@ -1,0 +1,12 @@
+# The local runner: worker processes on this machine.
+# cpus / gpus: slots shared by running tasks ("auto" = every core / every visible GPU).
+# A task asks for cpus and gpus (train: 2 cpus, or 1 gpu on CUDA); GPU tasks get their own
+# CUDA_VISIBLE_DEVICES. lease_s: how long a coordinator's claim on a running task lasts
+# without renewal (a killed coordinator's tasks are reclaimed after it).
+type: local
+cpus: auto
+gpus: auto
+memory_gb: auto
+lease_s: 60
+overrides: {}
+#  train: {cpus: 2}
