@@ -103,5 +103,5 @@ class Runner(ABC):
             return f"asks for {resources.gpus} gpus, runner has {cap.gpus}"
         return None
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, most runners hold nothing
         """Release the runner's own resources (worker processes, threads)."""

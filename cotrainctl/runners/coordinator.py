@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import and_, or_, select, update
+from sqlalchemy import JSON, and_, bindparam, insert, or_, select, update
 
 from cotrainctl.errors import RunnerUnavailable
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
@@ -29,12 +29,37 @@ from cotrainctl.runners.execute import read_finished
 from cotrainctl.runners.profile import resources_for
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import ingest_events
-from cotrainctl.store.models import AttemptModel, ArtifactModel, TaskModel, TaskState
+from cotrainctl.store.models import ArtifactModel, AttemptModel, TaskModel, TaskState
 from cotrainctl.store.repo import chunks, dependencies
 from cotrainctl.tasks.base import PROGRESS_FILE, Resources
 from cotrainctl.tasks.registry import get_kind
 
 LOG_TAIL_LINES = 30
+
+# Core tables and prebuilt statements: the scheduler's hot path skips the ORM's bookkeeping
+TASKS = TaskModel.__table__
+ATTEMPTS = AttemptModel.__table__
+_END_TASK = (update(TASKS)
+             .where(TASKS.c.id == bindparam("b_id"), TASKS.c.lease_owner == bindparam("b_owner"))
+             .values(state=bindparam("b_state"), lease_owner=None, lease_expires=0.0,
+                     updated_at=bindparam("b_now"), summary=bindparam("b_summary", type_=JSON),
+                     finished_at=bindparam("b_finished"), error=bindparam("b_error"),
+                     retry_after=bindparam("b_retry")))
+_CLAIM_VALUES = {"state": TaskState.RUNNING, "lease_owner": bindparam("b_owner"),
+                 "lease_expires": bindparam("b_expires"), "updated_at": bindparam("b_now"),
+                 "attempts": TASKS.c.attempts + 1}
+_RUNNABLE = and_(TASKS.c.state.in_(TaskState.RUNNABLE), TASKS.c.retry_after <= bindparam("b_now"))
+_CLAIM = update(TASKS).where(TASKS.c.id == bindparam("b_id"), _RUNNABLE).values(_CLAIM_VALUES)
+_CLAIM_STALE = (update(TASKS).where(TASKS.c.id == bindparam("b_id"), or_(_RUNNABLE, and_(
+    TASKS.c.state == TaskState.RUNNING, or_(TASKS.c.lease_expires < bindparam("b_now"),
+                                            TASKS.c.lease_owner == bindparam("b_old_owner")))))
+                .values(_CLAIM_VALUES))
+_END_ATTEMPT = (update(ATTEMPTS)
+                .where(ATTEMPTS.c.task_id == bindparam("b_id"), ATTEMPTS.c.ended_at.is_(None))
+                .values(state=bindparam("b_state"), ended_at=bindparam("b_now"),
+                        exit_code=bindparam("b_exit"), log_tail=bindparam("b_tail"),
+                        external_state=bindparam("b_external"),
+                        heartbeat_at=bindparam("b_heartbeat")))
 
 
 @dataclass
@@ -129,6 +154,7 @@ class Coordinator:
         self._last_refresh = 0.0
         self._last_ingest = 0.0
         self._capacity = runner.capacity()
+        self._todo: list[str] = []
 
     # -- loading ---------------------------------------------------------------------------------
     def _load(self) -> None:
@@ -163,15 +189,19 @@ class Coordinator:
                     task = self.tasks[row.id]
                     task.state, task.attempts, task.retry_after = row.state, row.attempts, row.retry_after
                     task.lease_owner, task.lease_expires = row.lease_owner, row.lease_expires
-        for task_id in list(self.active):
-            if self.tasks[task_id].state == TaskState.CANCELLED:
-                self.runner.cancel(self.active[task_id].handle)
-                self._end_attempt(task_id, WorkState(Phase.CANCELLED, message="cancelled"),
-                                  TaskState.CANCELLED)
+        cancelled = [t for t in self.active if self.tasks[t].state == TaskState.CANCELLED]
+        if cancelled:
+            with self.store.session() as session:
+                for task_id in cancelled:
+                    self.runner.cancel(self.active[task_id].handle)
+                    self._end_attempt(session, task_id, WorkState(Phase.CANCELLED,
+                                                                  message="cancelled"),
+                                      TaskState.CANCELLED)
 
     # -- main loop -------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
         self._load()
+        self._todo = list(self.order)
         previous = signal.getsignal(signal.SIGTERM)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
@@ -192,7 +222,17 @@ class Coordinator:
 
     def _step(self) -> bool:
         now = time.time()
-        changed = self._poll()
+        finished = self._poll()
+        picks = self._pick(now)
+        claimed: list[tuple[_Task, Resources, Handle | None]] = []
+        if finished or picks:
+            with self.store.session() as session:
+                for task_id, state in finished:
+                    self._finish(session, task_id, state)
+                if picks:
+                    claimed = self._claim(session, picks, now)
+        if claimed:
+            self._submit(claimed, now)
         if now - self._last_ingest > 0.5:
             self._ingest_running()
             self._last_ingest = now
@@ -201,8 +241,7 @@ class Coordinator:
         if now - self._last_refresh > 1.0:
             self._refresh()
             self._last_refresh = now
-        changed = self._launch(now) or changed
-        return changed
+        return bool(finished or claimed)
 
     def counts(self) -> dict[str, int]:
         result: dict[str, int] = {}
@@ -242,12 +281,14 @@ class Coordinator:
             return False
         return all(self.tasks[d].state == TaskState.SUCCEEDED for d in task.deps.values())
 
-    def _launch(self, now: float) -> bool:
+    def _pick(self, now: float) -> list[tuple[_Task, Resources]]:
+        """Claimable tasks, in plan order, that fit the free capacity."""
         free = self._free()
-        if free.cpus <= 0 and free.gpus <= 0:
-            return False
         picks: list[tuple[_Task, Resources]] = []
-        for task_id in self.order:
+        if free.cpus <= 0 and free.gpus <= 0:
+            return picks
+        self._todo = [t for t in self._todo if self.tasks[t].state not in TaskState.DONE]
+        for task_id in self._todo:
             task = self.tasks[task_id]
             if not self._claimable(task, now):
                 continue
@@ -257,12 +298,7 @@ class Coordinator:
                 free = Resources(cpus=free.cpus - wanted.cpus, gpus=free.gpus - wanted.gpus)
                 if free.cpus <= 0 and free.gpus <= 0:
                     break
-        if not picks:
-            return False
-        claimed = self._claim(picks, now)
-        if claimed:
-            self._submit(claimed, now)
-        return True
+        return picks
 
     def _resources(self, task: _Task) -> Resources:
         kind = get_kind(task.kind)
@@ -273,32 +309,26 @@ class Coordinator:
         return Resources(cpus=min(wanted.cpus, cap.cpus), gpus=min(wanted.gpus, cap.gpus),
                          memory_gb=wanted.memory_gb, time_min=wanted.time_min)
 
-    def _claim(self, picks: list[tuple[_Task, Resources]], now: float,
+    def _claim(self, session: Any, picks: list[tuple[_Task, Resources]], now: float,
                ) -> list[tuple[_Task, Resources, Handle | None]]:
         claimed: list[tuple[_Task, Resources, Handle | None]] = []
         expires = now + self.lease_s
-        with self.store.session() as session:
-            for task, resources in picks:
-                runnable = and_(TaskModel.state.in_(TaskState.RUNNABLE),
-                                TaskModel.retry_after <= now)
-                stale = and_(TaskModel.state == TaskState.RUNNING,
-                             or_(TaskModel.lease_expires < now,
-                                 TaskModel.lease_owner == task.lease_owner))
-                condition = or_(runnable, stale) if task.state == TaskState.RUNNING else runnable
-                result = session.execute(
-                    update(TaskModel).where(TaskModel.id == task.id, condition)
-                    .values(state=TaskState.RUNNING, lease_owner=self.owner,
-                            lease_expires=expires, updated_at=now))
-                if result.rowcount != 1:
-                    continue
-                reattached = self._reattach(session, task) if task.state == TaskState.RUNNING else None
-                if reattached is None:
-                    task.attempts += 1
-                    session.execute(update(TaskModel).where(TaskModel.id == task.id)
-                                    .values(attempts=task.attempts))
-                task.state, task.lease_owner, task.lease_expires = (TaskState.RUNNING,
-                                                                    self.owner, expires)
-                claimed.append((task, resources, reattached))
+        for task, resources in picks:
+            statement = _CLAIM_STALE if task.state == TaskState.RUNNING else _CLAIM
+            result = session.execute(statement, {
+                "b_id": task.id, "b_now": now, "b_owner": self.owner, "b_expires": expires,
+                "b_old_owner": task.lease_owner})
+            if result.rowcount != 1:
+                continue
+            reattached = self._reattach(session, task) if task.state == TaskState.RUNNING else None
+            if reattached is None:
+                task.attempts += 1
+            else:  # following the same attempt: it is not a new one
+                session.execute(update(TASKS).where(TASKS.c.id == task.id)
+                                .values(attempts=task.attempts))
+            task.state, task.lease_owner, task.lease_expires = (TaskState.RUNNING,
+                                                                self.owner, expires)
+            claimed.append((task, resources, reattached))
         return claimed
 
     def _reattach(self, session: Any, task: _Task) -> Handle | None:
@@ -333,16 +363,17 @@ class Coordinator:
         except RunnerUnavailable as exc:
             self._release([t for t, _ in fresh], str(exc))
             return
+        rows = []
+        for (task, resources), item, handle in zip(fresh, items, handles, strict=True):
+            rows.append({"task_id": task.id, "number": item.attempt, "coordinator": self.owner,
+                         "host": socket.gethostname(), "pid": handle.data.get("pid"),
+                         "runner": self.runner.name, "external_id": handle.external_id or None,
+                         "runner_data": handle.data or None, "state": TaskState.RUNNING,
+                         "started_at": now, "log_path": item.log_path})
+            self.active[task.id] = _Active(handle, resources, now, item.log_path)
+            self._note(f"started {task.kind} {task.id[:12]} {task.label}")
         with self.store.session() as session:
-            for (task, resources), item, handle in zip(fresh, items, handles, strict=True):
-                session.add(AttemptModel(
-                    task_id=task.id, number=item.attempt, coordinator=self.owner,
-                    host=socket.gethostname(), pid=handle.data.get("pid"),
-                    runner=self.runner.name, external_id=handle.external_id or None,
-                    runner_data=handle.data or None, state=TaskState.RUNNING,
-                    started_at=now, log_path=item.log_path))
-                self.active[task.id] = _Active(handle, resources, now, item.log_path)
-                self._note(f"started {task.kind} {task.id[:12]} {task.label}")
+            session.execute(insert(ATTEMPTS), rows)
 
     def _release(self, tasks: list[_Task], why: str) -> None:
         """Give claimed tasks back (scheduler briefly unavailable): nothing is marked failed."""
@@ -369,67 +400,61 @@ class Coordinator:
                         resources=resources, attempt=task.attempts)
 
     # -- following -------------------------------------------------------------------------------
-    def _poll(self) -> bool:
+    def _poll(self) -> list[tuple[str, WorkState]]:
         if not self.active:
-            return False
+            return []
         ids = list(self.active)
         try:
             states = self.runner.poll([self.active[t].handle for t in ids])
         except RunnerUnavailable as exc:
             self._note(f"runner unavailable, still following {len(ids)} tasks: {exc}")
-            return False
-        changed = False
-        for task_id, state in zip(ids, states, strict=True):
-            if state.phase in FINISHED:
-                self._finish(task_id, state)
-                changed = True
-        return changed
+            return []
+        return [(t, s) for t, s in zip(ids, states, strict=True) if s.phase in FINISHED]
 
-    def _finish(self, task_id: str, state: WorkState) -> None:
+    def _finish(self, session: Any, task_id: str, state: WorkState) -> None:
         task = self.tasks[task_id]
         if state.phase == Phase.SUCCEEDED:
-            self._end_attempt(task_id, state, TaskState.SUCCEEDED)
+            self._end_attempt(session, task_id, state, TaskState.SUCCEEDED)
             return
         if state.phase == Phase.CANCELLED and task.state == TaskState.CANCELLED:
-            self._end_attempt(task_id, state, TaskState.CANCELLED)
+            self._end_attempt(session, task_id, state, TaskState.CANCELLED)
             return
         # a task may have published its outputs and died before answering: it is done
-        if read_finished(self.store.layout.artifact_dir(task.kind, task_id)) is not None:
-            self._end_attempt(task_id, WorkState(Phase.SUCCEEDED, 0, summary=read_finished(
-                self.store.layout.artifact_dir(task.kind, task_id))), TaskState.SUCCEEDED)
+        published = read_finished(self.store.layout.artifact_dir(task.kind, task_id))
+        if published is not None:
+            self._end_attempt(session, task_id, WorkState(Phase.SUCCEEDED, 0, summary=published),
+                              TaskState.SUCCEEDED)
             return
         final = task.attempts > self.retries
-        self._end_attempt(task_id, state, TaskState.FAILED if final else TaskState.READY)
+        self._end_attempt(session, task_id, state, TaskState.FAILED if final else TaskState.READY)
 
-    def _end_attempt(self, task_id: str, state: WorkState, new_state: str) -> None:
+    def _end_attempt(self, session: Any, task_id: str, state: WorkState, new_state: str,
+                     ) -> None:
         active = self.active.pop(task_id, None)
         task = self.tasks[task_id]
         now = time.time()
         tail = log_tail(active.log_path) if active and new_state != TaskState.SUCCEEDED else None
         artifact_dir = self.store.layout.artifact_dir(task.kind, task_id)
-        with self.store.session() as session:
-            ingest_events(session, task_id, self.store.layout.workdir(task_id))
-            values: dict[str, Any] = {"state": new_state, "lease_owner": None,
-                                      "lease_expires": 0.0, "updated_at": now}
-            if new_state == TaskState.SUCCEEDED:
-                values.update(summary=state.summary or read_finished(artifact_dir) or {},
-                              finished_at=now, error=None)
-                _record_artifacts(session, task_id, artifact_dir)
-            elif new_state == TaskState.READY:
-                values["retry_after"] = now + self.backoff_s * 2 ** max(0, task.attempts - 1)
-                task.retry_after = values["retry_after"]
-            elif new_state == TaskState.FAILED:
-                values.update(error=(state.message + "\n" + (tail or "")).strip(),
-                              finished_at=now)
-            session.execute(update(TaskModel).where(TaskModel.id == task_id,
-                                                    TaskModel.lease_owner == self.owner)
-                            .values(**values))
-            attempt_state = {TaskState.READY: TaskState.FAILED}.get(new_state, new_state)
-            session.execute(update(AttemptModel).where(
-                AttemptModel.task_id == task_id, AttemptModel.ended_at.is_(None)).values(
-                state=attempt_state, ended_at=now, exit_code=state.exit_code,
-                log_tail=tail, external_state=state.external_state or None,
-                heartbeat_at=_heartbeat(self.store.layout.workdir(task_id))))
+        ingest_events(session, task_id, self.store.layout.workdir(task_id))
+        values: dict[str, Any] = {"b_id": task_id, "b_owner": self.owner, "b_state": new_state,
+                                  "b_now": now, "b_summary": None, "b_finished": None,
+                                  "b_error": None, "b_retry": 0.0}
+        if new_state == TaskState.SUCCEEDED:
+            values.update(b_summary=state.summary or read_finished(artifact_dir) or {},
+                          b_finished=now)
+            _record_artifacts(session, task_id, artifact_dir)
+        elif new_state == TaskState.READY:
+            task.retry_after = now + self.backoff_s * 2 ** max(0, task.attempts - 1)
+            values["b_retry"] = task.retry_after
+        elif new_state == TaskState.FAILED:
+            values.update(b_error=(state.message + "\n" + (tail or "")).strip(), b_finished=now)
+        session.execute(_END_TASK, values)
+        session.execute(_END_ATTEMPT, {
+            "b_id": task_id, "b_state": {TaskState.READY: TaskState.FAILED}.get(new_state,
+                                                                               new_state),
+            "b_now": now, "b_exit": state.exit_code, "b_tail": tail,
+            "b_external": state.external_state or None,
+            "b_heartbeat": _heartbeat(self.store.layout.workdir(task_id))})
         task.state, task.lease_owner = new_state, None
         verb = {TaskState.SUCCEEDED: "succeeded", TaskState.READY: "will retry",
                 TaskState.FAILED: "FAILED", TaskState.CANCELLED: "cancelled",
@@ -467,8 +492,11 @@ class Coordinator:
                 self.runner.cancel(active.handle)
             except Exception as exc:  # keep interrupting the others
                 self._note(f"could not cancel {task_id[:12]}: {exc}")
-            self._end_attempt(task_id, WorkState(Phase.CANCELLED, message="interrupted"),
-                              TaskState.INTERRUPTED)
+        with self.store.session() as session:
+            for task_id in list(self.active):
+                self._end_attempt(session, task_id, WorkState(Phase.CANCELLED,
+                                                              message="interrupted"),
+                                  TaskState.INTERRUPTED)
 
     def _note(self, message: str) -> None:
         self.events.append(message)

@@ -50,7 +50,6 @@ def serve() -> None:
     os.dup2(devnull, 1)
     from cotrainctl.runners.base import WorkItem
     from cotrainctl.runners.execute import execute
-
     from cotrainctl.tasks.registry import load_plugins
 
     load_plugins()

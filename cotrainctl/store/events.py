@@ -43,8 +43,12 @@ def read_new_events(path: Path, offset: int) -> tuple[list[dict[str, Any]], int]
 
 def ingest_events(session: Session, task_id: str, workdir: Path) -> int:
     """Store the task's new events; returns how many were read."""
-    offset = session.scalar(select(TaskModel.events_offset).where(TaskModel.id == task_id)) or 0
-    events, new_offset = read_new_events(workdir / EVENTS_FILE, offset)
+    path = workdir / EVENTS_FILE
+    if not path.exists():
+        return 0
+    tasks = TaskModel.__table__
+    offset = session.scalar(select(tasks.c.events_offset).where(tasks.c.id == task_id)) or 0
+    events, new_offset = read_new_events(path, offset)
     if new_offset < offset or not events:
         return 0
     metrics: dict[tuple[str, int], float] = {}
@@ -70,8 +74,7 @@ def ingest_events(session: Session, task_id: str, workdir: Path) -> int:
             tuple_(RecordModel.table, RecordModel.key).in_(keys)))
         session.execute(insert(RecordModel), [{"task_id": task_id, "table": t, "key": k,
                                                "data": d} for (t, k), d in records.items()])
-    session.execute(update(TaskModel).where(TaskModel.id == task_id)
-                    .values(events_offset=new_offset))
+    session.execute(update(tasks).where(tasks.c.id == task_id).values(events_offset=new_offset))
     return len(events)
 
 
