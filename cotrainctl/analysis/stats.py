@@ -1,0 +1,207 @@
+"""Statistics on success rates: standard errors, plateau tests, equivalent target data."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as scipy_stats
+
+
+def standard_error(n_success: int, n_trials: int) -> float:
+    """Standard error sqrt(p(1-p)/n) of a success rate p = n_success / n_trials.
+
+    Args:
+        n_success: Successful trials.
+        n_trials: All trials; NaN is returned when it is 0.
+
+    Returns:
+        The standard error.
+    """
+    if n_trials < 0 or not 0 <= n_success <= n_trials:
+        raise ValueError(
+            f"n_success must be in [0, n_trials] and n_trials >= 0, got "
+            f"n_success={n_success}, n_trials={n_trials}"
+        )
+    if n_trials == 0:
+        return math.nan
+    p = n_success / n_trials
+    return math.sqrt(p * (1.0 - p) / n_trials)
+
+
+def weighting_se(n_success: int, n_trials: int) -> float:
+    """A standard error that is never 0, for weighting: uses p̃ = (s + 1) / (n + 2).
+
+    A rate of 0/200 or 200/200 has SE 0 and would get infinite weight in a weighted fit; the
+    Laplace-smoothed rate keeps its weight large but finite.
+    """
+    p = (n_success + 1.0) / (n_trials + 2.0)
+    return math.sqrt(p * (1.0 - p) / max(n_trials, 1))
+
+
+@dataclass(frozen=True)
+class PlateauTest:
+    """Weighted least-squares slope of success vs log10 |D_S| over the last sizes.
+
+    Attributes:
+        sizes: The |D_S| values used.
+        slope: Change of the success rate per decade of |D_S|.
+        slope_se: Standard error of the slope.
+        z: slope / slope_se.
+        p_value: Two-sided p-value of the slope being 0.
+        plateau: True when the slope is not distinguishable from 0 at the test's level.
+        level: Significance level of the test.
+    """
+
+    sizes: tuple[int, ...]
+    slope: float
+    slope_se: float
+    z: float
+    p_value: float
+    plateau: bool
+    level: float
+
+
+def plateau_test(
+    sizes: Sequence[int],
+    n_success: Sequence[int],
+    n_trials: Sequence[int],
+    last: int = 3,
+    level: float = 0.05,
+) -> PlateauTest:
+    """Test whether success stops growing with |D_S| over the ``last`` largest sizes.
+
+    Fits success = a + b·log10(|D_S|) by weighted least squares with weights 1/SE² (the
+    binomial variance of each point is known, so the slope's SE is sqrt((XᵀWX)⁻¹) and the
+    test is a z-test). The curve has plateaued when b is not distinguishable from 0
+    (two-sided p ≥ ``level``). Few trials make every slope look flat: read ``slope_se``.
+
+    Args:
+        sizes: |D_S| per point (any order).
+        n_success: Successes per point.
+        n_trials: Trials per point.
+        last: How many of the largest sizes to fit (at least 2).
+        level: Significance level.
+
+    Returns:
+        The test's result.
+    """
+    if not len(sizes) == len(n_success) == len(n_trials):
+        raise ValueError(
+            f"sizes, n_success and n_trials must have the same length, got "
+            f"{len(sizes)}, {len(n_success)}, {len(n_trials)}"
+        )
+    if last < 2:
+        raise ValueError(f"last must be >= 2, got {last}")
+    if len(sizes) < 2:
+        raise ValueError(f"plateau_test needs at least 2 sizes, got {len(sizes)}")
+    order = np.argsort(np.asarray(sizes))[-last:]
+    x = np.log10(np.asarray(sizes, dtype=float)[order])
+    successes = np.asarray(n_success)[order]
+    trials = np.asarray(n_trials)[order]
+    y = successes / np.maximum(trials, 1)
+    se = np.array([weighting_se(int(s), int(n)) for s, n in zip(successes, trials, strict=True)])
+    design = np.column_stack([np.ones_like(x), x])
+    weights = 1.0 / se**2
+    normal = design.T @ (design * weights[:, None])
+    coef = np.linalg.solve(normal, design.T @ (weights * y))
+    slope_se = float(math.sqrt(np.linalg.inv(normal)[1, 1]))
+    slope = float(coef[1])
+    z = slope / slope_se
+    p_value = float(2.0 * scipy_stats.norm.sf(abs(z)))
+    return PlateauTest(
+        sizes=tuple(int(s) for s in np.asarray(sizes)[order]),
+        slope=slope,
+        slope_se=slope_se,
+        z=float(z),
+        p_value=p_value,
+        plateau=p_value >= level,
+        level=level,
+    )
+
+
+@dataclass(frozen=True)
+class EquivalentData:
+    """How many target demos a target-only policy would need to reach a given success rate.
+
+    Attributes:
+        target_demos: |D_T| of the cotrained policy.
+        success: The success rate to match.
+        equivalent_target_demos: Interpolated |D_T| of a target-only policy with that success.
+        multiplier: equivalent_target_demos / target_demos.
+        bound: ``"exact"`` when interpolated; ``"lower"`` when the success exceeds every
+            target-only point (the multiplier is at least the value given); ``"upper"`` when it
+            is below every point (at most the value given).
+    """
+
+    target_demos: int
+    success: float
+    equivalent_target_demos: float
+    multiplier: float
+    bound: str
+
+
+def equivalent_target_data(
+    target_only_demos: Sequence[int],
+    target_only_success: Sequence[float],
+    target_demos: int,
+    success: float,
+) -> EquivalentData:
+    """Invert the target-only curve (success vs log |D_T|) at ``success``.
+
+    The curve is made non-decreasing first (running maximum over increasing |D_T|), then
+    interpolated linearly in log |D_T|; flat stretches resolve to their smallest |D_T|.
+
+    Args:
+        target_only_demos: |D_T| of the target-only policies.
+        target_only_success: Their success rates.
+        target_demos: |D_T| of the cotrained policy being compared.
+        success: Its success rate.
+
+    Returns:
+        The equivalent amount of target data and the multiplier over ``target_demos``.
+    """
+    if len(target_only_demos) != len(target_only_success) or not target_only_demos:
+        raise ValueError(
+            "target_only_demos and target_only_success must be non-empty and of equal length, "
+            f"got {len(target_only_demos)} and {len(target_only_success)}"
+        )
+    if target_demos <= 0:
+        raise ValueError(f"target_demos must be > 0, got {target_demos}")
+    order = np.argsort(np.asarray(target_only_demos))
+    demos = np.asarray(target_only_demos, dtype=float)[order]
+    if demos[0] <= 0:
+        raise ValueError(f"target_only_demos must be > 0, got {demos[0]:g}")
+    curve = np.maximum.accumulate(np.asarray(target_only_success, dtype=float)[order])
+    if success > curve[-1]:
+        equivalent, bound = float(demos[-1]), "lower"
+    elif success <= curve[0]:
+        equivalent, bound = float(demos[0]), "upper" if success < curve[0] else "exact"
+    else:
+        upper = int(np.searchsorted(curve, success, side="left"))
+        lower = upper - 1
+        x0, x1 = np.log(demos[lower]), np.log(demos[upper])
+        y0, y1 = curve[lower], curve[upper]
+        equivalent = float(np.exp(x0 + (success - y0) / (y1 - y0) * (x1 - x0)))
+        bound = "exact"
+    return EquivalentData(
+        target_demos=int(target_demos),
+        success=float(success),
+        equivalent_target_demos=equivalent,
+        multiplier=equivalent / target_demos,
+        bound=bound,
+    )
+
+
+def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> tuple[float, float]:
+    """z statistic and two-sided p-value of p1 − p2 (unpooled SE); (nan, nan) without data."""
+    if n1 == 0 or n2 == 0:
+        return math.nan, math.nan
+    p1, p2 = s1 / n1, s2 / n2
+    se = math.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
+    if se == 0:
+        return (0.0, 1.0) if p1 == p2 else (math.copysign(math.inf, p1 - p2), 0.0)
+    z = (p1 - p2) / se
+    return z, float(2.0 * scipy_stats.norm.sf(abs(z)))

@@ -1,0 +1,112 @@
+"""A plain table that every renderer (Markdown, HTML, CSV, terminal) understands."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Measure:
+    """A success rate (or any value) with its standard error and optional markers.
+
+    Attributes:
+        value: The value; NaN when unknown.
+        se: Its standard error; NaN when unknown.
+        markers: Symbols shown after the value, e.g. ``"★"`` (best α) or ``"■"`` (natural α).
+    """
+
+    value: float
+    se: float = math.nan
+    markers: str = ""
+
+    def __str__(self) -> str:
+        if math.isnan(self.value):
+            return "—"
+        text = f"{self.value:.3f}"
+        if not math.isnan(self.se):
+            text += f" ± {self.se:.3f}"
+        return f"{text} {self.markers}" if self.markers else text
+
+
+def format_cell(value: Any) -> str:
+    """How a table cell is written for people: floats to 3 significant places, None as '—'."""
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "—"
+        if math.isinf(value):
+            return "∞" if value > 0 else "−∞"
+        return f"{value:.3g}" if abs(value) < 1e-3 or abs(value) >= 1e4 else f"{value:.3f}"
+    return str(value)
+
+
+def csv_cell(value: Any) -> Any:
+    """How a table cell is written to CSV: numbers stay numbers, measures become 'value'."""
+    if isinstance(value, Measure):
+        return "" if math.isnan(value.value) else f"{value.value:.6g}"
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.6g}"
+    return value
+
+
+@dataclass
+class Table:
+    """Rows of values under named columns.
+
+    Attributes:
+        name: File-safe name; the CSV is ``<name>.csv``.
+        title: Heading shown above the table.
+        columns: Column headings.
+        rows: One list of values per row (floats, ints, strings, :class:`Measure`, None).
+        notes: Sentences shown under the table (legend, method).
+        csv_columns: Columns of the CSV when it should differ from the display (long format).
+        csv_rows: Rows of the CSV when ``csv_columns`` is set.
+        display: False for tables written only as CSV (long-format data behind a figure).
+    """
+
+    name: str
+    title: str
+    columns: list[str]
+    rows: list[list[Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    csv_columns: list[str] | None = None
+    csv_rows: list[list[Any]] | None = None
+    display: bool = True
+
+    def __post_init__(self) -> None:
+        for index, row in enumerate(self.rows):
+            if len(row) != len(self.columns):
+                raise ValueError(
+                    f"table {self.name}: row {index} has {len(row)} values, expected "
+                    f"{len(self.columns)} ({', '.join(self.columns)})"
+                )
+
+    def csv_table(self) -> tuple[list[str], list[list[Any]]]:
+        """The header and rows written to CSV."""
+        if self.csv_columns is not None:
+            return self.csv_columns, [[csv_cell(v) for v in row] for row in self.csv_rows or []]
+        columns, rows = list(self.columns), []
+        measure_columns = {
+            i for row in self.rows for i, v in enumerate(row) if isinstance(v, Measure)
+        }
+        header: list[str] = []
+        for i, column in enumerate(columns):
+            header.append(column)
+            if i in measure_columns:
+                header.append(f"{column} se")
+        for row in self.rows:
+            out: list[Any] = []
+            for i, value in enumerate(row):
+                out.append(csv_cell(value))
+                if i in measure_columns:
+                    se = value.se if isinstance(value, Measure) else math.nan
+                    out.append(csv_cell(float(se)))
+            rows.append(out)
+        return header, rows
