@@ -94,12 +94,22 @@ class RolloutConfig:
             raise ValueError(f"behaviour_hz must be > 0, got {self.behaviour_hz}")
 
 
+@dataclass(frozen=True)
+class VideoFrame:
+    """One step of a recorded trial: both camera images and the poses to draw the goal against."""
+
+    overhead: np.ndarray
+    wrist: np.ndarray
+    slider_pose: tuple[float, float, float]
+    pusher_xy: tuple[float, float]
+
+
 @dataclass
 class TrialResult:
     """The outcome of one trial."""
 
     trial: int
-    initial_condition: list[float]
+    initial_condition: Any
     success: bool
     failure_reason: str | None
     position_error_m: float
@@ -108,8 +118,8 @@ class TrialResult:
     steps: int
     #: normalized slider error, sampled at ``behaviour_hz`` from t = 0
     behaviour: list[float] = field(default_factory=list)
-    #: frames for a video: (overhead, wrist) uint8 image pairs, only for video trials
-    frames: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)
+    #: frames for a video, one per step, only for video trials
+    frames: list[VideoFrame] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict of the result, without video frames."""

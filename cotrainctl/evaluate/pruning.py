@@ -4,7 +4,7 @@ Every checkpoint of a policy faces the same trials in rounds (default 50, 50, 10
 round a checkpoint is dropped when the posterior probability that its success rate beats the
 current best's, P(p > p_best), falls below a threshold (0.05), with independent
 Beta(s + 1, n − s + 1) posteriors (uniform prior, s successes in n trials). The probability is
-an integral over [0, 1] computed on a fixed grid, so decisions are deterministic.
+computed exactly (a finite sum for integer Beta parameters), so decisions are deterministic.
 
 Everything here is a pure function of counts.
 """
@@ -16,11 +16,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 DEFAULT_ROUNDS: tuple[int, ...] = (50, 50, 100)
 DEFAULT_THRESHOLD = 0.05
-_GRID_POINTS = 4001
+#: slack below the threshold, so an exact tie at the threshold is kept despite rounding
+_THRESHOLD_SLACK = 1e-12
 
 
 @dataclass(frozen=True)
@@ -96,11 +97,17 @@ def round_boundaries(trials: int, rounds: Sequence[int] = DEFAULT_ROUNDS) -> lis
 
 
 def prob_greater(a: CheckpointStats, b: CheckpointStats) -> float:
-    """P(p_a > p_b) for independent Beta(s + 1, n − s + 1) posteriors of two checkpoints."""
-    grid = np.linspace(0.0, 1.0, _GRID_POINTS)
-    density_a = stats.beta.pdf(grid, a.successes + 1, a.trials - a.successes + 1)
-    cdf_b = stats.beta.cdf(grid, b.successes + 1, b.trials - b.successes + 1)
-    value = float(np.trapezoid(density_a * cdf_b, grid))
+    """P(p_a > p_b) for independent Beta(s + 1, n − s + 1) posteriors of two checkpoints.
+
+    Exact for integer Beta parameters (a finite sum of Beta-function ratios, computed in log
+    space), so the result does not depend on an integration grid or a random seed.
+    """
+    alpha_a, beta_a = a.successes + 1, a.trials - a.successes + 1
+    alpha_b, beta_b = b.successes + 1, b.trials - b.successes + 1
+    i = np.arange(alpha_a)
+    log_terms = (special.betaln(alpha_b + i, beta_a + beta_b) - np.log(beta_a + i)
+                 - special.betaln(1 + i, beta_a) - special.betaln(alpha_b, beta_b))
+    value = float(np.exp(special.logsumexp(log_terms)))
     return min(1.0, max(0.0, value))
 
 
@@ -123,7 +130,7 @@ def prune(results: Mapping[str, CheckpointStats], *, round_index: int = 0,
     best = best_checkpoint(results)
     prob_better = {name: (0.5 if name == best else prob_greater(results[name], results[best]))
                    for name in results}
-    dropped = [name for name in results if name != best and prob_better[name] < threshold]
+    dropped = [name for name in results if name != best and prob_better[name] < threshold - _THRESHOLD_SLACK]
     kept = [name for name in results if name not in dropped]
     return PruneDecision(round_index=round_index, best=best, kept=kept, dropped=dropped,
                          prob_better=prob_better)

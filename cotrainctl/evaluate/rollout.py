@@ -9,8 +9,8 @@ the time limit.
 With ``n_envs = K > 1`` the environments live in K worker processes (spawned, so Drake and
 rendering state never cross a fork) that step in parallel, and the policy runs one batched
 inference per chunk for all running trials. Sequential and vectorized runs share the per-trial
-logic (:class:`TrialRunner`) and seed the sampling noise per trial, so the same trials give the
-same outcomes with any K.
+logic (:class:`TrialRunner`), so deterministic controllers give the same outcomes with any K;
+stochastic policies get sampling noise seeded per trial (see :meth:`RolloutEngine._generator_for`).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from cotrainctl.evaluate.protocol import (
     RolloutConfig,
     TrialAwarePolicy,
     TrialResult,
+    VideoFrame,
 )
 
 
@@ -69,10 +70,8 @@ class TrialRunner:
         self._steps = 0
         self._behaviour: list[float] = []
         self._initial_errors: tuple[float, float] | None = None
-        self._frames: list[tuple[np.ndarray, np.ndarray]] = []
+        self._frames: list[VideoFrame] = []
         self._record_video = spec.trial in self.config.video_trials
-        if self._record_video:
-            self._frames.append(_frame_pair(obs))
         return self.stacked_obs()
 
     def stacked_obs(self) -> dict[str, np.ndarray]:
@@ -89,7 +88,7 @@ class TrialRunner:
             self._history.append(obs)
             self._sample_behaviour(info)
             if self._record_video:
-                self._frames.append(_frame_pair(obs))
+                self._frames.append(_video_frame(obs, info))
             ended = self._ended(info)
             if ended is not None:
                 return ended
@@ -127,19 +126,25 @@ class TrialRunner:
         return result
 
 
-def initial_condition_values(initial_condition: Any) -> list[float]:
-    """A flat list of floats describing an initial condition (for records and JSON)."""
-    if hasattr(initial_condition, "to_list"):
-        return [float(v) for v in initial_condition.to_list()]
-    if hasattr(initial_condition, "__dataclass_fields__"):
-        from dataclasses import astuple
+def initial_condition_values(initial_condition: Any) -> Any:
+    """A JSON-ready description of an initial condition (for records and results).
 
-        return [float(v) for v in np.ravel(np.asarray(astuple(initial_condition), dtype=float))]
+    A :class:`cotrainctl.sim.InitialCondition` (any dataclass) becomes a dict of its fields with
+    lists for tuples; an array-like becomes a flat list of floats.
+    """
+    if hasattr(initial_condition, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        return {key: (list(value) if isinstance(value, tuple | list | np.ndarray) else value)
+                for key, value in asdict(initial_condition).items()}
     return [float(v) for v in np.ravel(np.asarray(initial_condition, dtype=float))]
 
 
-def _frame_pair(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    return np.asarray(obs["overhead_camera"]).copy(), np.asarray(obs["wrist_camera"]).copy()
+def _video_frame(obs: dict[str, np.ndarray], info: Any) -> VideoFrame:
+    return VideoFrame(overhead=np.asarray(obs["overhead_camera"]).copy(),
+                      wrist=np.asarray(obs["wrist_camera"]).copy(),
+                      slider_pose=tuple(float(v) for v in info.slider_pose),
+                      pusher_xy=tuple(float(v) for v in info.pusher_xy))
 
 
 # -- slots: where a trial runs (this process or a worker process) ---------------------------------
@@ -315,9 +320,8 @@ class RolloutEngine:
         batch = {key: np.stack([row.obs[key] for row in rows]) for key in OBS_KEYS}
         if isinstance(policy, TrialAwarePolicy):
             policy.assign_rows([row.trial for row in rows], [row.steps for row in rows])
-        generators = [row.generator for row in rows]
         actions = policy.predict_action(batch, cfg_weight=self.config.cfg_weight,
-                                        generator=generators)
+                                        generator=self._generator_for(policy, rows))
         actions = _to_numpy(actions)
         expected = (len(rows), self.n_obs_steps - 1 + policy.n_action_steps)
         if actions.ndim != 3 or actions.shape[0] != expected[0] or actions.shape[1] < expected[1]:
@@ -326,6 +330,22 @@ class RolloutEngine:
         start = self.n_obs_steps - 1
         chunk = actions[:, start:start + policy.n_action_steps]
         return {index: chunk[i] for i, index in enumerate(indices)}
+
+    def _generator_for(self, policy: Policy, rows: Sequence[_Row]) -> Any:
+        """The sampling generator(s) of one batched inference.
+
+        A policy that sets ``accepts_generator_list`` gets one generator per row, seeded per
+        trial, so its samples do not depend on which trials share the batch. Otherwise one
+        batch of one uses its trial's generator (sequential runs are reproducible per trial) and
+        a larger batch uses a generator seeded from its rows' trials and steps (reproducible for
+        the same ``n_envs``).
+        """
+        if getattr(policy, "accepts_generator_list", False):
+            return [row.generator for row in rows]
+        if len(rows) == 1:
+            return rows[0].generator
+        key = [int(self.config.seed)] + [v for row in rows for v in (row.trial, row.steps)]
+        return _seeded_generator(key)
 
     def close(self) -> None:
         """Stop the worker processes and close the environments."""
@@ -344,9 +364,13 @@ class _Row:
 
 def _trial_generator(seed: int, trial: int) -> Any:
     """A torch generator for the sampling noise of one trial, independent of the batch."""
+    return _seeded_generator([int(seed), int(trial)])
+
+
+def _seeded_generator(key: Sequence[int]) -> Any:
     import torch
 
-    state = np.random.SeedSequence([int(seed), int(trial)]).generate_state(2, dtype=np.uint32)
+    state = np.random.SeedSequence([int(v) for v in key]).generate_state(2, dtype=np.uint32)
     generator = torch.Generator()
     generator.manual_seed(int(state[0]) << 32 | int(state[1]))
     return generator

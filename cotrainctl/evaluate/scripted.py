@@ -118,3 +118,23 @@ def push_through_waypoints(slider_xy: Sequence[float], direction: Sequence[float
     centre = np.asarray(slider_xy, dtype=np.float64)
     behind = centre - standoff_m * unit
     return [list(behind + clearance_m * side), list(behind), list(centre + distance_m * unit)]
+
+
+def sweep_off_table_waypoints(slider_xy: Sequence[float], *, beyond_x_m: float,
+                              lane_offsets_m: Sequence[float] = (0.0, 0.05, -0.05, 0.1, -0.1),
+                              approach_m: float = 0.22, return_lane_m: float = 0.4,
+                              ) -> list[list[float]]:
+    """Waypoints that sweep the table in +x through the slider until it is pushed off the edge.
+
+    A single point push slips off a rotating slider, so the pusher makes passes along lanes
+    around the slider's starting y, each from ``approach_m`` before the slider to
+    ``beyond_x_m``, and returns along a lane ``return_lane_m`` to the side so that it never
+    pushes the slider back.
+    """
+    x, y = float(slider_xy[0]), float(slider_xy[1])
+    back_y = y + return_lane_m
+    points: list[list[float]] = [[x - approach_m, back_y]]
+    for offset in lane_offsets_m:
+        points += [[x - approach_m, y + offset], [beyond_x_m, y + offset], [beyond_x_m, back_y],
+                   [x - approach_m, back_y]]
+    return points

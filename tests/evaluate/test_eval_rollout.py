@@ -102,5 +102,6 @@ def test_video_frames_only_for_chosen_trials() -> None:
     config = RolloutConfig(time_limit_s=1, video_trials=frozenset({1}))
     results = run_trials(HoldPolicy(), ToyEnvFactory(), specs()[:2], config)
     assert results[0].frames == []
-    assert len(results[1].frames) == 11  # the reset frame and 10 steps
-    assert results[1].frames[0][0].shape == (32, 32, 3)
+    assert len(results[1].frames) == 10  # one per step
+    assert results[1].frames[0].overhead.shape == (32, 32, 3)
+    assert results[1].frames[-1].pusher_xy == pytest.approx(HOME)

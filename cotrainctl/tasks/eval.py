@@ -1,0 +1,174 @@
+"""The ``eval`` kind: roll out every checkpoint of a trained policy, prune, pick the best.
+
+Input role ``policy``: a ``train`` or ``finetune`` output (``checkpoints/<step>/``). Every
+checkpoint faces the same trials (the seeded evaluation set of the environment); with
+``prune: bayesian`` the trials come in rounds and unlikely checkpoints are dropped between them.
+Each finished trial is appended to ``trials.jsonl`` in the workdir and reported with
+``ctx.record("trials", …)``, so an interrupted evaluation resumes at the first unfinished trial.
+
+Outputs: ``results.json`` (per checkpoint n, successes, rate, se; the best checkpoint; the
+pruning log), ``trials.jsonl`` (every trial) and ``videos/<checkpoint>/trial_XXXX.gif``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, field_validator
+
+from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
+
+TRIAL_LOG = "trials.jsonl"
+RESULTS_FILE = "results.json"
+VIDEOS_DIR = "videos"
+
+
+class EvalParams(TaskParams):
+    """Parameters of one evaluation."""
+
+    env: str = "target"
+    shifts: dict[str, float | str] = Field(default_factory=dict)
+    trials: int = Field(200, ge=1)
+    seed: int = 0
+    time_limit_s: float = Field(75.0, gt=0)
+    image_size: int = Field(96, ge=8)
+    checkpoints: Literal["all", "latest"] = "all"
+    prune: Literal["none", "bayesian"] = "bayesian"
+    rounds: list[int] = Field(default_factory=lambda: [50, 50, 100])
+    cfg_weight: float | None = None
+    n_envs: int = Field(1, ge=1)
+    video_trials: int = Field(0, ge=0)
+    device: str = "cpu"
+
+    @field_validator("rounds")
+    @classmethod
+    def _positive_rounds(cls, rounds: list[int]) -> list[int]:
+        if not rounds or any(r < 1 for r in rounds):
+            raise ValueError(f"rounds must be a non-empty list of positive trial counts, "
+                             f"got {rounds}")
+        return rounds
+
+
+class EvalTask(TaskKind):
+    """Evaluate the checkpoints of a policy in simulation."""
+
+    name = "eval"
+    version = 1
+    Params = EvalParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        assert isinstance(params, EvalParams)
+        gpus = 1 if params.device.startswith("cuda") else 0
+        return Resources(cpus=params.n_envs, gpus=gpus, memory_gb=2.0 + 1.0 * params.n_envs,
+                         time_min=max(60, params.trials // 2))
+
+    # -- overridable seams: where policies and environments come from --------------------------
+    def load_policy(self, checkpoint_dir: Path, device: str) -> Any:
+        """The policy of one checkpoint folder."""
+        from cotrainctl.train.checkpoint import load_policy
+
+        return load_policy(checkpoint_dir, device)
+
+    def env_factory(self, params: EvalParams) -> Any:
+        """A picklable builder of one evaluation environment."""
+        from cotrainctl.evaluate.envs import SimEnvFactory
+
+        return SimEnvFactory(params.env, dict(params.shifts), params.image_size,
+                             params.time_limit_s)
+
+    def initial_conditions(self, params: EvalParams) -> list[Any]:
+        """The evaluation set: the same trials for every policy evaluated with these params."""
+        from cotrainctl.evaluate.initial_conditions import evaluation_initial_conditions
+
+        return evaluation_initial_conditions(params.env, params.seed, params.trials,
+                                             shifts=params.shifts)
+
+    def video_goal(self, params: EvalParams) -> tuple[tuple[float, float, float], str]:
+        """The goal pose and slider shape drawn in trial videos."""
+        from cotrainctl.evaluate.envs import SimEnvFactory
+
+        scenario = SimEnvFactory(params.env, dict(params.shifts)).scenario()
+        shape = scenario.task.object
+        return tuple(scenario.goal), ("T" if shape == "mixed" else shape)
+
+    # -- the work --------------------------------------------------------------------------------
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        assert isinstance(params, EvalParams)
+        from cotrainctl.evaluate.protocol import RolloutConfig
+        from cotrainctl.evaluate.pruning import round_boundaries
+        from cotrainctl.evaluate.rollout import TrialSpec
+        from cotrainctl.evaluate.selection import (
+            TrialLog,
+            discover_checkpoints,
+            evaluate_checkpoints,
+        )
+
+        folders = discover_checkpoints(ctx.input("policy").path, params.checkpoints)
+        specs = [TrialSpec(i, ic) for i, ic in enumerate(self.initial_conditions(params))]
+        boundaries = (round_boundaries(params.trials, params.rounds)
+                      if params.prune == "bayesian" else [params.trials])
+        config = RolloutConfig(time_limit_s=params.time_limit_s, cfg_weight=params.cfg_weight,
+                               seed=params.seed,
+                               video_trials=frozenset(range(params.video_trials)))
+        log = TrialLog(ctx.workdir / TRIAL_LOG)
+        done = log.load()
+        total = params.trials * len(folders)
+        finished = [sum(len(rows) for rows in done.values())]
+        goal, shape = self.video_goal(params) if params.video_trials else ((0.0, 0.0, 0.0), "T")
+
+        def on_result(checkpoint: str, result: Any) -> None:
+            row = {"checkpoint": checkpoint, **result.to_json()}
+            log.append(row)
+            ctx.record("trials", key=f"{checkpoint}:{result.trial}", data=_trial_record(row))
+            if result.frames:
+                _write_video(ctx.output_dir, checkpoint, result, goal, shape)
+            finished[0] += 1
+            ctx.progress(finished[0], total, checkpoint=checkpoint, trial=result.trial)
+
+        def on_prune(decision: Any) -> None:
+            ctx.record("pruning", key=f"round{decision.round_index}", data=decision.to_json())
+
+        policies = {name: _loader(self, folder, params.device) for name, folder in folders.items()}
+        selection = evaluate_checkpoints(policies, self.env_factory(params), specs, config,
+                                         boundaries=boundaries,
+                                         bayesian=params.prune == "bayesian",
+                                         n_envs=params.n_envs, done=done, on_result=on_result,
+                                         on_prune=on_prune)
+        summary = _summary(selection)
+        results = {**summary, "boundaries": boundaries, "finalists": selection.finalists,
+                   "pruning": [d.to_json() for d in selection.pruning],
+                   "trials_run": sum(s["n"] for s in summary["per_checkpoint"].values()),
+                   "trials_without_pruning": total}
+        (ctx.output_dir / RESULTS_FILE).write_text(json.dumps(results, indent=1))
+        if log.path.exists():
+            shutil.copyfile(log.path, ctx.output_dir / TRIAL_LOG)
+        ctx.progress(total, total)
+        return TaskResult(summary)
+
+
+def _loader(kind: EvalTask, folder: Path, device: str) -> Any:
+    return lambda: kind.load_policy(folder, device)
+
+
+def _trial_record(row: dict[str, Any]) -> dict[str, Any]:
+    keys = ("checkpoint", "trial", "initial_condition", "success", "failure_reason",
+            "position_error_m", "angle_error_rad", "duration_s", "behaviour")
+    return {key: row[key] for key in keys}
+
+
+def _write_video(output_dir: Path, checkpoint: str, result: Any, goal: Any, shape: str) -> None:
+    from cotrainctl.evaluate.video import write_trial_gif
+
+    path = output_dir / VIDEOS_DIR / checkpoint / f"trial_{result.trial:04d}.gif"
+    write_trial_gif(path, result.frames, goal, shape=shape)
+
+
+def _summary(selection: Any) -> dict[str, Any]:
+    table = selection.per_checkpoint()
+    best = selection.best
+    return {"best_checkpoint": int(best) if best.isdigit() else best,
+            "success_rate": table[best]["rate"], "n_trials": table[best]["n"],
+            "se": table[best]["se"], "per_checkpoint": table}
