@@ -19,6 +19,9 @@ app = typer.Typer(
 
 #: one module per verb (or group of verbs); order is the order of --help
 COMMAND_MODULES: list[str] = [
+    "run",
+    "status",
+    "store_cmd",
 ]
 
 

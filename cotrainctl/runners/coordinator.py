@@ -207,7 +207,7 @@ class Coordinator:
         try:
             while True:
                 changed = self._step()
-                if self.on_change is not None and changed:
+                if self.on_change is not None:
                     self.on_change(self)
                 if not self.active and not self._waiting():
                     break

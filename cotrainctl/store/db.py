@@ -88,7 +88,8 @@ def resolve_store(location: str | Path | None) -> tuple[str, StoreLayout]:
 class Store:
     """A store: engine + session factory + folder layout."""
 
-    def __init__(self, url: str, layout: StoreLayout, *, migrate: bool = True) -> None:
+    def __init__(self, url: str, layout: StoreLayout, *, migrate: bool = True,
+                 check: bool = True) -> None:
         self.url = url
         self.layout = layout
         self.is_sqlite = url.startswith("sqlite")
@@ -104,12 +105,15 @@ class Store:
             _sqlite_pragmas(self.read_engine, "BEGIN")
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self._read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)
-        self._check_schema(migrate)
+        if check:
+            self._check_schema(migrate)
 
     @classmethod
-    def open(cls, location: str | Path | None = None, *, migrate: bool = True) -> Store:
+    def open(cls, location: str | Path | None = None, *, migrate: bool = True,
+             check: bool = True) -> Store:
+        """Open ``--store URL|DIR``; a new empty database gets the newest schema."""
         url, layout = resolve_store(location)
-        return cls(url, layout, migrate=migrate)
+        return cls(url, layout, migrate=migrate, check=check)
 
     # -- schema ----------------------------------------------------------------------------------
     def _alembic_config(self):  # type: ignore[no-untyped-def]

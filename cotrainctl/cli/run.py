@@ -1,0 +1,147 @@
+"""``cotrainctl validate``, ``run`` and ``schema``: from a recipe file to a finished sweep."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from cotrainctl.cli.common import EXIT_USAGE, err, out
+from cotrainctl.errors import UsageError
+from cotrainctl.plan.builder import Plan, build_plan, shared_by_kind
+from cotrainctl.recipe.grid import expand
+from cotrainctl.recipe.loader import LoadedRecipe, load_recipe, load_recipe_text
+
+RecipeArg = Annotated[Path, typer.Argument(help="Recipe YAML file.", show_default=False)]
+OverridesArg = Annotated[list[str] | None, typer.Argument(
+    help="Overrides of recipe fields, e.g. train.steps=500 eval.trials=20.", show_default=False)]
+StoreOpt = Annotated[str | None, typer.Option(
+    "--store", help="Store folder or SQLAlchemy URL (default: ./store).")]
+
+
+def plan_recipe(loaded: LoadedRecipe) -> Plan:
+    cells = expand(loaded.recipe, loaded.source)
+    return build_plan(loaded.recipe, cells)
+
+
+def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
+    """The dry-run view: cells, task counts per kind, what is shared, dataset prefix views."""
+    out.print(f"[bold]sweep[/] {plan.name}: {len(plan.cells)} cells, {len(plan.tasks)} tasks")
+    if cells and plan.cells:
+        table = Table("cell", "|D_T|", "|D_S|", "α", "strategy", "seed", "other axes",
+                      title="cells", title_justify="left")
+        for cell in plan.cells[:limit]:
+            c = cell.coords
+            alpha = f"{c['alpha']:.3g}" + (" (natural)" if c["alpha_label"] == "natural" else "")
+            other = {k: v for k, v in c["axes"].items() if k not in (
+                "datasets.target.demos", "datasets.sim.demos", "train.alpha", "train.seed")}
+            table.add_row(str(cell.index), str(c["target_demos"]), str(c["sim_demos"]), alpha,
+                          c["strategy"], str(c["seed"]),
+                          ", ".join(f"{k}={v}" for k, v in other.items()))
+        if len(plan.cells) > limit:
+            table.add_row("…", f"{len(plan.cells) - limit} more", "", "", "", "", "")
+        out.print(table)
+    counts, requests, shared = plan.counts(), plan.requests(), shared_by_kind(plan)
+    table = Table("kind", "tasks", "requested by cells", "shared tasks", title="task graph",
+                  title_justify="left")
+    for kind in sorted(counts):
+        n_shared, served = shared.get(kind, (0, 0))
+        table.add_row(kind, str(counts[kind]), str(requests.get(kind, 0)),
+                      f"{n_shared} ({served} uses by cells)" if n_shared else "0")
+    out.print(table)
+    if plan.generators:
+        table = Table("generator", "shards", "views (first N episodes)", title="datasets",
+                      title_justify="left")
+        for gen in plan.generators.values():
+            views = ", ".join(str(v) for v in gen["views"])
+            table.add_row(gen["label"], str(gen["shards"]),
+                          views + ("  (prefixes of one generation)" if len(gen["views"]) > 1
+                                   else ""))
+        out.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def validate(recipe: RecipeArg, overrides: OverridesArg = None,
+                 json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")]
+                 = False) -> None:
+        """Check a recipe: YAML, schema, sweep axes and the task graph. Touches no store.
+
+        Bad input: one line per problem (file:line: field: message, got value), exit code 2.
+        """
+        loaded = load_recipe(recipe, overrides or [])
+        plan = plan_recipe(loaded)
+        if json_out:
+            out.print_json(json.dumps({"name": plan.name, "cells": len(plan.cells),
+                                       "tasks": dict(plan.counts())}))
+        else:
+            out.print(f"[green]ok[/] {recipe}: sweep {plan.name}, {len(plan.cells)} cells, "
+                      f"{len(plan.tasks)} tasks ("
+                      + ", ".join(f"{n} {k}" for k, n in sorted(plan.counts().items())) + ")")
+
+    @app.command()
+    def run(recipe: Annotated[Path | None, typer.Argument(
+                help="Recipe YAML file.", show_default=False)] = None,
+            overrides: OverridesArg = None,
+            runner: Annotated[Path | None, typer.Option(
+                "--runner", help="Runner profile (default: local, all cores).")] = None,
+            store: StoreOpt = None,
+            dry_run: Annotated[bool, typer.Option(
+                "--dry-run", help="Print cells and task graph, then exit.")] = False,
+            resume: Annotated[str | None, typer.Option(
+                "--resume", help="Resume a recorded sweep by name (no recipe needed).")] = None,
+            ) -> None:
+        """Plan a recipe, record it in the store, run its tasks; resume-safe.
+
+        Running the same recipe again skips finished tasks and continues interrupted ones from
+        their checkpoints. Exit codes: 0 all succeeded, 1 a task failed, 2 bad input (nothing
+        is written), 130 interrupted (Ctrl-C).
+        """
+        from cotrainctl.cli.execution import execute_plan
+        from cotrainctl.store.db import Store
+
+        if (recipe is None) == (resume is None):
+            raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
+        if recipe is not None:
+            loaded = load_recipe(recipe, overrides or [])
+            recipe_path = str(recipe)
+        else:
+            from cotrainctl.store.repo import find_sweep
+
+            db = Store.open(store)
+            with db.session(readonly=True) as session:
+                sweep = find_sweep(session, str(resume))
+                text, recipe_path, saved = sweep.recipe_text, sweep.recipe_path, sweep.overrides
+            loaded = load_recipe_text(text, recipe_path or str(resume), saved + (overrides or []))
+        plan = plan_recipe(loaded)
+        if dry_run:
+            print_plan(plan)
+            raise typer.Exit(0)
+        code = execute_plan(plan, loaded, recipe_path=recipe_path, overrides=overrides or [],
+                            runner_path=runner, store_location=store)
+        raise typer.Exit(code)
+
+    @app.command()
+    def schema(output: Annotated[Path | None, typer.Option(
+                   "-o", "--output", help="Write the JSON Schema here (default: stdout).")] = None,
+               docs: Annotated[Path | None, typer.Option(
+                   "--docs", help="Also write the Markdown recipe reference here.")] = None,
+               ) -> None:
+        """Write the recipe JSON Schema (for editor autocompletion) and the recipe reference."""
+        from cotrainctl.recipe.schema import recipe_json_schema, recipe_reference_markdown
+
+        text = json.dumps(recipe_json_schema(), indent=2) + "\n"
+        if output is None:
+            typer.echo(text, nl=False)
+        else:
+            output.write_text(text)
+            err.print(f"wrote {output}")
+        if docs is not None:
+            docs.write_text(recipe_reference_markdown())
+            err.print(f"wrote {docs}")
+
+
+__all__ = ["register", "plan_recipe", "print_plan", "EXIT_USAGE"]
