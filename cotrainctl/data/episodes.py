@@ -40,18 +40,48 @@ def _compressors() -> Any:
 
 
 class EpisodeWriter:
-    """Appends whole episodes to a new zarr store. Each ``add`` is durable on return."""
+    """Appends whole episodes to a zarr store. Each ``add`` is durable on return.
 
-    def __init__(self, path: Path | str, attrs: Mapping[str, Any] | None = None) -> None:
+    Args:
+        path: the store's folder.
+        attrs: provenance attributes, merged into the group's attributes.
+        mode: ``"w"`` creates a new store (replacing any); ``"a"`` appends to an existing one
+            (or creates it), which is how an interrupted generation resumes: episodes whose
+            ``meta/episode_ends`` entry was written survive, and frames of a half-written
+            episode after the last end are dropped.
+    """
+
+    def __init__(self, path: Path | str, attrs: Mapping[str, Any] | None = None,
+                 mode: str = "w") -> None:
         import zarr
 
+        if mode not in ("w", "a"):
+            raise ValueError(f"mode must be 'w' (new store) or 'a' (append), got {mode!r}")
         self.path = Path(path)
-        self._root = zarr.open_group(str(self.path), mode="w")
-        self._root.attrs.update(dict(attrs or {}))
-        self._data = self._root.require_group("data")
-        self._meta = self._root.require_group("meta")
         self._ends: list[int] = []
         self._arrays: dict[str, Any] = {}
+        if mode == "a" and (self.path / "zarr.json").exists():
+            self._root = zarr.open_group(str(self.path), mode="a")
+            self._root.attrs.update(dict(attrs or {}))
+            self._data = self._root.require_group("data")
+            self._meta = self._root.require_group("meta")
+            self._recover()
+        else:
+            self._root = zarr.open_group(str(self.path), mode="w")
+            self._root.attrs.update(dict(attrs or {}))
+            self._data = self._root.require_group("data")
+            self._meta = self._root.require_group("meta")
+
+    def _recover(self) -> None:
+        """Load the ends written so far and cut arrays back to the last complete episode."""
+        if "episode_ends" in self._meta:
+            self._ends = [int(v) for v in np.asarray(self._meta["episode_ends"][:])]
+        frames = self._ends[-1] if self._ends else 0
+        for key in self._data.array_keys():
+            arr = self._data[key]
+            if arr.shape[0] != frames:
+                arr.resize((frames, *arr.shape[1:]))
+            self._arrays[key] = arr
 
     def _array_for(self, key: str, sample: np.ndarray) -> Any:
         if key not in self._arrays:

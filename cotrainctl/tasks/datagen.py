@@ -1,0 +1,153 @@
+"""The ``datagen`` kind: one shard of demonstrations from one (env, shifts, expert, seed) generator.
+
+Shard ``k`` holds the generator's global episodes ``k·shard_size … (k+1)·shard_size − 1``.
+Episode ``g`` draws everything (initial condition, visual randomization, expert noise) from its
+own stream ``default_rng([seed, g])``; when the expert fails, retry ``a`` uses
+``default_rng([seed, g, a])``. So an episode does not depend on the shard size or on how many
+episodes were asked for, and smaller datasets are prefixes of larger ones.
+
+Episodes are written into ``workdir/episodes.zarr`` as they finish; a killed task resumes after
+its last finished episode. At the end the store moves to ``output_dir/episodes.zarr`` with a
+``stats.json`` beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from cotrainctl.errors import TaskError
+from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
+
+STORE_NAME = "episodes.zarr"
+STATE_FILE = "datagen_state.json"
+STATS_FILE = "stats.json"
+#: attempts per episode before the task fails (a failing expert is a bug, not bad luck)
+MAX_ATTEMPTS = 20
+
+
+class DatagenParams(TaskParams):
+    env: str
+    shifts: dict[str, float | str] = Field(default_factory=dict)
+    expert: Literal["planner", "teleop"]
+    seed: int
+    shard: int = Field(ge=0)
+    shard_size: int = Field(ge=1)
+    image_size: int = Field(default=96, ge=8)
+
+
+class DatagenTask(TaskKind):
+    name = "datagen"
+    version = 1
+    Params = DatagenParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        return Resources(cpus=1, memory_gb=2.0, time_min=120)
+
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        if not isinstance(params, DatagenParams):
+            raise TypeError(f"datagen expects DatagenParams, got {type(params).__name__}")
+        from cotrainctl.data.episodes import EpisodeWriter
+        from cotrainctl.experts.generate import episode_initial_condition, make_expert, run_expert
+        from cotrainctl.sim.env import PushTEnv
+        from cotrainctl.sim.scenario import load_scenario
+
+        scenario = load_scenario(params.env, shifts=dict(params.shifts))
+        work_store = ctx.workdir / STORE_NAME
+        final_store = ctx.output_dir / STORE_NAME
+        if final_store.exists() and not work_store.exists():  # moved, then interrupted
+            os.replace(final_store, work_store)
+        first = params.shard * params.shard_size
+        writer = EpisodeWriter(work_store, provenance(params, scenario.name), mode="a")
+        state = _load_state(ctx.workdir, writer.n_episodes)
+        env = PushTEnv(scenario, image_size=params.image_size, render=True)
+        try:
+            for local in range(writer.n_episodes, params.shard_size):
+                episode = first + local
+                for attempt in range(MAX_ATTEMPTS):
+                    rng = np.random.default_rng([params.seed, episode] if attempt == 0
+                                                else [params.seed, episode, attempt])
+                    ic = episode_initial_condition(scenario, rng)
+                    arrays, outcome = run_expert(env, make_expert(params.expert), ic, rng)
+                    state["planned"] += 1
+                    if arrays is not None:
+                        break
+                    state["rejected"] += 1
+                    state["rejections"][str(outcome.failure_reason)] = (
+                        state["rejections"].get(str(outcome.failure_reason), 0) + 1)
+                else:
+                    raise TaskError(f"datagen: episode {episode} failed {MAX_ATTEMPTS} attempts "
+                                    f"with expert {params.expert!r} in env {params.env!r}")
+                writer.add(arrays)
+                state["lengths"].append(int(outcome.steps))
+                state["path_lengths"].append(float(outcome.path_length_m))
+                _save_state(ctx.workdir, state)
+                ctx.progress(local + 1, params.shard_size, rejected=state["rejected"])
+        finally:
+            env.close()
+        stats = summarize(state, params)
+        for name in ("planned", "rejected", "mean_length", "mean_path_length_m"):
+            ctx.metric(name, float(stats[name]))
+        final_store.parent.mkdir(parents=True, exist_ok=True)
+        if final_store.exists():
+            shutil.rmtree(final_store)
+        os.replace(work_store, final_store)
+        (ctx.output_dir / STATS_FILE).write_text(json.dumps(stats, indent=2))
+        return TaskResult({k: stats[k] for k in ("episodes", "planned", "rejected",
+                                                 "mean_length", "mean_path_length_m")})
+
+
+def provenance(params: DatagenParams, scenario_name: str) -> dict[str, Any]:
+    """The attributes every generated store carries."""
+    first = params.shard * params.shard_size
+    return {"env": params.env, "scenario": scenario_name, "shifts": dict(params.shifts),
+            "expert": params.expert, "seed": params.seed, "shard": params.shard,
+            "shard_size": params.shard_size, "episodes": [first, first + params.shard_size],
+            "image_size": params.image_size, "code_version": code_version(),
+            "generator": f"datagen/v{DatagenTask.version}"}
+
+
+def code_version() -> str:
+    """The installed cotrainctl version (recorded in every dataset's provenance)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cotrainctl")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def summarize(state: dict[str, Any], params: DatagenParams) -> dict[str, Any]:
+    """stats.json: counts and the action-gap figures (episode length, pusher path length)."""
+    lengths = np.asarray(state["lengths"], float)
+    paths = np.asarray(state["path_lengths"], float)
+    return {"episodes": len(lengths), "planned": state["planned"], "rejected": state["rejected"],
+            "rejections": state["rejections"],
+            "mean_length": float(lengths.mean()) if len(lengths) else 0.0,
+            "mean_path_length_m": float(paths.mean()) if len(paths) else 0.0,
+            "lengths": state["lengths"], "path_lengths_m": state["path_lengths"],
+            "expert": params.expert, "env": params.env, "shifts": dict(params.shifts)}
+
+
+def _load_state(workdir: Path, finished: int) -> dict[str, Any]:
+    path = workdir / STATE_FILE
+    state: dict[str, Any] = {"planned": 0, "rejected": 0, "rejections": {}, "lengths": [],
+                             "path_lengths": []}
+    if path.exists():
+        state.update(json.loads(path.read_text()))
+    # the store is the truth: drop bookkeeping of an episode whose frames did not survive
+    state["lengths"] = state["lengths"][:finished]
+    state["path_lengths"] = state["path_lengths"][:finished]
+    return state
+
+
+def _save_state(workdir: Path, state: dict[str, Any]) -> None:
+    tmp = workdir / (STATE_FILE + ".tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, workdir / STATE_FILE)
