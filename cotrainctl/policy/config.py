@@ -1,0 +1,268 @@
+"""Diffusion-policy and cotraining-strategy configuration. Imports no torch.
+
+A :class:`PolicyConfig` fixes everything needed to rebuild a policy from its weights: the
+vision encoders, the temporal U-Net, the diffusion schedule, the horizons and the cotraining
+strategy (which decides whether a domain code is part of the conditioning). It round-trips
+through JSON (``to_dict``/``from_dict``) and is stored next to every checkpoint.
+
+Presets:
+
+* ``paper`` — the sizes of the paper's configs: two width-64 ResNet18s, U-Net (256, 512, 1024),
+  diffusion-step embedding 128, 128² images cropped to 112².
+* ``small`` — width-32 ResNet18s, U-Net (128, 256, 512), 96² images cropped to 84².
+* ``tiny`` — width-16 ResNet18s, U-Net (64, 128, 256), 64² images cropped to 56²; a training
+  step at batch 64 takes a fraction of a second on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
+
+StrategyName = Literal["vanilla", "one_hot", "cfg", "mmd", "adversarial"]
+STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot", "cfg", "mmd", "adversarial")
+PRESETS: tuple[str, ...] = ("paper", "small", "tiny")
+CAMERAS: tuple[str, ...] = ("overhead_camera", "wrist_camera")
+#: fraction of the stored image side kept by the crop (the paper: 112 of 128)
+CROP_FRACTION = 0.875
+#: domain labels used throughout training and evaluation
+TARGET_DOMAIN = 0
+SIM_DOMAIN = 1
+
+
+@dataclass(frozen=True)
+class StrategyConfig:
+    """How sim and target data are combined beyond mixing.
+
+    Attributes:
+        name: ``vanilla`` | ``one_hot`` | ``cfg`` | ``mmd`` | ``adversarial``.
+        cfg_drop_prob: probability of dropping the domain code in training (``cfg``).
+        cfg_weight: guidance weight w used at inference when the caller gives none (``cfg``):
+            ε = (1 + w)·ε(c) − w·ε(∅).
+        mmd_lambda: weight of the MMD term (``mmd``).
+        mmd_bandwidths: RBF bandwidth multipliers of the data-derived base (``mmd``).
+        adversarial_lambda: weight of the discriminator term (``adversarial``).
+        discriminator_hidden: hidden widths of the MLP discriminator (``adversarial``).
+        discriminator_lr: learning rate of the discriminator's AdamW (``adversarial``).
+    """
+
+    name: StrategyName = "vanilla"
+    cfg_drop_prob: float = 0.1
+    cfg_weight: float = 0.0
+    mmd_lambda: float = 0.01
+    mmd_bandwidths: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+    adversarial_lambda: float = 0.01
+    discriminator_hidden: tuple[int, ...] = (64, 64)
+    discriminator_lr: float = 1e-4
+
+    @property
+    def uses_domain_code(self) -> bool:
+        """True when the domain code is part of the denoiser's conditioning."""
+        return self.name in ("one_hot", "cfg")
+
+    def validate(self) -> StrategyConfig:
+        """Check every field; raise ValueError naming the first bad one. Returns self."""
+        if self.name not in STRATEGIES:
+            raise ValueError(f"strategy.name must be one of {', '.join(STRATEGIES)}; "
+                             f"got {self.name!r}")
+        if not 0.0 <= self.cfg_drop_prob < 1.0:
+            raise ValueError(f"strategy.cfg_drop_prob must be in [0, 1); got {self.cfg_drop_prob}")
+        if self.cfg_weight < 0:
+            raise ValueError(f"strategy.cfg_weight must be >= 0; got {self.cfg_weight}")
+        for name in ("mmd_lambda", "adversarial_lambda"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"strategy.{name} must be >= 0; got {getattr(self, name)}")
+        if not self.mmd_bandwidths or any(b <= 0 for b in self.mmd_bandwidths):
+            raise ValueError("strategy.mmd_bandwidths must be a non-empty list of positive "
+                             f"numbers; got {list(self.mmd_bandwidths)}")
+        if not self.discriminator_hidden or any(h <= 0 for h in self.discriminator_hidden):
+            raise ValueError("strategy.discriminator_hidden must be a non-empty list of "
+                             f"positive widths; got {list(self.discriminator_hidden)}")
+        if self.discriminator_lr <= 0:
+            raise ValueError(f"strategy.discriminator_lr must be > 0; got {self.discriminator_lr}")
+        return self
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture, horizons and diffusion schedule of one diffusion policy.
+
+    Attributes:
+        preset: the preset the sizes came from (informational once overridden).
+        image_size: side of the stored (square) camera images, in pixels.
+        crop_size: side of the random (training) / centre (evaluation) crop.
+        cameras: camera keys, one ResNet18 each.
+        resnet_width: channels of the first ResNet18 stage (64 in the standard ResNet18).
+        keypoints: spatial-softmax keypoints per camera (features = 2 × keypoints).
+        down_dims: channel widths of the U-Net levels.
+        kernel_size: temporal convolution kernel of the U-Net.
+        n_groups: GroupNorm groups in the U-Net.
+        diffusion_step_embed_dim: size of the sinusoidal diffusion-step embedding.
+        n_obs_steps: observation horizon.
+        horizon: predicted actions per chunk.
+        n_action_steps: executed actions per chunk.
+        state_dim: pusher pose (x, y, θ).
+        target_dim: goal slider pose (x, y, θ).
+        action_dim: next pusher (x, y).
+        num_train_timesteps: DDPM steps in training.
+        num_inference_steps: DDIM steps at inference.
+        beta_schedule: diffusers beta schedule name.
+        clip_sample: clip denoised samples to [-1, 1].
+        strategy: the cotraining strategy (decides the domain-code conditioning).
+    """
+
+    preset: str = "tiny"
+    image_size: int = 64
+    crop_size: int = 56
+    cameras: tuple[str, ...] = CAMERAS
+    resnet_width: int = 16
+    keypoints: int = 16
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 64
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    state_dim: int = 3
+    target_dim: int = 3
+    action_dim: int = 2
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    strategy: StrategyConfig = field(default_factory=StrategyConfig)
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_preset(cls, preset: str, *, image_size: int | None = None,
+                    strategy: StrategyConfig | None = None, **overrides: Any) -> PolicyConfig:
+        """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
+        if preset not in _PRESET_FIELDS:
+            raise ValueError(f"policy.preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+        values: dict[str, Any] = {"preset": preset, **_PRESET_FIELDS[preset]}
+        if image_size is not None:
+            values["image_size"] = image_size
+            values["crop_size"] = crop_for(image_size)
+        values.update(overrides)
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown policy config field(s): {', '.join(unknown)}")
+        return cls(strategy=strategy or StrategyConfig(), **values).validate()
+
+    def with_strategy(self, strategy: StrategyConfig) -> PolicyConfig:
+        """A copy with another strategy."""
+        return replace(self, strategy=strategy).validate()
+
+    # -- derived sizes -----------------------------------------------------------------------
+    @property
+    def domain_code_dim(self) -> int:
+        """Width of the domain code in the conditioning (0 when the strategy uses none)."""
+        return 2 if self.strategy.uses_domain_code else 0
+
+    @property
+    def feature_dim_per_step(self) -> int:
+        """Observation features per observation step: cameras + pusher pose + target pose."""
+        return len(self.cameras) * 2 * self.keypoints + self.state_dim + self.target_dim
+
+    @property
+    def embedding_dim(self) -> int:
+        """Width of the observation embedding (all observation steps, no domain code)."""
+        return self.n_obs_steps * self.feature_dim_per_step
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Width of the U-Net's global conditioning."""
+        return self.embedding_dim + self.domain_code_dim
+
+    # -- checks and JSON ---------------------------------------------------------------------
+    def validate(self) -> PolicyConfig:
+        """Check every field and the cross-field rules; raise ValueError. Returns self."""
+        positive = ("image_size", "crop_size", "resnet_width", "keypoints", "kernel_size",
+                    "n_groups", "diffusion_step_embed_dim", "n_obs_steps", "horizon",
+                    "n_action_steps", "num_train_timesteps", "num_inference_steps")
+        for name in positive:
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"policy.{name} must be > 0; got {getattr(self, name)}")
+        if self.crop_size > self.image_size:
+            raise ValueError(f"policy.crop_size ({self.crop_size}) must be <= policy.image_size "
+                             f"({self.image_size})")
+        if feature_map_side(self.crop_size) < 2:
+            raise ValueError(f"policy.crop_size {self.crop_size} leaves a 1x1 ResNet18 feature map "
+                             "(the trunk downsamples 32x), where spatial softmax is constant; "
+                             "use crop_size >= 33 (image_size >= 38)")
+        if not self.cameras:
+            raise ValueError("policy.cameras must name at least one camera")
+        if not self.down_dims or any(d <= 0 or d % self.n_groups for d in self.down_dims):
+            raise ValueError(f"policy.down_dims must be positive multiples of n_groups "
+                             f"({self.n_groups}); got {list(self.down_dims)}")
+        if self.resnet_width % 16:
+            raise ValueError(f"policy.resnet_width must be a multiple of 16 (GroupNorm uses "
+                             f"channels/16 groups); got {self.resnet_width}")
+        if self.kernel_size % 2 == 0:
+            raise ValueError(f"policy.kernel_size must be odd; got {self.kernel_size}")
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            raise ValueError(f"policy.horizon ({self.horizon}) must be divisible by "
+                             f"2^(len(down_dims)-1) = {factor}")
+        if self.n_action_steps + self.n_obs_steps - 1 > self.horizon:
+            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) + n_obs_steps - 1 "
+                             f"must be <= horizon ({self.horizon})")
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise ValueError(f"policy.num_inference_steps ({self.num_inference_steps}) must be "
+                             f"<= num_train_timesteps ({self.num_train_timesteps})")
+        if self.beta_schedule not in ("squaredcos_cap_v2", "linear", "scaled_linear"):
+            raise ValueError("policy.beta_schedule must be one of squaredcos_cap_v2, linear, "
+                             f"scaled_linear; got {self.beta_schedule!r}")
+        self.strategy.validate()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        data = dict(data)
+        strategy_data = dict(data.pop("strategy", {}))
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown policy config field(s): {', '.join(unknown)}")
+        strategy_known = {f.name for f in fields(StrategyConfig)}
+        bad = sorted(set(strategy_data) - strategy_known)
+        if bad:
+            raise ValueError(f"unknown strategy field(s): {', '.join(bad)}")
+        for name in ("mmd_bandwidths", "discriminator_hidden"):
+            if name in strategy_data:
+                strategy_data[name] = tuple(strategy_data[name])
+        for name in ("cameras", "down_dims"):
+            if name in data:
+                data[name] = tuple(data[name])
+        return cls(strategy=StrategyConfig(**strategy_data), **data).validate()
+
+
+def crop_for(image_size: int) -> int:
+    """The crop side for a stored image side (112 for 128, as in the paper)."""
+    if image_size <= 0:
+        raise ValueError(f"image_size must be > 0; got {image_size}")
+    return max(1, int(round(image_size * CROP_FRACTION)))
+
+
+def feature_map_side(crop_size: int) -> int:
+    """Side of the ResNet18 trunk's output for a square input (five stride-2 stages)."""
+    side = crop_size
+    for _ in range(5):
+        side = (side + 1) // 2
+    return side
+
+
+_PRESET_FIELDS: dict[str, dict[str, Any]] = {
+    "paper": {"image_size": 128, "crop_size": 112, "resnet_width": 64, "keypoints": 32,
+              "down_dims": (256, 512, 1024), "diffusion_step_embed_dim": 128},
+    "small": {"image_size": 96, "crop_size": 84, "resnet_width": 32, "keypoints": 32,
+              "down_dims": (128, 256, 512), "diffusion_step_embed_dim": 128},
+    "tiny": {"image_size": 64, "crop_size": 56, "resnet_width": 16, "keypoints": 16,
+             "down_dims": (64, 128, 256), "diffusion_step_embed_dim": 64},
+}

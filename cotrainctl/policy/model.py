@@ -1,0 +1,245 @@
+"""The diffusion policy: observation encoder, temporal U-Net, DDPM training and DDIM sampling.
+
+Observations (batch × obs-horizon): ``state`` and ``target`` poses in world units and one uint8
+HWC image per camera. Poses are min/max normalized; images are cropped (random in training,
+centre in evaluation) and scaled to [-1, 1]. The embedding concatenates, per observation step,
+the spatial-softmax keypoints of every camera and the normalized poses.
+
+With the ``one_hot`` and ``cfg`` strategies a 2-dim domain code (target = (1, 0), sim = (0, 1))
+is appended to the conditioning; CFG's unconditional branch uses (0, 0). At inference the
+target code is used, and CFG combines ε = (1 + w)·ε(c) − w·ε(∅).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+from torch.nn import functional as F
+
+from cotrainctl.data.normalizer import Normalizer
+from cotrainctl.policy.config import TARGET_DOMAIN, PolicyConfig
+from cotrainctl.policy.unet import ConditionalUnet1D
+from cotrainctl.policy.vision import CameraEncoder, center_crop, random_crop
+
+LOWDIM_OBS: tuple[str, ...] = ("state", "target")
+NORMALIZED_FIELDS: tuple[str, ...] = ("state", "target", "action")
+
+Batch = Mapping[str, torch.Tensor]
+
+
+class TensorNormalizer(nn.Module):
+    """:class:`Normalizer` as buffers, so that it moves with the model and sits in its weights."""
+
+    def __init__(self, normalizer: Normalizer, fields: tuple[str, ...] = NORMALIZED_FIELDS
+                 ) -> None:
+        super().__init__()
+        self.fields = fields
+        for key in fields:
+            scale, offset = normalizer.stats[key].scale_offset()
+            self.register_buffer(f"{key}_scale", torch.from_numpy(scale))
+            self.register_buffer(f"{key}_offset", torch.from_numpy(offset))
+
+    def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        return x * getattr(self, f"{key}_scale") + getattr(self, f"{key}_offset")
+
+    def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        return (x - getattr(self, f"{key}_offset")) / getattr(self, f"{key}_scale")
+
+
+class DiffusionPolicy(nn.Module):
+    """Diffusion Policy from pixels with optional domain conditioning.
+
+    Args:
+        config: architecture, horizons, schedule and strategy.
+        normalizer: min/max stats of ``state``, ``target`` and ``action`` (all training data).
+    """
+
+    def __init__(self, config: PolicyConfig, normalizer: Normalizer) -> None:
+        super().__init__()
+        self.config = config.validate()
+        self.normalizer = normalizer
+        self.n_obs_steps = config.n_obs_steps
+        self.n_action_steps = config.n_action_steps
+        self.horizon = config.horizon
+        self.norm = TensorNormalizer(normalizer)
+        self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
+                                      for name in config.cameras})
+        self.unet = ConditionalUnet1D(config.action_dim, config.global_cond_dim,
+                                      config.diffusion_step_embed_dim, config.down_dims,
+                                      config.kernel_size, config.n_groups)
+        schedule = {"num_train_timesteps": config.num_train_timesteps,
+                    "beta_schedule": config.beta_schedule, "clip_sample": config.clip_sample,
+                    "prediction_type": "epsilon"}
+        self.train_scheduler = DDPMScheduler(**schedule)
+        self.sample_scheduler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
+
+    # -- observations ----------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def _images(self, images: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1]."""
+        x = images.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+        size = self.config.crop_size
+        return random_crop(x, size, generator) if self.training else center_crop(x, size)
+
+    def embed(self, obs: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Observation embedding ``(B, embedding_dim)`` from tensors with an obs-horizon axis."""
+        steps = self.n_obs_steps
+        first = obs[self.config.cameras[0]]
+        batch = first.shape[0]
+        parts = []
+        for name, encoder in self.cameras.items():
+            images = obs[name][:, :steps]
+            flat = images.reshape(batch * steps, *images.shape[2:])
+            parts.append(encoder(self._images(flat, generator)).reshape(batch, steps, -1))
+        for key in LOWDIM_OBS:
+            parts.append(self.norm.normalize(key, obs[key][:, :steps].float()))
+        return torch.cat(parts, dim=-1).reshape(batch, -1)
+
+    def domain_code(self, domains: torch.Tensor, drop: torch.Tensor | None = None
+                    ) -> torch.Tensor | None:
+        """One-hot domain codes ``(B, 2)`` (rows zeroed where ``drop``), or None if unused."""
+        if self.config.domain_code_dim == 0:
+            return None
+        code = F.one_hot(domains.long(), 2).float()
+        if drop is not None:
+            code = code * (~drop).float()[:, None]
+        return code
+
+    def conditioning(self, embedding: torch.Tensor, code: torch.Tensor | None) -> torch.Tensor:
+        """Global conditioning of the U-Net: the embedding plus the domain code, if any."""
+        if self.config.domain_code_dim == 0:
+            return embedding
+        if code is None:
+            raise ValueError(f"strategy {self.config.strategy.name!r} conditions on a domain "
+                             "code but none was given")
+        return torch.cat([embedding, code.to(embedding.dtype)], dim=-1)
+
+    # -- training --------------------------------------------------------------------------
+    def denoising_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
+                       ) -> torch.Tensor:
+        """Per-sample ε-prediction MSE ``(B,)`` at random diffusion steps."""
+        actions = self.norm.normalize("action", batch["action"].float())
+        noise = torch.randn(actions.shape, generator=generator, device="cpu").to(actions.device)
+        steps = torch.randint(0, self.config.num_train_timesteps, (actions.shape[0],),
+                              generator=generator).to(actions.device)
+        noisy = self.train_scheduler.add_noise(actions, noise, steps)
+        predicted = self.unet(noisy, steps, cond)
+        return F.mse_loss(predicted.float(), noise, reduction="none").mean(dim=(1, 2))
+
+    # -- inference -------------------------------------------------------------------------
+    def to_tensors(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Numpy observations → tensors on the model's device (validating the shapes)."""
+        out = {}
+        steps = self.n_obs_steps
+        for key in (*LOWDIM_OBS, *self.config.cameras):
+            if key not in obs:
+                raise ValueError(f"observation lacks '{key}' (needs: "
+                                 f"{', '.join((*LOWDIM_OBS, *self.config.cameras))})")
+            value = torch.as_tensor(np.asarray(obs[key]) if not torch.is_tensor(obs[key])
+                                    else obs[key])
+            if value.ndim < 3 or value.shape[1] < steps:
+                raise ValueError(f"observation '{key}' must have shape (B, {steps}, ...); got "
+                                 f"{tuple(value.shape)}")
+            if key in self.config.cameras:
+                size = self.config.image_size
+                if tuple(value.shape[2:]) != (size, size, 3) or value.dtype != torch.uint8:
+                    raise ValueError(f"observation '{key}' must be uint8 (B, {steps}, {size}, "
+                                     f"{size}, 3); got {value.dtype} {tuple(value.shape)}")
+            out[key] = value[:, -steps:].to(self.device)
+        return out
+
+    @torch.no_grad()
+    def encode_observations(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> torch.Tensor:
+        """Observation embedding ``(B, embedding_dim)`` in evaluation mode (centre crop)."""
+        was_training = self.training
+        self.eval()
+        try:
+            return self.embed(self.to_tensors(obs))
+        finally:
+            self.train(was_training)
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
+               cfg_weight: float = 0.0, generator: torch.Generator | None = None,
+               return_final_activation: bool = False,
+               ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """DDIM-denoise normalized action chunks ``(B, horizon, action_dim)``.
+
+        With ``uncond`` and ``cfg_weight`` w > 0: ε = (1 + w)·ε(cond) − w·ε(uncond).
+        """
+        shape = (cond.shape[0], self.horizon, self.config.action_dim)
+        x = torch.randn(shape, generator=generator, device="cpu").to(cond.device)
+        scheduler = self.sample_scheduler
+        scheduler.set_timesteps(self.config.num_inference_steps)
+        guided = uncond is not None and cfg_weight != 0.0
+        activation = torch.zeros(0)
+        for t in scheduler.timesteps:
+            steps = torch.full((shape[0],), int(t), device=cond.device, dtype=torch.long)
+            if guided:
+                both, act = self.unet(torch.cat([x, x]), torch.cat([steps, steps]),
+                                      torch.cat([cond, uncond]), return_final_activation=True)
+                eps_c, eps_u = both.chunk(2)
+                eps = (1.0 + cfg_weight) * eps_c - cfg_weight * eps_u
+                activation = act[: shape[0]]
+            else:
+                eps, activation = self.unet(x, steps, cond, return_final_activation=True)
+            x = scheduler.step(eps, t, x).prev_sample
+        if return_final_activation:
+            return x, activation
+        return x
+
+    def _inference_conditioning(self, obs: Mapping[str, np.ndarray | torch.Tensor]
+                                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        tensors = self.to_tensors(obs)
+        embedding = self.embed(tensors)
+        batch = embedding.shape[0]
+        target = torch.full((batch,), TARGET_DOMAIN, device=embedding.device)
+        cond = self.conditioning(embedding, self.domain_code(target))
+        uncond = None
+        if self.config.strategy.name == "cfg":
+            null = self.domain_code(target, drop=torch.ones(batch, dtype=torch.bool,
+                                                            device=embedding.device))
+            uncond = self.conditioning(embedding, null)
+        return cond, uncond
+
+    @torch.no_grad()
+    def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
+                       generator: torch.Generator | None = None) -> np.ndarray:
+        """Full predicted action chunks ``(B, horizon, 2)`` in world units.
+
+        Args:
+            obs: ``state`` (B, To, 3), ``target`` (B, To, 3), each camera (B, To, H, W, 3) uint8.
+            cfg_weight: guidance weight w (``cfg`` policies; default: the config's).
+            generator: CPU generator of the initial noise (reproducible sampling).
+        """
+        was_training = self.training
+        self.eval()
+        try:
+            cond, uncond = self._inference_conditioning(obs)
+            weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
+            normalized = self.sample(cond, uncond=uncond, cfg_weight=weight, generator=generator)
+            return self.norm.unnormalize("action", normalized).cpu().numpy().astype(np.float32)
+        finally:
+            self.train(was_training)
+
+    @torch.no_grad()
+    def final_activation(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
+                         generator: torch.Generator | None = None) -> torch.Tensor:
+        """The U-Net's final activation at the last DDIM step, ``(B, down_dims[0]·horizon)``."""
+        was_training = self.training
+        self.eval()
+        try:
+            cond, uncond = self._inference_conditioning(obs)
+            weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
+            _, activation = self.sample(cond, uncond=uncond, cfg_weight=weight,
+                                        generator=generator, return_final_activation=True)
+            return activation
+        finally:
+            self.train(was_training)

@@ -1,0 +1,112 @@
+"""Image encoder: a ResNet18 with GroupNorm and spatial-softmax pooling, one per camera.
+
+The ResNet18 is the standard one (7×7 stem, four stages of two basic blocks) with every
+BatchNorm replaced by GroupNorm(channels / 16), as in the paper's configs: batch statistics
+would mix the sim and target domains of a cotraining batch. The global average pool is
+replaced by a spatial softmax that returns the expected (x, y) of learned keypoints.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+def group_norm(channels: int) -> nn.GroupNorm:
+    """GroupNorm with 16 channels per group (at least one group)."""
+    return nn.GroupNorm(max(1, channels // 16), channels)
+
+
+class BasicBlock(nn.Module):
+    """The ResNet basic block: two 3×3 convolutions and a (projected) shortcut."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
+        self.norm1 = group_norm(out_channels)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
+        self.norm2 = group_norm(out_channels)
+        self.shortcut: nn.Module = nn.Identity()
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                group_norm(out_channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = F.relu(self.norm1(self.conv1(x)))
+        out = self.norm2(self.conv2(out))
+        return F.relu(out + self.shortcut(x))
+
+
+class ResNet18Trunk(nn.Module):
+    """ResNet18 without pooling and classifier: ``(B, 3, H, W)`` → ``(B, 8·width, H/32, W/32)``."""
+
+    def __init__(self, width: int = 64) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, width, 7, 2, 3, bias=False), group_norm(width), nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2, 1))
+        stages = []
+        channels = width
+        for index, out_channels in enumerate((width, 2 * width, 4 * width, 8 * width)):
+            stride = 1 if index == 0 else 2
+            stages.append(nn.Sequential(BasicBlock(channels, out_channels, stride),
+                                        BasicBlock(out_channels, out_channels, 1)))
+            channels = out_channels
+        self.stages = nn.Sequential(*stages)
+        self.out_channels = channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.stages(self.stem(x))
+
+
+class SpatialSoftmax(nn.Module):
+    """Keypoints as the softmax-weighted mean (x, y) of learned 1×1-conv heat maps."""
+
+    def __init__(self, in_channels: int, keypoints: int) -> None:
+        super().__init__()
+        self.heatmaps = nn.Conv2d(in_channels, keypoints, 1)
+        self.keypoints = keypoints
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        batch, _, height, width = features.shape
+        maps = self.heatmaps(features).flatten(2)  # (B, K, H·W)
+        weights = torch.softmax(maps, dim=-1)
+        ys = torch.linspace(-1.0, 1.0, height, device=features.device, dtype=weights.dtype)
+        xs = torch.linspace(-1.0, 1.0, width, device=features.device, dtype=weights.dtype)
+        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+        expected_x = (weights * grid_x.reshape(1, 1, -1)).sum(-1)
+        expected_y = (weights * grid_y.reshape(1, 1, -1)).sum(-1)
+        return torch.stack([expected_x, expected_y], dim=-1).reshape(batch, 2 * self.keypoints)
+
+
+class CameraEncoder(nn.Module):
+    """One camera: ResNet18 trunk + spatial softmax → ``2·keypoints`` features."""
+
+    def __init__(self, width: int, keypoints: int) -> None:
+        super().__init__()
+        self.trunk = ResNet18Trunk(width)
+        self.pool = SpatialSoftmax(self.trunk.out_channels, keypoints)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.pool(self.trunk(images))
+
+
+def random_crop(images: torch.Tensor, size: int, generator: torch.Generator | None) -> torch.Tensor:
+    """An independent random ``size × size`` crop per image of ``(N, C, H, W)``."""
+    n, _, height, width = images.shape
+    if size == height and size == width:
+        return images
+    tops = torch.randint(0, height - size + 1, (n,), generator=generator).tolist()
+    lefts = torch.randint(0, width - size + 1, (n,), generator=generator).tolist()
+    return torch.stack([images[i, :, t:t + size, left:left + size]
+                        for i, (t, left) in enumerate(zip(tops, lefts, strict=True))])
+
+
+def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
+    """The centre ``size × size`` crop of ``(N, C, H, W)``."""
+    height, width = images.shape[-2:]
+    top = (height - size) // 2
+    left = (width - size) // 2
+    return images[..., top:top + size, left:left + size]

@@ -1,0 +1,378 @@
+"""The one Trainer: α-mixture cotraining of a diffusion policy with a strategy's hooks.
+
+Every step draws a batch from the target and sim windows (target with probability α), embeds
+the observations, lets the strategy pick the conditioning and add its regulariser, and takes
+one AdamW step (cosine schedule with linear warm-up), then updates the EMA weights.
+
+Resumable state (raw and EMA weights, optimizer, scheduler, sampler, torch RNG, strategy,
+loss window) is saved every ``save_every`` steps and at each checkpoint, under
+``<workdir>/checkpoints/<step>``; ``<workdir>/checkpoints/LATEST`` names the newest. A run
+restarted with the same arguments continues from there and, on the CPU, reaches bit-identical
+weights to an uninterrupted run. Checkpoint steps also get the offline target metrics: the
+denoising loss and the action MSE (world units², whole predicted chunk) of DDIM-denoised
+actions on the held-out target test windows, computed with the EMA weights.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cotrainctl.data.mixture import MixtureSampler
+from cotrainctl.data.normalizer import Normalizer
+from cotrainctl.data.sequence import LOWDIM_TRAIN_KEYS, SequenceSampler, WindowData
+from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN, PolicyConfig
+from cotrainctl.policy.model import DiffusionPolicy
+from cotrainctl.train.checkpoint import (
+    CheckpointContents,
+    code_version,
+    latest_checkpoint,
+    read_checkpoint,
+    write_checkpoint,
+    write_latest_pointer,
+)
+from cotrainctl.train.config import TrainerConfig
+from cotrainctl.train.ema import EMA
+from cotrainctl.train.state import (
+    load_optimizer_state,
+    load_scheduler_state,
+    optimizer_state,
+    scheduler_state,
+)
+from cotrainctl.train.strategies import make_strategy
+
+#: seed of the fixed noise used by the offline metrics (same for every checkpoint)
+EVAL_SEED = 1234
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One progress report."""
+
+    step: int
+    steps: int
+    loss: float
+    samples_per_s: float
+
+
+ProgressCallback = Callable[[Progress], None]
+MetricCallback = Callable[[str, float, int], None]
+
+
+@dataclass
+class TrainData:
+    """The datasets of one run, in memory. ``target`` or ``sim`` may be absent (α = 0 or 1)."""
+
+    test: WindowData
+    target: WindowData | None = None
+    sim: WindowData | None = None
+
+
+@dataclass
+class TrainResult:
+    """What a finished run produced."""
+
+    checkpoint_root: Path
+    checkpoint_steps: list[int]
+    metrics: dict[int, dict[str, float]] = field(default_factory=dict)
+    final_loss: float = float("nan")
+
+
+def data_keys(config: PolicyConfig) -> list[str]:
+    """Dataset fields a policy trains on."""
+    return [*LOWDIM_TRAIN_KEYS, *config.cameras]
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` → CUDA when available, else CPU; ``cuda`` without a GPU is an error."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device='cuda' but no CUDA device is available (use 'auto' or 'cpu')")
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be one of auto, cpu, cuda; got {device!r}")
+    return torch.device(device)
+
+
+def cosine_with_warmup(warmup_steps: int, total_steps: int) -> Callable[[int], float]:
+    """LR multiplier: linear warm-up to 1, then half a cosine down to 0 at ``total_steps``."""
+
+    def factor(step: int) -> float:
+        if step < warmup_steps:
+            return step / max(1, warmup_steps)
+        progress = (step - warmup_steps) / max(1, total_steps - warmup_steps)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
+
+    return factor
+
+
+class Trainer:
+    """Trains one policy; resumes from ``workdir`` when it holds a checkpoint.
+
+    Args:
+        policy_config: the policy (its strategy included).
+        config: optimisation and checkpointing settings.
+        data: training and held-out test windows in memory.
+        workdir: folder for resumable checkpoints.
+        data_ids: ids of the datasets, recorded in every checkpoint.
+        on_progress: called after every step.
+        on_metric: called with ``train_loss`` every ``log_every`` steps and the offline
+            metrics (``test_loss``, ``action_mse``) at each checkpoint.
+        init_from: a checkpoint folder whose EMA weights and normalizer start the run
+            (finetuning); its policy config is used instead of ``policy_config``.
+    """
+
+    def __init__(self, policy_config: PolicyConfig, config: TrainerConfig, data: TrainData,
+                 workdir: Path, *, data_ids: dict[str, str] | None = None,
+                 on_progress: ProgressCallback | None = None,
+                 on_metric: MetricCallback | None = None, init_from: Path | None = None) -> None:
+        self.config = config.validate()
+        self.data = data
+        self.root = Path(workdir) / "checkpoints"
+        self.data_ids = dict(data_ids or {})
+        self.on_progress = on_progress
+        self.on_metric = on_metric
+        self.device = resolve_device(config.device)
+        init = read_checkpoint(init_from) if init_from is not None else None
+        self.policy_config = (init.config if init else policy_config).validate()
+        self._check_images(self.policy_config)
+        self.normalizer = init.normalizer if init else self._fit_normalizer()
+        self._build_samplers()
+        torch.manual_seed(config.seed)
+        self.policy = DiffusionPolicy(self.policy_config, self.normalizer)
+        if init is not None:
+            self.policy.load_state_dict(init.ema_weights)
+        self.policy.to(self.device).train()
+        self.ema = EMA(self.policy, config.ema_power, config.ema_max_decay)
+        self.strategy = make_strategy(self.policy).to(self.device)
+        self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.lr,
+                                           betas=config.betas, weight_decay=config.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, cosine_with_warmup(config.warmup_steps, config.steps))
+        self.generator = torch.Generator().manual_seed(config.seed + 1)
+        self.step = 0
+        self.loss_window: list[float] = []
+        self.metrics: dict[int, dict[str, float]] = {}
+        self._loss_fn = self._compute_loss
+        if config.compile:
+            self._loss_fn = torch.compile(self._compute_loss)
+
+    # -- setup -----------------------------------------------------------------------------
+    def _check_images(self, config: PolicyConfig) -> None:
+        for role, data in self._named_data():
+            for camera in config.cameras:
+                if camera not in data.arrays:
+                    raise ValueError(f"{role} dataset has no '{camera}' images")
+                shape = tuple(data.arrays[camera].shape[1:])
+                expected = (config.image_size, config.image_size, 3)
+                if shape != expected:
+                    raise ValueError(f"{role} dataset's {camera} images are {shape}, the policy "
+                                     f"expects image_size={config.image_size} → {expected}")
+
+    def _named_data(self) -> list[tuple[str, WindowData]]:
+        pairs = [("target", self.data.target), ("sim", self.data.sim), ("test", self.data.test)]
+        return [(role, data) for role, data in pairs if data is not None]
+
+    def _fit_normalizer(self) -> Normalizer:
+        sources = [d.arrays for d in (self.data.target, self.data.sim) if d is not None]
+        return Normalizer.fit(sources, ("state", "target", "action"))
+
+    def _sampler(self, data: WindowData) -> SequenceSampler:
+        pc = self.policy_config
+        first_k = {key: pc.n_obs_steps for key in (*pc.cameras, "state", "target")}
+        return SequenceSampler(data, pc.horizon, pad_before=pc.n_obs_steps - 1,
+                               pad_after=pc.n_action_steps - 1, first_k=first_k)
+
+    def _build_samplers(self) -> None:
+        alpha = self.config.alpha
+        if alpha > 0 and self.data.target is None:
+            raise ValueError(f"alpha={alpha} needs a target dataset")
+        if alpha < 1 and self.data.sim is None:
+            raise ValueError(f"alpha={alpha} needs a sim dataset")
+        self.target_windows = self._sampler(self.data.target) if alpha > 0 else None
+        self.sim_windows = self._sampler(self.data.sim) if alpha < 1 else None
+        self.test_windows = self._sampler(self.data.test)
+        if len(self.test_windows) == 0:
+            raise ValueError("the test dataset has no windows")
+        self.mixture = MixtureSampler(len(self.target_windows or ()),
+                                      len(self.sim_windows or ()), alpha, self.config.seed)
+
+    # -- one step --------------------------------------------------------------------------
+    def _to_device(self, arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device, non_blocking=True)
+                for k, v in arrays.items()}
+
+    def next_batch(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Draw one mixed batch: tensors on the device and the domain of each sample."""
+        draw = self.mixture.draw(self.config.batch_size)
+        parts: list[dict[str, np.ndarray]] = []
+        domains: list[np.ndarray] = []
+        keys = data_keys(self.policy_config)
+        for domain, windows in ((TARGET_DOMAIN, self.target_windows),
+                                (SIM_DOMAIN, self.sim_windows)):
+            chosen = draw.indices[draw.domains == domain]
+            if windows is not None and len(chosen):
+                parts.append(windows.sample(chosen, keys))
+                domains.append(np.full(len(chosen), domain))
+        batch = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+        return self._to_device(batch), torch.from_numpy(np.concatenate(domains)).to(self.device)
+
+    def _compute_loss(self, batch: dict[str, torch.Tensor], domains: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
+            embedding = self.policy.embed(batch, self.generator)
+            code = self.strategy.domain_code(domains, self.generator)
+            cond = self.policy.conditioning(embedding, code)
+            denoising = self.policy.denoising_loss(batch, cond, self.generator).mean()
+            regularizer = self.strategy.regularizer(embedding.float(), domains)
+        return denoising + regularizer, denoising, embedding
+
+    def train_step(self) -> float:
+        """One optimizer step; returns the denoising loss of the batch."""
+        batch, domains = self.next_batch()
+        loss, denoising, embedding = self._loss_fn(batch, domains)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        self.ema.update(self.policy)
+        self.strategy.after_step(embedding.float(), domains)
+        self.step += 1
+        return float(denoising.detach())
+
+    # -- the loop --------------------------------------------------------------------------
+    def run(self) -> TrainResult:
+        """Train to ``steps`` (resuming if possible); returns the checkpoints written."""
+        self.resume()
+        milestones = set(self.config.checkpoint_steps())
+        started, first_step = time.perf_counter(), self.step
+        loss = float("nan")
+        while self.step < self.config.steps:
+            loss = self.train_step()
+            self.loss_window.append(loss)
+            rate = (self.step - first_step) * self.config.batch_size / max(
+                1e-9, time.perf_counter() - started)
+            if self.on_progress is not None:
+                self.on_progress(Progress(self.step, self.config.steps, loss, rate))
+            if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                self._emit("train_loss", float(np.mean(self.loss_window)), self.step)
+                self.loss_window = []
+            if self.step in milestones:
+                self.metrics[self.step] = self.evaluate()
+                for name, value in self.metrics[self.step].items():
+                    self._emit(name, value, self.step)
+                self.save(milestone=True)
+            elif self.step % self.config.save_every == 0:
+                self.save(milestone=False)
+        return TrainResult(self.root, sorted(milestones), dict(self.metrics), loss)
+
+    def _emit(self, name: str, value: float, step: int) -> None:
+        if self.on_metric is not None:
+            self.on_metric(name, value, step)
+
+    # -- offline metrics -------------------------------------------------------------------
+    def evaluation_windows(self) -> np.ndarray:
+        """The fixed, evenly spaced test windows of the offline metrics."""
+        n = len(self.test_windows)
+        count = min(n, self.config.test_samples)
+        return np.unique(np.linspace(0, n - 1, count).round().astype(np.int64))
+
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """Denoising test loss and action MSE of the EMA policy on the target test windows."""
+        policy = self.ema.averaged.eval()
+        generator = torch.Generator().manual_seed(EVAL_SEED)
+        windows = self.evaluation_windows()
+        losses, errors = [], []
+        keys = data_keys(self.policy_config)
+        for start in range(0, len(windows), self.config.eval_batch_size):
+            chunk = windows[start:start + self.config.eval_batch_size]
+            batch = self._to_device(self.test_windows.sample(chunk, keys))
+            embedding = policy.embed(batch)
+            target = torch.full((len(chunk),), TARGET_DOMAIN, device=self.device)
+            cond = policy.conditioning(embedding, policy.domain_code(target))
+            losses.append(policy.denoising_loss(batch, cond, generator))
+            uncond = None
+            if self.policy_config.strategy.name == "cfg":
+                drop = torch.ones(len(chunk), dtype=torch.bool, device=self.device)
+                uncond = policy.conditioning(embedding, policy.domain_code(target, drop=drop))
+            actions = policy.sample(cond, uncond=uncond, generator=generator,
+                                    cfg_weight=self.policy_config.strategy.cfg_weight)
+            predicted = policy.norm.unnormalize("action", actions)
+            errors.append(((predicted - batch["action"].float()) ** 2).mean(dim=(1, 2)))
+        return {"test_loss": float(torch.cat(losses).mean()),
+                "action_mse": float(torch.cat(errors).mean())}
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def _info(self) -> dict[str, Any]:
+        return {"step": self.step, "steps": self.config.steps, "code_version": code_version(),
+                "data": self.data_ids, "metrics": self.metrics.get(self.step, {}),
+                "trainer": self.config.to_dict(), "written_at": time.time()}
+
+    def save(self, *, milestone: bool) -> Path:
+        """Write the resumable state at the current step and point LATEST at it."""
+        optimizer_tensors, groups = optimizer_state(self.optimizer)
+        strategy_tensors, strategy_data = self.strategy.state()
+        tensors = {f"optimizer.{k}": v for k, v in optimizer_tensors.items()}
+        tensors.update({f"strategy.{k}": v for k, v in strategy_tensors.items()})
+        tensors["rng.generator"] = self.generator.get_state()
+        tensors["rng.torch"] = torch.get_rng_state()
+        state = {"step": self.step, "optimizer_groups": groups,
+                 "scheduler": scheduler_state(self.scheduler),
+                 "sampler": self.mixture.state_dict(), "ema_step": self.ema.step_count,
+                 "strategy": strategy_data, "loss_window": self.loss_window,
+                 "metrics": {str(k): v for k, v in self.metrics.items()},
+                 "milestones": sorted(int(m) for m in self._kept_milestones(milestone))}
+        folder = write_checkpoint(self.root / str(self.step), CheckpointContents(
+            config=self.policy_config, normalizer=self.normalizer,
+            ema_weights=self.ema.averaged.state_dict(), info=self._info(),
+            model_weights=self.policy.state_dict(), state_tensors=tensors, state=state))
+        previous = latest_checkpoint(self.root)
+        write_latest_pointer(self.root, folder.name)
+        if previous is not None and previous != folder and \
+                int(previous.name) not in self.config.checkpoint_steps():
+            shutil.rmtree(previous, ignore_errors=True)
+        return folder
+
+    def _kept_milestones(self, milestone: bool) -> list[int]:
+        kept = [s for s in self.config.checkpoint_steps() if s < self.step]
+        return [*kept, self.step] if milestone else kept
+
+    def resume(self) -> bool:
+        """Load the newest resumable state from the workdir, if any. Returns True if loaded."""
+        folder = latest_checkpoint(self.root)
+        if folder is None:
+            return False
+        contents = read_checkpoint(folder, with_state=True)
+        state = contents.state or {}
+        tensors = contents.state_tensors or {}
+        self.policy.load_state_dict(contents.model_weights or {})
+        self.ema.averaged.load_state_dict(contents.ema_weights)
+        self.ema.step_count = int(state["ema_step"])
+        load_optimizer_state(self.optimizer, _strip(tensors, "optimizer."),
+                             state["optimizer_groups"])
+        load_scheduler_state(self.scheduler, state["scheduler"])
+        self.mixture.load_state_dict(state["sampler"])
+        self.strategy.load_state(_strip(tensors, "strategy."), state["strategy"])
+        self.generator.set_state(tensors["rng.generator"])
+        torch.set_rng_state(tensors["rng.torch"])
+        self.loss_window = list(state["loss_window"])
+        self.metrics = {int(k): v for k, v in state["metrics"].items()}
+        self.step = int(state["step"])
+        return True
+
+    def checkpoint_dir(self, step: int) -> Path:
+        """The workdir folder of a checkpoint step."""
+        return self.root / str(step)
+
+
+def _strip(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
+    return {k.removeprefix(prefix): v for k, v in tensors.items() if k.startswith(prefix)}
