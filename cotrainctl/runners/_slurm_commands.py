@@ -49,11 +49,32 @@ UNSATISFIABLE_MARKERS = (
     "node count specification invalid",
 )
 
-QUEUED_STATES = frozenset({"PENDING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "CONFIGURING",
-                           "RESIZING", "SUSPENDED", "PREEMPTED", "STOPPED"})
+QUEUED_STATES = frozenset(
+    {
+        "PENDING",
+        "REQUEUED",
+        "REQUEUE_HOLD",
+        "REQUEUE_FED",
+        "CONFIGURING",
+        "RESIZING",
+        "SUSPENDED",
+        "PREEMPTED",
+        "STOPPED",
+    }
+)
 RUNNING_STATES = frozenset({"RUNNING", "COMPLETING", "STAGE_OUT", "SIGNALING", "RESV_DEL_HOLD"})
-FAILED_STATES = frozenset({"FAILED", "NODE_FAIL", "OUT_OF_MEMORY", "BOOT_FAIL", "DEADLINE",
-                           "TIMEOUT", "REVOKED", "SPECIAL_EXIT"})
+FAILED_STATES = frozenset(
+    {
+        "FAILED",
+        "NODE_FAIL",
+        "OUT_OF_MEMORY",
+        "BOOT_FAIL",
+        "DEADLINE",
+        "TIMEOUT",
+        "REVOKED",
+        "SPECIAL_EXIT",
+    }
+)
 
 
 def is_unreachable_message(text: str) -> bool:
@@ -78,12 +99,16 @@ def run_command(args: list[str], *, timeout_s: float = COMMAND_TIMEOUT_S) -> str
     try:
         proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s, check=False)
     except FileNotFoundError:
-        raise RunnerError(f"Slurm client '{args[0]}' not found on PATH; the Slurm runner needs "
-                          "sbatch, srun, squeue, sacct, sinfo and scancel (is this a Slurm "
-                          "login node?)") from None
+        raise RunnerError(
+            f"Slurm client '{args[0]}' not found on PATH; the Slurm runner needs "
+            "sbatch, srun, squeue, sacct, sinfo and scancel (is this a Slurm "
+            "login node?)"
+        ) from None
     except subprocess.TimeoutExpired:
-        raise RunnerUnavailable(f"'{' '.join(args[:2])} …' did not answer within {timeout_s:.0f} s; "
-                                "the Slurm controller seems overloaded or down") from None
+        raise RunnerUnavailable(
+            f"'{' '.join(args[:2])} …' did not answer within {timeout_s:.0f} s; "
+            "the Slurm controller seems overloaded or down"
+        ) from None
     if proc.returncode != 0:
         message = (proc.stderr or proc.stdout).strip() or f"exit code {proc.returncode}"
         if is_unreachable_message(message):
@@ -175,8 +200,20 @@ def query_jobs(job_ids: list[str]) -> dict[str, JobRecord]:
     missing = sorted({job_id.split("_")[0] for job_id in wanted if job_id not in live})
     history: dict[str, JobRecord] = {}
     if missing:
-        history = parse_sacct(run_command(["sacct", "-n", "-X", "-P", "-j", ",".join(missing),
-                                           "-o", "JobID,State,ExitCode,Reason"]))
+        history = parse_sacct(
+            run_command(
+                [
+                    "sacct",
+                    "-n",
+                    "-X",
+                    "-P",
+                    "-j",
+                    ",".join(missing),
+                    "-o",
+                    "JobID,State,ExitCode,Reason",
+                ]
+            )
+        )
     merged = {**history, **live}
     return {job_id: merged[job_id] for job_id in wanted if job_id in merged}
 
@@ -228,7 +265,8 @@ def parse_sinfo(output: str) -> dict[str, PartitionInfo]:
         name = raw_name.rstrip("*")
         old = partitions.get(name)
         info = PartitionInfo(
-            name=name, is_default=raw_name.endswith("*"),
+            name=name,
+            is_default=raw_name.endswith("*"),
             max_cpus=max(int(cpus.rstrip("+")), old.max_cpus if old else 0),
             max_memory_mb=max(int(memory.rstrip("+")), old.max_memory_mb if old else 0),
             max_gpus=max(parse_gpu_count(gres), old.max_gpus if old else 0),

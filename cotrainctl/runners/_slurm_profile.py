@@ -15,10 +15,26 @@ from cotrainctl.errors import UsageError
 from cotrainctl.tasks.base import Resources
 
 #: sbatch options the runner sets itself; a profile may not override them in ``extra_sbatch``.
-RUNNER_OWNED_OPTIONS = frozenset({
-    "array", "output", "error", "open-mode", "signal", "job-name", "partition", "account", "qos",
-    "time", "cpus-per-task", "mem", "gres", "nodes", "ntasks-per-node", "wrap",
-})
+RUNNER_OWNED_OPTIONS = frozenset(
+    {
+        "array",
+        "output",
+        "error",
+        "open-mode",
+        "signal",
+        "job-name",
+        "partition",
+        "account",
+        "qos",
+        "time",
+        "cpus-per-task",
+        "mem",
+        "gres",
+        "nodes",
+        "ntasks-per-node",
+        "wrap",
+    }
+)
 
 
 class ResourceOverride(BaseModel):
@@ -101,15 +117,19 @@ def parse_sbatch_line(line: str) -> tuple[str, str | bool]:
     """
     text = line.strip()
     if text.startswith("#SBATCH"):
-        text = text[len("#SBATCH"):].strip()
+        text = text[len("#SBATCH") :].strip()
     if not text.startswith("--") or len(text) < 3 or " " in text.split("=", 1)[0]:
-        raise ValueError(f"extra_sbatch: '{line}' is not a long sbatch option; "
-                         "write e.g. '--constraint=a100' or '--exclusive'")
+        raise ValueError(
+            f"extra_sbatch: '{line}' is not a long sbatch option; "
+            "write e.g. '--constraint=a100' or '--exclusive'"
+        )
     name, sep, value = text[2:].partition("=")
     name = name.strip()
     if name in RUNNER_OWNED_OPTIONS:
-        raise ValueError(f"extra_sbatch: '--{name}' is set by the runner; use the profile field "
-                         f"instead (owned options: {', '.join(sorted(RUNNER_OWNED_OPTIONS))})")
+        raise ValueError(
+            f"extra_sbatch: '--{name}' is set by the runner; use the profile field "
+            f"instead (owned options: {', '.join(sorted(RUNNER_OWNED_OPTIONS))})"
+        )
     return name, (value.strip() if sep else True)
 
 
@@ -152,8 +172,13 @@ class JobRequest:
 
     def describe(self) -> str:
         """A one-line summary used in error messages."""
-        parts = [f"cpus={self.cpus}", f"gpus={self.gpus}", f"mem={self.memory_mb}M",
-                 f"time={self.time_min}min", f"partition={self.partition or '(default)'}"]
+        parts = [
+            f"cpus={self.cpus}",
+            f"gpus={self.gpus}",
+            f"mem={self.memory_mb}M",
+            f"time={self.time_min}min",
+            f"partition={self.partition or '(default)'}",
+        ]
         if self.qos:
             parts.append(f"qos={self.qos}")
         if self.account:

@@ -83,12 +83,17 @@ def _note_job_in_task_log(item: WorkItem) -> None:
     log_path = Path(item.log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     job_id = os.environ.get("SLURM_ARRAY_JOB_ID")
-    job_id = (f"{job_id}_{os.environ.get('SLURM_ARRAY_TASK_ID')}" if job_id
-              else os.environ.get("SLURM_JOB_ID", "?"))
+    job_id = (
+        f"{job_id}_{os.environ.get('SLURM_ARRAY_TASK_ID')}"
+        if job_id
+        else os.environ.get("SLURM_JOB_ID", "?")
+    )
     with open(log_path, "a") as fh:
-        fh.write(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] slurm job {job_id} on "
-                 f"{socket.gethostname()} (restart {os.environ.get('SLURM_RESTART_COUNT', '0')}), "
-                 f"attempt {item.attempt}, job log folder {os.environ.get('SUBMITIT_FOLDER', '?')}\n")
+        fh.write(
+            f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] slurm job {job_id} on "
+            f"{socket.gethostname()} (restart {os.environ.get('SLURM_RESTART_COUNT', '0')}), "
+            f"attempt {item.attempt}, job log folder {os.environ.get('SUBMITIT_FOLDER', '?')}\n"
+        )
 
 
 def _kind_payload(kind: str) -> type | None:
@@ -140,8 +145,12 @@ class SlurmRunner(Runner):
     # -- resources ----------------------------------------------------------------------------
     def capacity(self) -> Resources:
         """A cluster's capacity is not the runner's concern: report a large one."""
-        return Resources(cpus=CLUSTER_SLOTS, gpus=CLUSTER_SLOTS, memory_gb=float(CLUSTER_SLOTS),
-                         time_min=CLUSTER_SLOTS)
+        return Resources(
+            cpus=CLUSTER_SLOTS,
+            gpus=CLUSTER_SLOTS,
+            memory_gb=float(CLUSTER_SLOTS),
+            time_min=CLUSTER_SLOTS,
+        )
 
     def partitions(self, refresh: bool = False) -> dict[str, PartitionInfo]:
         """The cluster's partitions (cached for a few minutes)."""
@@ -156,12 +165,16 @@ class SlurmRunner(Runner):
         if request.partition is None:
             default = [p for p in partitions.values() if p.is_default]
             if not default:
-                raise RunnerError("the cluster has no default partition; set `partition:` in the "
-                                  f"slurm runner profile (partitions: {', '.join(sorted(partitions))})")
+                raise RunnerError(
+                    "the cluster has no default partition; set `partition:` in the "
+                    f"slurm runner profile (partitions: {', '.join(sorted(partitions))})"
+                )
             return default[0]
         if request.partition not in partitions:
-            raise RunnerError(f"partition '{request.partition}' (kind {request.kind}) does not exist "
-                              f"on this cluster; partitions: {', '.join(sorted(partitions)) or 'none'}")
+            raise RunnerError(
+                f"partition '{request.partition}' (kind {request.kind}) does not exist "
+                f"on this cluster; partitions: {', '.join(sorted(partitions)) or 'none'}"
+            )
         return partitions[request.partition]
 
     def check_request(self, request: JobRequest) -> str | None:
@@ -178,13 +191,18 @@ class SlurmRunner(Runner):
         if request.gpus > part.max_gpus:
             problems.append(f"{request.gpus} gpus (largest node: {part.max_gpus})")
         if request.memory_mb > part.max_memory_mb:
-            problems.append(f"{request.memory_mb} MB memory (largest node: {part.max_memory_mb} MB)")
+            problems.append(
+                f"{request.memory_mb} MB memory (largest node: {part.max_memory_mb} MB)"
+            )
         if part.max_time_min is not None and request.time_min > part.max_time_min:
             problems.append(f"{request.time_min} min (partition limit: {part.max_time_min} min)")
         if not problems:
             return None
-        return (f"kind {request.kind} asks partition {part.name} for " + ", ".join(problems)
-                + "; lower the request or override it under `kinds:` in the slurm profile")
+        return (
+            f"kind {request.kind} asks partition {part.name} for "
+            + ", ".join(problems)
+            + "; lower the request or override it under `kinds:` in the slurm profile"
+        )
 
     def can_run(self, resources: Resources, kind: str = "") -> str | None:
         """None if the request fits a node of the partition, else a message saying why not.
@@ -203,12 +221,16 @@ class SlurmRunner(Runner):
     def _executor(self, request: JobRequest) -> Any:
         self.folder.mkdir(parents=True, exist_ok=True)
         try:
-            executor = submitit.SlurmExecutor(folder=self.folder / "%j",
-                                              max_num_timeout=self.profile.max_requeues,
-                                              python=self.profile.python)
+            executor = submitit.SlurmExecutor(
+                folder=self.folder / "%j",
+                max_num_timeout=self.profile.max_requeues,
+                python=self.profile.python,
+            )
         except RuntimeError as error:
-            raise RunnerError(f"cannot use Slurm from this machine: {error} "
-                              "(the Slurm runner needs sbatch and srun on PATH)") from None
+            raise RunnerError(
+                f"cannot use Slurm from this machine: {error} "
+                "(the Slurm runner needs sbatch and srun on PATH)"
+            ) from None
         params: dict[str, Any] = {
             "job_name": f"{self.profile.job_name}-{request.kind}",
             "time": request.time_min,
@@ -221,8 +243,12 @@ class SlurmRunner(Runner):
             "use_srun": self.profile.use_srun,
             "wckey": "cotrainctl",
         }
-        optional = {"partition": request.partition, "account": request.account,
-                    "qos": request.qos, "gres": request.gres()}
+        optional = {
+            "partition": request.partition,
+            "account": request.account,
+            "qos": request.qos,
+            "gres": request.gres(),
+        }
         params.update({key: value for key, value in optional.items() if value is not None})
         if self.profile.setup:
             params["setup"] = list(self.profile.setup)
@@ -241,11 +267,15 @@ class SlurmRunner(Runner):
                 names = ", ".join(sorted(self.partitions(refresh=True))) or "none"
             except RunnerError:
                 names = "unknown"
-            return RunnerError(f"partition '{request.partition}' (kind {request.kind}) does not "
-                               f"exist on this cluster; partitions: {names}")
+            return RunnerError(
+                f"partition '{request.partition}' (kind {request.kind}) does not "
+                f"exist on this cluster; partitions: {names}"
+            )
         if is_unsatisfiable_message(text):
-            return RunnerError(f"Slurm cannot satisfy the request of kind {request.kind} "
-                               f"({request.describe()}): {text}")
+            return RunnerError(
+                f"Slurm cannot satisfy the request of kind {request.kind} "
+                f"({request.describe()}): {text}"
+            )
         return RunnerError(f"sbatch refused kind {request.kind} ({request.describe()}): {text}")
 
     def _submit_group(self, request: JobRequest, items: Sequence[WorkItem]) -> list[Handle]:
@@ -263,10 +293,20 @@ class SlurmRunner(Runner):
         except Exception as error:  # submitit wraps sbatch's stderr in FailedJobError
             raise self._submission_error(error, request) from None
         now = time.time()
-        return [Handle(task_id=item.task_id, attempt=item.attempt, external_id=str(job.job_id),
-                       data={"folder": str(self.folder / "%j"), "kind": request.kind,
-                             "submitted_at": now, "request": request.describe()})
-                for item, job in zip(items, jobs, strict=True)]
+        return [
+            Handle(
+                task_id=item.task_id,
+                attempt=item.attempt,
+                external_id=str(job.job_id),
+                data={
+                    "folder": str(self.folder / "%j"),
+                    "kind": request.kind,
+                    "submitted_at": now,
+                    "request": request.describe(),
+                },
+            )
+            for item, job in zip(items, jobs, strict=True)
+        ]
 
     def submit(self, items: Sequence[WorkItem]) -> list[Handle]:
         """Submit the items; same kind and request → one job array. Handles keep item order.
@@ -288,9 +328,10 @@ class SlurmRunner(Runner):
         size = self.profile.max_array_size
         for request, indices in groups.items():
             for start in range(0, len(indices), size):
-                chunk = indices[start:start + size]
-                for index, handle in zip(chunk, self._submit_group(request, [items[i] for i in chunk]),
-                                         strict=True):
+                chunk = indices[start : start + size]
+                for index, handle in zip(
+                    chunk, self._submit_group(request, [items[i] for i in chunk]), strict=True
+                ):
                     handles[index] = handle
         return [handle for handle in handles if handle is not None]
 
@@ -304,7 +345,7 @@ class SlurmRunner(Runner):
         for path in (job.paths.stderr, job.paths.stdout):
             if path.exists():
                 with open(path, errors="replace") as fh:
-                    lines = fh.read().splitlines()[-self.profile.log_tail_lines:]
+                    lines = fh.read().splitlines()[-self.profile.log_tail_lines :]
                 if lines:
                     break
         return "\n".join(lines)
@@ -312,11 +353,16 @@ class SlurmRunner(Runner):
     def _from_result(self, handle: Handle, job: Any) -> WorkState:
         outcome, value = pickle_load(job.paths.result_pickle)
         if outcome == "success":
-            return WorkState(Phase.SUCCEEDED, exit_code=0, summary=dict(value),
-                             external_state="COMPLETED")
-        trace = str(value).strip().splitlines()[-self.profile.log_tail_lines:]
-        return WorkState(Phase.FAILED, exit_code=1, external_state="FAILED",
-                         message=f"slurm job {handle.external_id} raised:\n" + "\n".join(trace))
+            return WorkState(
+                Phase.SUCCEEDED, exit_code=0, summary=dict(value), external_state="COMPLETED"
+            )
+        trace = str(value).strip().splitlines()[-self.profile.log_tail_lines :]
+        return WorkState(
+            Phase.FAILED,
+            exit_code=1,
+            external_state="FAILED",
+            message=f"slurm job {handle.external_id} raised:\n" + "\n".join(trace),
+        )
 
     def _from_record(self, handle: Handle, job: Any, record: JobRecord | None) -> WorkState:
         job_id = handle.external_id
@@ -324,33 +370,55 @@ class SlurmRunner(Runner):
             age = time.time() - float(handle.data.get("submitted_at", 0.0))
             if age < self.profile.unknown_grace_s:  # accounting lags behind sbatch
                 return WorkState(Phase.QUEUED, external_state="SUBMITTED")
-            return WorkState(Phase.LOST, external_state="UNKNOWN",
-                             message=f"slurm job {job_id} is unknown to squeue and sacct")
+            return WorkState(
+                Phase.LOST,
+                external_state="UNKNOWN",
+                message=f"slurm job {job_id} is unknown to squeue and sacct",
+            )
         state = record.base_state
         if state in QUEUED_STATES:
             return WorkState(Phase.QUEUED, external_state=record.state, message=record.reason)
         if state in RUNNING_STATES:
             return WorkState(Phase.RUNNING, external_state=record.state)
-        exit_code = record.exit_code if record.exit_code else (
-            128 + record.signal if record.signal else record.exit_code)
+        exit_code = (
+            record.exit_code
+            if record.exit_code
+            else (128 + record.signal if record.signal else record.exit_code)
+        )
         tail = self._log_tail(job)
         detail = f"\n--- job log tail ---\n{tail}" if tail else ""
         if state == "CANCELLED":
             if job_id in self._cancel_requested or handle.data.get("cancel_requested"):
-                return WorkState(Phase.CANCELLED, exit_code=exit_code, external_state=record.state,
-                                 message=f"slurm job {job_id} cancelled")
-            return WorkState(Phase.LOST, exit_code=exit_code, external_state=record.state,
-                             message=f"slurm job {job_id} was killed outside cotrainctl "
-                                     f"({record.state}){detail}")
+                return WorkState(
+                    Phase.CANCELLED,
+                    exit_code=exit_code,
+                    external_state=record.state,
+                    message=f"slurm job {job_id} cancelled",
+                )
+            return WorkState(
+                Phase.LOST,
+                exit_code=exit_code,
+                external_state=record.state,
+                message=f"slurm job {job_id} was killed outside cotrainctl "
+                f"({record.state}){detail}",
+            )
         if state == "COMPLETED":
-            return WorkState(Phase.FAILED, exit_code=exit_code, external_state=record.state,
-                             message=f"slurm job {job_id} completed without a result file "
-                                     f"({job.paths.result_pickle}){detail}")
+            return WorkState(
+                Phase.FAILED,
+                exit_code=exit_code,
+                external_state=record.state,
+                message=f"slurm job {job_id} completed without a result file "
+                f"({job.paths.result_pickle}){detail}",
+            )
         reason = f", reason {record.reason}" if record.reason and record.reason != "None" else ""
         phase = Phase.FAILED if state in FAILED_STATES else Phase.LOST
-        return WorkState(phase, exit_code=exit_code, external_state=record.state,
-                         message=f"slurm job {job_id} ended {record.state} with exit code "
-                                 f"{exit_code}{reason}{detail}")
+        return WorkState(
+            phase,
+            exit_code=exit_code,
+            external_state=record.state,
+            message=f"slurm job {job_id} ended {record.state} with exit code "
+            f"{exit_code}{reason}{detail}",
+        )
 
     def poll(self, handles: Sequence[Handle]) -> list[WorkState]:
         """The state of each handle, reconciled with squeue and sacct.

@@ -44,8 +44,9 @@ class CounterTask(TaskKind):
 
     def run(self, params: CounterParams, ctx: TaskContext) -> Result:
         checkpoint = ctx.workdir / "counter.json"
-        state = json.loads(checkpoint.read_text()) if checkpoint.exists() else {"done": 0,
-                                                                                  "starts": 0}
+        state = (
+            json.loads(checkpoint.read_text()) if checkpoint.exists() else {"done": 0, "starts": 0}
+        )
         state["starts"] += 1
         checkpoint.write_text(json.dumps(state))
         executed = 0
@@ -58,12 +59,16 @@ class CounterTask(TaskKind):
             os.replace(tmp, checkpoint)
             ctx.progress(state["done"], params.steps)
         (ctx.output_dir / "value.txt").write_text(str(params.value * 2))
-        return Result(summary={
-            "value": params.value * 2, "done": state["done"], "starts": state["starts"],
-            "executed_last_start": executed,
-            "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", ""),
-            "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", "0")),
-        })
+        return Result(
+            summary={
+                "value": params.value * 2,
+                "done": state["done"],
+                "starts": state["starts"],
+                "executed_last_start": executed,
+                "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", ""),
+                "restart_count": int(os.environ.get("SLURM_RESTART_COUNT", "0")),
+            }
+        )
 
 
 register(CounterTask)
@@ -78,7 +83,7 @@ def _slurm_environment() -> dict[str, str] | None:
     values = {}
     for line in env_file.read_text().splitlines():
         if line.startswith("export ") and "=" in line:
-            key, _, value = line[len("export "):].partition("=")
+            key, _, value = line[len("export ") :].partition("=")
             values[key.strip()] = value.strip()
     return values
 
@@ -93,8 +98,9 @@ def slurm_env() -> dict[str, str]:
         pytest.skip("no Slurm configured: SLURM_CONF unset and no .ci/slurm/start.sh env file")
     saved = {key: os.environ.get(key) for key in values}
     os.environ.update(values)
-    probe = subprocess.run(["sinfo", "-h", "-o", "%P"], capture_output=True, text=True,
-                           timeout=30, check=False)
+    probe = subprocess.run(
+        ["sinfo", "-h", "-o", "%P"], capture_output=True, text=True, timeout=30, check=False
+    )
     if probe.returncode != 0:
         pytest.skip(f"Slurm not reachable: {probe.stderr.strip()}")
     yield {**values, "partition": os.environ.get("COTRAINCTL_SLURM_PARTITION", "ci")}
@@ -106,22 +112,36 @@ def slurm_env() -> dict[str, str]:
 
 
 def make_runner(root: Path, partition: str, **fields: object) -> SlurmRunner:
-    return SlurmRunner.from_profile({"type": "slurm", "partition": partition,
-                                     "signal_delay_s": 30, **fields}, root)
+    return SlurmRunner.from_profile(
+        {"type": "slurm", "partition": partition, "signal_delay_s": 30, **fields}, root
+    )
 
 
-def make_item(root: Path, task_id: str, value: int, *, steps: int = 1, step_s: float = 0.0,
-              gpus: int = 0, time_min: int = 5) -> WorkItem:
-    return WorkItem(task_id=task_id, kind=KIND,
-                    params={"value": value, "steps": steps, "step_s": step_s}, inputs={},
-                    workdir=str(root / "work" / task_id),
-                    artifact_dir=str(root / "artifacts" / KIND / task_id),
-                    log_path=str(root / "logs" / f"{task_id}.log"),
-                    resources=Resources(cpus=1, gpus=gpus, memory_gb=0.5, time_min=time_min))
+def make_item(
+    root: Path,
+    task_id: str,
+    value: int,
+    *,
+    steps: int = 1,
+    step_s: float = 0.0,
+    gpus: int = 0,
+    time_min: int = 5,
+) -> WorkItem:
+    return WorkItem(
+        task_id=task_id,
+        kind=KIND,
+        params={"value": value, "steps": steps, "step_s": step_s},
+        inputs={},
+        workdir=str(root / "work" / task_id),
+        artifact_dir=str(root / "artifacts" / KIND / task_id),
+        log_path=str(root / "logs" / f"{task_id}.log"),
+        resources=Resources(cpus=1, gpus=gpus, memory_gb=0.5, time_min=time_min),
+    )
 
 
-def wait_for(runner: SlurmRunner, handles: Sequence[Handle], phases: set[Phase],
-             timeout_s: float = 120.0) -> list[WorkState]:
+def wait_for(
+    runner: SlurmRunner, handles: Sequence[Handle], phases: set[Phase], timeout_s: float = 120.0
+) -> list[WorkState]:
     deadline = time.monotonic() + timeout_s
     while True:
         states = runner.poll(handles)
@@ -133,8 +153,13 @@ def wait_for(runner: SlurmRunner, handles: Sequence[Handle], phases: set[Phase],
 
 
 def sacct_jobs(name: str, since: str) -> list[str]:
-    out = subprocess.run(["sacct", "-n", "-X", "-P", "-S", since, "--name", name, "-o", "JobID"],
-                         capture_output=True, text=True, check=True, timeout=30).stdout
+    out = subprocess.run(
+        ["sacct", "-n", "-X", "-P", "-S", since, "--name", name, "-o", "JobID"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=30,
+    ).stdout
     return [line for line in out.split() if line]
 
 
@@ -150,7 +175,9 @@ def test_job_array_runs_to_completion(slurm_env: dict[str, str], tmp_path: Path)
     assert [s.summary["value"] for s in states] == [0, 2, 4]
     for item in items:
         assert (Path(item.artifact_dir) / MANIFEST_FILE).exists()
-        assert (Path(item.artifact_dir) / "value.txt").read_text() == str(2 * int(item.params["value"]))
+        assert (Path(item.artifact_dir) / "value.txt").read_text() == str(
+            2 * int(item.params["value"])
+        )
         assert "slurm job" in Path(item.log_path).read_text()
     array_id = array_ids.pop()
     script = Path(handles[0].data["folder"].replace("%j", array_id)) / f"{array_id}_submission.sh"
@@ -170,11 +197,13 @@ def test_gpu_task_gets_cuda_visible_devices(slurm_env: dict[str, str], tmp_path:
     assert none == ""
 
 
-def test_scancel_outside_is_lost_and_cancel_is_cancelled(slurm_env: dict[str, str],
-                                                         tmp_path: Path) -> None:
+def test_scancel_outside_is_lost_and_cancel_is_cancelled(
+    slurm_env: dict[str, str], tmp_path: Path
+) -> None:
     runner = make_runner(tmp_path, slurm_env["partition"])
-    handles = runner.submit([make_item(tmp_path, f"long{i}", i, steps=120, step_s=1.0)
-                             for i in range(2)])
+    handles = runner.submit(
+        [make_item(tmp_path, f"long{i}", i, steps=120, step_s=1.0) for i in range(2)]
+    )
     wait_for(runner, handles, {Phase.RUNNING}, timeout_s=60)
     subprocess.run(["scancel", handles[0].external_id], check=True, timeout=30)
     runner.cancel(handles[1])
@@ -185,8 +214,9 @@ def test_scancel_outside_is_lost_and_cancel_is_cancelled(slurm_env: dict[str, st
     assert cancelled.phase is Phase.CANCELLED, cancelled
 
 
-def test_failing_task_reports_exit_code_and_trace(slurm_env: dict[str, str],
-                                                  tmp_path: Path) -> None:
+def test_failing_task_reports_exit_code_and_trace(
+    slurm_env: dict[str, str], tmp_path: Path
+) -> None:
     runner = make_runner(tmp_path, slurm_env["partition"])
     item = make_item(tmp_path, "bad", 1).model_copy(update={"params": {"value": "not a number"}})
     (state,) = wait_for(runner, runner.submit([item]), FINISHED)
@@ -208,8 +238,12 @@ def test_time_limit_requeues_and_resumes(slurm_env: dict[str, str], tmp_path: Pa
             break
         if state.phase is Phase.QUEUED and "BeginTime" in state.message:
             # a requeued job waits two minutes before it is eligible again; skip the wait
-            subprocess.run(["scontrol", "update", f"JobId={handle.external_id}", "StartTime=now"],
-                           check=False, capture_output=True, timeout=30)
+            subprocess.run(
+                ["scontrol", "update", f"JobId={handle.external_id}", "StartTime=now"],
+                check=False,
+                capture_output=True,
+                timeout=30,
+            )
         time.sleep(1.0)
     assert state.phase is Phase.SUCCEEDED, state
     assert state.summary["done"] == 15
@@ -221,8 +255,9 @@ def test_time_limit_requeues_and_resumes(slurm_env: dict[str, str], tmp_path: Pa
     assert log.count(f"slurm job {handle.external_id} ") == state.summary["starts"]
 
 
-def test_reattach_from_fresh_runner_without_duplicates(slurm_env: dict[str, str],
-                                                       tmp_path: Path) -> None:
+def test_reattach_from_fresh_runner_without_duplicates(
+    slurm_env: dict[str, str], tmp_path: Path
+) -> None:
     since = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(time.time() - 60))
     job_name = f"reattach{os.getpid()}x{int(time.time())}"
     first = make_runner(tmp_path, slurm_env["partition"], job_name=job_name)
@@ -230,12 +265,20 @@ def test_reattach_from_fresh_runner_without_duplicates(slurm_env: dict[str, str]
     submitted = first.submit(items)
     wait_for(first, submitted, {Phase.RUNNING, Phase.QUEUED}, timeout_s=30)
     del first
-    stored = [Handle(task_id=h.task_id, attempt=h.attempt, external_id=h.external_id,
-                     data=json.loads(json.dumps(h.data))) for h in submitted]
+    stored = [
+        Handle(
+            task_id=h.task_id,
+            attempt=h.attempt,
+            external_id=h.external_id,
+            data=json.loads(json.dumps(h.data)),
+        )
+        for h in submitted
+    ]
     second = make_runner(tmp_path, slurm_env["partition"], job_name=job_name)
     assert all(second.reattach(h) for h in stored)
-    assert not second.reattach(Handle(task_id="x", attempt=1, external_id="99999999",
-                                      data=stored[0].data))
+    assert not second.reattach(
+        Handle(task_id="x", attempt=1, external_id="99999999", data=stored[0].data)
+    )
     states = wait_for(second, stored, FINISHED)
     assert [s.phase for s in states] == [Phase.SUCCEEDED] * 2
     assert [s.summary["starts"] for s in states] == [1, 1]
@@ -260,12 +303,16 @@ def test_unsatisfiable_request_is_a_clear_error(slurm_env: dict[str, str], tmp_p
         odd.submit([make_item(tmp_path, "odd", 1, gpus=1)])
 
 
-def test_unreachable_controller_is_unavailable(slurm_env: dict[str, str], tmp_path: Path,
-                                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_unreachable_controller_is_unavailable(
+    slurm_env: dict[str, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     conf = Path(os.environ["SLURM_CONF"])
     text = conf.read_text()
-    text = "\n".join(line for line in text.splitlines()
-                     if not line.startswith(("SlurmctldPort=", "MessageTimeout=")))
+    text = "\n".join(
+        line
+        for line in text.splitlines()
+        if not line.startswith(("SlurmctldPort=", "MessageTimeout="))
+    )
     broken = tmp_path / "etc" / "slurm.conf"
     broken.parent.mkdir()
     broken.write_text(text + "\nSlurmctldPort=1\nMessageTimeout=2\n")
@@ -273,8 +320,12 @@ def test_unreachable_controller_is_unavailable(slurm_env: dict[str, str], tmp_pa
         shutil.copy(conf.parent / name, broken.parent / name)
     monkeypatch.setenv("SLURM_CONF", str(broken))
     runner = make_runner(tmp_path, slurm_env["partition"])
-    handle = Handle(task_id="t", attempt=1, external_id="1",
-                    data={"folder": str(tmp_path / "slurm" / "%j"), "submitted_at": 0.0})
+    handle = Handle(
+        task_id="t",
+        attempt=1,
+        external_id="1",
+        data={"folder": str(tmp_path / "slurm" / "%j"), "submitted_at": 0.0},
+    )
     with pytest.raises(RunnerUnavailable, match="not reachable"):
         runner.poll([handle])
     with pytest.raises(RunnerUnavailable):
