@@ -76,7 +76,8 @@ class TrialRunner:
 
     def stacked_obs(self) -> dict[str, np.ndarray]:
         """The last ``n_obs_steps`` observations, stacked along a new first axis."""
-        return {key: np.stack([np.asarray(o[key]) for o in self._history]) for key in OBS_KEYS}
+        keys = [key for key in OBS_KEYS if key in self._history[0]]  # no images when not rendering
+        return {key: np.stack([np.asarray(o[key]) for o in self._history]) for key in keys}
 
     def execute(self, actions: np.ndarray) -> TrialResult | dict[str, np.ndarray]:
         """Execute a chunk of actions; the result if the trial ended, else the new stacked obs."""
@@ -141,6 +142,8 @@ def initial_condition_values(initial_condition: Any) -> Any:
 
 
 def _video_frame(obs: dict[str, np.ndarray], info: Any) -> VideoFrame:
+    if "overhead_camera" not in obs:
+        raise ValueError("video trials need camera images: build the environment with render=True")
     return VideoFrame(overhead=np.asarray(obs["overhead_camera"]).copy(),
                       wrist=np.asarray(obs["wrist_camera"]).copy(),
                       slider_pose=tuple(float(v) for v in info.slider_pose),
@@ -317,7 +320,7 @@ class RolloutEngine:
     def _infer(self, policy: Policy, active: dict[int, _Row]) -> dict[int, np.ndarray]:
         indices = sorted(active)
         rows = [active[i] for i in indices]
-        batch = {key: np.stack([row.obs[key] for row in rows]) for key in OBS_KEYS}
+        batch = {key: np.stack([row.obs[key] for row in rows]) for key in rows[0].obs}
         if isinstance(policy, TrialAwarePolicy):
             policy.assign_rows([row.trial for row in rows], [row.steps for row in rows])
         actions = policy.predict_action(batch, cfg_weight=self.config.cfg_weight,
