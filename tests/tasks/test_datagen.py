@@ -1,0 +1,109 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cotrainctl.data.episodes import EpisodeDataset, EpisodeWriter
+from cotrainctl.errors import DatasetError
+from cotrainctl.runners.base import WorkItem
+from cotrainctl.runners.execute import build_context, run_inline
+from cotrainctl.tasks.base import InputArtifact, Resources
+from cotrainctl.tasks.datagen import DatagenParams, DatagenTask
+from cotrainctl.tasks.dataset_view import store_path
+
+PARAMS = {"env": "sim", "expert": "planner", "seed": 4, "image_size": 16}
+
+
+def generate(root: Path, shard: int, shard_size: int, task_id: str) -> Path:
+    return run_inline("datagen", {**PARAMS, "shard": shard, "shard_size": shard_size}, root,
+                      task_id=task_id)
+
+
+def test_datagen_writes_store_stats_and_provenance(tmp_path) -> None:
+    art = generate(tmp_path, 0, 2, "a")
+    data = EpisodeDataset.open(art / "episodes.zarr")
+    assert data.n_episodes == 2
+    assert data.attrs["expert"] == "planner" and data.attrs["seed"] == 4
+    assert data.attrs["episodes"] == [0, 2] and "code_version" in data.attrs
+    stats = json.loads((art / "stats.json").read_text())
+    assert stats["episodes"] == 2 and stats["planned"] == 2 + stats["rejected"]
+    assert stats["mean_length"] == pytest.approx(data.episode_lengths.mean())
+    events = (tmp_path / "work" / "a" / "events.jsonl").read_text()
+    assert '"name":"mean_path_length_m"' in events
+
+
+def test_shards_are_prefix_consistent(tmp_path) -> None:
+    whole = EpisodeDataset.open(generate(tmp_path, 0, 2, "whole") / "episodes.zarr")
+    second = EpisodeDataset.open(generate(tmp_path, 1, 1, "second") / "episodes.zarr")
+    for key in ("action", "overhead_camera", "slider_state"):
+        np.testing.assert_array_equal(whole.episode(1)[key], second.episode(0)[key])
+
+
+class _StopAfter:
+    """Interrupts a run after ``n`` progress reports (a kill between episodes)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def __call__(self, done, total, **info) -> None:
+        if done >= self.n:
+            raise KeyboardInterrupt
+
+
+def test_interrupted_generation_resumes_after_finished_episodes(tmp_path) -> None:
+    item = WorkItem(task_id="r", kind="datagen", params={**PARAMS, "shard": 0, "shard_size": 2},
+                    inputs={}, workdir=str(tmp_path / "w"), artifact_dir=str(tmp_path / "a"),
+                    log_path=str(tmp_path / "log"), resources=Resources())
+    kind, params = DatagenTask(), DatagenParams(**item.params)
+    ctx = build_context(item)
+    ctx.progress = _StopAfter(1)  # type: ignore[method-assign]
+    with pytest.raises(KeyboardInterrupt):
+        kind.run(params, ctx)
+    partial = EpisodeDataset.open(tmp_path / "w" / "episodes.zarr")
+    assert partial.n_episodes == 1
+    first = partial.episode(0)["action"]
+    kind.run(params, build_context(item))
+    done = EpisodeDataset.open(tmp_path / "w" / "output.staging" / "episodes.zarr")
+    assert done.n_episodes == 2
+    np.testing.assert_array_equal(done.episode(0)["action"], first)
+
+
+def test_datagen_params_are_strict() -> None:
+    with pytest.raises(ValueError, match="shard_size"):
+        DatagenParams(**{**PARAMS, "shard": 0, "shard_size": 0})
+    with pytest.raises(ValueError, match="expert"):
+        DatagenParams(**{**PARAMS, "expert": "robot", "shard": 0, "shard_size": 1})
+    assert DatagenTask().resources(DatagenParams(**{**PARAMS, "shard": 0, "shard_size": 1})).cpus == 1
+
+
+def _small_store(path: Path) -> Path:
+    writer = EpisodeWriter(path, {"source": "robot"})
+    n = 3
+    writer.add({"state": np.zeros((n, 3)), "action": np.zeros((n, 2)),
+                "overhead_camera": np.zeros((n, 8, 8, 3), np.uint8),
+                "wrist_camera": np.zeros((n, 8, 8, 3), np.uint8)})
+    return path
+
+
+def _artifact(path: Path) -> InputArtifact:
+    return InputArtifact(role="data", task_id="x", kind="import", params={}, path=path)
+
+
+def test_import_reference_and_copy_leave_the_source_untouched(tmp_path) -> None:
+    source = _small_store(tmp_path / "robot.zarr")
+    before = sorted((p.relative_to(source), p.stat().st_mtime_ns) for p in source.rglob("*"))
+    ref = run_inline("import", {"path": str(source)}, tmp_path, task_id="ref")
+    assert store_path(_artifact(ref)) == source.resolve()
+    copy = run_inline("import", {"path": str(source), "mode": "copy"}, tmp_path, task_id="copy")
+    assert EpisodeDataset.open(store_path(_artifact(copy))).n_episodes == 1
+    after = sorted((p.relative_to(source), p.stat().st_mtime_ns) for p in source.rglob("*"))
+    assert before == after
+
+
+def test_import_rejects_a_malformed_dataset(tmp_path) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    with pytest.raises(DatasetError, match="not a zarr group|missing group"):
+        run_inline("import", {"path": str(bad)}, tmp_path, task_id="bad")
+    assert not (tmp_path / "artifacts" / "import" / "bad").exists()
