@@ -81,6 +81,7 @@ class SlurmProfile(BaseModel):
     use_srun: bool = True
     log_tail_lines: int = Field(default=20, ge=1)
     unknown_grace_s: float = Field(default=120.0, ge=0)
+    lease_s: float = Field(default=120.0, gt=0)
 
     @field_validator("extra_sbatch", mode="before")
     @classmethod

@@ -20,6 +20,7 @@ import os
 import socket
 import sys
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -74,26 +75,52 @@ class SlurmWork(submitit.helpers.Checkpointable):
         if self.kind_class is not None:
             register(self.kind_class, self.item["kind"])
         item = WorkItem.model_validate(self.item)
-        _note_job_in_task_log(item)
-        return execute(item)
+        saved = _redirect_output(item.log_path)
+        try:
+            print(_job_header(item), flush=True)
+            return execute(item)
+        except Exception:
+            traceback.print_exc()  # into the task's log; submitit keeps its own copy
+            raise
+        finally:
+            _restore_output(saved)
 
 
-def _note_job_in_task_log(item: WorkItem) -> None:
-    """Append where this attempt runs to the task's log (the job's output is in submitit's)."""
-    log_path = Path(item.log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    job_id = os.environ.get("SLURM_ARRAY_JOB_ID")
+def _redirect_output(log_path: str) -> tuple[int, int]:
+    """Point fds 1 and 2 at the task's log (C extensions included); returns the old fds."""
+    Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    return saved
+
+
+def _restore_output(saved: tuple[int, int]) -> None:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    for target, fd in zip((1, 2), saved, strict=True):
+        os.dup2(fd, target)
+        os.close(fd)
+
+
+def _job_header(item: WorkItem) -> str:
+    """The first line an attempt writes into the task's log: where and as which job it runs."""
+    array_job = os.environ.get("SLURM_ARRAY_JOB_ID")
     job_id = (
-        f"{job_id}_{os.environ.get('SLURM_ARRAY_TASK_ID')}"
-        if job_id
+        f"{array_job}_{os.environ.get('SLURM_ARRAY_TASK_ID')}"
+        if array_job
         else os.environ.get("SLURM_JOB_ID", "?")
     )
-    with open(log_path, "a") as fh:
-        fh.write(
-            f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] slurm job {job_id} on "
-            f"{socket.gethostname()} (restart {os.environ.get('SLURM_RESTART_COUNT', '0')}), "
-            f"attempt {item.attempt}, job log folder {os.environ.get('SUBMITIT_FOLDER', '?')}\n"
-        )
+    return (
+        f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] task {item.task_id} attempt {item.attempt}: "
+        f"slurm job {job_id} on {socket.gethostname()} "
+        f"(restart {os.environ.get('SLURM_RESTART_COUNT', '0')}), "
+        f"job logs in {os.environ.get('SUBMITIT_FOLDER', '?')}"
+    )
 
 
 def _kind_payload(kind: str) -> type | None:

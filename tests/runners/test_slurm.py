@@ -22,6 +22,7 @@ from cotrainctl.runners.slurm import SlurmRunner
 from cotrainctl.tasks.base import MANIFEST_FILE, Resources, TaskContext, TaskKind, TaskParams
 from cotrainctl.tasks.base import TaskResult as Result
 from cotrainctl.tasks.registry import register
+from tests.runners.conformance import CHECKS
 
 pytestmark = pytest.mark.slurm
 
@@ -161,6 +162,15 @@ def sacct_jobs(name: str, since: str) -> list[str]:
         timeout=30,
     ).stdout
     return [line for line in out.split() if line]
+
+
+@pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)
+def test_slurm_runner_conformance(check, slurm_env: dict[str, str], tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    runner = make_runner(tmp_path, slurm_env["partition"])
+    try:
+        check(runner, tmp_path)
+    finally:
+        runner.close()
 
 
 def test_job_array_runs_to_completion(slurm_env: dict[str, str], tmp_path: Path) -> None:
