@@ -216,19 +216,29 @@ class _SectionCache:
             try:
                 self.cache[key] = SECTIONS[section].model_validate(data)
             except ValidationError as exc:
-                problems = format_validation_error(exc, SourceMap(self.source.file), SECTIONS[section])
-                paths = ", ".join(f"{self.axis_locs.get(p, p)}={v!r}" for p, v in overrides)
-                raise RecipeError([f"{self.source.where(self.axis_locs.get(overrides[0][0], ''))}:"
-                                   f" the cell with {paths} is invalid: " + p.split(": ", 1)[1]
-                                   for p in problems]) from None
+                raise RecipeError(self._problems(exc, section, overrides)) from None
         return self.cache[key]
+
+    def _problems(self, exc: ValidationError, section: str,
+                  overrides: list[tuple[str, Any]]) -> list[str]:
+        """Blame the sweep axis that produced the bad value, at the line it was written."""
+        full = [(f"{section}.{path}", value) for path, value in overrides]
+        problems = []
+        for line in format_validation_error(exc, SourceMap(self.source.file), SECTIONS[section]):
+            field, _, message = line.split(": ", 1)[1].partition(": ")
+            dotted = f"{section}.{field}"
+            path, value = next(((p, v) for p, v in full if dotted.startswith(p)), full[0])
+            loc = self.axis_locs.get(path, path)
+            problems.append(f"{self.source.where(loc)}: {loc}: {path}={value!r}: {message}")
+        return problems
 
 
 def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
     """All cells of the recipe's grid, in a stable order."""
     source = source or SourceMap("<recipe>")
     axes, groups = collect_axes(recipe, source)
-    locs = {p: f"sweep.{p}" for p in axes} | {p: "sweep.zip" for g in groups for p in g}
+    locs = {canonical_axis(name): f"sweep.{name}" for name in recipe.sweep.axes()}
+    locs |= {p: f"sweep.zip.{i}" for i, g in enumerate(groups) for p in g}
     for role in ("target", "sim"):
         locs.setdefault(f"datasets.{role}.demos", f"datasets.{role}.demos")
     sections = _SectionCache(recipe, source, locs)

@@ -121,7 +121,7 @@ def _describe(error: dict[str, Any], loc: tuple[Any, ...], model: type[BaseModel
     if kind == "missing":
         return "required field is missing"
     message: str = error["msg"].replace("Input should be", "must be").replace("Value error, ", "")
-    if "input" in error and not isinstance(error["input"], dict):
+    if "input" in error and not isinstance(error["input"], dict) and "got " not in message:
         message += f", got {error['input']!r}"
     return message
 

@@ -84,7 +84,7 @@ class Runner(ABC):
 
     @abstractmethod
     def poll(self, handles: Sequence[Handle]) -> list[WorkState]:
-        """The state of each handle, in order."""
+        """The state of each handle, in order. Finished work keeps reporting its final state."""
 
     @abstractmethod
     def cancel(self, handle: Handle) -> None:

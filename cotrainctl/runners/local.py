@@ -161,7 +161,7 @@ class LocalRunner(Runner):
         for h in handles:
             key = (h.task_id, h.attempt)
             if key in self._finished:
-                states.append(self._finished.pop(key))
+                states.append(self._finished[key])
             elif key in self._busy:
                 states.append(WorkState(Phase.RUNNING))
             else:

@@ -78,7 +78,7 @@ def record_plan(store: Store, plan: Plan, *, recipe_path: str = "", recipe_text:
             session.execute(insert(CellModel), [{"sweep_id": sweep.id, "index": c.index,
                                                  "coords": c.coords} for c in plan.cells])
             ids = dict(session.execute(select(CellModel.index, CellModel.id)
-                                       .where(CellModel.sweep_id == sweep.id)).tuples().all())
+                                       .where(CellModel.sweep_id == sweep.id)).all())
             session.execute(insert(CellTaskModel), [
                 {"cell_id": ids[c.index], "role": role, "task_id": task}
                 for c in plan.cells for role, task in c.tasks.items()])

@@ -1,0 +1,26 @@
+"""Shared fixtures: the test-only task kinds and a store in a temporary folder."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
+import tests.kinds  # noqa: E402,F401  (registers noop/steps in this process too)
+
+
+@pytest.fixture
+def store_dir(tmp_path: Path) -> Path:
+    return tmp_path / "store"
+
+
+@pytest.fixture
+def store(store_dir: Path) -> Iterator[object]:
+    from cotrainctl.store.db import Store
+
+    db = Store.open(store_dir)
+    yield db
+    db.dispose()

@@ -1,0 +1,78 @@
+"""Content-addressed tasks: stable ids, dedup across recipes, prefix views, unused inputs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from cotrainctl.plan.builder import build_plan
+from cotrainctl.recipe.grid import expand
+from cotrainctl.recipe.loader import load_recipe_text
+
+SCALING = """\
+name: scaling
+policy: {preset: tiny}
+train: {steps: 100}
+datasets:
+  target: {demos: [10, 50], shard_size: 10}
+  sim: {env: sim, demos: [100, 250], shard_size: 50}
+sweep:
+  alpha: [0, natural, 0.5, 1]
+"""
+
+
+def plan_of(text: str):  # type: ignore[no-untyped-def]
+    loaded = load_recipe_text(text, "r.yaml")
+    return build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+
+
+def test_ids_are_stable_across_processes() -> None:
+    ids = sorted(plan_of(SCALING).tasks)
+    code = ("import sys; sys.path.insert(0, '.');"
+            "from tests.plan.test_plan_identity import plan_of, SCALING;"
+            "print(' '.join(sorted(plan_of(SCALING).tasks)))")
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True).stdout.split()
+    assert other == ids
+
+
+def test_target_only_and_sim_only_are_shared() -> None:
+    plan = plan_of(SCALING)
+    trains = [t for t in plan.tasks.values() if t.kind == "train"]
+    target_only = [t for t in trains if t.params["alpha"] == 1.0]
+    sim_only = [t for t in trains if t.params["alpha"] == 0.0]
+    assert len(target_only) == 2  # one per |D_T|, not per |D_S|
+    assert len(sim_only) == 2  # one per |D_S|, not per |D_T|
+    assert all("sim" not in t.inputs for t in target_only)
+    assert all("target" not in t.inputs for t in sim_only)
+    # 2 × 2 × {natural, 0.5} cotrained + 2 + 2 baselines
+    assert len(trains) == 8 + 4
+    assert len(plan.cells) == 16
+
+
+def test_prefix_views_share_shards() -> None:
+    plan = plan_of(SCALING)
+    datagen = [t for t in plan.tasks.values() if t.kind == "datagen"]
+    sim_shards = [t for t in datagen if t.params["env"] == "sim"]
+    assert len(sim_shards) == 5  # 250 demos / 50 per shard; the 100-demo view uses 2 of them
+    views = {t.params["n_episodes"]: t for t in plan.tasks.values() if t.kind == "dataset"
+             and t.label.startswith("sim")}
+    assert set(views) == {100, 250}
+    assert set(views[100].inputs.values()) < set(views[250].inputs.values())
+    generator = next(g for g in plan.generators.values() if g["label"].startswith("sim"))
+    assert generator["shards"] == 5 and generator["views"] == [100, 250]
+
+
+def test_same_task_from_two_recipes_is_one_id() -> None:
+    small = SCALING.replace("name: scaling", "name: other").replace("[10, 50]", "[10]")
+    a, b = plan_of(SCALING), plan_of(small)
+    shared = set(a.tasks) & set(b.tasks)
+    assert set(b.tasks) <= set(a.tasks)
+    assert len(shared) == len(b.tasks)
+
+
+def test_changing_a_param_changes_downstream_ids_only() -> None:
+    more_steps = plan_of(SCALING.replace("steps: 100", "steps: 200"))
+    base = plan_of(SCALING)
+    kinds = {base.tasks[t].kind for t in set(base.tasks) - set(more_steps.tasks)}
+    assert kinds == {"train", "eval"}
