@@ -82,6 +82,7 @@ class SlurmProfile(BaseModel):
     log_tail_lines: int = Field(default=20, ge=1)
     unknown_grace_s: float = Field(default=120.0, ge=0)
     lease_s: float = Field(default=120.0, gt=0)
+    poll_interval_s: float = Field(default=10.0, ge=0)
 
     @field_validator("extra_sbatch", mode="before")
     @classmethod

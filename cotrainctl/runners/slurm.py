@@ -156,9 +156,10 @@ class SlurmRunner(Runner):
         self.folder = profile.folder_path(self.store_root).absolute()
         self._finished: dict[str, WorkState] = {}
         self._cancel_requested: set[str] = set()
+        self._last_states: dict[str, WorkState] = {}
+        self._last_poll = float("-inf")
         self._partitions: dict[str, PartitionInfo] | None = None
         self._partitions_at = 0.0
-        self.name = f"slurm (partition {profile.partition or 'default'})"
 
     @classmethod
     def from_profile(cls, fields: dict[str, Any], store_root: Path) -> SlurmRunner:
@@ -454,6 +455,12 @@ class SlurmRunner(Runner):
             RunnerUnavailable: squeue or sacct cannot reach the scheduler (nothing is known to
                 have failed; poll again later).
         """
+        now = time.monotonic()
+        known = all(h.external_id in self._last_states for h in handles)
+        if known and now - self._last_poll < self.profile.poll_interval_s:
+            # the coordinator polls many times a second; the scheduler is asked less often
+            return [self._last_states[h.external_id] for h in handles]
+        self._last_poll = now
         jobs = {h.external_id: self._job(h) for h in handles if h.external_id not in self._finished}
         pending = [job_id for job_id, job in jobs.items() if not job.paths.result_pickle.exists()]
         records = query_jobs(pending)
@@ -470,6 +477,7 @@ class SlurmRunner(Runner):
                 state = self._from_record(handle, job, records.get(job_id))
             if state.phase in FINISHED and state.phase is not Phase.LOST:
                 self._finished[job_id] = state
+            self._last_states[job_id] = state
             states.append(state)
         return states
 

@@ -114,7 +114,14 @@ def slurm_env() -> dict[str, str]:
 
 def make_runner(root: Path, partition: str, **fields: object) -> SlurmRunner:
     return SlurmRunner.from_profile(
-        {"type": "slurm", "partition": partition, "signal_delay_s": 30, **fields}, root
+        {
+            "type": "slurm",
+            "partition": partition,
+            "signal_delay_s": 30,
+            "poll_interval_s": 0.5,
+            **fields,
+        },
+        root,
     )
 
 

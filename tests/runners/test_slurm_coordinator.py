@@ -1,0 +1,175 @@
+"""The coordinator on the Slurm runner: a plan runs through job arrays, and a coordinator
+killed mid-sweep is restarted and re-attaches to its jobs without submitting them again.
+
+Also a coordinator process for the kill test:
+
+    python -m tests.runners.test_slurm_coordinator STORE_DIR PROFILE N_TASKS STEPS STEP_S
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select
+
+os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
+
+from cotrainctl.runners.coordinator import Coordinator  # noqa: E402
+from cotrainctl.runners.profile import load_runner  # noqa: E402
+from cotrainctl.store.db import Store  # noqa: E402
+from cotrainctl.store.models import AttemptModel, TaskModel, TaskState  # noqa: E402
+from cotrainctl.store.repo import record_plan, sweep_task_ids  # noqa: E402
+from tests.coordinator_main import make_plan  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run_coordinator(store_dir: Path, profile: Path, n_tasks: int, steps: int, step_s: float) -> int:
+    """Record the plan of ``tests.coordinator_main`` and run it on the profile's runner."""
+    store = Store.open(store_dir)
+    sweep_id, _ = record_plan(store, make_plan(n_tasks, steps, step_s))
+    with store.session(readonly=True) as session:
+        ids = sweep_task_ids(session, sweep_id)
+    runner, lease_s = load_runner(profile, store_dir)
+    try:
+        outcome = Coordinator(
+            store, runner, ids, retries=1, backoff_s=0.5, lease_s=lease_s, poll_s=0.05
+        ).run()
+    finally:
+        runner.close()
+        store.dispose()
+    print(outcome.counts, flush=True)
+    return outcome.exit_code
+
+
+def write_profile(path: Path, partition: str, job_name: str) -> Path:
+    path.write_text(
+        f"type: slurm\npartition: {partition}\njob_name: {job_name}\n"
+        "poll_interval_s: 0.5\nlease_s: 30\nsignal_delay_s: 30\n"
+    )
+    return path
+
+
+def attempts(store_dir: Path) -> list[AttemptModel]:
+    store = Store.open(store_dir)
+    try:
+        with store.session(readonly=True) as session:
+            rows = session.scalars(select(AttemptModel).order_by(AttemptModel.id)).all()
+            session.expunge_all()
+            return list(rows)
+    finally:
+        store.dispose()
+
+
+def task_states(store_dir: Path) -> dict[str, str]:
+    store = Store.open(store_dir)
+    try:
+        with store.session(readonly=True) as session:
+            return dict(session.execute(select(TaskModel.label, TaskModel.state)).all())
+    finally:
+        store.dispose()
+
+
+def sacct_job_ids(job_name: str) -> list[str]:
+    out = subprocess.run(
+        ["sacct", "-n", "-X", "-P", "-S", "now-1days", "--name", job_name, "-o", "JobID"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=30,
+    ).stdout
+    return sorted(line for line in out.split() if line)
+
+
+def unique_name(stem: str) -> str:
+    return f"{stem}{os.getpid()}x{int(time.time() * 1000) % 10**8}"
+
+
+@pytest.fixture(scope="module")
+def partition() -> str:
+    from tests.runners.test_slurm import _slurm_environment
+
+    values = _slurm_environment()
+    if values is None or subprocess.run(["which", "sbatch"], capture_output=True).returncode:
+        pytest.skip("no Slurm configured: SLURM_CONF unset and no .ci/slurm/start.sh env file")
+    os.environ.update(values)
+    probe = subprocess.run(["sinfo", "-h"], capture_output=True, text=True, timeout=30)
+    if probe.returncode != 0:
+        pytest.skip(f"Slurm not reachable: {probe.stderr.strip()}")
+    return os.environ.get("COTRAINCTL_SLURM_PARTITION", "ci")
+
+
+@pytest.mark.slurm
+def test_plan_runs_through_job_arrays(partition: str, tmp_path: Path) -> None:
+    name = unique_name("plan")
+    profile = write_profile(tmp_path / "slurm.yaml", partition, name)
+    store_dir = tmp_path / "store"
+    assert run_coordinator(store_dir, profile, 3, 3, 0.1) == 0
+    assert set(task_states(store_dir).values()) == {TaskState.SUCCEEDED}
+    rows = attempts(store_dir)
+    assert len(rows) == 4 and all(r.runner == "slurm" and r.external_id for r in rows)
+    leaves = [r.external_id for r in rows[:3]]
+    assert len({job_id.split("_")[0] for job_id in leaves}) == 1, leaves  # one array
+    assert sacct_job_ids(f"{name}-steps") == sorted(r.external_id for r in rows)
+
+
+@pytest.mark.slurm
+def test_killed_coordinator_reattaches_without_resubmitting(partition: str, tmp_path: Path) -> None:
+    name = unique_name("kill")
+    profile = write_profile(tmp_path / "slurm.yaml", partition, name)
+    store_dir = tmp_path / "store"
+    args = [
+        sys.executable,
+        "-m",
+        "tests.runners.test_slurm_coordinator",
+        str(store_dir),
+        str(profile),
+        "2",
+        "24",
+        "0.5",
+    ]
+    first = subprocess.Popen(
+        args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    deadline = time.monotonic() + 60
+    counters = [store_dir / "work"]
+    while True:  # wait until both leaves run as Slurm jobs and have made progress
+        rows = [r for r in attempts(store_dir) if r.external_id] if store_dir.exists() else []
+        counters = list((store_dir / "work").glob("*/count")) if store_dir.exists() else []
+        if len(rows) == 2 and len(counters) == 2:
+            break
+        assert first.poll() is None, first.communicate()[0]
+        assert time.monotonic() < deadline, "leaves never started"
+        time.sleep(0.5)
+    first.send_signal(signal.SIGKILL)
+    first.wait(timeout=30)
+    submitted = sorted(r.external_id for r in rows)
+
+    second = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert set(task_states(store_dir).values()) == {TaskState.SUCCEEDED}
+    rows = attempts(store_dir)
+    leaf_rows = [r for r in rows if r.external_id in submitted]
+    assert len(leaf_rows) == 2, [(r.task_id[:8], r.number, r.external_id) for r in rows]
+    assert all(r.number == 1 and r.state == TaskState.SUCCEEDED for r in leaf_rows)
+    assert len(rows) == 3  # two leaves, re-attached, and the final task
+    jobs = sacct_job_ids(f"{name}-steps")
+    assert jobs == sorted(r.external_id for r in rows), jobs  # no duplicate submission
+    for counter in counters:  # every step ran exactly once
+        executed = (counter.parent / "executed_steps").read_text().split()
+        assert executed == [str(i) for i in range(1, 25)]
+
+
+if __name__ == "__main__":
+    store_arg, profile_arg, n_arg, steps_arg, step_s_arg = sys.argv[1:6]
+    sys.exit(
+        run_coordinator(
+            Path(store_arg), Path(profile_arg), int(n_arg), int(steps_arg), float(step_s_arg)
+        )
+    )
