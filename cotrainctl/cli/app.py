@@ -23,6 +23,7 @@ COMMAND_MODULES: list[str] = [
     "status",
     "store_cmd",
     "sim",
+    "teleop",
 ]
 
 
