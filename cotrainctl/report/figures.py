@@ -1,0 +1,565 @@
+"""Matplotlib figures of the report.
+
+Figures are built on :class:`matplotlib.figure.Figure` objects with the Agg canvas, never
+through pyplot, so building a report needs no display and leaves no global state behind.
+Colours follow the paper: target data red, sim data blue.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+from cotrainctl.analysis.alpha import AlphaCell
+from cotrainctl.analysis.behaviour import mean_behaviour_curve
+from cotrainctl.analysis.comparisons import Comparison, SearchComparison, SweepCurve
+from cotrainctl.analysis.results import KnnResult, ProbeResult
+from cotrainctl.analysis.scaling import PlateauCurve, PowerLawSummary
+
+TARGET_COLOUR = "#d62728"
+SIM_COLOUR = "#1f77b4"
+POLICY_COLOUR = "#e6a817"
+ARM_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf")
+DPI = 100
+
+# Planar-pushing geometry for the kNN arrow plot (metres, world frame).
+GOAL_XY = (0.587, -0.0355)
+HOME_XY = (0.587, 0.15)
+PUSHER_RADIUS = 0.015
+T_BAR = (0.1651, 0.04064)
+T_STEM = (0.04064, 0.12446)
+T_STEM_OFFSET = 0.08255
+
+
+def new_figure(columns: int = 1, rows: int = 1, width: float = 4.2, height: float = 3.4) -> Figure:
+    """A figure with an Agg canvas sized for ``columns`` × ``rows`` panels."""
+    figure = Figure(figsize=(width * columns, height * rows), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def png_bytes(figure: Figure) -> bytes:
+    """The figure encoded as PNG."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=DPI, facecolor="white")
+    return buffer.getvalue()
+
+
+def _size_colours(sizes: Sequence[int]) -> dict[int, tuple]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    ordered = sorted(set(sizes))
+    span = max(len(ordered) - 1, 1)
+    return {size: cmap(0.85 * i / span) for i, size in enumerate(ordered)}
+
+
+def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
+    """Success vs α, one panel per |D_T|, one line per |D_S|; ★ optimum, ■ natural α, SE bars."""
+    targets = sorted({c.target_demos for c in cells})
+    colours = _size_colours([c.sim_demos for c in cells])
+    figure = new_figure(columns=len(targets))
+    axes = figure.subplots(1, len(targets), squeeze=False, sharey=True)[0]
+    for axis, target in zip(axes, targets, strict=True):
+        for cell in sorted(
+            (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
+        ):
+            colour = colours[cell.sim_demos]
+            alphas = [p.alpha for p in cell.points]
+            axis.errorbar(
+                alphas,
+                [p.success for p in cell.points],
+                yerr=[0.0 if math.isnan(p.se) else p.se for p in cell.points],
+                color=colour,
+                marker="o",
+                markersize=3,
+                capsize=2,
+                label=f"|D_S|={cell.sim_demos}",
+            )
+            best = cell.best
+            axis.plot(
+                best.alpha,
+                best.success,
+                marker="*",
+                markersize=15,
+                color=colour,
+                markeredgecolor="black",
+                linestyle="none",
+            )
+            natural = cell.natural
+            if natural is not None:
+                axis.plot(
+                    natural.alpha,
+                    natural.success,
+                    marker="s",
+                    markersize=7,
+                    color=colour,
+                    markeredgecolor="black",
+                    linestyle="none",
+                )
+        axis.set_title(f"|D_T| = {target}")
+        axis.set_xlabel("α (probability of a target sample)")
+        axis.set_ylim(-0.02, 1.02)
+        axis.set_xlim(-0.03, 1.03)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7, loc="lower center")
+    axes[0].set_ylabel("success rate")
+    figure.suptitle(f"{title}   (★ best α, ■ natural α)")
+    return figure
+
+
+def plateau_figure(curves: Sequence[PlateauCurve], title: str) -> Figure:
+    """Best-α success vs |D_S| (log x), one line per |D_T|, target-only levels dashed."""
+    figure = new_figure(width=5.6, height=3.8)
+    axis = figure.subplots()
+    colours = _size_colours([c.target_demos for c in curves])
+    for curve in curves:
+        colour = colours[curve.target_demos]
+        label = f"|D_T|={curve.target_demos}"
+        if curve.test is not None:
+            verdict = "plateau" if curve.test.plateau else "rising"
+            label += f" ({verdict}, p={curve.test.p_value:.2f})"
+        axis.errorbar(
+            curve.sim_demos,
+            [p.success for p in curve.best],
+            yerr=[0.0 if math.isnan(p.se) else p.se for p in curve.best],
+            color=colour,
+            marker="o",
+            capsize=2,
+            label=label,
+        )
+        base = curve.target_only.get(curve.target_demos)
+        if base is not None and base.n_trials:
+            axis.axhline(base.success, color=colour, linestyle="--", linewidth=1)
+    axis.set_xscale("log")
+    axis.set_xlabel("|D_S| (sim demos)")
+    axis.set_ylabel("best-α success rate")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3, which="both")
+    axis.legend(fontsize=7)
+    axis.set_title(f"{title}   (dashed: target-only)")
+    return figure
+
+
+def equivalent_data_figure(curves: Sequence[PlateauCurve], title: str) -> Figure:
+    """The target-only curve vs |D_T| and, per |D_T|, the best cotrained policy as an arrow."""
+    figure = new_figure(width=5.6, height=3.8)
+    axis = figure.subplots()
+    baseline = curves[0].target_only
+    sizes = sorted(baseline)
+    axis.errorbar(
+        sizes,
+        [baseline[s].success for s in sizes],
+        yerr=[0.0 if math.isnan(baseline[s].se) else baseline[s].se for s in sizes],
+        color="black",
+        marker="o",
+        capsize=2,
+        label="target only (α = 1)",
+    )
+    colours = _size_colours([c.target_demos for c in curves])
+    for curve in curves:
+        candidates = [e for e in curve.equivalent if e is not None]
+        if not candidates:
+            continue
+        best = max(candidates, key=lambda e: e.success)
+        colour = colours[curve.target_demos]
+        axis.annotate(
+            "",
+            xy=(best.equivalent_target_demos, best.success),
+            xytext=(curve.target_demos, best.success),
+            arrowprops={"arrowstyle": "->", "color": colour, "linewidth": 1.5},
+        )
+        prefix = {"lower": "≥", "upper": "≤"}.get(best.bound, "")
+        axis.plot(
+            curve.target_demos,
+            best.success,
+            marker="*",
+            markersize=13,
+            color=colour,
+            markeredgecolor="black",
+            linestyle="none",
+            label=f"best cotrained, |D_T|={curve.target_demos}: {prefix}×{best.multiplier:.1f}",
+        )
+    axis.set_xscale("log")
+    axis.set_xlabel("|D_T| (target demos)")
+    axis.set_ylabel("success rate")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3, which="both")
+    axis.legend(fontsize=7)
+    axis.set_title(f"{title}: equivalent target data")
+    return figure
+
+
+def _cell_name(cell: tuple) -> str:
+    real, target, sim = cell
+    text = f"|D_T|={target}\n|D_S|={sim}"
+    return text + "\n(real)" if real else text
+
+
+def comparison_figure(comparison: Comparison) -> Figure:
+    """Grouped bars: one group per cell, one bar per arm, SE bars."""
+    cells = list(comparison.cells)
+    figure = new_figure(width=max(4.5, 1.2 * len(cells) + 2.0), height=3.6)
+    axis = figure.subplots()
+    width = 0.8 / max(len(comparison.arms), 1)
+    for index, arm in enumerate(comparison.arms):
+        xs, ys, errors = [], [], []
+        for position, cell in enumerate(cells):
+            point = comparison.cells[cell].get(arm)
+            if point is None:
+                continue
+            xs.append(position + (index - (len(comparison.arms) - 1) / 2) * width)
+            ys.append(point.success)
+            errors.append(0.0 if math.isnan(point.se) else point.se)
+        axis.bar(
+            xs,
+            ys,
+            width=width,
+            yerr=errors,
+            capsize=2,
+            label=arm,
+            color=ARM_COLOURS[index % len(ARM_COLOURS)],
+        )
+    axis.set_xticks(range(len(cells)), [_cell_name(c) for c in cells], fontsize=7)
+    axis.set_ylabel("best-α success rate")
+    axis.set_ylim(0, 1.05)
+    axis.grid(alpha=0.3, axis="y")
+    axis.legend(fontsize=7)
+    axis.set_title(comparison.title)
+    return figure
+
+
+def _numeric(levels: Sequence[object]) -> list[float] | None:
+    try:
+        return [float(level) for level in levels]  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+
+
+def sweep_curves_figure(
+    curves: Sequence[SweepCurve], xlabel: str, title: str, log_x: bool = False
+) -> Figure:
+    """Best-α success vs a swept setting, one line per (series, cell), plain baseline dashed."""
+    figure = new_figure(width=5.6, height=3.8)
+    axis = figure.subplots()
+    for index, curve in enumerate(curves):
+        colour = ARM_COLOURS[index % len(ARM_COLOURS)]
+        xs = _numeric(curve.levels)
+        if xs is None or (log_x and min(xs) <= 0):
+            xs = list(range(len(curve.levels)))
+            axis.set_xticks(xs, [str(level) for level in curve.levels])
+        axis.errorbar(
+            xs,
+            [p.success for p in curve.points],
+            yerr=[0.0 if math.isnan(p.se) else p.se for p in curve.points],
+            color=colour,
+            marker="o",
+            capsize=2,
+            label=f"{curve.name}, {_cell_name(curve.cell).replace(chr(10), ', ')}",
+        )
+        if curve.baseline is not None:
+            axis.axhline(curve.baseline.success, color=colour, linestyle="--", linewidth=1)
+    if log_x and all(
+        (_numeric(c.levels) or [0]) and min(_numeric(c.levels) or [0]) > 0 for c in curves
+    ):
+        axis.set_xscale("log")
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel("best-α success rate")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=7)
+    axis.set_title(f"{title}   (dashed: vanilla)")
+    return figure
+
+
+def shifts_figure(curves: Sequence[SweepCurve]) -> Figure:
+    """One panel per shift: bars of best-mixture success per level, the no-shift baseline first."""
+    figure = new_figure(columns=min(len(curves), 4), rows=math.ceil(len(curves) / 4), width=3.6)
+    axes = figure.subplots(math.ceil(len(curves) / 4), min(len(curves), 4), squeeze=False).ravel()
+    for axis, curve in zip(axes, curves, strict=False):
+        labels, values, errors, colours = [], [], [], []
+        if curve.baseline is not None:
+            labels.append("none")
+            values.append(curve.baseline.success)
+            errors.append(0.0 if math.isnan(curve.baseline.se) else curve.baseline.se)
+            colours.append("grey")
+        for level, point in zip(curve.levels, curve.points, strict=True):
+            labels.append(str(level))
+            values.append(point.success)
+            errors.append(0.0 if math.isnan(point.se) else point.se)
+            colours.append(SIM_COLOUR)
+        axis.bar(range(len(values)), values, yerr=errors, capsize=2, color=colours)
+        axis.set_xticks(range(len(values)), labels, fontsize=7, rotation=30)
+        axis.set_ylim(0, 1.05)
+        axis.grid(alpha=0.3, axis="y")
+        axis.set_title(f"{curve.name}\n{_cell_name(curve.cell).replace(chr(10), ', ')}", fontsize=9)
+    for axis in axes[len(curves) :]:
+        axis.set_visible(False)
+    axes[0].set_ylabel("best-mixture success")
+    return figure
+
+
+def power_law_figure(summaries: Sequence[PowerLawSummary]) -> Figure:
+    """Metric vs |D_S| (log–log), one colour per |D_T|, with the joint fit drawn per |D_T|."""
+    figure = new_figure(columns=len(summaries), width=4.6)
+    axes = figure.subplots(1, len(summaries), squeeze=False)[0]
+    for axis, summary in zip(axes, summaries, strict=True):
+        points = summary.points
+        sizes = sorted(set(points.target_demos.astype(int).tolist()))
+        colours = _size_colours(sizes)
+        for size in sizes:
+            mask = points.target_demos == size
+            axis.scatter(
+                points.sim_demos[mask],
+                points.values[mask],
+                color=colours[size],
+                s=14,
+                label=f"|D_T|={size}",
+            )
+            if summary.joint is not None:
+                grid = np.geomspace(points.sim_demos[mask].min(), points.sim_demos[mask].max(), 20)
+                axis.plot(
+                    grid, summary.joint.predict(grid, np.full_like(grid, size)), color=colours[size]
+                )
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel("|D_S|")
+        axis.set_ylabel(summary.points.metric.replace("_", " "))
+        if summary.joint is not None:
+            fit = summary.joint
+            axis.set_title(
+                f"∝ |D_S|^{fit.a:.3f} · |D_T|^{fit.b:.3f}  (R²={fit.r2:.3f})", fontsize=9
+            )
+        else:
+            axis.set_title(f"{summary.points.metric}: no joint fit", fontsize=9)
+        axis.grid(alpha=0.3, which="both")
+        axis.legend(fontsize=7)
+    return figure
+
+
+def real_vs_sim_figure(pairs: Sequence) -> Figure:
+    """Sim success (x) vs real success (y) of matching evaluations, with SE bars."""
+    figure = new_figure(width=4.4, height=4.0)
+    axis = figure.subplots()
+    for index, pair in enumerate(pairs):
+        axis.errorbar(
+            pair.sim.success,
+            pair.real.success,
+            xerr=0.0 if math.isnan(pair.sim.se) else pair.sim.se,
+            yerr=0.0 if math.isnan(pair.real.se) else pair.real.se,
+            marker="o",
+            color=ARM_COLOURS[index % len(ARM_COLOURS)],
+            capsize=2,
+            label=f"|D_T|={pair.target_demos}, |D_S|={pair.sim_demos}, α={pair.alpha_label}",
+        )
+    axis.plot([0, 1], [0, 1], color="grey", linestyle="--", linewidth=1)
+    axis.set_xlim(-0.02, 1.02)
+    axis.set_ylim(-0.02, 1.02)
+    axis.set_xlabel("success in simulation")
+    axis.set_ylabel("success in the real world")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=6)
+    axis.set_title("Real vs sim evaluations")
+    return figure
+
+
+def _goal_t_outline() -> np.ndarray:
+    """Corners of the T slider at the goal pose (top bar centred on the goal position)."""
+    gx, gy = GOAL_XY
+    bw, bh = T_BAR
+    sw, sh = T_STEM
+    stem_top = gy - bh / 2
+    stem_bottom = gy - T_STEM_OFFSET - sh / 2
+    return np.array(
+        [
+            (gx - bw / 2, gy + bh / 2),
+            (gx + bw / 2, gy + bh / 2),
+            (gx + bw / 2, stem_top),
+            (gx + sw / 2, stem_top),
+            (gx + sw / 2, stem_bottom),
+            (gx - sw / 2, stem_bottom),
+            (gx - sw / 2, stem_top),
+            (gx - bw / 2, stem_top),
+        ]
+    )
+
+
+def knn_figure(results: Sequence[KnnResult]) -> Figure:
+    """The arrow plot: each predicted chunk an arrow coloured by its share of D_T neighbours."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["coolwarm"]
+    norm = Normalize(0.0, 1.0)
+    figure = new_figure(columns=len(results), width=4.0, height=4.2)
+    axes = figure.subplots(1, len(results), squeeze=False)[0]
+    for axis, result in zip(axes, results, strict=True):
+        axis.add_patch(
+            Polygon(_goal_t_outline(), closed=True, fill=False, edgecolor="green", linewidth=2)
+        )
+        axis.add_patch(Circle(HOME_XY, PUSHER_RADIUS, fill=False, edgecolor="black"))
+        for chunk, share in zip(result.action_chunks, result.target_share, strict=True):
+            colour = cmap(norm(share))
+            axis.plot(chunk[:, 0], chunk[:, 1], color=colour, linewidth=1)
+            axis.annotate(
+                "",
+                xy=tuple(chunk[-1]),
+                xytext=tuple(chunk[-2] if len(chunk) > 1 else chunk[0]),
+                arrowprops={"arrowstyle": "-|>", "color": colour, "linewidth": 1},
+            )
+        axis.set_aspect("equal")
+        axis.autoscale_view()
+        axis.set_title(
+            f"rollout in {result.env} (k={result.k}, τ={result.tau:g})\n"
+            f"mean D_T share {np.mean(result.target_share):.2f}",
+            fontsize=9,
+        )
+        axis.set_xlabel("x [m]")
+        axis.set_ylabel("y [m]")
+    mappable = _scalar_mappable(cmap, norm)
+    figure.colorbar(
+        mappable, ax=list(axes), label="share of neighbours from D_T (red) vs D_S (blue)"
+    )
+    return figure
+
+
+def _scalar_mappable(cmap: object, norm: Normalize) -> object:
+    from matplotlib.cm import ScalarMappable
+
+    return ScalarMappable(norm=norm, cmap=cmap)
+
+
+def behaviour_figure(series: dict[str, list[np.ndarray]]) -> Figure:
+    """Mean normalized slider error over time per dataset and policy, with SE bands."""
+    figure = new_figure(width=5.6, height=3.8)
+    axis = figure.subplots()
+    fixed = {"D_T": TARGET_COLOUR, "D_S": SIM_COLOUR}
+    others = iter(ARM_COLOURS[2:] * 4)
+    for label, curves in series.items():
+        summary = mean_behaviour_curve(curves)
+        colour = fixed.get(label) or (POLICY_COLOUR if label.startswith("policy") else next(others))
+        steps = np.arange(len(summary.mean))
+        axis.plot(steps, summary.mean, color=colour, label=f"{label} (n={summary.count})")
+        axis.fill_between(
+            steps, summary.mean - summary.se, summary.mean + summary.se, color=colour, alpha=0.2
+        )
+    axis.set_xlabel("time step")
+    axis.set_ylabel("normalized slider error")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=7)
+    axis.set_title("Behaviour: mean normalized slider error")
+    return figure
+
+
+def probes_figure(probes: Sequence[ProbeResult], names: dict[str, str]) -> Figure:
+    """Held-out probe accuracy per policy and location; chance level dashed."""
+    policies = list(dict.fromkeys(p.policy_id for p in probes))
+    locations = list(dict.fromkeys(p.location for p in probes))
+    figure = new_figure(width=max(4.5, 1.4 * len(policies) + 2), height=3.6)
+    axis = figure.subplots()
+    width = 0.8 / len(locations)
+    for index, location in enumerate(locations):
+        xs, ys = [], []
+        for position, policy in enumerate(policies):
+            match = [p for p in probes if p.policy_id == policy and p.location == location]
+            if match:
+                xs.append(position + (index - (len(locations) - 1) / 2) * width)
+                ys.append(match[0].accuracy)
+        axis.bar(xs, ys, width=width, label=location, color=ARM_COLOURS[index % len(ARM_COLOURS)])
+    axis.axhline(0.5, color="grey", linestyle="--", linewidth=1)
+    axis.set_xticks(range(len(policies)), [names.get(p, p[:10]) for p in policies], fontsize=7)
+    axis.set_ylim(0, 1.05)
+    axis.set_ylabel("held-out accuracy (sim vs target)")
+    axis.legend(fontsize=7)
+    axis.set_title("Binary probes   (dashed: chance)")
+    return figure
+
+
+def alpha_search_figure(comparisons: Sequence[SearchComparison]) -> Figure:
+    """Per searched cell: the trials' (α, objective) by order, and the grid curve if any."""
+    figure = new_figure(columns=len(comparisons), width=3.8)
+    axes = figure.subplots(1, len(comparisons), squeeze=False, sharey=True)[0]
+    for axis, comparison in zip(axes, comparisons, strict=True):
+        search = comparison.search
+        order = np.arange(len(search.trials))
+        axis.scatter(
+            [t.alpha for t in search.trials],
+            [t.objective for t in search.trials],
+            c=order,
+            cmap="plasma",
+            s=20,
+            label="search trials",
+        )
+        if search.best is not None:
+            axis.plot(
+                search.best.alpha,
+                search.best.objective,
+                marker="*",
+                markersize=14,
+                color=POLICY_COLOUR,
+                markeredgecolor="black",
+                linestyle="none",
+                label="search best",
+            )
+        if comparison.grid is not None:
+            points = comparison.grid.points
+            axis.plot(
+                [p.alpha for p in points],
+                [p.success for p in points],
+                color="grey",
+                marker="o",
+                markersize=3,
+                label="grid",
+            )
+            best = comparison.grid.best
+            axis.plot(
+                best.alpha,
+                best.success,
+                marker="*",
+                markersize=11,
+                color="grey",
+                markeredgecolor="black",
+                linestyle="none",
+            )
+        axis.set_title(f"|D_T|={search.target_demos}, |D_S|={search.sim_demos}", fontsize=9)
+        axis.set_xlabel("α")
+        axis.set_xlim(-0.03, 1.03)
+        axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=6)
+    axes[0].set_ylabel("objective (success rate)")
+    return figure
+
+
+def compare_best_figure(series: dict[str, list[PlateauCurve]]) -> Figure:
+    """Best-α success vs |D_S| for two sweeps side by side (solid A, dashed B)."""
+    figure = new_figure(width=5.8, height=3.8)
+    axis = figure.subplots()
+    sizes = [c.target_demos for curves in series.values() for c in curves]
+    colours = _size_colours(sizes or [0])
+    for style, (name, curves) in zip(("-", "--", ":"), series.items(), strict=False):
+        for curve in curves:
+            axis.errorbar(
+                curve.sim_demos,
+                [p.success for p in curve.best],
+                yerr=[0.0 if math.isnan(p.se) else p.se for p in curve.best],
+                color=colours[curve.target_demos],
+                linestyle=style,
+                marker="o",
+                capsize=2,
+                label=f"{name}: |D_T|={curve.target_demos}",
+            )
+    axis.set_xscale("log")
+    axis.set_xlabel("|D_S|")
+    axis.set_ylabel("best-α success rate")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3, which="both")
+    axis.legend(fontsize=7)
+    axis.set_title("Best-α success, side by side")
+    return figure

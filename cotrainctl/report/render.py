@@ -1,0 +1,144 @@
+"""Renderers: sections to Markdown, self-contained HTML, CSV files and rich tables."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+from collections.abc import Sequence
+from pathlib import Path
+
+from rich.table import Table as RichTable
+
+from cotrainctl.analysis.table import Table, format_cell
+from cotrainctl.report.sections import Section
+
+HTML_STYLE = """
+body { font-family: -apple-system, 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto;
+       max-width: 1200px; color: #222; padding: 0 1em; }
+h1 { border-bottom: 2px solid #444; } h2 { border-bottom: 1px solid #bbb; margin-top: 2em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.85em; }
+th, td { border: 1px solid #ccc; padding: 3px 7px; text-align: right; white-space: nowrap; }
+th { background: #f0f0f0; } td:first-child, th:first-child { text-align: left; }
+.missing { background: #fff6e0; border-left: 4px solid #e6a817; padding: 0.4em 1em; }
+.note { color: #555; font-size: 0.85em; }
+figure { margin: 1em 0; } figcaption { color: #555; font-size: 0.85em; }
+img { max-width: 100%; border: 1px solid #eee; }
+nav li { display: inline; margin-right: 1em; }
+"""
+
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def markdown_table(table: Table) -> str:
+    """A GitHub pipe table with its title and notes."""
+    lines = [f"**{table.title}**", ""]
+    if not table.rows:
+        return "\n".join([*lines, "_(no rows)_", ""])
+    lines.append("| " + " | ".join(_md_escape(c) for c in table.columns) + " |")
+    lines.append("|" + "|".join("---" for _ in table.columns) + "|")
+    for row in table.rows:
+        lines.append("| " + " | ".join(_md_escape(format_cell(v)) for v in row) + " |")
+    lines.append("")
+    lines.extend(f"_{_md_escape(note)}_" for note in table.notes)
+    lines.append("")
+    return "\n".join(lines)
+
+
+def render_markdown(title: str, sections: Sequence[Section], figure_paths: dict[str, str]) -> str:
+    """The Markdown report; figures are referenced by the relative paths given."""
+    parts = [f"# {title}", ""]
+    parts.extend(f"- [{s.title}](#{s.id})" for s in sections)
+    parts.append("")
+    for section in sections:
+        parts.extend([f'<a id="{section.id}"></a>', "", f"## {section.title}", ""])
+        parts.extend([*section.text, ""])
+        if section.missing:
+            parts.append("> **Missing:**")
+            parts.extend(f"> - {_md_escape(m)}" for m in section.missing)
+            parts.append("")
+        parts.extend(markdown_table(t) for t in section.tables if t.display)
+        for item in section.figures:
+            parts.extend([f"![{item.caption}]({figure_paths[item.name]})", ""])
+    return "\n".join(parts)
+
+
+def html_table(table: Table) -> str:
+    """An HTML table with its title and notes."""
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in table.columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(format_cell(v))}</td>" for v in row) + "</tr>"
+        for row in table.rows
+    )
+    rows = (
+        f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        if table.rows
+        else "<p><em>(no rows)</em></p>"
+    )
+    notes = "".join(f'<p class="note">{html.escape(n)}</p>' for n in table.notes)
+    return f"<h3>{html.escape(table.title)}</h3>{rows}{notes}"
+
+
+def _inline_markdown(text: str) -> str:
+    """Escape text and turn **bold** and `code` spans into HTML."""
+    escaped = html.escape(text)
+    for marker, tag in (("**", "strong"), ("`", "code")):
+        pieces = escaped.split(marker)
+        escaped = (
+            "".join(
+                piece if i % 2 == 0 or i == len(pieces) - 1 else f"<{tag}>{piece}</{tag}>"
+                for i, piece in enumerate(pieces)
+            )
+            if len(pieces) >= 3
+            else escaped
+        )
+    return escaped
+
+
+def render_html(title: str, sections: Sequence[Section], figure_png: dict[str, bytes]) -> str:
+    """A self-contained HTML page: CSS inline and every figure embedded as base64 PNG."""
+    nav = "".join(f'<li><a href="#{s.id}">{html.escape(s.title)}</a></li>' for s in sections)
+    body = []
+    for section in sections:
+        body.append(f'<section id="{section.id}"><h2>{html.escape(section.title)}</h2>')
+        body.extend(f"<p>{_inline_markdown(t)}</p>" for t in section.text)
+        if section.missing:
+            items = "".join(f"<li>{html.escape(m)}</li>" for m in section.missing)
+            body.append(f'<div class="missing"><strong>Missing:</strong><ul>{items}</ul></div>')
+        body.extend(html_table(t) for t in section.tables if t.display)
+        for item in section.figures:
+            data = base64.b64encode(figure_png[item.name]).decode("ascii")
+            body.append(
+                f'<figure><img alt="{html.escape(item.caption)}" src="data:image/png;base64,{data}">'
+                f"<figcaption>{html.escape(item.caption)}</figcaption></figure>"
+            )
+        body.append("</section>")
+    return (
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+        f"<title>{html.escape(title)}</title><style>{HTML_STYLE}</style></head>"
+        f"<body><h1>{html.escape(title)}</h1><nav><ul>{nav}</ul></nav>{''.join(body)}</body></html>"
+    )
+
+
+def write_csv(table: Table, directory: Path) -> Path:
+    """Write ``<name>.csv`` into ``directory`` and return its path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    header, rows = table.csv_table()
+    path = directory / f"{table.name}.csv"
+    with path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(header)
+        writer.writerows(rows)
+    return path
+
+
+def rich_table(table: Table) -> RichTable:
+    """The table for the terminal."""
+    out = RichTable(title=table.title, caption=" ".join(table.notes) or None)
+    for index, column in enumerate(table.columns):
+        out.add_column(column, justify="left" if index == 0 else "right")
+    for row in table.rows:
+        out.add_row(*(format_cell(v) for v in row))
+    return out

@@ -1,0 +1,1007 @@
+"""The report's sections: each computes its analyses, tables and figures from a sweep's results.
+
+Every builder returns a :class:`Section` even without data; its ``missing`` list then says
+what the sweep lacks for it, so the report always has the same outline.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from cotrainctl.analysis.alpha import AlphaCell, AlphaPoint, alpha_cells, config_label, is_primary
+from cotrainctl.analysis.comparisons import (
+    Comparison,
+    SweepCurve,
+    cfg_curves,
+    finetune_comparison,
+    loss_comparison,
+    loss_weight_curves,
+    onehot_comparison,
+    real_vs_sim_pairs,
+    search_comparisons,
+    shift_curves,
+)
+from cotrainctl.analysis.results import SweepResults
+from cotrainctl.analysis.scaling import METRICS, PlateauCurve, plateau_curves, power_law_summary
+from cotrainctl.analysis.table import Measure, Table
+from cotrainctl.report import figures
+
+MAX_GROUP_FIGURES = 6
+MAX_KNN_PANELS = 4
+MAX_BEHAVIOUR_POLICIES = 4
+SE_NOTE = "± is the standard error sqrt(p(1−p)/n) over the pooled trials of all seeds."
+
+
+@dataclass
+class FigureItem:
+    """One figure of a section: a file-safe name, a caption and the matplotlib figure."""
+
+    name: str
+    caption: str
+    figure: Figure
+
+
+@dataclass
+class Section:
+    """One part of the report.
+
+    Attributes:
+        id: Anchor and file-name prefix.
+        title: Heading.
+        text: Paragraphs explaining what the section computes.
+        tables: Tables shown (and written as CSV).
+        figures: Figures shown (and written as PNG).
+        missing: What the sweep lacks for this section; empty when complete.
+    """
+
+    id: str
+    title: str
+    text: list[str] = field(default_factory=list)
+    tables: list[Table] = field(default_factory=list)
+    figures: list[FigureItem] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+
+def _measure(point: AlphaPoint | None, markers: str = "") -> Measure:
+    if point is None or not point.pooled.n_trials:
+        return Measure(math.nan)
+    return Measure(point.success, point.se, markers)
+
+
+def _eval_name(real: bool) -> str:
+    return "real" if real else "sim"
+
+
+def _slug(text: str) -> str:
+    cleaned = "".join(ch if ch.isascii() and ch.isalnum() else "_" for ch in text.lower())
+    return "_".join(part for part in cleaned.split("_") if part) or "x"
+
+
+def policy_name(results: SweepResults, policy_id: str) -> str:
+    """A readable name of a policy from its cell, e.g. ``|D_T|=50 |D_S|=500 α=0.75 vanilla``."""
+    policy = results.policy(policy_id)
+    if policy is None:
+        return policy_id[:12]
+    return (
+        f"|D_T|={policy.target_demos} |D_S|={policy.sim_demos} α={policy.alpha_label} "
+        f"{config_label(policy)}"
+    )
+
+
+# -- overview ---------------------------------------------------------------------------------
+def overview_section(results: SweepResults) -> Section:
+    """Counts of what the sweep holds and the notes on unfinished work."""
+    policies = results.policies
+    real = [p for p in policies if p.real]
+    section = Section(id="overview", title="Overview")
+    section.text.append(
+        f"Sweep **{results.name}**: {len({p.policy_id for p in policies})} policies, "
+        f"{len({p.eval_id for p in policies})} evaluations ({len(real)} real-world), "
+        f"{sum(p.n_trials for p in policies)} trials; {len(results.probes)} probe results, "
+        f"{len(results.knn)} kNN attributions, {len(results.alpha_searches)} α searches."
+    )
+    section.missing.extend(results.missing)
+    if not policies:
+        section.missing.append("no evaluated policies yet")
+    empty = [p for p in policies if not p.n_trials]
+    if empty:
+        section.missing.append(f"{len(empty)} evaluations have no finished trials")
+    return section
+
+
+# -- best α -----------------------------------------------------------------------------------
+def _alpha_columns(cells: Sequence[AlphaCell]) -> list[str]:
+    labels: dict[str, float] = {}
+    for cell in cells:
+        for point in cell.points:
+            if point.alpha_label != "natural":
+                labels.setdefault(point.alpha_label, point.alpha)
+    ordered = sorted(labels, key=lambda label: labels[label])
+    if any(cell.natural for cell in cells):
+        position = next((i for i, label in enumerate(ordered) if labels[label] > 0), len(ordered))
+        ordered.insert(position, "natural")
+    return ordered
+
+
+def _alpha_row(cell: AlphaCell, columns: list[str]) -> list[object]:
+    by_label = {point.alpha_label: point for point in cell.points}
+    best = cell.best
+    values: list[object] = []
+    for label in columns:
+        point = by_label.get(label)
+        markers = ("★" if point is best else "") + (
+            "■" if point is not None and point.natural else ""
+        )
+        values.append(_measure(point, markers) if point else None)
+    natural = cell.natural
+    target = cell.target_only
+    sim = cell.sim_only
+    return [
+        cell.config,
+        _eval_name(cell.real),
+        cell.target_demos,
+        cell.sim_demos,
+        natural.alpha if natural else cell.target_demos / (cell.target_demos + cell.sim_demos),
+        *values,
+        best.alpha_label,
+        Measure(target.success, target.se) if target and target.n_trials else None,
+        Measure(sim.success, sim.se) if sim and sim.n_trials else None,
+        cell.improvement,
+    ]
+
+
+def alpha_points_table(cells: Sequence[AlphaCell]) -> Table:
+    """Every (configuration, cell, α) point in long format, written as CSV only."""
+    rows = [
+        [
+            cell.config,
+            _eval_name(cell.real),
+            cell.target_demos,
+            cell.sim_demos,
+            point.alpha_label,
+            point.alpha,
+            point.pooled.n_success,
+            point.pooled.n_trials,
+            point.success,
+            point.se,
+            point is cell.best,
+            point.natural,
+        ]
+        for cell in cells
+        for point in cell.points
+    ]
+    return Table(
+        name="alpha_points",
+        title="Success per (configuration, |D_T|, |D_S|, α)",
+        columns=[
+            "config",
+            "eval",
+            "target_demos",
+            "sim_demos",
+            "alpha_label",
+            "alpha",
+            "n_success",
+            "n_trials",
+            "success_rate",
+            "se",
+            "is_best",
+            "is_natural",
+        ],
+        rows=rows,
+        display=False,
+    )
+
+
+def best_alpha_table(cells: Sequence[AlphaCell]) -> Table:
+    """The best-α table: success ± SE per α, ★ best, ■ natural, baselines, improvement."""
+    columns = _alpha_columns(cells)
+    return Table(
+        name="best_alpha",
+        title="Best α per (|D_T|, |D_S|)",
+        columns=[
+            "config",
+            "eval",
+            "|D_T|",
+            "|D_S|",
+            "natural α",
+            *[f"α={c}" if c != "natural" else "α=natural" for c in columns],
+            "best α",
+            "target-only",
+            "sim-only",
+            "improvement ×",
+        ],
+        rows=[_alpha_row(cell, columns) for cell in cells],
+        notes=[
+            "★ best α of the cell; ■ natural α = |D_T|/(|D_T|+|D_S|). " + SE_NOTE,
+            "Improvement × = best cotrained success (0 < α < 1) / target-only success (α = 1).",
+            "Baselines come from the same configuration, else from vanilla policies.",
+        ],
+    )
+
+
+def _sizes_text(values: Sequence[int]) -> str:
+    return "{" + ", ".join(str(v) for v in sorted(set(values))) + "}"
+
+
+def _missing_baselines(cells: Sequence[AlphaCell]) -> list[str]:
+    """One line per (configuration, eval, baseline) listing the |D_T| or |D_S| without it."""
+    lacking: dict[tuple[str, str], list[int]] = defaultdict(list)
+    for cell in cells:
+        group = f"{cell.config} ({_eval_name(cell.real)})"
+        if cell.target_only is None:
+            lacking[(group, "target")].append(cell.target_demos)
+        if cell.sim_only is None:
+            lacking[(group, "sim")].append(cell.sim_demos)
+    return [
+        f"{group}: no target-only (α = 1) policy for |D_T| ∈ {_sizes_text(sizes)}"
+        if kind == "target"
+        else f"{group}: no sim-only (α = 0) policy for |D_S| ∈ {_sizes_text(sizes)}"
+        for (group, kind), sizes in lacking.items()
+    ]
+
+
+def best_alpha_section(
+    results: SweepResults, cells: list[AlphaCell], every_cell: list[AlphaCell]
+) -> Section:
+    """Best α per cell with natural-α marker, baselines and improvement factor."""
+    section = Section(
+        id="best-alpha",
+        title="Best α",
+        text=[
+            "For every (configuration, |D_T|, |D_S|) cell: the success rate of each mixing ratio α "
+            "(the probability that a training sample comes from the target data), the best α, "
+            "the target-only (α = 1) and sim-only (α = 0) baselines, and how many times better "
+            "the best cotrained policy is than target-only. Configurations with finetuning, "
+            "shifts, gap variants or strategy weights are compared in their own sections; every "
+            "cell of every configuration is in `alpha_points.csv`."
+        ],
+    )
+    if every_cell:
+        section.tables.append(alpha_points_table(every_cell))
+    if not cells:
+        section.missing.append("no evaluated policy with both |D_T| > 0 and |D_S| > 0")
+        return section
+    section.tables.append(best_alpha_table(cells))
+    section.missing.extend(_missing_baselines(cells))
+    return section
+
+
+def _grouped(cells: Sequence[AlphaCell]) -> dict[tuple[str, bool], list[AlphaCell]]:
+    groups: dict[tuple[str, bool], list[AlphaCell]] = defaultdict(list)
+    for cell in cells:
+        groups[(cell.config, cell.real)].append(cell)
+    return groups
+
+
+def alpha_curves_section(cells: list[AlphaCell]) -> Section:
+    """Success vs α, one panel per |D_T| and one line per |D_S| (the paper's Figs. 3 and 6)."""
+    section = Section(
+        id="alpha-curves",
+        title="α curves",
+        text=[
+            "Success vs α per |D_S|, one panel per |D_T|; ★ marks the optimum, ■ the natural "
+            "ratio, bars are ± SE."
+        ],
+    )
+    groups = {k: v for k, v in _grouped(cells).items() if any(len(c.points) >= 2 for c in v)}
+    groups = dict(sorted(groups.items(), key=lambda item: (-len(item[1]), item[0])))
+    if not groups:
+        section.missing.append("no cell with two or more α values evaluated")
+    for index, ((config, real), members) in enumerate(groups.items()):
+        if index >= MAX_GROUP_FIGURES:
+            section.missing.append(
+                f"{len(groups) - MAX_GROUP_FIGURES} more configurations not drawn"
+            )
+            break
+        title = f"{config} ({_eval_name(real)})"
+        section.figures.append(
+            FigureItem(
+                name=f"alpha_curves_{_slug(config)}_{_eval_name(real)}",
+                caption=f"Success vs α: {title}",
+                figure=figures.alpha_curves_figure(members, title),
+            )
+        )
+    return section
+
+
+# -- plateaus ---------------------------------------------------------------------------------
+def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
+    """The plateau-test table and the equivalent-target-data table."""
+    plateau_rows = []
+    for curve in curves:
+        test = curve.test
+        plateau_rows.append(
+            [
+                curve.config,
+                _eval_name(curve.real),
+                curve.target_demos,
+                ", ".join(str(s) for s in test.sizes)
+                if test
+                else ", ".join(map(str, curve.sim_demos)),
+                Measure(test.slope, test.slope_se) if test else None,
+                test.p_value if test else None,
+                ("plateau" if test.plateau else "rising/falling") if test else "needs ≥ 2 sizes",
+            ]
+        )
+    equivalent_rows = []
+    for curve in curves:
+        for sim_demos, equivalent in zip(curve.sim_demos, curve.equivalent, strict=True):
+            if equivalent is None:
+                continue
+            prefix = {"lower": "≥ ", "upper": "≤ "}.get(equivalent.bound, "")
+            equivalent_rows.append(
+                [
+                    curve.config,
+                    _eval_name(curve.real),
+                    curve.target_demos,
+                    sim_demos,
+                    equivalent.success,
+                    equivalent.equivalent_target_demos,
+                    f"{prefix}{equivalent.multiplier:.2f}",
+                    equivalent.bound,
+                ]
+            )
+    plateau = Table(
+        name="plateaus",
+        title="Plateau test: slope of best-α success vs log10 |D_S| over the largest sizes",
+        columns=[
+            "config",
+            "eval",
+            "|D_T|",
+            "|D_S| tested",
+            "slope per decade ± SE",
+            "p",
+            "verdict",
+        ],
+        rows=plateau_rows,
+        notes=[
+            "Weighted least squares with weights 1/SE² (SE from (s+1)/(n+2) so no point has "
+            "zero variance) and a two-sided z-test; a plateau is a slope not distinguishable "
+            "from 0 at the 5% level. Few trials make every slope look flat: read the SE."
+        ],
+    )
+    equivalent = Table(
+        name="equivalent_target_data",
+        title="Equivalent target data",
+        columns=[
+            "config",
+            "eval",
+            "|D_T|",
+            "|D_S|",
+            "best cotrained success",
+            "equivalent |D_T| (target-only)",
+            "multiplier ×",
+            "bound",
+        ],
+        rows=equivalent_rows,
+        notes=[
+            "The target-only curve (α = 1, made non-decreasing) is interpolated linearly in "
+            "log |D_T|. 'lower': the cotrained policy beats every target-only size, so the "
+            "multiplier is at least the value shown."
+        ],
+    )
+    return plateau, equivalent
+
+
+def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
+    """Best success vs |D_S| per |D_T| with a plateau test and the equivalent-data multiplier."""
+    section = Section(
+        id="plateaus",
+        title="Plateaus and equivalent target data",
+        text=[
+            "Best-α success vs |D_S| for each |D_T| (the paper's Fig. 8), whether it has stopped "
+            "growing over the largest sizes, and how many target demos a target-only policy "
+            "would need to match the best cotrained policy."
+        ],
+    )
+    curves = plateau_curves(cells, results.policies)
+    if not curves:
+        section.missing.append("no cotrained cells evaluated")
+        return section
+    single = defaultdict(list)
+    for curve in curves:
+        if len(curve.sim_demos) < 2:
+            single[f"{curve.config} ({_eval_name(curve.real)})"].append(curve.target_demos)
+        elif len(curve.sim_demos) < 3:
+            section.missing.append(
+                f"{curve.config} ({_eval_name(curve.real)}), |D_T|={curve.target_demos}: only 2 "
+                "|D_S| values; the plateau test uses the 3 largest when there are more"
+            )
+    section.missing.extend(
+        f"{group}: one |D_S| only for |D_T| ∈ {_sizes_text(sizes)}, no curve to test"
+        for group, sizes in single.items()
+    )
+    curves = [c for c in curves if len(c.sim_demos) >= 2]
+    if not curves:
+        return section
+    plateau, equivalent = plateau_tables(curves)
+    section.tables.extend([plateau, equivalent])
+    groups: dict[tuple[str, bool], list[PlateauCurve]] = defaultdict(list)
+    for curve in curves:
+        groups[(curve.config, curve.real)].append(curve)
+    for (config, real), members in list(groups.items())[:MAX_GROUP_FIGURES]:
+        title = f"{config} ({_eval_name(real)})"
+        section.figures.append(
+            FigureItem(
+                name=f"plateaus_{_slug(config)}_{_eval_name(real)}",
+                caption=f"Best-α success vs |D_S|: {title}",
+                figure=figures.plateau_figure(members, title),
+            )
+        )
+        if any(e is not None for c in members for e in c.equivalent):
+            section.figures.append(
+                FigureItem(
+                    name=f"equivalent_{_slug(config)}_{_eval_name(real)}",
+                    caption=f"Equivalent target data: {title}",
+                    figure=figures.equivalent_data_figure(members, title),
+                )
+            )
+        elif not members[0].target_only:
+            section.missing.append(
+                f"{title}: no target-only (α = 1) policies, needed for the equivalent-data multiplier"
+            )
+    return section
+
+
+# -- comparisons ------------------------------------------------------------------------------
+def comparison_table(comparison: Comparison, name: str) -> Table:
+    """One row per cell, one column per arm: best-α success ± SE (α in the markers)."""
+    rows = []
+    for (real, target, sim), arms in comparison.cells.items():
+        values = [
+            _measure(arms.get(arm), f"(α={arms[arm].alpha_label})") if arm in arms else None
+            for arm in comparison.arms
+        ]
+        rows.append([_eval_name(real), target, sim, *values])
+    return Table(
+        name=name,
+        title=comparison.title,
+        columns=["eval", "|D_T|", "|D_S|", *comparison.arms],
+        rows=rows,
+        notes=["Each entry is the best α of that configuration in the cell. " + SE_NOTE],
+    )
+
+
+def _comparison_parts(section: Section, comparison: Comparison, name: str, needs: str) -> None:
+    if comparison.empty:
+        section.missing.append(f"{comparison.title}: {needs}")
+        return
+    section.tables.append(comparison_table(comparison, name))
+    section.figures.append(
+        FigureItem(
+            name=name, caption=comparison.title, figure=figures.comparison_figure(comparison)
+        )
+    )
+
+
+def finetune_section(results: SweepResults) -> Section:
+    """Sim-only pretrain + finetune vs cotrain vs cotrain + finetune."""
+    section = Section(
+        id="finetuning",
+        title="Finetuning comparison",
+        text=[
+            "Sim-only pretraining followed by finetuning on the target data, against cotraining "
+            "and against cotraining followed by finetuning, in each cell."
+        ],
+    )
+    _comparison_parts(
+        section,
+        finetune_comparison(results.policies),
+        "finetuning",
+        "needs finetuned policies (a `finetune:` stage) next to cotrained ones",
+    )
+    return section
+
+
+def _level_text(level: object) -> str:
+    return f"{level:g}" if isinstance(level, float) else str(level)
+
+
+def sweep_curve_table(curves: Sequence[SweepCurve], name: str, title: str, level: str) -> Table:
+    """One row per (series, cell, level): best α, success ± SE and the plain baseline."""
+    rows = []
+    for curve in curves:
+        real, target, sim = curve.cell
+        for value, point in zip(curve.levels, curve.points, strict=True):
+            rows.append(
+                [
+                    curve.name,
+                    _level_text(value),
+                    _eval_name(real),
+                    target,
+                    sim,
+                    point.alpha_label,
+                    _measure(point),
+                    _measure(curve.baseline),
+                ]
+            )
+    return Table(
+        name=name,
+        title=title,
+        columns=[
+            "series",
+            level,
+            "eval",
+            "|D_T|",
+            "|D_S|",
+            "best α",
+            "success",
+            "vanilla baseline",
+        ],
+        rows=rows,
+        notes=[SE_NOTE],
+    )
+
+
+def shifts_section(results: SweepResults) -> Section:
+    """Best-mixture success per distribution shift and level, with the no-gap variants."""
+    section = Section(
+        id="shifts",
+        title="Distribution shifts",
+        text=[
+            "Best-mixture success for sim data generated with one shift at a time (colour mean, "
+            "colour randomization, camera, centre of mass, goal, object) and for the no-gap "
+            "variants; grey bars are the unshifted baseline of the same cell."
+        ],
+    )
+    curves = shift_curves(results.policies)
+    if not curves:
+        section.missing.append("no policies trained on shifted sim data or gap variants")
+        return section
+    section.tables.append(sweep_curve_table(curves, "shifts", "Distribution shifts", "level"))
+    section.figures.append(
+        FigureItem(
+            name="shifts", caption="Distribution shifts", figure=figures.shifts_figure(curves)
+        )
+    )
+    if all(curve.baseline is None for curve in curves):
+        section.missing.append("no unshifted vanilla policies in the shifted cells (baseline)")
+    return section
+
+
+def ablations_section(results: SweepResults) -> Section:
+    """One-hot vs vanilla, CFG success vs w, vanilla vs MMD vs adversarial."""
+    section = Section(
+        id="ablations",
+        title="Ablations",
+        text=[
+            "Domain conditioning and domain-invariance losses against vanilla cotraining, each at "
+            "its best α (and best λ for MMD and adversarial)."
+        ],
+    )
+    _comparison_parts(
+        section,
+        onehot_comparison(results.policies),
+        "onehot_vs_vanilla",
+        "needs one-hot (`strategy: onehot`) and vanilla policies in the same cells",
+    )
+    cfg = cfg_curves(results.policies)
+    if cfg:
+        section.tables.append(sweep_curve_table(cfg, "cfg", "CFG success vs w", "w"))
+        section.figures.append(
+            FigureItem(
+                name="cfg",
+                caption="CFG success vs guidance weight w",
+                figure=figures.sweep_curves_figure(cfg, "guidance weight w", "CFG"),
+            )
+        )
+    else:
+        section.missing.append("CFG: no `strategy: cfg` policies")
+    _comparison_parts(
+        section,
+        loss_comparison(results.policies),
+        "losses",
+        "needs MMD or adversarial policies next to vanilla ones",
+    )
+    weights = loss_weight_curves(results.policies)
+    if weights:
+        section.tables.append(sweep_curve_table(weights, "loss_weights", "Success vs λ", "λ"))
+        section.figures.append(
+            FigureItem(
+                name="loss_weights",
+                caption="MMD / adversarial success vs λ",
+                figure=figures.sweep_curves_figure(weights, "λ", "MMD / adversarial", log_x=True),
+            )
+        )
+    return section
+
+
+# -- power laws -------------------------------------------------------------------------------
+def _ci(interval: tuple[float, float]) -> str:
+    low, high = interval
+    return "—" if math.isnan(low) else f"[{low:.3f}, {high:.3f}]"
+
+
+def power_laws_section(results: SweepResults, n_bootstrap: int = 1000) -> Section:
+    """Target test loss and action MSE vs |D_S| (log–log) and the joint fit L = c·|D_S|^a·|D_T|^b."""
+    section = Section(
+        id="power-laws",
+        title="Power laws",
+        text=[
+            "Least squares on log L = log c + a·log|D_S| + b·log|D_T| for the target test loss and "
+            "action MSE of plain cotrained policies (natural α where present, as in the paper), "
+            "R² in log space and 95% bootstrap intervals of the exponents."
+        ],
+    )
+    summaries = [power_law_summary(results.policies, m, n_bootstrap=n_bootstrap) for m in METRICS]
+    fit_rows, line_rows = [], []
+    for summary in summaries:
+        metric = summary.points.metric
+        if not len(summary.points.values):
+            section.missing.append(f"{metric}: no values recorded for plain cotrained policies")
+            continue
+        if summary.joint is None:
+            section.missing.append(f"{metric}: {summary.problem}")
+        else:
+            fit = summary.joint
+            fit_rows.append(
+                [
+                    metric,
+                    fit.n_points,
+                    summary.points.selection,
+                    fit.a,
+                    _ci(fit.a_ci),
+                    fit.b,
+                    _ci(fit.b_ci),
+                    fit.c,
+                    fit.r2,
+                ]
+            )
+        for size, line in sorted(summary.lines.items()):
+            line_rows.append([metric, size, line.slope, line.r2])
+    if fit_rows:
+        section.tables.append(
+            Table(
+                name="power_laws",
+                title="Joint power-law fits L = c·|D_S|^a·|D_T|^b",
+                columns=[
+                    "metric",
+                    "points",
+                    "selection",
+                    "a (|D_S|)",
+                    "a 95% CI",
+                    "b (|D_T|)",
+                    "b 95% CI",
+                    "c",
+                    "R²",
+                ],
+                rows=fit_rows,
+            )
+        )
+    if line_rows:
+        section.tables.append(
+            Table(
+                name="power_law_lines",
+                title="Per-|D_T| fits L = c·|D_S|^slope",
+                columns=["metric", "|D_T|", "slope", "R²"],
+                rows=line_rows,
+            )
+        )
+    drawable = [s for s in summaries if len(s.points.values)]
+    if drawable:
+        section.figures.append(
+            FigureItem(
+                name="power_laws",
+                caption="Power laws (log–log)",
+                figure=figures.power_law_figure(drawable),
+            )
+        )
+    return section
+
+
+# -- real vs sim ------------------------------------------------------------------------------
+def real_vs_sim_section(results: SweepResults) -> Section:
+    """Real-world evaluations next to simulated ones of the same configuration, sizes and α."""
+    section = Section(
+        id="real-vs-sim",
+        title="Real vs sim evaluations",
+        text=[
+            "Real-world (operator-judged) evaluations appear in every table above with eval = "
+            "real; here they are set against simulated evaluations of the same policy setup."
+        ],
+    )
+    real = [p for p in results.policies if p.real]
+    if not real:
+        section.missing.append("no real-world evaluations recorded")
+        return section
+    pairs = real_vs_sim_pairs(results.policies)
+    if not pairs:
+        section.missing.append(
+            f"{len(real)} real-world evaluations, none with a simulated evaluation of the same "
+            "configuration, sizes and α"
+        )
+        return section
+    section.tables.append(
+        Table(
+            name="real_vs_sim",
+            title="Real vs sim",
+            columns=["config", "|D_T|", "|D_S|", "α", "sim success", "real success"],
+            rows=[
+                [
+                    p.label,
+                    p.target_demos,
+                    p.sim_demos,
+                    p.alpha_label,
+                    _measure(p.sim),
+                    _measure(p.real),
+                ]
+                for p in pairs
+            ],
+            notes=[SE_NOTE],
+        )
+    )
+    section.figures.append(
+        FigureItem(
+            name="real_vs_sim",
+            caption="Real vs sim success",
+            figure=figures.real_vs_sim_figure(pairs),
+        )
+    )
+    return section
+
+
+# -- analyses of trained models ---------------------------------------------------------------
+def probes_section(results: SweepResults) -> Section:
+    """Held-out accuracy of sim-vs-target probes per policy and location (the paper's Table II)."""
+    section = Section(
+        id="probes",
+        title="Binary probes",
+        text=[
+            "Logistic-regression probes classifying sim vs target from the observation embedding "
+            "and from the U-Net's final activation; held-out accuracy (chance is 0.5)."
+        ],
+    )
+    if not results.probes:
+        section.missing.append("no probe results (add probes to the recipe's `analysis:` block)")
+        return section
+    names = {p.policy_id: policy_name(results, p.policy_id) for p in results.probes}
+    section.tables.append(
+        Table(
+            name="probes",
+            title="Probe accuracy",
+            columns=["policy", "location", "accuracy", "train", "test"],
+            rows=[
+                [names[p.policy_id], p.location, p.accuracy, p.n_train, p.n_test]
+                for p in results.probes
+            ],
+        )
+    )
+    section.figures.append(
+        FigureItem(
+            name="probes",
+            caption="Binary probe accuracy",
+            figure=figures.probes_figure(results.probes, names),
+        )
+    )
+    return section
+
+
+def knn_section(results: SweepResults) -> Section:
+    """Share of D_T neighbours of each predicted chunk, as the paper's arrow plot (Fig. 12)."""
+    section = Section(
+        id="knn",
+        title="kNN attribution",
+        text=[
+            "For every predicted action chunk of a rollout, the share of its k nearest training "
+            "examples (distance ‖A₁−A₂‖ + τ‖g(O₁)−g(O₂)‖) that come from D_T (red) vs D_S (blue)."
+        ],
+    )
+    if not results.knn:
+        section.missing.append("no kNN attributions (add knn to the recipe's `analysis:` block)")
+        return section
+    section.tables.append(
+        Table(
+            name="knn",
+            title="kNN attribution",
+            columns=["policy", "rollout env", "k", "τ", "chunks", "mean D_T share"],
+            rows=[
+                [
+                    policy_name(results, r.policy_id),
+                    r.env,
+                    r.k,
+                    r.tau,
+                    len(r.target_share),
+                    float(np.mean(r.target_share)) if len(r.target_share) else None,
+                ]
+                for r in results.knn
+            ],
+        )
+    )
+    drawn = [r for r in results.knn if len(r.target_share)][:MAX_KNN_PANELS]
+    if drawn:
+        section.figures.append(
+            FigureItem(
+                name="knn", caption="kNN attribution arrow plot", figure=figures.knn_figure(drawn)
+            )
+        )
+    if len(results.knn) > MAX_KNN_PANELS:
+        section.missing.append(f"{len(results.knn) - MAX_KNN_PANELS} more rollouts not drawn")
+    return section
+
+
+def behaviour_series(results: SweepResults) -> dict[str, list[np.ndarray]]:
+    """Dataset curves first, then up to a few policies with rollout curves."""
+    series = {label: list(c) for label, c in results.dataset_behaviour.items() if len(c)}
+    with_curves = [p for p in results.policies if p.behaviour_curves][:MAX_BEHAVIOUR_POLICIES]
+    for policy in with_curves:
+        series[f"policy {policy_name(results, policy.policy_id)}"] = list(policy.behaviour_curves)
+    return series
+
+
+def behaviour_section(results: SweepResults) -> Section:
+    """Mean normalized slider error over time for D_T, D_S and rollouts (the paper's Fig. 10)."""
+    section = Section(
+        id="behaviour",
+        title="Behaviour curves",
+        text=[
+            "Mean normalized slider error over time for the target demos, the sim demos and the "
+            "policies' rollouts; a trial that ended keeps its last value."
+        ],
+    )
+    series = behaviour_series(results)
+    if not results.dataset_behaviour:
+        section.missing.append("no dataset behaviour curves (D_T, D_S demos)")
+    if not any(p.behaviour_curves for p in results.policies):
+        section.missing.append("no rollout behaviour curves recorded by the evaluations")
+    if not series:
+        return section
+    from cotrainctl.analysis.behaviour import mean_behaviour_curve
+
+    rows = []
+    for label, curves in series.items():
+        summary = mean_behaviour_curve(curves)
+        rows.append(
+            [
+                label,
+                summary.count,
+                len(summary.mean),
+                float(summary.mean[0]),
+                float(summary.mean[-1]),
+            ]
+        )
+    section.tables.append(
+        Table(
+            name="behaviour",
+            title="Behaviour curves",
+            columns=["series", "curves", "steps", "mean error at start", "mean error at end"],
+            rows=rows,
+        )
+    )
+    section.figures.append(
+        FigureItem(
+            name="behaviour",
+            caption="Mean normalized slider error",
+            figure=figures.behaviour_figure(series),
+        )
+    )
+    return section
+
+
+def alpha_search_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
+    """Optuna α searches and how close their optimum is to the grid optimum."""
+    section = Section(
+        id="alpha-search",
+        title="α search",
+        text=[
+            "Cells whose α was searched with Optuna instead of (or besides) a grid: the searched "
+            "optimum against the grid optimum of the same cell where both exist."
+        ],
+    )
+    if not results.alpha_searches:
+        section.missing.append("no Optuna α searches (recipe `alpha: {search: optuna}`)")
+        return section
+    comparisons = search_comparisons(results.alpha_searches, cells)
+    rows = []
+    for comparison in comparisons:
+        search, grid, best = comparison.search, comparison.grid, comparison.search.best
+        rows.append(
+            [
+                search.target_demos,
+                search.sim_demos,
+                len(search.trials),
+                best.alpha if best else None,
+                best.objective if best else None,
+                grid.best.alpha if grid else None,
+                _measure(grid.best) if grid else None,
+                comparison.alpha_gap,
+                comparison.success_gap,
+            ]
+        )
+        if grid is None:
+            section.missing.append(
+                f"|D_T|={search.target_demos}, |D_S|={search.sim_demos}: no α grid to compare with"
+            )
+    section.tables.append(
+        Table(
+            name="alpha_search",
+            title="α search vs grid",
+            columns=[
+                "|D_T|",
+                "|D_S|",
+                "trials",
+                "search best α",
+                "search best",
+                "grid best α",
+                "grid best",
+                "|Δα|",
+                "Δ success",
+            ],
+            rows=rows,
+        )
+    )
+    drawable = [c for c in comparisons if c.search.trials][:MAX_GROUP_FIGURES]
+    if drawable:
+        section.figures.append(
+            FigureItem(
+                name="alpha_search",
+                caption="α search trials vs grid",
+                figure=figures.alpha_search_figure(drawable),
+            )
+        )
+    return section
+
+
+def failures_section(results: SweepResults) -> Section:
+    """Failure reasons per evaluation (timeout, missed goal, slider off the table, …)."""
+    section = Section(
+        id="failures",
+        title="Failure reasons",
+        text=["Counts of failed trials per reason, per evaluation."],
+    )
+    with_reasons = [p for p in results.policies if p.failure_reasons]
+    if not with_reasons:
+        section.missing.append("no failure reasons recorded")
+        return section
+    reasons = sorted({r for p in with_reasons for r in p.failure_reasons})
+    section.tables.append(
+        Table(
+            name="failures",
+            title="Failure reasons",
+            columns=["policy", "eval", "trials", "successes", *reasons],
+            rows=[
+                [
+                    policy_name(results, p.policy_id),
+                    _eval_name(p.real),
+                    p.n_trials,
+                    p.n_success,
+                    *[p.failure_reasons.get(r, 0) for r in reasons],
+                ]
+                for p in with_reasons
+            ],
+        )
+    )
+    return section
+
+
+def build_sections(results: SweepResults, n_bootstrap: int = 1000) -> list[Section]:
+    """Every section of the report, in order."""
+    every_cell = alpha_cells(results.policies)
+    cells = alpha_cells(results.policies, where=is_primary)
+    builders: list[Callable[[], Section]] = [
+        lambda: overview_section(results),
+        lambda: best_alpha_section(results, cells, every_cell),
+        lambda: alpha_curves_section(cells),
+        lambda: plateaus_section(results, cells),
+        lambda: finetune_section(results),
+        lambda: shifts_section(results),
+        lambda: ablations_section(results),
+        lambda: power_laws_section(results, n_bootstrap=n_bootstrap),
+        lambda: real_vs_sim_section(results),
+        lambda: probes_section(results),
+        lambda: knn_section(results),
+        lambda: behaviour_section(results),
+        lambda: alpha_search_section(results, cells),
+        lambda: failures_section(results),
+    ]
+    return [build() for build in builders]
+
+
+def all_tables(sections: Sequence[Section]) -> list[Table]:
+    """Every table of the sections, in order."""
+    return [table for section in sections for table in section.tables]

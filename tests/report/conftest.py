@@ -1,0 +1,22 @@
+"""Fixtures of the report tests: one full synthetic report, built once per module."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cotrainctl.analysis.results import SweepResults
+from cotrainctl.report import ReportFiles, build_report
+from cotrainctl.report.preview import synthetic_sweep
+
+
+@pytest.fixture(scope="session")
+def synthetic() -> SweepResults:
+    return synthetic_sweep(seed=0)
+
+
+@pytest.fixture(scope="session")
+def full_report(synthetic: SweepResults, tmp_path_factory: pytest.TempPathFactory) -> ReportFiles:
+    out: Path = tmp_path_factory.mktemp("report")
+    return build_report(synthetic, out, n_bootstrap=100)
