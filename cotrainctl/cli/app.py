@@ -22,6 +22,7 @@ COMMAND_MODULES: list[str] = [
     "run",
     "status",
     "store_cmd",
+    "export",
     "sim",
     "teleop",
 ]
