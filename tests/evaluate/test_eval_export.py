@@ -12,13 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from eval_checkpoints import write_tiny_train_output
 
-from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.errors import UsageError
 from cotrainctl.evaluate.export import export_bundle
-from cotrainctl.policy.config import PolicyConfig
-from cotrainctl.policy.model import DiffusionPolicy
-from cotrainctl.train.checkpoint import CheckpointContents, load_policy, write_checkpoint
+from cotrainctl.train.checkpoint import load_policy
 
 IMAGE = 40
 
@@ -26,20 +24,7 @@ IMAGE = 40
 @pytest.fixture(scope="module")
 def train_output(tmp_path_factory) -> Path:
     """A training output with two checkpoints of a tiny, randomly initialised policy."""
-    rng = np.random.default_rng(0)
-    normalizer = Normalizer.fit([{"state": rng.uniform(0.3, 0.8, (50, 3)),
-                                  "target": rng.uniform(-0.1, 0.1, (50, 3)),
-                                  "action": rng.uniform(0.3, 0.8, (50, 2))}],
-                                ("state", "target", "action"))
-    config = PolicyConfig.from_preset("tiny", image_size=IMAGE)
-    root = tmp_path_factory.mktemp("train") / "out"
-    for step in (10, 20):
-        torch.manual_seed(step)
-        policy = DiffusionPolicy(config, normalizer)
-        write_checkpoint(root / "checkpoints" / str(step), CheckpointContents(
-            config=config, normalizer=normalizer, ema_weights=policy.state_dict(),
-            info={"step": step}))
-    return root
+    return write_tiny_train_output(tmp_path_factory.mktemp("train") / "out", image_size=IMAGE)
 
 
 def observation(seed: int) -> dict[str, np.ndarray]:
