@@ -272,6 +272,42 @@ def test_time_limit_requeues_and_resumes(slurm_env: dict[str, str], tmp_path: Pa
     assert log.count(f"slurm job {handle.external_id} ") == state.summary["starts"]
 
 
+def test_preempted_job_is_requeued_and_resumes(slurm_env: dict[str, str], tmp_path: Path) -> None:
+    # the low-priority job takes the whole node; a job in the high-priority partition preempts it
+    low = make_runner(tmp_path, slurm_env["partition"], cpus=2)
+    high = make_runner(tmp_path, f"{slurm_env['partition']}-high", cpus=2)
+    # preemption kills the victim KillWait (10 s) after SIGTERM: give it more work than that
+    victim = make_item(tmp_path, "victim", 1, steps=30, step_s=1.0)
+    (victim_handle,) = low.submit([victim])
+    counter = Path(victim.workdir) / "counter.json"
+    deadline = time.monotonic() + 60
+    while not (counter.exists() and json.loads(counter.read_text())["done"] >= 2):
+        assert time.monotonic() < deadline, "victim never made progress"
+        time.sleep(0.5)
+    (urgent_handle,) = high.submit([make_item(tmp_path, "urgent", 2, steps=2, step_s=0.5)])
+    deadline = time.monotonic() + 300
+    while True:
+        victim_state, urgent_state = low.poll([victim_handle])[0], high.poll([urgent_handle])[0]
+        if victim_state.phase in FINISHED and urgent_state.phase in FINISHED:
+            break
+        assert time.monotonic() < deadline, (victim_state, urgent_state)
+        if victim_state.phase is Phase.QUEUED and "BeginTime" in victim_state.message:
+            # a requeued job waits two minutes before it is eligible again; skip the wait
+            subprocess.run(
+                ["scontrol", "update", f"JobId={victim_handle.external_id}", "StartTime=now"],
+                check=False,
+                capture_output=True,
+                timeout=30,
+            )
+        time.sleep(1.0)
+    assert urgent_state.phase is Phase.SUCCEEDED, urgent_state
+    assert victim_state.phase is Phase.SUCCEEDED, victim_state
+    assert victim_state.summary["done"] == 30
+    assert victim_state.summary["starts"] == 2
+    assert victim_state.summary["restart_count"] == 1
+    assert 0 < victim_state.summary["executed_last_start"] < 28  # resumed, not restarted
+
+
 def test_reattach_from_fresh_runner_without_duplicates(
     slurm_env: dict[str, str], tmp_path: Path
 ) -> None:
