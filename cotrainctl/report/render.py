@@ -25,6 +25,7 @@ th { background: #f0f0f0; } td:first-child, th:first-child { text-align: left; }
 figure { margin: 1em 0; } figcaption { color: #555; font-size: 0.85em; }
 img { max-width: 100%; border: 1px solid #eee; }
 nav li { display: inline; margin-right: 1em; }
+pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
 """
 
 
@@ -60,6 +61,8 @@ def render_markdown(title: str, sections: Sequence[Section], figure_paths: dict[
             parts.extend(f"> - {_md_escape(m)}" for m in section.missing)
             parts.append("")
         parts.extend(markdown_table(t) for t in section.tables if t.display)
+        if section.code:
+            parts.extend(["```yaml", section.code.rstrip(), "```", ""])
         for item in section.figures:
             parts.extend([f"![{item.caption}]({figure_paths[item.name]})", ""])
     return "\n".join(parts)
@@ -108,6 +111,8 @@ def render_html(title: str, sections: Sequence[Section], figure_png: dict[str, b
             items = "".join(f"<li>{html.escape(m)}</li>" for m in section.missing)
             body.append(f'<div class="missing"><strong>Missing:</strong><ul>{items}</ul></div>')
         body.extend(html_table(t) for t in section.tables if t.display)
+        if section.code:
+            body.append(f"<pre>{html.escape(section.code)}</pre>")
         for item in section.figures:
             data = base64.b64encode(figure_png[item.name]).decode("ascii")
             body.append(

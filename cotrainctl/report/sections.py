@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import yaml
 from matplotlib.figure import Figure
 
 from cotrainctl.analysis.alpha import AlphaCell, AlphaPoint, alpha_cells, config_label, is_primary
@@ -58,6 +59,7 @@ class Section:
         tables: Tables shown (and written as CSV).
         figures: Figures shown (and written as PNG).
         missing: What the sweep lacks for this section; empty when complete.
+        code: Preformatted text shown verbatim (the recipe), None for most sections.
     """
 
     id: str
@@ -66,6 +68,7 @@ class Section:
     tables: list[Table] = field(default_factory=list)
     figures: list[FigureItem] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    code: str | None = None
 
 
 def _measure(point: AlphaPoint | None, markers: str = "") -> Measure:
@@ -948,34 +951,50 @@ def alpha_search_section(results: SweepResults, cells: list[AlphaCell]) -> Secti
 
 
 def failures_section(results: SweepResults) -> Section:
-    """Failure reasons per evaluation (timeout, missed goal, slider off the table, …)."""
+    """Failure reasons per (configuration, |D_T|, |D_S|) cell, summed over α and seeds."""
     section = Section(
         id="failures",
         title="Failure reasons",
-        text=["Counts of failed trials per reason, per evaluation."],
+        text=[
+            "Failed trials per reason (timeout, missed goal, slider off the table, …) in each "
+            "cell, summed over its α values and seeds."
+        ],
     )
     with_reasons = [p for p in results.policies if p.failure_reasons]
     if not with_reasons:
         section.missing.append("no failure reasons recorded")
         return section
     reasons = sorted({r for p in with_reasons for r in p.failure_reasons})
+    totals: dict[tuple, list[int]] = {}
+    for policy in {p.eval_id: p for p in with_reasons}.values():
+        key = (config_label(policy), _eval_name(policy.real), policy.target_demos, policy.sim_demos)
+        row = totals.setdefault(key, [0, 0] + [0] * len(reasons))
+        row[0] += policy.n_trials
+        row[1] += policy.n_success
+        for index, reason in enumerate(reasons):
+            row[2 + index] += policy.failure_reasons.get(reason, 0)
+    ordered = sorted(
+        totals.items(),
+        key=lambda i: (i[0][0] != "vanilla", i[0][0], i[0][1], i[0][2] or 0, i[0][3] or 0),
+    )
     section.tables.append(
         Table(
             name="failures",
             title="Failure reasons",
-            columns=["policy", "eval", "trials", "successes", *reasons],
-            rows=[
-                [
-                    policy_name(results, p.policy_id),
-                    _eval_name(p.real),
-                    p.n_trials,
-                    p.n_success,
-                    *[p.failure_reasons.get(r, 0) for r in reasons],
-                ]
-                for p in with_reasons
-            ],
+            columns=["config", "eval", "|D_T|", "|D_S|", "trials", "successes", *reasons],
+            rows=[[*key, *counts] for key, counts in ordered],
         )
     )
+    return section
+
+
+def recipe_section(results: SweepResults) -> Section:
+    """The recipe the sweep ran, for reference."""
+    section = Section(id="recipe", title="Recipe")
+    if not results.recipe:
+        section.missing.append("the recipe was not recorded with the sweep")
+        return section
+    section.code = yaml.safe_dump(results.recipe, sort_keys=False, allow_unicode=True)
     return section
 
 
@@ -998,6 +1017,7 @@ def build_sections(results: SweepResults, n_bootstrap: int = 1000) -> list[Secti
         lambda: behaviour_section(results),
         lambda: alpha_search_section(results, cells),
         lambda: failures_section(results),
+        lambda: recipe_section(results),
     ]
     return [build() for build in builders]
 

@@ -31,6 +31,7 @@ SECTION_TITLES = [
     "Behaviour curves",
     "α search",
     "Failure reasons",
+    "Recipe",
 ]
 
 
