@@ -323,6 +323,25 @@ def synthetic_sweep(seed: int = 0, trials: int = 200) -> SweepResults:
     )
 
 
+#: Figures copied into the documentation by ``--images-to``.
+DOC_FIGURES = (
+    "alpha_curves_vanilla_sim",
+    "plateaus_vanilla_sim",
+    "equivalent_vanilla_sim",
+    "finetuning",
+    "shifts",
+    "onehot_vs_vanilla",
+    "cfg",
+    "loss_weights",
+    "power_laws",
+    "real_vs_sim",
+    "probes",
+    "knn",
+    "behaviour",
+    "alpha_search",
+)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Write a preview report of :func:`synthetic_sweep` into the folder given."""
     from cotrainctl.report.build import build_report
@@ -330,11 +349,24 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--images-to",
+        type=Path,
+        default=None,
+        help="also copy the documentation's example figures here as report_<name>.png",
+    )
     args = parser.parse_args(argv)
     files = build_report(synthetic_sweep(args.seed), args.out_dir)
     print(
         f"wrote {files.markdown} {files.html} ({len(files.figures)} figures, {len(files.csv)} CSVs)"
     )
+    if args.images_to is not None:
+        args.images_to.mkdir(parents=True, exist_ok=True)
+        by_name = {path.stem: path for path in files.figures}
+        for name in DOC_FIGURES:
+            target = args.images_to / f"report_{name}.png"
+            target.write_bytes(by_name[name].read_bytes())
+            print(f"wrote {target}")
 
 
 if __name__ == "__main__":
