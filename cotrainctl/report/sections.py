@@ -621,7 +621,9 @@ def _ci(interval: tuple[float, float]) -> str:
     return "—" if math.isnan(low) else f"[{low:.3f}, {high:.3f}]"
 
 
-def power_laws_section(results: SweepResults, n_bootstrap: int = 1000) -> Section:
+def power_laws_section(
+    results: SweepResults, n_bootstrap: int = 1000, metrics: Sequence[str] = METRICS
+) -> Section:
     """Target test loss and action MSE vs |D_S| (log–log) and the joint fit L = c·|D_S|^a·|D_T|^b."""
     section = Section(
         id="power-laws",
@@ -632,7 +634,7 @@ def power_laws_section(results: SweepResults, n_bootstrap: int = 1000) -> Sectio
             "R² in log space and 95% bootstrap intervals of the exponents."
         ],
     )
-    summaries = [power_law_summary(results.policies, m, n_bootstrap=n_bootstrap) for m in METRICS]
+    summaries = [power_law_summary(results.policies, m, n_bootstrap=n_bootstrap) for m in metrics]
     fit_rows, line_rows = [], []
     for summary in summaries:
         metric = summary.points.metric
@@ -998,19 +1000,59 @@ def recipe_section(results: SweepResults) -> Section:
     return section
 
 
+def _turned_off(section_id: str, title: str, flag: str) -> Section:
+    return Section(
+        id=section_id,
+        title=title,
+        missing=[f"turned off by the recipe (`report.{flag}: false`)"],
+    )
+
+
+def report_options(results: SweepResults) -> dict[str, object]:
+    """The recipe's ``report:`` block with defaults: best_alpha, plateaus, power_laws."""
+    options = dict(results.recipe.get("report") or {})
+    metrics = options.get("power_laws", list(METRICS))
+    unknown = [m for m in metrics if m not in METRICS]
+    if unknown:
+        raise ValueError(
+            f"recipe report.power_laws must list metrics of {', '.join(METRICS)}, got {unknown}"
+        )
+    return {
+        "best_alpha": bool(options.get("best_alpha", True)),
+        "plateaus": bool(options.get("plateaus", True)),
+        "power_laws": list(metrics),
+    }
+
+
 def build_sections(results: SweepResults, n_bootstrap: int = 1000) -> list[Section]:
-    """Every section of the report, in order."""
+    """Every section of the report, in order, honouring the recipe's ``report:`` block."""
+    options = report_options(results)
     every_cell = alpha_cells(results.policies)
     cells = alpha_cells(results.policies, where=is_primary)
+    metrics: list[str] = options["power_laws"]  # type: ignore[assignment]
+
+    def power_laws() -> Section:
+        if not metrics:
+            return _turned_off("power-laws", "Power laws", "power_laws")
+        return power_laws_section(results, n_bootstrap=n_bootstrap, metrics=metrics)
+
     builders: list[Callable[[], Section]] = [
         lambda: overview_section(results),
-        lambda: best_alpha_section(results, cells, every_cell),
+        lambda: (
+            best_alpha_section(results, cells, every_cell)
+            if options["best_alpha"]
+            else _turned_off("best-alpha", "Best α", "best_alpha")
+        ),
         lambda: alpha_curves_section(cells),
-        lambda: plateaus_section(results, cells),
+        lambda: (
+            plateaus_section(results, cells)
+            if options["plateaus"]
+            else _turned_off("plateaus", "Plateaus and equivalent target data", "plateaus")
+        ),
         lambda: finetune_section(results),
         lambda: shifts_section(results),
         lambda: ablations_section(results),
-        lambda: power_laws_section(results, n_bootstrap=n_bootstrap),
+        power_laws,
         lambda: real_vs_sim_section(results),
         lambda: probes_section(results),
         lambda: knn_section(results),

@@ -199,3 +199,23 @@ def test_compare_two_sweeps(tmp_path, synthetic):
     assert len(rows) >= 15
     assert {"synthetic-preview success", "synthetic-seed-1 success", "Δ (B − A)"} <= set(rows[0])
     assert files.figures and "Best α side by side" in files.markdown.read_text()
+
+
+def test_recipe_report_block_turns_sections_off(tmp_path):
+    results = _grid_only()
+    results.recipe = {"report": {"plateaus": False, "power_laws": ["action_mse"]}}
+    files = build_report(results, tmp_path, formats=("md",))
+    assert files.missing["plateaus"] == ["turned off by the recipe (`report.plateaus: false`)"]
+    assert files.missing["power-laws"] == [
+        "action_mse: no values recorded for plain cotrained policies"
+    ]
+    assert (
+        "Recipe" in files.markdown.read_text() and "plateaus: false" in files.markdown.read_text()
+    )
+
+
+def test_recipe_report_block_rejects_unknown_metric():
+    results = _grid_only()
+    results.recipe = {"report": {"power_laws": ["success"]}}
+    with pytest.raises(ValueError, match="report.power_laws must list metrics of test_loss"):
+        build_sections(results)
