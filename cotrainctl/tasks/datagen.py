@@ -66,6 +66,8 @@ class DatagenTask(TaskKind):
         first = params.shard * params.shard_size
         writer = EpisodeWriter(work_store, provenance(params, scenario.name), mode="a")
         state = _load_state(ctx.workdir, writer.n_episodes)
+        if len(state["lengths"]) < writer.n_episodes:  # killed between add and bookkeeping
+            _refill_from_store(state, work_store)
         env = PushTEnv(scenario, image_size=params.image_size, render=True)
         try:
             for local in range(writer.n_episodes, params.shard_size):
@@ -81,6 +83,7 @@ class DatagenTask(TaskKind):
                     state["rejected"] += 1
                     state["rejections"][str(outcome.failure_reason)] = (
                         state["rejections"].get(str(outcome.failure_reason), 0) + 1)
+                    _save_state(ctx.workdir, state)
                 else:
                     raise TaskError(f"datagen: episode {episode} failed {MAX_ATTEMPTS} attempts "
                                     f"with expert {params.expert!r} in env {params.env!r}")
@@ -145,6 +148,21 @@ def _load_state(workdir: Path, finished: int) -> dict[str, Any]:
     state["lengths"] = state["lengths"][:finished]
     state["path_lengths"] = state["path_lengths"][:finished]
     return state
+
+
+def _refill_from_store(state: dict[str, Any], store: Path) -> None:
+    """Recompute per-episode lengths and pusher path lengths from the frames on disk."""
+    from cotrainctl.data.episodes import EpisodeDataset
+
+    data = EpisodeDataset.open(store, validate=False)
+    state["lengths"], state["path_lengths"] = [], []
+    for index in range(data.n_episodes):
+        frames = data.episode(index)
+        pusher = np.concatenate([frames["state"][:, :2], frames["state"][-1:, :2]])
+        pusher[-1] = frames["action"][-1]
+        state["lengths"].append(int(len(frames["action"])))
+        state["path_lengths"].append(float(np.sum(np.linalg.norm(np.diff(pusher, axis=0),
+                                                                 axis=1))))
 
 
 def _save_state(workdir: Path, state: dict[str, Any]) -> None:

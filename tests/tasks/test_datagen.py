@@ -107,3 +107,35 @@ def test_import_rejects_a_malformed_dataset(tmp_path) -> None:
     with pytest.raises(DatasetError, match="not a zarr group|missing group"):
         run_inline("import", {"path": str(bad)}, tmp_path, task_id="bad")
     assert not (tmp_path / "artifacts" / "import" / "bad").exists()
+
+
+def test_failed_demos_are_counted_and_never_saved(tmp_path, monkeypatch) -> None:
+    from cotrainctl.errors import TaskError
+    from cotrainctl.tasks import datagen
+
+    monkeypatch.setattr(datagen, "MAX_ATTEMPTS", 3)
+    # 0.3 s is too short for any push: every attempt fails and is rejected
+    scenario = tmp_path / "hurry.yaml"
+    scenario.write_text("extends: sim\nname: hurry\ntask: {time_limit_s: 0.3}\n")
+    params = {"env": str(scenario), "expert": "planner", "seed": 0, "shard": 0,
+              "shard_size": 1, "image_size": 8}
+    with pytest.raises(TaskError, match="episode 0 failed 3 attempts"):
+        run_inline("datagen", params, tmp_path, task_id="hurry")
+    state = json.loads((tmp_path / "work" / "hurry" / "datagen_state.json").read_text())
+    assert state["planned"] == 3 and state["rejected"] == 3
+    assert sum(state["rejections"].values()) == 3 and state["lengths"] == []
+    assert not (tmp_path / "artifacts" / "datagen" / "hurry").exists()
+
+
+def test_bookkeeping_lost_in_a_kill_is_rebuilt_from_the_store(tmp_path) -> None:
+    item = WorkItem(task_id="k", kind="datagen", params={**PARAMS, "shard": 0, "shard_size": 1},
+                    inputs={}, workdir=str(tmp_path / "w"), artifact_dir=str(tmp_path / "a"),
+                    log_path=str(tmp_path / "log"), resources=Resources())
+    kind, params = DatagenTask(), DatagenParams(**item.params)
+    kind.run(params, build_context(item))
+    stats = json.loads((tmp_path / "w" / "output.staging" / "stats.json").read_text())
+    (tmp_path / "w" / "datagen_state.json").unlink()  # as if killed right after the add
+    kind.run(params, build_context(item))
+    rebuilt = json.loads((tmp_path / "w" / "output.staging" / "stats.json").read_text())
+    assert rebuilt["lengths"] == stats["lengths"]
+    assert rebuilt["path_lengths_m"][0] == pytest.approx(stats["path_lengths_m"][0], rel=1e-4)
