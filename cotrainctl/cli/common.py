@@ -11,8 +11,8 @@ from rich.console import Console
 from cotrainctl.errors import CotrainError
 
 #: data goes to stdout, diagnostics to stderr
-out = Console()
-err = Console(stderr=True)
+out = Console(soft_wrap=True)
+err = Console(stderr=True, soft_wrap=True)
 
 EXIT_OK, EXIT_TASK_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 

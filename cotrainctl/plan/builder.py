@@ -17,8 +17,16 @@ from cotrainctl.plan.spec import TaskSpec, canonical_json
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, Recipe
 
 #: kind versions; bump when a kind's outputs for the same params change
-KIND_VERSIONS: dict[str, int] = {"datagen": 1, "import": 1, "dataset": 1, "train": 1,
-                                 "finetune": 1, "eval": 1, "probe": 1, "knn": 1}
+KIND_VERSIONS: dict[str, int] = {
+    "datagen": 1,
+    "import": 1,
+    "dataset": 1,
+    "train": 1,
+    "finetune": 1,
+    "eval": 1,
+    "probe": 1,
+    "knn": 1,
+}
 
 
 @dataclass
@@ -67,6 +75,7 @@ class PlanBuilder:
         self.recipe = recipe
         self.tasks: dict[str, TaskSpec] = {}
         self.generators: dict[str, dict[str, Any]] = {}
+        self._datasets: dict[tuple[Any, ...], tuple[Any, str]] = {}
 
     def _add(self, kind: str, params: dict[str, Any], inputs: dict[str, str], label: str) -> str:
         spec = TaskSpec(kind, KIND_VERSIONS[kind], params, inputs, label)
@@ -77,61 +86,121 @@ class PlanBuilder:
     # -- datasets --------------------------------------------------------------------------------
     def dataset(self, spec: DatasetSpec, n: int | None, image_size: int, role: str) -> str:
         """The ``dataset`` view task serving the first ``n`` episodes of ``spec``."""
+        # cells share their validated section objects, so identity is a cheap, exact key;
+        # the cache holds the spec too, which keeps its id from being reused
+        key = (id(spec), n, image_size, role)
+        if key not in self._datasets:
+            self._datasets[key] = (spec, self._dataset(spec, n, image_size, role))
+        return self._datasets[key][1]
+
+    def _dataset(self, spec: DatasetSpec, n: int | None, image_size: int, role: str) -> str:
         if spec.path is not None:
-            source = self._add("import", {"path": spec.path,
-                                          "mode": "copy" if spec.copy_data else "reference"},
-                               {}, f"import {spec.path}")
-            return self._add("dataset", {"n_episodes": n, "n_shards": 1},
-                             {"shard00000": source}, f"{role} {spec.path}[:{n or 'all'}]")
+            source = self._add(
+                "import",
+                {"path": spec.path, "mode": "copy" if spec.copy_data else "reference"},
+                {},
+                f"import {spec.path}",
+            )
+            return self._add(
+                "dataset",
+                {"n_episodes": n, "n_shards": 1},
+                {"shard00000": source},
+                f"{role} {spec.path}[:{n or 'all'}]",
+            )
         assert n is not None
         expert = spec.resolved_expert()
-        generator = {"env": spec.env, "shifts": dict(spec.shifts), "expert": expert,
-                     "seed": spec.seed, "shard_size": spec.shard_size, "image_size": image_size}
+        generator = {
+            "env": spec.env,
+            "shifts": dict(spec.shifts),
+            "expert": expert,
+            "seed": spec.seed,
+            "shard_size": spec.shard_size,
+            "image_size": image_size,
+        }
         shifts = ",".join(f"{k}={v}" for k, v in sorted(spec.shifts.items()))
         gen_label = f"{spec.env}/{expert} seed {spec.seed}" + (f" [{shifts}]" if shifts else "")
         n_shards = math.ceil(n / spec.shard_size)
         inputs = {}
         for k in range(n_shards):
             inputs[f"shard{k:05d}"] = self._add(
-                "datagen", {**generator, "shard": k}, {},
-                f"{gen_label} episodes {k * spec.shard_size}–{(k + 1) * spec.shard_size - 1}")
+                "datagen",
+                {**generator, "shard": k},
+                {},
+                f"{gen_label} episodes {k * spec.shard_size}–{(k + 1) * spec.shard_size - 1}",
+            )
         key = canonical_json(generator)
         entry = self.generators.setdefault(key, {"label": gen_label, "shards": 0, "views": set()})
         entry["shards"] = max(entry["shards"], n_shards)
         entry["views"].add(n)
-        return self._add("dataset", {"n_episodes": n, "n_shards": n_shards}, inputs,
-                         f"{role} {gen_label} first {n}")
+        return self._add(
+            "dataset",
+            {"n_episodes": n, "n_shards": n_shards},
+            inputs,
+            f"{role} {gen_label} first {n}",
+        )
 
     def test_set(self, cell: CellConfig, image_size: int) -> str:
         target, test = cell.datasets.target, cell.datasets.test
-        spec = DatasetSpec(env=target.env, expert=target.resolved_expert(), demos=test.demos,
-                           seed=test.seed, shard_size=target.shard_size, shifts=target.shifts,
-                           path=test.path, image_size=target.image_size)
+        key = (id(target), id(test), image_size, "test")
+        if key not in self._datasets:
+            self._datasets[key] = ((target, test), self._test_set(target, test, image_size))
+        return self._datasets[key][1]
+
+    def _test_set(self, target: DatasetSpec, test: Any, image_size: int) -> str:
+        spec = DatasetSpec(
+            env=target.env,
+            expert=target.resolved_expert(),
+            demos=test.demos,
+            seed=test.seed,
+            shard_size=target.shard_size,
+            shifts=target.shifts,
+            path=test.path,
+            image_size=target.image_size,
+        )
         return self.dataset(spec, test.demos if test.path is None else None, image_size, "test")
 
     # -- policies --------------------------------------------------------------------------------
     def train_params(self, cell: CellConfig) -> dict[str, Any]:
         policy, train = cell.policy, cell.train
-        strategy = policy.strategy
+        strategy, weight = policy.strategy, policy.loss_weight
         return {
-            "preset": policy.preset, "strategy": strategy,
-            "loss_weight": policy.loss_weight if strategy in ("mmd", "adversarial") else None,
+            "preset": policy.preset,
+            "strategy": strategy,
             "cfg_drop_prob": policy.cfg_drop_prob if strategy == "cfg" else 0.1,
-            "alpha": cell.alpha_value, "steps": train.steps, "batch_size": train.batch_size,
-            "lr": train.lr, "weight_decay": train.weight_decay,
-            "warmup_steps": train.warmup_steps, "checkpoints": train.checkpoints,
-            "seed": train.seed, "device": train.device, "bf16": train.bf16,
-            "compile": train.compile, "image_size": policy.resolved_image_size(),
+            "mmd_lambda": weight if strategy == "mmd" and weight is not None else 0.01,
+            "adversarial_lambda": (
+                weight if strategy == "adversarial" and weight is not None else 0.01
+            ),
+            "alpha": cell.alpha_value,
+            "steps": train.steps,
+            "batch_size": train.batch_size,
+            "lr": train.lr,
+            "weight_decay": train.weight_decay,
+            "warmup_steps": train.warmup_steps,
+            "checkpoints": train.checkpoints,
+            "seed": train.seed,
+            "device": train.device,
+            "bf16": train.bf16,
+            "compile": train.compile,
+            "image_size": policy.resolved_image_size(),
         }
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
         ev = cell.eval
         return {
-            "env": ev.env, "shifts": dict(ev.shifts), "trials": ev.trials, "seed": ev.seed,
-            "time_limit_s": ev.time_limit_s, "image_size": image_size,
-            "checkpoints": ev.checkpoints, "prune": ev.prune, "rounds": list(ev.rounds),
+            "env": ev.env,
+            "shifts": dict(ev.shifts),
+            "trials": ev.trials,
+            "seed": ev.seed,
+            "time_limit_s": ev.time_limit_s,
+            "image_size": image_size,
+            "checkpoints": ev.checkpoints,
+            "prune": ev.prune,
+            "rounds": list(ev.rounds),
             "cfg_weight": ev.cfg_weight if cell.policy.strategy == "cfg" else None,
-            "n_envs": ev.n_envs, "video_trials": ev.video_trials, "device": ev.device,
+            "n_envs": ev.n_envs,
+            "video_trials": ev.video_trials,
+            "device": ev.device,
         }
 
     def cell(self, cell: CellConfig) -> Cell:
@@ -144,34 +213,55 @@ class PlanBuilder:
         roles["test_data"] = inputs["test"]
         if cell.alpha_value > 0:
             inputs["target"] = roles["target_data"] = self.dataset(
-                target_spec, n_target, target_spec.image_size or image_size, "target")
+                target_spec, n_target, target_spec.image_size or image_size, "target"
+            )
         if cell.alpha_value < 1 and sim_spec is not None:
             inputs["sim"] = roles["sim_data"] = self.dataset(
-                sim_spec, n_sim, sim_spec.image_size or image_size, "sim")
-        label = f"α={cell.alpha_label}" + (f"({cell.alpha_value:.3g})"
-                                            if cell.alpha_label == "natural" else "")
-        train_label = (f"train {cell.policy.strategy} {label} |D_T|="
-                       f"{n_target if cell.alpha_value > 0 else '-'} "
-                       f"|D_S|={n_sim if cell.alpha_value < 1 else '-'} seed {cell.train.seed}")
+                sim_spec, n_sim, sim_spec.image_size or image_size, "sim"
+            )
+        label = f"α={cell.alpha_label}" + (
+            f"({cell.alpha_value:.3g})" if cell.alpha_label == "natural" else ""
+        )
+        train_label = (
+            f"train {cell.policy.strategy} {label} |D_T|="
+            f"{n_target if cell.alpha_value > 0 else '-'} "
+            f"|D_S|={n_sim if cell.alpha_value < 1 else '-'} seed {cell.train.seed}"
+        )
         roles["train"] = self._add("train", self.train_params(cell), inputs, train_label)
         eval_params = self.eval_params(cell, image_size)
-        roles["eval"] = self._add("eval", eval_params, {"policy": roles["train"]},
-                                  f"eval {cell.eval.env} ← {train_label}")
+        roles["eval"] = self._add(
+            "eval", eval_params, {"policy": roles["train"]}, f"eval {cell.eval.env} ← {train_label}"
+        )
         finetune = cell.finetune
-        variant = "sim_only" if cell.alpha_value == 0 else ("cotrain" if cell.alpha_value < 1
-                                                             else None)
+        variant = (
+            "sim_only" if cell.alpha_value == 0 else ("cotrain" if cell.alpha_value < 1 else None)
+        )
         if finetune is not None and variant in finetune.variants:
-            ft_inputs = {"parent": roles["train"], "test": inputs["test"],
-                         "target": self.dataset(target_spec, n_target,
-                                                target_spec.image_size or image_size, "target")}
+            ft_inputs = {
+                "parent": roles["train"],
+                "test": inputs["test"],
+                "target": self.dataset(
+                    target_spec, n_target, target_spec.image_size or image_size, "target"
+                ),
+            }
             roles["target_data"] = ft_inputs["target"]
-            ft_params = {"steps": finetune.steps, "lr": cell.train.lr * finetune.lr_scale,
-                         "batch_size": cell.train.batch_size, "checkpoints": finetune.checkpoints,
-                         "seed": cell.train.seed, "device": cell.train.device}
-            roles["finetune"] = self._add("finetune", ft_params, ft_inputs,
-                                          f"finetune ({variant}) {train_label}")
-            roles["eval_finetune"] = self._add("eval", eval_params, {"policy": roles["finetune"]},
-                                               f"eval {cell.eval.env} ← finetune {train_label}")
+            ft_params = {
+                "steps": finetune.steps,
+                "lr": cell.train.lr * finetune.lr_scale,
+                "batch_size": cell.train.batch_size,
+                "checkpoints": finetune.checkpoints,
+                "seed": cell.train.seed,
+                "device": cell.train.device,
+            }
+            roles["finetune"] = self._add(
+                "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
+            )
+            roles["eval_finetune"] = self._add(
+                "eval",
+                eval_params,
+                {"policy": roles["finetune"]},
+                f"eval {cell.eval.env} ← finetune {train_label}",
+            )
         self._analysis(cell, roles, inputs)
         return Cell(cell.index, coordinates(cell, n_target, n_sim, variant), roles)
 
@@ -179,29 +269,46 @@ class PlanBuilder:
         spec = cell.analysis
         data = {k: v for k, v in inputs.items() if k in ("target", "sim")}
         if spec.probes and len(data) == 2:
-            roles["probe"] = self._add("probe", {"seed": cell.train.seed},
-                                       {"policy": roles["train"], **data},
-                                       f"probe ← {self.tasks[roles['train']].label}")
+            roles["probe"] = self._add(
+                "probe",
+                {"seed": cell.train.seed},
+                {"policy": roles["train"], **data},
+                f"probe ← {self.tasks[roles['train']].label}",
+            )
         if spec.knn and len(data) == 2:
             roles["knn"] = self._add(
-                "knn", {"k": spec.knn_k, "tau": spec.knn_tau, "rollouts": spec.rollouts,
-                        "time_limit_s": cell.eval.time_limit_s,
-                        "image_size": cell.policy.resolved_image_size()},
-                {"policy": roles["train"], **data}, f"knn ← {self.tasks[roles['train']].label}")
+                "knn",
+                {
+                    "k": spec.knn_k,
+                    "tau": spec.knn_tau,
+                    "rollouts": spec.rollouts,
+                    "time_limit_s": cell.eval.time_limit_s,
+                    "image_size": cell.policy.resolved_image_size(),
+                },
+                {"policy": roles["train"], **data},
+                f"knn ← {self.tasks[roles['train']].label}",
+            )
 
 
-def coordinates(cell: CellConfig, n_target: int | None, n_sim: int | None,
-                finetune_variant: str | None) -> dict[str, Any]:
+def coordinates(
+    cell: CellConfig, n_target: int | None, n_sim: int | None, finetune_variant: str | None
+) -> dict[str, Any]:
     """The cell's place in the study, in the terms reports use."""
     return {
-        "target_demos": n_target, "sim_demos": n_sim, "alpha": cell.alpha_value,
-        "alpha_label": cell.alpha_label, "natural_alpha": cell.natural_alpha,
-        "strategy": cell.policy.strategy, "seed": cell.train.seed,
-        "loss_weight": cell.policy.loss_weight, "cfg_weight": cell.eval.cfg_weight,
+        "target_demos": n_target,
+        "sim_demos": n_sim,
+        "alpha": cell.alpha_value,
+        "alpha_label": cell.alpha_label,
+        "natural_alpha": cell.natural_alpha,
+        "strategy": cell.policy.strategy,
+        "seed": cell.train.seed,
+        "loss_weight": cell.policy.loss_weight,
+        "cfg_weight": cell.eval.cfg_weight,
         "finetune_variant": finetune_variant,
         "sim_shifts": dict(cell.datasets.sim.shifts) if cell.datasets.sim else {},
         "target_shifts": dict(cell.datasets.target.shifts),
-        "eval_env": cell.eval.env, "eval_shifts": dict(cell.eval.shifts),
+        "eval_env": cell.eval.env,
+        "eval_shifts": dict(cell.eval.shifts),
         "axes": {k: v for k, v in cell.axes.items()},
     }
 

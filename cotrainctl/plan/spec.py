@@ -14,23 +14,14 @@ from typing import Any
 
 
 def canonical_json(value: Any) -> str:
-    """Deterministic JSON: sorted keys, no spaces, floats in shortest round-trip form."""
-    return json.dumps(_normalise(value), sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def _normalise(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _normalise(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_normalise(v) for v in value]
-    if isinstance(value, float) and value.is_integer():
-        return value  # json keeps 1.0 distinct from 1: params keep the model's own types
-    return value
+    """Deterministic JSON: sorted keys, no spaces; ``1.0`` stays distinct from ``1``."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def task_id(kind: str, version: int, params: dict[str, Any], inputs: dict[str, str]) -> str:
-    payload = canonical_json({"kind": kind, "version": version, "params": params,
-                              "inputs": sorted(inputs.items())})
+    payload = canonical_json(
+        {"kind": kind, "version": version, "params": params, "inputs": sorted(inputs.items())}
+    )
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -47,8 +38,9 @@ class TaskSpec:
 
     def __post_init__(self) -> None:
         if not self.id:
-            object.__setattr__(self, "id", task_id(self.kind, self.version, self.params,
-                                                   self.inputs))
+            object.__setattr__(
+                self, "id", task_id(self.kind, self.version, self.params, self.inputs)
+            )
 
     @property
     def short_id(self) -> str:

@@ -28,7 +28,7 @@ CHUNK = 900  # stays under SQLite's bound-parameter limit
 
 def chunks(items: Sequence[Any], size: int = CHUNK) -> Iterable[Sequence[Any]]:
     for start in range(0, len(items), size):
-        yield items[start:start + size]
+        yield items[start : start + size]
 
 
 def existing_task_ids(session: Session, ids: Sequence[str]) -> set[str]:
@@ -38,9 +38,16 @@ def existing_task_ids(session: Session, ids: Sequence[str]) -> set[str]:
     return found
 
 
-def record_plan(store: Store, plan: Plan, *, recipe_path: str = "", recipe_text: str = "",
-                overrides: Sequence[str] = (), retries: int = 2,
-                retry_backoff_s: float = 5.0) -> tuple[int, int]:
+def record_plan(
+    store: Store,
+    plan: Plan,
+    *,
+    recipe_path: str = "",
+    recipe_text: str = "",
+    overrides: Sequence[str] = (),
+    retries: int = 2,
+    retry_backoff_s: float = 5.0,
+) -> tuple[int, int]:
     """Record a sweep, its cells and tasks in one transaction. Idempotent.
 
     Returns (sweep id, number of tasks that were new to the store).
@@ -52,36 +59,74 @@ def record_plan(store: Store, plan: Plan, *, recipe_path: str = "", recipe_text:
         if sweep is None:
             sweep = SweepModel(name=plan.name, created_at=now)
             session.add(sweep)
-        sweep.recipe_path, sweep.recipe_text, sweep.recipe_hash = recipe_path, recipe_text, recipe_hash
-        sweep.overrides, sweep.retries, sweep.retry_backoff_s = list(overrides), retries, retry_backoff_s
+        sweep.recipe_path, sweep.recipe_text, sweep.recipe_hash = (
+            recipe_path,
+            recipe_text,
+            recipe_hash,
+        )
+        sweep.overrides, sweep.retries, sweep.retry_backoff_s = (
+            list(overrides),
+            retries,
+            retry_backoff_s,
+        )
         sweep.updated_at = now
         session.flush()
         known = existing_task_ids(session, list(plan.tasks))
         new_tasks = [t for t in plan.tasks.values() if t.id not in known]
         if new_tasks:
-            session.execute(insert(TaskModel), [
-                {"id": t.id, "kind": t.kind, "version": t.version, "params": t.params,
-                 "label": t.label, "state": TaskState.PENDING, "attempts": 0,
-                 "retry_after": 0.0, "lease_expires": 0.0, "events_offset": 0,
-                 "created_at": now, "updated_at": now} for t in new_tasks])
-            edges = [{"task_id": t.id, "role": role, "input_id": dep}
-                     for t in new_tasks for role, dep in t.inputs.items()]
+            session.execute(
+                insert(TaskModel.__table__),
+                [
+                    {
+                        "id": t.id,
+                        "kind": t.kind,
+                        "version": t.version,
+                        "params": t.params,
+                        "label": t.label,
+                        "state": TaskState.PENDING,
+                        "attempts": 0,
+                        "retry_after": 0.0,
+                        "lease_expires": 0.0,
+                        "events_offset": 0,
+                        "created_at": now,
+                        "updated_at": now,
+                    }
+                    for t in new_tasks
+                ],
+            )
+            edges = [
+                {"task_id": t.id, "role": role, "input_id": dep}
+                for t in new_tasks
+                for role, dep in t.inputs.items()
+            ]
             if edges:
-                session.execute(insert(EdgeModel), edges)
+                session.execute(insert(EdgeModel.__table__), edges)
         session.execute(delete(SweepTaskModel).where(SweepTaskModel.sweep_id == sweep.id))
-        session.execute(insert(SweepTaskModel), [{"sweep_id": sweep.id, "task_id": t}
-                                                 for t in plan.tasks])
+        session.execute(
+            insert(SweepTaskModel.__table__),
+            [{"sweep_id": sweep.id, "task_id": t} for t in plan.tasks],
+        )
         old_cells = select(CellModel.id).where(CellModel.sweep_id == sweep.id)
         session.execute(delete(CellTaskModel).where(CellTaskModel.cell_id.in_(old_cells)))
         session.execute(delete(CellModel).where(CellModel.sweep_id == sweep.id))
         if plan.cells:
-            session.execute(insert(CellModel), [{"sweep_id": sweep.id, "index": c.index,
-                                                 "coords": c.coords} for c in plan.cells])
-            ids = dict(session.execute(select(CellModel.index, CellModel.id)
-                                       .where(CellModel.sweep_id == sweep.id)).all())
-            session.execute(insert(CellTaskModel), [
-                {"cell_id": ids[c.index], "role": role, "task_id": task}
-                for c in plan.cells for role, task in c.tasks.items()])
+            session.execute(
+                insert(CellModel.__table__),
+                [{"sweep_id": sweep.id, "index": c.index, "coords": c.coords} for c in plan.cells],
+            )
+            ids = dict(
+                session.execute(
+                    select(CellModel.index, CellModel.id).where(CellModel.sweep_id == sweep.id)
+                ).all()
+            )
+            session.execute(
+                insert(CellTaskModel.__table__),
+                [
+                    {"cell_id": ids[c.index], "role": role, "task_id": task}
+                    for c in plan.cells
+                    for role, task in c.tasks.items()
+                ],
+            )
         return sweep.id, len(new_tasks)
 
 
@@ -89,8 +134,10 @@ def find_sweep(session: Session, name: str) -> SweepModel:
     sweep = session.scalar(select(SweepModel).where(SweepModel.name == name))
     if sweep is None:
         names = list(session.scalars(select(SweepModel.name).order_by(SweepModel.name)))
-        raise UsageError(f"no sweep named '{name}' in the store; sweeps: "
-                         f"{', '.join(names) or 'none (run a recipe first)'}")
+        raise UsageError(
+            f"no sweep named '{name}' in the store; sweeps: "
+            f"{', '.join(names) or 'none (run a recipe first)'}"
+        )
     return sweep
 
 
@@ -98,8 +145,7 @@ def find_task(session: Session, ref: str) -> TaskModel:
     """A task by full id or a unique prefix (≥ 6 characters)."""
     if len(ref) < 6:
         raise UsageError(f"task id '{ref}' is too short; give at least 6 characters")
-    matches = list(session.scalars(select(TaskModel).where(TaskModel.id.like(f"{ref}%"))
-                                   .limit(2)))
+    matches = list(session.scalars(select(TaskModel).where(TaskModel.id.like(f"{ref}%")).limit(2)))
     if not matches:
         raise UsageError(f"no task with id starting '{ref}'")
     if len(matches) > 1:
@@ -108,8 +154,9 @@ def find_task(session: Session, ref: str) -> TaskModel:
 
 
 def sweep_task_ids(session: Session, sweep_id: int) -> list[str]:
-    return list(session.scalars(select(SweepTaskModel.task_id)
-                                .where(SweepTaskModel.sweep_id == sweep_id)))
+    return list(
+        session.scalars(select(SweepTaskModel.task_id).where(SweepTaskModel.sweep_id == sweep_id))
+    )
 
 
 def dependencies(session: Session, task_ids: Sequence[str]) -> dict[str, dict[str, str]]:
@@ -117,7 +164,9 @@ def dependencies(session: Session, task_ids: Sequence[str]) -> dict[str, dict[st
     result: dict[str, dict[str, str]] = {t: {} for t in task_ids}
     for part in chunks(list(task_ids)):
         for task, role, dep in session.execute(
-                select(EdgeModel.task_id, EdgeModel.role, EdgeModel.input_id)
-                .where(EdgeModel.task_id.in_(part))):
+            select(EdgeModel.task_id, EdgeModel.role, EdgeModel.input_id).where(
+                EdgeModel.task_id.in_(part)
+            )
+        ):
             result[task][role] = dep
     return result

@@ -27,7 +27,8 @@ VIEW_FILE = "dataset.json"
 
 
 class DatasetViewParams(TaskParams):
-    n_episodes: int
+    #: None: every episode of the inputs (an imported dataset used whole)
+    n_episodes: int | None
     #: inputs are named shard00000, shard00001, …; their order is the episode order
     n_shards: int
 
