@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,9 @@ def _check_positive(name: str, values: np.ndarray) -> None:
 
 
 def fit_power_law(
-    sim_demos: Sequence[float],
-    target_demos: Sequence[float],
-    values: Sequence[float],
+    sim_demos: ArrayLike,
+    target_demos: ArrayLike,
+    values: ArrayLike,
     n_bootstrap: int = 1000,
     confidence: float = 0.95,
     seed: int = 0,
@@ -146,7 +146,7 @@ def _bootstrap_ci(
     return (float(low[0]), float(high[0])), (float(low[1]), float(high[1]))
 
 
-def fit_line_loglog(x: Sequence[float], values: Sequence[float]) -> LineFit:
+def fit_line_loglog(x: ArrayLike, values: ArrayLike) -> LineFit:
     """Fit L = c·x^slope in log–log space (needs two distinct x)."""
     xs = np.asarray(x, dtype=float)
     metric = np.asarray(values, dtype=float)

@@ -12,7 +12,9 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
@@ -53,8 +55,6 @@ def png_bytes(figure: Figure) -> bytes:
 
 
 def _size_colours(sizes: Sequence[int]) -> dict[int, tuple]:
-    from matplotlib import colormaps
-
     cmap = colormaps["viridis"]
     ordered = sorted(set(sizes))
     span = max(len(ordered) - 1, 1)
@@ -393,8 +393,6 @@ def _goal_t_outline() -> np.ndarray:
 
 def knn_figure(results: Sequence[KnnResult]) -> Figure:
     """The arrow plot: each predicted chunk an arrow coloured by its share of D_T neighbours."""
-    from matplotlib import colormaps
-
     cmap = colormaps["coolwarm"]
     norm = Normalize(0.0, 1.0)
     figure = new_figure(columns=len(results), width=4.0, height=4.2)
@@ -422,17 +420,11 @@ def knn_figure(results: Sequence[KnnResult]) -> Figure:
         )
         axis.set_xlabel("x [m]")
         axis.set_ylabel("y [m]")
-    mappable = _scalar_mappable(cmap, norm)
+    mappable = ScalarMappable(norm=norm, cmap=cmap)
     figure.colorbar(
         mappable, ax=list(axes), label="share of neighbours from D_T (red) vs D_S (blue)"
     )
     return figure
-
-
-def _scalar_mappable(cmap: object, norm: Normalize) -> object:
-    from matplotlib.cm import ScalarMappable
-
-    return ScalarMappable(norm=norm, cmap=cmap)
 
 
 def behaviour_figure(series: dict[str, list[np.ndarray]]) -> Figure:

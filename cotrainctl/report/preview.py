@@ -57,7 +57,7 @@ def _cell(
     target: int | None, sim: int | None, alpha: float, label: str | None = None, **extra
 ) -> dict:
     natural = target / (target + sim) if target and sim else None
-    cell = {
+    cell: dict[str, object] = {
         "target_demos": target,
         "sim_demos": sim,
         "alpha": alpha,

@@ -369,7 +369,7 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
             "from 0 at the 5% level. Few trials make every slope look flat: read the SE."
         ],
     )
-    equivalent = Table(
+    equivalent_table = Table(
         name="equivalent_target_data",
         title="Equivalent target data",
         columns=[
@@ -389,7 +389,7 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
             "multiplier is at least the value shown."
         ],
     )
-    return plateau, equivalent
+    return plateau, equivalent_table
 
 
 def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
