@@ -5,6 +5,10 @@ pusher is back within 4 cm of its home position, checked continuously; the time 
 A trial that ends without success has one failure reason: ``off_table`` (the slider left the
 table), ``missed_goal`` (at the time limit the slider is within twice the tolerance) or
 ``timeout``. Real world: 20 fixed initial conditions, judged by an operator, 90 s.
+
+The simulated tolerances are the defaults of the environment's own checker
+(:class:`cotrainctl.sim.success.SuccessLimits`); the helpers here judge environments that report
+poses but no verdict, and classify a trial the rollout stops at its own time limit.
 """
 
 from __future__ import annotations
@@ -12,10 +16,13 @@ from __future__ import annotations
 import math
 from typing import Final, Literal
 
-POSITION_TOLERANCE_M: Final = 0.015
-ANGLE_TOLERANCE_RAD: Final = math.radians(3.5)
-PUSHER_HOME_TOLERANCE_M: Final = 0.04
-SIM_TIME_LIMIT_S: Final = 75.0
+from cotrainctl.sim.success import SuccessLimits
+
+_SIM_LIMITS = SuccessLimits()
+POSITION_TOLERANCE_M: Final = _SIM_LIMITS.position_tolerance_m
+ANGLE_TOLERANCE_RAD: Final = _SIM_LIMITS.angle_tolerance_rad
+PUSHER_HOME_TOLERANCE_M: Final = _SIM_LIMITS.home_tolerance_m
+SIM_TIME_LIMIT_S: Final = _SIM_LIMITS.time_limit_s
 REAL_TIME_LIMIT_S: Final = 90.0
 #: a timed-out slider within this multiple of the tolerances "missed the goal"
 MISSED_GOAL_FACTOR: Final = 2.0
