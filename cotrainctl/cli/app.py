@@ -21,6 +21,7 @@ app = typer.Typer(
 COMMAND_MODULES: list[str] = [
     "run",
     "status",
+    "results_cmd",
     "store_cmd",
     "export",
     "sim",

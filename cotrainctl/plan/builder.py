@@ -9,6 +9,7 @@ target input), so the target-only baseline is one task per |D_T| whatever |D_S| 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import Any
@@ -97,7 +98,8 @@ class PlanBuilder:
         if spec.path is not None:
             source = self._add(
                 "import",
-                {"path": spec.path, "mode": "copy" if spec.copy_data else "reference"},
+                {"path": str(Path(spec.path).expanduser().resolve()),
+                 "mode": "copy" if spec.copy_data else "reference"},
                 {},
                 f"import {spec.path}",
             )

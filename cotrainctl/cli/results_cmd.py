@@ -1,0 +1,164 @@
+"""``cotrainctl report``, ``record`` and ``import``: reading results, adding real-world ones."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+import webbrowser
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cotrainctl.cli.common import err, out
+from cotrainctl.cli.run import StoreOpt
+from cotrainctl.errors import UsageError
+
+FORMATS = ("md", "html", "csv")
+
+
+def _formats(text: str) -> tuple[str, ...]:
+    chosen = tuple(f.strip() for f in text.split(",") if f.strip())
+    bad = [f for f in chosen if f not in FORMATS]
+    if bad or not chosen:
+        raise UsageError(f"--format takes a comma-separated subset of {', '.join(FORMATS)}, "
+                         f"got '{text}'")
+    return chosen
+
+
+def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = None,
+           output: Annotated[Path | None, typer.Option(
+               "-o", "--output", help="Folder (default: <store>/reports/<sweep>).")] = None,
+           formats: Annotated[str, typer.Option(
+               "--format", help="Comma-separated: md, html, csv.")] = "md,html,csv",
+           compare: Annotated[tuple[str, str] | None, typer.Option(
+               "--compare", help="Two sweeps side by side: --compare A B.")] = None,
+           open_it: Annotated[bool, typer.Option("--open", help="Open the HTML report.")]
+           = False,
+           store: StoreOpt = None) -> None:
+    """Best-α tables, α curves, plateaus, power laws, … from the store alone (never changes it).
+
+    Writes Markdown, a self-contained HTML page, PNG figures and CSVs of every table, and prints
+    the headline tables. A section the sweep lacks data for says what is missing.
+    """
+    from cotrainctl.report.build import build_report, compare as compare_reports, headline_tables
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.results import load_sweep_results
+
+    chosen = _formats(formats)
+    if (sweep is None) == (compare is None):
+        raise UsageError("give a SWEEP or --compare SWEEP_A SWEEP_B (one of them)")
+    db = Store.open(store)
+    with db.session(readonly=True) as session:
+        names = [sweep] if sweep is not None else list(compare or ())
+        loaded = [load_sweep_results(session, name) for name in names]
+    if compare is not None:
+        folder = output or db.layout.reports / f"{compare[0]}-vs-{compare[1]}"
+        files = compare_reports(loaded[0], loaded[1], folder, chosen)
+    else:
+        folder = output or db.layout.reports / str(sweep)
+        for table in headline_tables(loaded[0]):
+            out.print(table)
+        files = build_report(loaded[0], folder, chosen)
+    for note in loaded[0].missing:
+        err.print(f"[yellow]missing[/]: {note}")
+    written = [p for p in (files.markdown, files.html) if p is not None]
+    err.print(f"report written to {folder}/ ("
+              + ", ".join(p.name for p in written) + f", {len(files.csv)} CSV, "
+              f"{len(files.figures)} figures)")
+    if open_it and files.html is not None:
+        webbrowser.open(files.html.resolve().as_uri())
+
+
+def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (or prefix).")],
+           trials: Annotated[Path | None, typer.Option(
+               "--trials", help="CSV of outcomes: trial, success[, note].")] = None,
+           prompt: Annotated[bool, typer.Option(
+               "--prompt", help="Type outcomes one line per trial instead.")] = False,
+           set_name: Annotated[str, typer.Option(
+               "--set", help="Named set of initial conditions the trials used.")] = "real20",
+           store: StoreOpt = None) -> None:
+    """Record operator-judged real-world trials of a policy; reports show them marked real."""
+    from sqlalchemy import insert
+
+    from cotrainctl.evaluate.real import prompt_results, read_results_csv, summarize, trial_records
+    from cotrainctl.plan.spec import task_id as make_task_id
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.events import upsert_trials
+    from cotrainctl.store.models import EdgeModel, TaskModel, TaskState
+    from cotrainctl.store.repo import find_task
+    from cotrainctl.store.results import REAL_EVAL_KIND
+
+    if (trials is None) == (not prompt):
+        raise UsageError("give --trials results.csv or --prompt (one of them)")
+    db = Store.open(store)
+    with db.session(readonly=True) as session:
+        target = find_task(session, policy)
+        if target.kind not in ("train", "finetune"):
+            raise UsageError(f"task {target.id[:12]} is a {target.kind} task; record real "
+                             "trials for a train or finetune task (the policy)")
+        policy_id = target.id
+    if trials is not None:
+        results = read_results_csv(trials, set_name=set_name)
+        source = hashlib.sha256(trials.read_bytes()).hexdigest()
+    else:
+        results = prompt_results(input, print, set_name=set_name)
+        source = f"prompt-{time.time()}"
+    rows = trial_records(results, set_name=set_name)
+    params = {"set": set_name, "source": source}
+    real_id = make_task_id(REAL_EVAL_KIND, 1, params, {"policy": policy_id})
+    now = time.time()
+    summary = summarize(results)
+    with db.session() as session:
+        if session.get(TaskModel, real_id) is None:
+            session.execute(insert(TaskModel.__table__), [{
+                "id": real_id, "kind": REAL_EVAL_KIND, "version": 1, "params": params,
+                "label": f"real-world trials ({set_name})", "state": TaskState.SUCCEEDED,
+                "attempts": 0, "retry_after": 0.0, "lease_expires": 0.0, "events_offset": 0,
+                "summary": summary, "created_at": now, "updated_at": now, "finished_at": now}])
+            session.execute(insert(EdgeModel.__table__), [{"task_id": real_id, "role": "policy",
+                                                           "input_id": policy_id}])
+        upsert_trials(session, real_id, [{**row, "checkpoint": "real"} for row in rows])
+    out.print(f"recorded {summary['n_trials']} real trials for policy {policy_id[:12]}: "
+              f"{summary['successes']} successes ({summary['success_rate']:.0%} ± "
+              f"{summary['se']:.0%}) as {real_id[:12]}")
+
+
+def import_dataset(path: Annotated[Path, typer.Argument(help="A zarr dataset (episode layout).")],
+                   copy: Annotated[bool, typer.Option(
+                       "--copy", help="Copy into the store instead of referencing it.")] = False,
+                   store: StoreOpt = None) -> None:
+    """Validate an external dataset (e.g. real robot demos) and register it in the store.
+
+    The data is referenced read-only (or copied with --copy), never modified. Recipes use it
+    with ``datasets.target.path: PATH``; the same path is the same import task.
+    """
+    from cotrainctl.data.episodes import validate_store
+    from cotrainctl.plan.builder import KIND_VERSIONS, Plan
+    from cotrainctl.plan.spec import TaskSpec
+    from cotrainctl.runners.coordinator import Coordinator
+    from cotrainctl.runners.local import LocalProfile, LocalRunner
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.repo import record_plan
+
+    summary = validate_store(path)
+    params = {"path": str(path.expanduser().resolve()), "mode": "copy" if copy else "reference"}
+    spec = TaskSpec("import", KIND_VERSIONS["import"], params, {}, f"import {path}")
+    db = Store.open(store)
+    record_plan(db, Plan(f"import-{spec.short_id}", [], {spec.id: spec}))
+    runner = LocalRunner(LocalProfile(cpus=1, gpus=0))
+    try:
+        outcome = Coordinator(db, runner, [spec.id], retries=0).run()
+    finally:
+        runner.close()
+    if outcome.exit_code:
+        raise UsageError(f"import of {path} failed; see cotrainctl logs {spec.short_id}")
+    out.print(f"imported {path}: {summary['episodes']} episodes, {summary['frames']} frames, "
+              f"images {summary['image_shape']} as task {spec.short_id}; use it in a recipe with "
+              f"datasets.target.path: {params['path']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(report)
+    app.command()(record)
+    app.command("import")(import_dataset)

@@ -1,0 +1,175 @@
+"""From the store to the analyses' input: one :class:`SweepResults` per sweep, read-only.
+
+A cell's policies are its ``train`` task (evaluated by ``eval``) and, with finetuning, its
+``finetune`` task (evaluated by ``eval_finetune``). Real-world trials recorded with
+``cotrainctl record`` for any of those policies are added as policies marked real.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from cotrainctl.analysis.results import KnnResult, PolicyResult, ProbeResult, SweepResults
+from cotrainctl.store.models import (
+    CellModel,
+    CellTaskModel,
+    EdgeModel,
+    MetricModel,
+    TaskModel,
+    TaskState,
+    TrialModel,
+)
+from cotrainctl.store.repo import chunks, find_sweep
+
+REAL_EVAL_KIND = "real_eval"
+POLICY_ROLES = (("train", "eval", None), ("finetune", "eval_finetune", "finetune"))
+
+
+def _trials_by_checkpoint(session: Session, task_ids: list[str]) -> dict[str, dict[str, list]]:
+    result: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for part in chunks(task_ids):
+        for trial in session.scalars(select(TrialModel).where(TrialModel.task_id.in_(part))
+                                     .order_by(TrialModel.trial)):
+            result[trial.task_id][trial.checkpoint].append(trial)
+    return result
+
+
+def _metric_curves(session: Session, task_ids: list[str]) -> dict[str, dict[str, dict[int, float]]]:
+    curves: dict[str, dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    for part in chunks(task_ids):
+        for task_id, name, step, value in session.execute(
+                select(MetricModel.task_id, MetricModel.name, MetricModel.step, MetricModel.value)
+                .where(MetricModel.task_id.in_(part),
+                       MetricModel.name.in_(("test_loss", "action_mse")))):
+            curves[task_id][name][step] = value
+    return curves
+
+
+def _best_checkpoint(summary: dict[str, Any] | None, trials: dict[str, list]) -> str | None:
+    if summary and summary.get("best_checkpoint") is not None:
+        return str(summary["best_checkpoint"])
+    if not trials:
+        return None
+    return max(trials, key=lambda c: (sum(t.success for t in trials[c]) / len(trials[c]),
+                                      len(trials[c])))
+
+
+def _step(checkpoint: str | None, curve: dict[int, float]) -> int | None:
+    if checkpoint is None:
+        return None
+    if checkpoint.isdigit():
+        return int(checkpoint)
+    return max(curve) if curve else None  # "latest"
+
+
+def _policy_result(policy_id: str, eval_id: str, cell: dict[str, Any],
+                   summary: dict[str, Any] | None, trials: dict[str, list],
+                   curves: dict[str, dict[int, float]], *, real: bool = False) -> PolicyResult:
+    checkpoint = _best_checkpoint(summary, trials)
+    chosen = trials.get(checkpoint, []) if checkpoint is not None else []
+    loss_curve, mse_curve = dict(curves.get("test_loss", {})), dict(curves.get("action_mse", {}))
+    step = _step(checkpoint, loss_curve or mse_curve)
+    failures = Counter(t.failure_reason or "unknown" for t in chosen if not t.success)
+    behaviour = [np.asarray(t.data["behaviour"], dtype=float) for t in chosen
+                 if t.data and t.data.get("behaviour")]
+    return PolicyResult(
+        policy_id=policy_id, eval_id=eval_id, cell=cell, n_trials=len(chosen),
+        n_success=sum(t.success for t in chosen), real=real,
+        best_checkpoint=step, failure_reasons=dict(failures),
+        test_loss=loss_curve.get(step) if step is not None else None,
+        action_mse=mse_curve.get(step) if step is not None else None,
+        test_loss_curve=loss_curve, action_mse_curve=mse_curve, behaviour_curves=behaviour)
+
+
+def load_sweep_results(session: Session, name: str) -> SweepResults:
+    """Everything the report needs about one sweep; says what is missing."""
+    sweep = find_sweep(session, name)
+    cells = {c.id: c for c in session.scalars(select(CellModel).where(
+        CellModel.sweep_id == sweep.id).order_by(CellModel.index))}
+    roles: dict[int, dict[str, str]] = defaultdict(dict)
+    for part in chunks(list(cells)):
+        for cell_id, role, task_id in session.execute(
+                select(CellTaskModel.cell_id, CellTaskModel.role, CellTaskModel.task_id)
+                .where(CellTaskModel.cell_id.in_(part))):
+            roles[cell_id][role] = task_id
+    task_ids = sorted({t for r in roles.values() for t in r.values()})
+    tasks: dict[str, TaskModel] = {}
+    for part in chunks(task_ids):
+        tasks.update({t.id: t for t in session.scalars(select(TaskModel)
+                                                        .where(TaskModel.id.in_(part)))})
+    policy_ids = sorted({r[p] for r in roles.values() for p, _, _ in POLICY_ROLES if p in r})
+    real_evals = _real_evals(session, policy_ids)
+    eval_ids = sorted({r[e] for r in roles.values() for _, e, _ in POLICY_ROLES if e in r}
+                      | {e for ids in real_evals.values() for e in ids})
+    trials = _trials_by_checkpoint(session, eval_ids)
+    curves = _metric_curves(session, policy_ids)
+    real_summaries = {t.id: t.summary for t in session.scalars(
+        select(TaskModel).where(TaskModel.id.in_([e for ids in real_evals.values()
+                                                   for e in ids])))}
+    results = SweepResults(name=sweep.name, recipe={"text": sweep.recipe_text,
+                                                    "path": sweep.recipe_path})
+    unfinished: Counter[str] = Counter()
+    for cell_id, cell in cells.items():
+        cell_roles = roles[cell_id]
+        for policy_role, eval_role, finetune in POLICY_ROLES:
+            if policy_role not in cell_roles or eval_role not in cell_roles:
+                continue
+            coords = dict(cell.coords)
+            coords["finetune"] = coords.get("finetune_variant") if finetune else None
+            coords["variant"] = coords.get("sim_shifts", {}).get("variant")
+            policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
+            eval_task = tasks[eval_id]
+            if eval_task.state != TaskState.SUCCEEDED and not trials.get(eval_id):
+                unfinished[eval_task.state] += 1
+            else:
+                results.policies.append(_policy_result(
+                    policy_id, eval_id, coords, eval_task.summary, trials.get(eval_id, {}),
+                    curves.get(policy_id, {})))
+            for real_id in real_evals.get(policy_id, []):
+                results.policies.append(_policy_result(
+                    policy_id, real_id, coords, real_summaries.get(real_id),
+                    trials.get(real_id, {}), curves.get(policy_id, {}), real=True))
+        _analysis_results(results, cell_roles, tasks)
+    if unfinished:
+        results.missing.append("evaluations not finished: " + ", ".join(
+            f"{n} {state}" for state, n in sorted(unfinished.items())))
+    return results
+
+
+def _real_evals(session: Session, policy_ids: list[str]) -> dict[str, list[str]]:
+    found: dict[str, list[str]] = defaultdict(list)
+    for part in chunks(policy_ids):
+        for task_id, policy_id in session.execute(
+                select(EdgeModel.task_id, EdgeModel.input_id)
+                .join(TaskModel, TaskModel.id == EdgeModel.task_id)
+                .where(EdgeModel.input_id.in_(part), TaskModel.kind == REAL_EVAL_KIND)):
+            found[policy_id].append(task_id)
+    return found
+
+
+def _analysis_results(results: SweepResults, roles: dict[str, str],
+                      tasks: dict[str, TaskModel]) -> None:
+    """Probe and kNN task summaries, when the recipe asked for them and they finished."""
+    probe = tasks.get(roles.get("probe", ""))
+    if probe is not None and probe.state == TaskState.SUCCEEDED and probe.summary:
+        for row in probe.summary.get("probes", []):
+            if not any(p.policy_id == roles["train"] and p.location == row["location"]
+                       for p in results.probes):
+                results.probes.append(ProbeResult(policy_id=roles["train"],
+                                                  location=row["location"],
+                                                  accuracy=row["accuracy"],
+                                                  n_train=row["n_train"], n_test=row["n_test"]))
+    knn = tasks.get(roles.get("knn", ""))
+    if knn is not None and knn.state == TaskState.SUCCEEDED and knn.summary:
+        for row in knn.summary.get("knn", []):
+            if not any(k.policy_id == roles["train"] and k.env == row["env"]
+                       for k in results.knn):
+                results.knn.append(KnnResult(
+                    policy_id=roles["train"], env=row["env"], k=row["k"], tau=row["tau"],
+                    action_chunks=np.asarray(row["action_chunks"], dtype=float),
+                    target_share=np.asarray(row["target_share"], dtype=float)))
