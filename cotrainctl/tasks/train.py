@@ -1,0 +1,294 @@
+"""The ``train`` and ``finetune`` kinds: glue between the platform and :mod:`cotrainctl.train`.
+
+``train`` cotrains a policy on a target and a sim dataset mixed with probability α (α is
+already resolved by the planner; ``natural`` becomes |D_T| / (|D_T| + |D_S|)). Inputs by role:
+``target`` (absent when α = 0), ``sim`` (absent when α = 1) and ``test`` (the held-out target
+test dataset, always present). ``finetune`` continues a ``train`` task's latest EMA weights on
+the target data only (the planner passes the parent's lr × 0.1).
+
+Both checkpoint into the workdir and resume from it. When done, the output folder holds::
+
+    checkpoints/<step>/   config.json, policy.safetensors, checkpoint.json (one per checkpoint)
+    checkpoints/latest/   the same for the final step
+    policy.json           checkpoint steps, policy config, data task ids, offline metrics
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field
+
+from cotrainctl.errors import TaskError
+from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
+from cotrainctl.tasks.dataset_view import open_dataset
+
+POLICY_FILE = "policy.json"
+#: rough seconds per optimizer step at batch 64, for the time request (cpu, cuda)
+_STEP_SECONDS: dict[str, tuple[float, float]] = {
+    "tiny": (0.6, 0.05),
+    "small": (2.0, 0.08),
+    "paper": (5.0, 0.15),
+}
+_MEMORY_GB: dict[str, float] = {"tiny": 4.0, "small": 8.0, "paper": 16.0}
+
+
+class TrainParams(TaskParams):
+    """Params of one cotraining run (one cell of a sweep, one seed)."""
+
+    preset: Literal["paper", "small", "tiny"] = "paper"
+    strategy: Literal["vanilla", "one_hot", "cfg", "mmd", "adversarial"] = "vanilla"
+    cfg_drop_prob: float = Field(default=0.1, ge=0.0, lt=1.0)
+    cfg_weight: float = Field(default=0.0, ge=0.0)
+    mmd_lambda: float = Field(default=0.01, ge=0.0)
+    mmd_bandwidths: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+    adversarial_lambda: float = Field(default=0.01, ge=0.0)
+    alpha: float = Field(ge=0.0, le=1.0)
+    steps: int = Field(gt=0)
+    batch_size: int = Field(gt=0)
+    lr: float = Field(gt=0.0)
+    weight_decay: float = Field(default=1e-6, ge=0.0)
+    warmup_steps: int = Field(default=500, ge=0)
+    checkpoints: int = Field(default=4, gt=0)
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    bf16: bool = False
+    compile: bool = False
+    #: side of the stored images; None takes it from the datasets (the crop is derived)
+    image_size: int | None = Field(default=None, gt=0)
+
+
+class FinetuneParams(TaskParams):
+    """Params of finetuning a trained policy on the target data."""
+
+    steps: int = Field(gt=0)
+    lr: float = Field(gt=0.0)
+    batch_size: int = Field(gt=0)
+    checkpoints: int = Field(default=4, gt=0)
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    weight_decay: float = Field(default=1e-6, ge=0.0)
+    warmup_steps: int = Field(default=500, ge=0)
+    bf16: bool = False
+    compile: bool = False
+
+
+def _resources(preset: str, device: str, steps: int, batch_size: int) -> Resources:
+    cpu_s, gpu_s = _STEP_SECONDS[preset]
+    per_step = (gpu_s if device == "cuda" else cpu_s) * max(1.0, batch_size / 64)
+    return Resources(
+        cpus=2,
+        gpus=1 if device == "cuda" else 0,
+        memory_gb=_MEMORY_GB[preset],
+        time_min=max(30, int(steps * per_step / 60 * 1.5) + 10),
+    )
+
+
+def _load_windows(ctx: TaskContext, role: str, keys: list[str]) -> Any:
+    from cotrainctl.data.sequence import WindowData
+
+    artifact = ctx.input(role)
+    return WindowData.from_dataset(open_dataset(artifact), keys)
+
+
+def _image_size(ctx: TaskContext, roles: list[str]) -> int:
+    shape = open_dataset(ctx.input(roles[0])).image_shape()
+    if shape[0] != shape[1]:
+        raise TaskError(
+            f"input '{roles[0]}' has {shape[0]}x{shape[1]} images; the policy needs "
+            "square images (set image_size and re-import)"
+        )
+    return int(shape[0])
+
+
+def _check_roles(ctx: TaskContext, alpha: float) -> list[str]:
+    roles = []
+    if alpha > 0:
+        roles.append("target")
+    if alpha < 1:
+        roles.append("sim")
+    missing = [r for r in [*roles, "test"] if r not in ctx.inputs]
+    if missing:
+        raise TaskError(
+            f"task {ctx.task_id} (alpha={alpha}) needs input(s) "
+            f"{', '.join(missing)}; got {', '.join(sorted(ctx.inputs)) or 'none'}"
+        )
+    return roles
+
+
+def _progress_reporter(ctx: TaskContext) -> Any:
+    def report(progress: Any) -> None:
+        ctx.progress(
+            progress.step,
+            progress.steps,
+            loss=round(progress.loss, 6),
+            samples_per_s=round(progress.samples_per_s, 2),
+        )
+
+    return report
+
+
+def _publish(
+    ctx: TaskContext, result: Any, policy_config: Any, data_ids: dict[str, str]
+) -> TaskResult:
+    from cotrainctl.train.checkpoint import code_version, publish_checkpoint
+
+    out = ctx.output_dir / "checkpoints"
+    for step in result.checkpoint_steps:
+        publish_checkpoint(result.checkpoint_root / str(step), out / str(step))
+    final = result.checkpoint_steps[-1]
+    publish_checkpoint(result.checkpoint_root / str(final), out / "latest")
+    metrics = {str(k): v for k, v in sorted(result.metrics.items())}
+    summary = {
+        "checkpoints": result.checkpoint_steps,
+        "latest": final,
+        "policy": policy_config.to_dict(),
+        "data": data_ids,
+        "metrics": metrics,
+        "code_version": code_version(),
+    }
+    (ctx.output_dir / POLICY_FILE).write_text(json.dumps(summary, indent=1))
+    last = result.metrics.get(final, {})
+    return TaskResult(
+        {
+            "checkpoints": result.checkpoint_steps,
+            "final_loss": result.final_loss,
+            **{k: float(v) for k, v in last.items()},
+        }
+    )
+
+
+class TrainTask(TaskKind):
+    """Cotrain a diffusion policy from target and sim datasets."""
+
+    name = "train"
+    version = 1
+    Params = TrainParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        p = _as(params, TrainParams)
+        return _resources(p.preset, p.device, p.steps, p.batch_size)
+
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        from cotrainctl.policy.config import PolicyConfig, StrategyConfig
+        from cotrainctl.train.config import TrainerConfig
+        from cotrainctl.train.trainer import TrainData, Trainer, data_keys
+
+        p = _as(params, TrainParams)
+        roles = _check_roles(ctx, p.alpha)
+        strategy = StrategyConfig(
+            name=p.strategy,
+            cfg_drop_prob=p.cfg_drop_prob,
+            cfg_weight=p.cfg_weight,
+            mmd_lambda=p.mmd_lambda,
+            mmd_bandwidths=tuple(p.mmd_bandwidths),
+            adversarial_lambda=p.adversarial_lambda,
+        )
+        image_size = p.image_size or _image_size(ctx, roles)
+        policy_config = PolicyConfig.from_preset(p.preset, image_size=image_size, strategy=strategy)
+        keys = data_keys(policy_config)
+        data = TrainData(
+            test=_load_windows(ctx, "test", keys),
+            target=_load_windows(ctx, "target", keys) if "target" in roles else None,
+            sim=_load_windows(ctx, "sim", keys) if "sim" in roles else None,
+        )
+        config = TrainerConfig(
+            steps=p.steps,
+            batch_size=p.batch_size,
+            lr=p.lr,
+            alpha=p.alpha,
+            weight_decay=p.weight_decay,
+            warmup_steps=p.warmup_steps,
+            checkpoints=p.checkpoints,
+            seed=p.seed,
+            device=p.device,
+            bf16=p.bf16,
+            compile=p.compile,
+        )
+        data_ids = {role: ctx.input(role).task_id for role in [*roles, "test"]}
+        trainer = Trainer(
+            policy_config,
+            config,
+            data,
+            ctx.workdir,
+            data_ids=data_ids,
+            on_progress=_progress_reporter(ctx),
+            on_metric=ctx.metric,
+        )
+        result = trainer.run()
+        return _publish(ctx, result, trainer.policy_config, data_ids)
+
+
+class FinetuneTask(TaskKind):
+    """Continue a trained policy's latest EMA weights on the target data only."""
+
+    name = "finetune"
+    version = 1
+    Params = FinetuneParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        p = _as(params, FinetuneParams)
+        return _resources("small", p.device, p.steps, p.batch_size)
+
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        from cotrainctl.train.checkpoint import read_checkpoint
+        from cotrainctl.train.config import TrainerConfig
+        from cotrainctl.train.trainer import TrainData, Trainer, data_keys
+
+        p = _as(params, FinetuneParams)
+        missing = [r for r in ("parent", "target", "test") if r not in ctx.inputs]
+        if missing:
+            raise TaskError(
+                f"finetune task {ctx.task_id} needs input(s) {', '.join(missing)}; "
+                f"got {', '.join(sorted(ctx.inputs)) or 'none'}"
+            )
+        parent = parent_checkpoint(ctx.input("parent").path)
+        policy_config = read_checkpoint(parent).config
+        keys = data_keys(policy_config)
+        data = TrainData(
+            test=_load_windows(ctx, "test", keys), target=_load_windows(ctx, "target", keys)
+        )
+        config = TrainerConfig(
+            steps=p.steps,
+            batch_size=p.batch_size,
+            lr=p.lr,
+            alpha=1.0,
+            weight_decay=p.weight_decay,
+            warmup_steps=p.warmup_steps,
+            checkpoints=p.checkpoints,
+            seed=p.seed,
+            device=p.device,
+            bf16=p.bf16,
+            compile=p.compile,
+        )
+        data_ids = {role: ctx.input(role).task_id for role in ("parent", "target", "test")}
+        trainer = Trainer(
+            policy_config,
+            config,
+            data,
+            ctx.workdir,
+            data_ids=data_ids,
+            on_progress=_progress_reporter(ctx),
+            on_metric=ctx.metric,
+            init_from=parent,
+        )
+        result = trainer.run()
+        return _publish(ctx, result, trainer.policy_config, data_ids)
+
+
+def parent_checkpoint(parent_dir: Path) -> Path:
+    """The ``latest`` checkpoint of a train task's output folder."""
+    folder = Path(parent_dir) / "checkpoints" / "latest"
+    if not folder.exists():
+        raise TaskError(
+            f"parent {parent_dir} has no checkpoints/latest (is it a train task's output?)"
+        )
+    return folder
+
+
+def _as(params: TaskParams, cls: type[TaskParams]) -> Any:
+    if not isinstance(params, cls):
+        raise TypeError(f"expected {cls.__name__}, got {type(params).__name__}")
+    return params
