@@ -101,7 +101,7 @@ def main() -> None:
     parser.add_argument("--preset", default="tiny")
     parser.add_argument("--image-size", type=int, default=96)
     parser.add_argument("--trials", type=int, default=4)
-    parser.add_argument("--time-limit", type=float, default=10.0)
+    parser.add_argument("--time-limit", type=float, default=5.0)
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--sweeps", type=int, default=300)
     parser.add_argument("--device", default="cpu")
