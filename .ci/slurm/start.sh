@@ -39,6 +39,16 @@ wait_for() {  # wait_for SECONDS DESCRIPTION COMMAND...
     done
 }
 
+port_busy() {  # port_busy PORT: whether something listens on 127.0.0.1:PORT
+    (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null
+}
+
+claim_port() {  # claim_port PORT DAEMON: fail clearly when another process holds the port
+    if port_busy "$1"; then
+        die "port $1 for $2 is already in use (another CI Slurm? stop it with its state folder: COTRAINCTL_SLURM_STATE=... .ci/slurm/stop.sh, or set COTRAINCTL_SLURM*_PORT)"
+    fi
+}
+
 render() {  # render TEMPLATE OUTPUT
     sed -e "s|@STATE@|$STATE|g" -e "s|@CLUSTER@|$CLUSTER|g" -e "s|@PARTITION@|$PARTITION|g" \
         -e "s|@CTLD_PORT@|$CTLD_PORT|g" -e "s|@SLURMD_PORT@|$SLURMD_PORT|g" \
@@ -50,6 +60,13 @@ render() {  # render TEMPLATE OUTPUT
 [ "$(id -u)" -eq 0 ] || die "the CI Slurm runs its daemons as root; run start.sh as root"
 command -v slurmctld >/dev/null || die "slurmctld not found; run .ci/slurm/install.sh first"
 [ "$GPUS" -ge 1 ] || die "COTRAINCTL_SLURM_FAKE_GPUS must be >= 1, got $GPUS"
+
+for daemon_port in "mariadbd $DB_PORT" "slurmdbd $DBD_PORT" "slurmctld $CTLD_PORT" \
+    "slurmd $SLURMD_PORT"; do
+    read -r daemon port <<< "$daemon_port"
+    [ -s "$STATE/run/$daemon.pid" ] && kill -0 "$(cat "$STATE/run/$daemon.pid")" 2>/dev/null \
+        || claim_port "$port" "$daemon"
+done
 
 mkdir -p "$STATE"/{run,log,ctld,slurmd,etc,dev,munge,mysql}
 chmod 755 "$STATE"

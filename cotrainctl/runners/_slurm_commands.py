@@ -11,7 +11,7 @@ from __future__ import annotations
 import getpass
 import re
 import subprocess
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from cotrainctl.errors import RunnerError, RunnerUnavailable
 
@@ -215,7 +215,16 @@ def query_jobs(job_ids: list[str]) -> dict[str, JobRecord]:
             )
         )
     merged = {**history, **live}
-    return {job_id: merged[job_id] for job_id in wanted if job_id in merged}
+    found = {}
+    for job_id in wanted:
+        record = merged.get(job_id)
+        if record is None and "_" in job_id:
+            # an array cancelled before any element started is one record under its bare id
+            whole = history.get(job_id.split("_")[0])
+            record = None if whole is None else replace(whole, job_id=job_id)
+        if record is not None:
+            found[job_id] = record
+    return found
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from cotrainctl.runners._slurm_commands import (
     is_unsatisfiable_message,
     query_jobs,
     query_partitions,
+    run_command,
 )
 from cotrainctl.runners._slurm_profile import (
     JobRequest,
@@ -53,7 +54,7 @@ from cotrainctl.runners.execute import execute
 from cotrainctl.tasks.base import Resources
 from cotrainctl.tasks.registry import SHIPPED_KINDS, register
 
-__all__ = ["SlurmProfile", "SlurmRunner", "SlurmWork", "load_profile"]
+__all__ = ["SlurmProfile", "SlurmRunner", "SlurmWork", "load_profile", "scancel_jobs"]
 
 #: capacity reported for a cluster: large, the scheduler does the real accounting
 CLUSTER_SLOTS = 1_000_000
@@ -121,6 +122,19 @@ def _job_header(item: WorkItem) -> str:
         f"(restart {os.environ.get('SLURM_RESTART_COUNT', '0')}), "
         f"job logs in {os.environ.get('SUBMITIT_FOLDER', '?')}"
     )
+
+
+def scancel_jobs(job_ids: Sequence[str]) -> int:
+    """scancel these jobs (or array elements) in one call; returns how many were asked.
+
+    Raises:
+        RunnerError: scancel is not installed or refused.
+        RunnerUnavailable: the controller cannot be reached.
+    """
+    ids = sorted({job_id for job_id in job_ids if job_id})
+    if ids:
+        run_command(["scancel", *ids])
+    return len(ids)
 
 
 def _kind_payload(kind: str) -> type | None:
@@ -462,8 +476,7 @@ class SlurmRunner(Runner):
             return [self._last_states[h.external_id] for h in handles]
         self._last_poll = now
         jobs = {h.external_id: self._job(h) for h in handles if h.external_id not in self._finished}
-        pending = [job_id for job_id, job in jobs.items() if not job.paths.result_pickle.exists()]
-        records = query_jobs(pending)
+        records = self._records(jobs)
         states = []
         for handle in handles:
             job_id = handle.external_id
@@ -473,6 +486,7 @@ class SlurmRunner(Runner):
             job = jobs[job_id]
             if job.paths.result_pickle.exists():
                 state = self._from_result(handle, job)
+                self._drop_requeued_copy(job_id, records.get(job_id))
             else:
                 state = self._from_record(handle, job, records.get(job_id))
             if state.phase in FINISHED and state.phase is not Phase.LOST:
@@ -480,6 +494,23 @@ class SlurmRunner(Runner):
             self._last_states[job_id] = state
             states.append(state)
         return states
+
+    def _records(self, jobs: dict[str, Any]) -> dict[str, JobRecord]:
+        """The scheduler's records of these jobs. Jobs that left a result are asked about once
+        (a requeue may have raced the result), but only jobs without one need an answer."""
+        waiting = [job_id for job_id, job in jobs.items() if not job.paths.result_pickle.exists()]
+        if waiting:
+            return query_jobs(list(jobs))
+        try:
+            return query_jobs(list(jobs))
+        except RunnerError:
+            return {}
+
+    def _drop_requeued_copy(self, job_id: str, record: JobRecord | None) -> None:
+        """Cancel a job that already returned its result but was requeued (preempted while
+        finishing): running it again would only find the published task and exit."""
+        if record is not None and record.source == "squeue" and record.base_state in QUEUED_STATES:
+            cancel_job(job_id)
 
     def cancel(self, handle: Handle) -> None:
         """scancel the job; a later poll reports CANCELLED (or SUCCEEDED if it finished first)."""

@@ -18,7 +18,7 @@ import pytest
 
 from cotrainctl.errors import RunnerError, RunnerUnavailable
 from cotrainctl.runners.base import FINISHED, Handle, Phase, WorkItem, WorkState
-from cotrainctl.runners.slurm import SlurmRunner
+from cotrainctl.runners.slurm import SlurmRunner, scancel_jobs
 from cotrainctl.tasks.base import MANIFEST_FILE, Resources, TaskContext, TaskKind, TaskParams
 from cotrainctl.tasks.base import TaskResult as Result
 from cotrainctl.tasks.registry import register
@@ -160,15 +160,21 @@ def wait_for(
         time.sleep(1.0)
 
 
-def sacct_jobs(name: str, since: str) -> list[str]:
-    out = subprocess.run(
-        ["sacct", "-n", "-X", "-P", "-S", since, "--name", name, "-o", "JobID"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=30,
-    ).stdout
-    return [line for line in out.split() if line]
+def sacct_jobs(name: str, since: str, expected: list[str]) -> list[str]:
+    """sacct's ids for jobs named ``name``, once it lists ``expected`` (accounting lags)."""
+    deadline = time.monotonic() + 30
+    while True:
+        out = subprocess.run(
+            ["sacct", "-n", "-X", "-P", "-S", since, "--name", name, "-o", "JobID"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=30,
+        ).stdout
+        ids = sorted(line for line in out.split() if line)
+        if set(expected) <= set(ids) or time.monotonic() > deadline:
+            return ids
+        time.sleep(1.0)
 
 
 @pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)
@@ -229,6 +235,18 @@ def test_scancel_outside_is_lost_and_cancel_is_cancelled(
     assert "killed outside cotrainctl" in killed.message
     assert killed.external_state.startswith("CANCELLED")
     assert cancelled.phase is Phase.CANCELLED, cancelled
+
+
+def test_scancel_jobs_stops_several_jobs(slurm_env: dict[str, str], tmp_path: Path) -> None:
+    runner = make_runner(tmp_path, slurm_env["partition"])
+    handles = runner.submit(
+        [make_item(tmp_path, f"bulk{i}", i, steps=120, step_s=1.0) for i in range(3)]
+    )
+    wait_for(runner, handles, {Phase.RUNNING, Phase.QUEUED}, timeout_s=60)
+    assert scancel_jobs([h.external_id for h in handles] + [""]) == 3
+    states = wait_for(runner, handles, FINISHED, timeout_s=60)
+    assert all(s.external_state.startswith("CANCELLED") for s in states), states
+    assert scancel_jobs([]) == 0
 
 
 def test_failing_task_reports_exit_code_and_trace(
@@ -335,8 +353,9 @@ def test_reattach_from_fresh_runner_without_duplicates(
     states = wait_for(second, stored, FINISHED)
     assert [s.phase for s in states] == [Phase.SUCCEEDED] * 2
     assert [s.summary["starts"] for s in states] == [1, 1]
-    jobs = sacct_jobs(f"{job_name}-{KIND}", since)
-    assert sorted(jobs) == sorted(h.external_id for h in stored), jobs
+    expected = sorted(h.external_id for h in stored)
+    jobs = sacct_jobs(f"{job_name}-{KIND}", since, expected)
+    assert jobs == expected, jobs
 
 
 def test_unknown_partition_is_a_clear_error(slurm_env: dict[str, str], tmp_path: Path) -> None:

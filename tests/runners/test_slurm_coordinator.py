@@ -76,15 +76,22 @@ def task_states(store_dir: Path) -> dict[str, str]:
         store.dispose()
 
 
-def sacct_job_ids(job_name: str) -> list[str]:
-    out = subprocess.run(
-        ["sacct", "-n", "-X", "-P", "-S", "now-1days", "--name", job_name, "-o", "JobID"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=30,
-    ).stdout
-    return sorted(line for line in out.split() if line)
+def sacct_job_ids(job_name: str, expected: list[str]) -> list[str]:
+    """The ids sacct lists under ``job_name``, once it lists at least ``expected`` (accounting
+    reaches slurmdbd a moment after the controller)."""
+    deadline = time.monotonic() + 30
+    while True:
+        out = subprocess.run(
+            ["sacct", "-n", "-X", "-P", "-S", "now-1days", "--name", job_name, "-o", "JobID"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=30,
+        ).stdout
+        ids = sorted(line for line in out.split() if line)
+        if set(expected) <= set(ids) or time.monotonic() > deadline:
+            return ids
+        time.sleep(1.0)
 
 
 def unique_name(stem: str) -> str:
@@ -116,7 +123,8 @@ def test_plan_runs_through_job_arrays(partition: str, tmp_path: Path) -> None:
     assert len(rows) == 4 and all(r.runner == "slurm" and r.external_id for r in rows)
     leaves = [r.external_id for r in rows[:3]]
     assert len({job_id.split("_")[0] for job_id in leaves}) == 1, leaves  # one array
-    assert sacct_job_ids(f"{name}-steps") == sorted(r.external_id for r in rows)
+    expected = sorted(r.external_id for r in rows)
+    assert sacct_job_ids(f"{name}-steps", expected) == expected
 
 
 @pytest.mark.slurm
@@ -159,8 +167,9 @@ def test_killed_coordinator_reattaches_without_resubmitting(partition: str, tmp_
     assert len(leaf_rows) == 2, [(r.task_id[:8], r.number, r.external_id) for r in rows]
     assert all(r.number == 1 and r.state == TaskState.SUCCEEDED for r in leaf_rows)
     assert len(rows) == 3  # two leaves, re-attached, and the final task
-    jobs = sacct_job_ids(f"{name}-steps")
-    assert jobs == sorted(r.external_id for r in rows), jobs  # no duplicate submission
+    expected = sorted(r.external_id for r in rows)
+    jobs = sacct_job_ids(f"{name}-steps", expected)
+    assert jobs == expected, jobs  # no duplicate submission
     for counter in counters:  # every step ran exactly once
         executed = (counter.parent / "executed_steps").read_text().split()
         assert executed == [str(i) for i in range(1, 25)]
