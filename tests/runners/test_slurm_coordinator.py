@@ -175,6 +175,69 @@ def test_killed_coordinator_reattaches_without_resubmitting(partition: str, tmp_
         assert executed == [str(i) for i in range(1, 25)]
 
 
+def cotrainctl(*args: str) -> subprocess.CompletedProcess[str]:
+    executable = Path(sys.executable).parent / "cotrainctl"
+    return subprocess.run(
+        [str(executable), *args], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+
+
+def wait_for_jobs(store_dir: Path, count: int, proc: subprocess.Popen[str]) -> list[AttemptModel]:
+    """Attempts once ``count`` of them run as Slurm jobs that have started counting."""
+    deadline = time.monotonic() + 60
+    while True:
+        rows = [r for r in attempts(store_dir) if r.external_id] if store_dir.exists() else []
+        counters = list((store_dir / "work").glob("*/count")) if store_dir.exists() else []
+        if len(rows) == count and len(counters) == count:
+            return rows
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "jobs never started"
+        time.sleep(0.5)
+
+
+@pytest.mark.slurm
+def test_status_shows_job_ids_and_cancel_cancels_jobs(partition: str, tmp_path: Path) -> None:
+    name = unique_name("cancel")
+    profile = write_profile(tmp_path / "slurm.yaml", partition, name)
+    store_dir = tmp_path / "store"
+    args = [
+        sys.executable,
+        "-m",
+        "tests.runners.test_slurm_coordinator",
+        str(store_dir),
+        str(profile),
+        "2",
+        "400",
+        "0.5",
+    ]
+    coordinator = subprocess.Popen(
+        args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        rows = wait_for_jobs(store_dir, 2, coordinator)
+        job_ids = sorted(r.external_id for r in rows)
+        status = cotrainctl("status", "interrupt", "--store", str(store_dir))
+        assert status.returncode == 0, status.stderr
+        for job_id in job_ids:
+            assert job_id in status.stdout, status.stdout
+        cancel = cotrainctl("cancel", "interrupt", "--store", str(store_dir))
+        assert cancel.returncode == 0, cancel.stderr
+        assert "and 2 Slurm job(s)" in cancel.stdout, cancel.stdout
+        coordinator.wait(timeout=120)
+    finally:
+        if coordinator.poll() is None:
+            coordinator.kill()
+    assert set(task_states(store_dir).values()) == {TaskState.CANCELLED}
+    out = subprocess.run(
+        ["sacct", "-n", "-X", "-P", "-j", ",".join(job_ids), "-o", "JobID,State"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    ).stdout
+    assert all("CANCELLED" in line for line in out.splitlines() if line), out
+    assert sacct_job_ids(f"{name}-steps", job_ids) == job_ids  # nothing resubmitted
+
+
 if __name__ == "__main__":
     store_arg, profile_arg, n_arg, steps_arg, step_s_arg = sys.argv[1:6]
     sys.exit(
