@@ -13,31 +13,27 @@ from collections.abc import Sequence
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Polygon
+from matplotlib.patches import Circle, Rectangle
 
 from cotrainctl.analysis.alpha import AlphaCell
 from cotrainctl.analysis.behaviour import mean_behaviour_curve
 from cotrainctl.analysis.comparisons import Comparison, SearchComparison, SweepCurve
 from cotrainctl.analysis.results import KnnResult, ProbeResult
 from cotrainctl.analysis.scaling import PlateauCurve, PowerLawSummary
+from cotrainctl.sim.geometry import get_shape
+from cotrainctl.sim.initial_conditions import DEFAULT_GOAL, DEFAULT_HOME
 
 TARGET_COLOUR = "#d62728"
 SIM_COLOUR = "#1f77b4"
 POLICY_COLOUR = "#e6a817"
 ARM_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf")
 DPI = 100
-
-# Planar-pushing geometry for the kNN arrow plot (metres, world frame).
-GOAL_XY = (0.587, -0.0355)
-HOME_XY = (0.587, 0.15)
 PUSHER_RADIUS = 0.015
-T_BAR = (0.1651, 0.04064)
-T_STEM = (0.04064, 0.12446)
-T_STEM_OFFSET = 0.08255
 
 
 def new_figure(columns: int = 1, rows: int = 1, width: float = 4.2, height: float = 3.4) -> Figure:
@@ -243,18 +239,29 @@ def _numeric(levels: Sequence[object]) -> list[float] | None:
         return None
 
 
+def _positions(curves: Sequence[SweepCurve], log_x: bool) -> tuple[list[list[float]], bool]:
+    """x positions of every curve's levels and whether the axis can be logarithmic.
+
+    Numeric levels are placed at their values; if any level is not a number, all levels go on
+    a shared categorical axis in first-seen order.
+    """
+    numeric = [_numeric(curve.levels) for curve in curves]
+    if all(xs is not None for xs in numeric):
+        values = [xs for xs in numeric if xs is not None]
+        return values, log_x and all(min(xs) > 0 for xs in values)
+    order = list(dict.fromkeys(str(level) for curve in curves for level in curve.levels))
+    return [[float(order.index(str(level))) for level in curve.levels] for curve in curves], False
+
+
 def sweep_curves_figure(
     curves: Sequence[SweepCurve], xlabel: str, title: str, log_x: bool = False
 ) -> Figure:
     """Best-α success vs a swept setting, one line per (series, cell), plain baseline dashed."""
     figure = new_figure(width=5.6, height=3.8)
     axis = figure.subplots()
-    for index, curve in enumerate(curves):
+    positions, logarithmic = _positions(curves, log_x)
+    for index, (curve, xs) in enumerate(zip(curves, positions, strict=True)):
         colour = ARM_COLOURS[index % len(ARM_COLOURS)]
-        xs = _numeric(curve.levels)
-        if xs is None or (log_x and min(xs) <= 0):
-            xs = list(range(len(curve.levels)))
-            axis.set_xticks(xs, [str(level) for level in curve.levels])
         axis.errorbar(
             xs,
             [p.success for p in curve.points],
@@ -266,9 +273,10 @@ def sweep_curves_figure(
         )
         if curve.baseline is not None:
             axis.axhline(curve.baseline.success, color=colour, linestyle="--", linewidth=1)
-    if log_x and all(
-        (_numeric(c.levels) or [0]) and min(_numeric(c.levels) or [0]) > 0 for c in curves
-    ):
+    if any(_numeric(curve.levels) is None for curve in curves):
+        labels = list(dict.fromkeys(str(level) for curve in curves for level in curve.levels))
+        axis.set_xticks(range(len(labels)), labels)
+    if logarithmic:
         axis.set_xscale("log")
     axis.set_xlabel(xlabel)
     axis.set_ylabel("best-α success rate")
@@ -370,25 +378,21 @@ def real_vs_sim_figure(pairs: Sequence) -> Figure:
     return figure
 
 
-def _goal_t_outline() -> np.ndarray:
-    """Corners of the T slider at the goal pose (top bar centred on the goal position)."""
-    gx, gy = GOAL_XY
-    bw, bh = T_BAR
-    sw, sh = T_STEM
-    stem_top = gy - bh / 2
-    stem_bottom = gy - T_STEM_OFFSET - sh / 2
-    return np.array(
-        [
-            (gx - bw / 2, gy + bh / 2),
-            (gx + bw / 2, gy + bh / 2),
-            (gx + bw / 2, stem_top),
-            (gx + sw / 2, stem_top),
-            (gx + sw / 2, stem_bottom),
-            (gx - sw / 2, stem_bottom),
-            (gx - sw / 2, stem_top),
-            (gx - bw / 2, stem_top),
-        ]
-    )
+def _draw_goal_and_home(axis: Axes) -> None:
+    """The slider's footprint at the goal pose (green) and the pusher's home (circle)."""
+    gx, gy, _ = DEFAULT_GOAL
+    for box in get_shape("T").boxes:
+        axis.add_patch(
+            Rectangle(
+                (gx + box.cx - box.width / 2, gy + box.cy - box.height / 2),
+                box.width,
+                box.height,
+                facecolor="green",
+                alpha=0.35,
+                edgecolor="none",
+            )
+        )
+    axis.add_patch(Circle(DEFAULT_HOME, PUSHER_RADIUS, fill=False, edgecolor="black"))
 
 
 def knn_figure(results: Sequence[KnnResult]) -> Figure:
@@ -398,10 +402,7 @@ def knn_figure(results: Sequence[KnnResult]) -> Figure:
     figure = new_figure(columns=len(results), width=4.0, height=4.2)
     axes = figure.subplots(1, len(results), squeeze=False)[0]
     for axis, result in zip(axes, results, strict=True):
-        axis.add_patch(
-            Polygon(_goal_t_outline(), closed=True, fill=False, edgecolor="green", linewidth=2)
-        )
-        axis.add_patch(Circle(HOME_XY, PUSHER_RADIUS, fill=False, edgecolor="black"))
+        _draw_goal_and_home(axis)
         for chunk, share in zip(result.action_chunks, result.target_share, strict=True):
             colour = cmap(norm(share))
             axis.plot(chunk[:, 0], chunk[:, 1], color=colour, linewidth=1)

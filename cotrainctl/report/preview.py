@@ -244,7 +244,7 @@ def _rollout(rng: np.random.Generator, n_chunks: int, horizon: int = 8) -> np.nd
     """Chunks along a path from home around the T to behind the goal."""
     t = np.linspace(0.0, 1.0, n_chunks * horizon)
     x = 0.587 + 0.12 * np.sin(2.5 * np.pi * t) * (1 - t)
-    y = 0.15 - 0.25 * t + 0.05 * np.sin(4 * np.pi * t)
+    y = 0.15 - 0.12 * t + 0.04 * np.sin(4 * np.pi * t)
     path = np.stack([x, y], axis=1) + rng.normal(0, 0.002, size=(len(t), 2))
     return path.reshape(n_chunks, horizon, 2)
 

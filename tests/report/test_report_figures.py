@@ -1,0 +1,83 @@
+"""Figures draw what they are given: markers at the right places, sensible axes, edge cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.patches import Rectangle
+
+from cotrainctl.analysis.alpha import AlphaPoint, Pooled, alpha_cells
+from cotrainctl.analysis.comparisons import SweepCurve
+from cotrainctl.analysis.results import KnnResult, PolicyResult
+from cotrainctl.report import figures
+
+
+def _policy(
+    index: int, target: int, sim: int, alpha: float, successes: int, label: str = ""
+) -> PolicyResult:
+    cell = {
+        "target_demos": target,
+        "sim_demos": sim,
+        "alpha": alpha,
+        "alpha_label": label or f"{alpha:g}",
+    }
+    return PolicyResult(f"p{index}", f"e{index}", cell, n_trials=50, n_success=successes)
+
+
+def test_alpha_curves_put_star_on_best_and_square_on_natural():
+    natural = 10 / 510
+    policies = [
+        _policy(0, 10, 500, 0.0, 1),
+        _policy(1, 10, 500, natural, 20, "natural"),
+        _policy(2, 10, 500, 0.5, 30),
+        _policy(3, 10, 500, 1.0, 5),
+    ]
+    figure = figures.alpha_curves_figure(alpha_cells(policies), "vanilla (sim)")
+    (axis,) = figure.axes
+    stars = [line for line in axis.lines if line.get_marker() == "*"]
+    squares = [line for line in axis.lines if line.get_marker() == "s"]
+    assert [tuple(s.get_xydata()[0]) for s in stars] == [(0.5, 0.6)]
+    assert tuple(squares[0].get_xydata()[0]) == pytest.approx((natural, 0.4))
+    assert axis.get_title() == "|D_T| = 10"
+    assert figures.png_bytes(figure)[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _point(success: float) -> AlphaPoint:
+    return AlphaPoint(0.5, "0.5", False, Pooled(int(success * 100), 100, ("p",)))
+
+
+def test_sweep_curves_use_log_axis_for_positive_levels_and_categories_otherwise():
+    weights = SweepCurve(
+        "mmd", (False, 10, 2000), (1e-4, 1e-2, 1.0), tuple(_point(v) for v in (0.3, 0.4, 0.2)), None
+    )
+    figure = figures.sweep_curves_figure([weights], "λ", "MMD", log_x=True)
+    assert figure.axes[0].get_xscale() == "log"
+    levels = SweepCurve(
+        "camera", (False, 50, 2000), ("-pi/16", "-pi/8"), (_point(0.6), _point(0.5)), _point(0.7)
+    )
+    figure = figures.sweep_curves_figure([levels], "level", "shift", log_x=True)
+    axis = figure.axes[0]
+    assert axis.get_xscale() == "linear"
+    assert [t.get_text() for t in axis.get_xticklabels()] == ["-pi/16", "-pi/8"]
+
+
+def test_knn_plot_draws_goal_footprint_around_goal_pose():
+    chunks = np.stack([np.linspace([0.6, 0.15], [0.6, 0.05], 8)] * 3)
+    result = KnnResult("p", "target", 3, 1.0, chunks, np.array([1.0, 0.5, 0.0]))
+    figure = figures.knn_figure([result])
+    boxes = [p for p in figure.axes[0].patches if isinstance(p, Rectangle)]
+    assert len(boxes) == 2
+    # the T's area centroid sits at the goal position (0.587, -0.0355)
+    areas = np.array([b.get_width() * b.get_height() for b in boxes])
+    centres = np.array(
+        [[b.get_x() + b.get_width() / 2, b.get_y() + b.get_height() / 2] for b in boxes]
+    )
+    np.testing.assert_allclose(
+        (areas[:, None] * centres).sum(0) / areas.sum(), [0.587, -0.0355], atol=1e-9
+    )
+
+
+def test_behaviour_figure_with_single_curve_has_zero_band():
+    figure = figures.behaviour_figure({"D_T": [np.array([1.0, 0.5, 0.25])]})
+    (line,) = figure.axes[0].lines
+    np.testing.assert_allclose(line.get_ydata(), [1.0, 0.5, 0.25])
