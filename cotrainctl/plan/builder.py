@@ -189,6 +189,7 @@ class PlanBuilder:
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
         ev = cell.eval
+        assert ev is not None
         return {
             "env": ev.env,
             "shifts": dict(ev.shifts),
@@ -230,10 +231,12 @@ class PlanBuilder:
             f"|D_S|={n_sim if cell.alpha_value < 1 else '-'} seed {cell.train.seed}"
         )
         roles["train"] = self._add("train", self.train_params(cell), inputs, train_label)
-        eval_params = self.eval_params(cell, image_size)
-        roles["eval"] = self._add(
-            "eval", eval_params, {"policy": roles["train"]}, f"eval {cell.eval.env} ← {train_label}"
-        )
+        ev = cell.eval
+        eval_params = self.eval_params(cell, image_size) if ev is not None else None
+        if ev is not None:
+            roles["eval"] = self._add(
+                "eval", eval_params, {"policy": roles["train"]}, f"eval {ev.env} ← {train_label}"
+            )
         finetune = cell.finetune
         variant = (
             "sim_only" if cell.alpha_value == 0 else ("cotrain" if cell.alpha_value < 1 else None)
@@ -258,12 +261,13 @@ class PlanBuilder:
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )
-            roles["eval_finetune"] = self._add(
-                "eval",
-                eval_params,
-                {"policy": roles["finetune"]},
-                f"eval {cell.eval.env} ← finetune {train_label}",
-            )
+            if ev is not None:
+                roles["eval_finetune"] = self._add(
+                    "eval",
+                    eval_params,
+                    {"policy": roles["finetune"]},
+                    f"eval {ev.env} ← finetune {train_label}",
+                )
         self._analysis(cell, roles, inputs)
         return Cell(cell.index, coordinates(cell, n_target, n_sim, variant), roles)
 
@@ -284,7 +288,7 @@ class PlanBuilder:
                     "k": spec.knn_k,
                     "tau": spec.knn_tau,
                     "rollouts": spec.rollouts,
-                    "time_limit_s": cell.eval.time_limit_s,
+                    "time_limit_s": cell.eval.time_limit_s if cell.eval else 75.0,
                     "image_size": cell.policy.resolved_image_size(),
                 },
                 {"policy": roles["train"], **data},
@@ -305,12 +309,12 @@ def coordinates(
         "strategy": cell.policy.strategy,
         "seed": cell.train.seed,
         "loss_weight": cell.policy.loss_weight,
-        "cfg_weight": cell.eval.cfg_weight,
+        "cfg_weight": cell.eval.cfg_weight if cell.eval else None,
         "finetune_variant": finetune_variant,
         "sim_shifts": dict(cell.datasets.sim.shifts) if cell.datasets.sim else {},
         "target_shifts": dict(cell.datasets.target.shifts),
-        "eval_env": cell.eval.env,
-        "eval_shifts": dict(cell.eval.shifts),
+        "eval_env": cell.eval.env if cell.eval else None,
+        "eval_shifts": dict(cell.eval.shifts) if cell.eval else {},
         "axes": {k: v for k, v in cell.axes.items()},
     }
 

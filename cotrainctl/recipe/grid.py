@@ -6,10 +6,11 @@ Axes come from three places:
 * keys under ``sweep``: a dotted recipe path (``datasets.sim.shifts.color_mean``) or an alias
   (``alpha``, ``seed``, ``target_demos``, ``sim_demos``, ``strategy``, ``cfg_weight``,
   ``loss_weight``), each with a list of values;
-* ``sweep.zip``: groups of axes whose lists have equal length and vary together.
+* ``sweep.zip``: groups that vary together — columns ``{axis: [values]}`` of equal length, or
+  rows ``[{axis: value, …}, …]`` (one cell per row; e.g. one distribution shift at a time).
 
 ``sweep.only_if`` keeps an axis value only in matching cells, e.g. α = 0.1 only where
-|D_T| = 10. The symbol ``natural`` for α resolves per cell to |D_T| / (|D_T| + |D_S|).
+|D_T| = 10; several conditions on the same value are alternatives (any one suffices). The symbol ``natural`` for α resolves per cell to |D_T| / (|D_T| + |D_S|).
 """
 
 from __future__ import annotations
@@ -87,7 +88,22 @@ def _submodel(annotation: Any) -> Any:
     return None
 
 
-def collect_axes(recipe: Recipe, source: SourceMap) -> tuple[dict[str, list[Any]], list[dict]]:
+def _group_rows(group: Any) -> tuple[list[dict[str, Any]], str | None]:
+    """A zip group as rows of {canonical axis: value}; or what is wrong with it."""
+    if isinstance(group, list):
+        if not group or not all(isinstance(row, dict) and row for row in group):
+            return [], "a list of rows needs at least one row, each a non-empty mapping"
+        return [{canonical_axis(k): v for k, v in row.items()} for row in group], None
+    columns = {canonical_axis(k): v for k, v in group.items()}
+    lengths = {k: len(v) if isinstance(v, list) else -1 for k, v in columns.items()}
+    if not columns or -1 in lengths.values() or len(set(lengths.values())) != 1:
+        return [], f"zipped axes need lists of equal length, got {lengths}"
+    n = next(iter(lengths.values()))
+    return [{k: v[i] for k, v in columns.items()} for i in range(n)], None
+
+
+def collect_axes(recipe: Recipe, source: SourceMap,
+                 ) -> tuple[dict[str, list[Any]], list[list[dict[str, Any]]]]:
     """The recipe's independent axes and zipped groups, keyed by canonical dotted path."""
     problems: list[str] = []
     axes: dict[str, list[Any]] = {}
@@ -114,25 +130,24 @@ def collect_axes(recipe: Recipe, source: SourceMap) -> tuple[dict[str, list[Any]
             continue
         axes[path] = values
         where[path] = loc
-    groups: list[dict[str, list[Any]]] = []
+    groups: list[list[dict[str, Any]]] = []
     for g, group in enumerate(recipe.sweep.zip):
         loc = f"sweep.zip.{g}"
-        canonical = {canonical_axis(k): v for k, v in group.items()}
-        lengths = {k: len(v) if isinstance(v, list) else -1 for k, v in canonical.items()}
-        for key in canonical:
+        rows, problem = _group_rows(group)
+        if problem:
+            problems.append(f"{source.where(loc)}: {loc}: {problem}")
+            continue
+        for key in sorted({k for row in rows for k in row}):
             problem = _check_path(key)
             if problem:
                 problems.append(f"{source.where(loc)}: {loc}.{key}: {problem}")
             elif key in axes:
                 problems.append(f"{source.where(loc)}: {loc}.{key}: axis is also swept at "
                                 f"{where[key]}")
-        if -1 in lengths.values() or len(set(lengths.values())) != 1:
-            problems.append(f"{source.where(loc)}: {loc}: zipped axes need lists of equal "
-                            f"length, got {lengths}")
-        groups.append(canonical)
+        groups.append(rows)
     for c, cond in enumerate(recipe.sweep.only_if):
         loc = f"sweep.only_if.{c}"
-        known = set(axes) | {k for g in groups for k in g}
+        known = set(axes) | {k for rows in groups for row in rows for k in row}
         for key in [cond.axis, *cond.when]:
             if canonical_axis(key) not in known:
                 problems.append(f"{source.where(loc)}: {loc}: '{key}' is not a swept axis "
@@ -147,12 +162,10 @@ def check_axes(recipe: Recipe, source: SourceMap) -> None:
     collect_axes(recipe, source)
 
 
-def _combinations(axes: dict[str, list[Any]], groups: list[dict[str, list[Any]]],
+def _combinations(axes: dict[str, list[Any]], groups: list[list[dict[str, Any]]],
                   ) -> Iterator[dict[str, Any]]:
     names = list(axes)
-    group_rows = [[{k: v[i] for k, v in g.items()} for i in range(len(next(iter(g.values()))))]
-                  for g in groups if g]
-    for values in itertools.product(*(axes[n] for n in names), *group_rows):
+    for values in itertools.product(*(axes[n] for n in names), *groups):
         combo = dict(zip(names, values[: len(names)], strict=True))
         for row in values[len(names):]:
             combo.update(row)
@@ -160,12 +173,16 @@ def _combinations(axes: dict[str, list[Any]], groups: list[dict[str, list[Any]]]
 
 
 def _keep(combo: dict[str, Any], recipe: Recipe) -> bool:
+    """A conditioned (axis, value) stays in a cell if any of its conditions matches it."""
+    verdicts: dict[tuple[str, str], bool] = {}
     for cond in recipe.sweep.only_if:
-        if _same(combo.get(canonical_axis(cond.axis)), cond.value):
-            for key, allowed in cond.when.items():
-                if not any(_same(combo.get(canonical_axis(key)), a) for a in allowed):
-                    return False
-    return True
+        if not _same(combo.get(canonical_axis(cond.axis)), cond.value):
+            continue
+        matches = all(any(_same(combo.get(canonical_axis(key)), a) for a in allowed)
+                      for key, allowed in cond.when.items())
+        key = (canonical_axis(cond.axis), repr(cond.value))
+        verdicts[key] = verdicts.get(key, False) or matches
+    return all(verdicts.values())
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -238,7 +255,7 @@ def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
     source = source or SourceMap("<recipe>")
     axes, groups = collect_axes(recipe, source)
     locs = {canonical_axis(name): f"sweep.{name}" for name in recipe.sweep.axes()}
-    locs |= {p: f"sweep.zip.{i}" for i, g in enumerate(groups) for p in g}
+    locs |= {p: f"sweep.zip.{i}" for i, rows in enumerate(groups) for row in rows for p in row}
     for role in ("target", "sim"):
         locs.setdefault(f"datasets.{role}.demos", f"datasets.{role}.demos")
     sections = _SectionCache(recipe, source, locs)

@@ -161,8 +161,10 @@ class SweepSection(BaseModel):
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
-    zip: list[dict[str, list[Any]]] = Field(
-        default_factory=list, description="Groups of axes that vary together.")
+    zip: list[dict[str, list[Any]] | list[dict[str, Any]]] = Field(
+        default_factory=list,
+        description="Groups that vary together: {axis: [values], …} (columns of equal length) "
+                    "or [{axis: value, …}, …] (rows; axes a row omits keep the recipe value).")
     only_if: list[AlphaCondition] = Field(
         default_factory=list, description="Per-axis conditionals.")
 
@@ -178,7 +180,9 @@ class Recipe(Strict):
     policy: PolicySection = Field(default_factory=PolicySection)
     train: TrainSection = Field(default_factory=TrainSection)
     finetune: FinetuneSection | None = None
-    eval: EvalSection = Field(default_factory=EvalSection)
+    eval: EvalSection | None = Field(
+        default_factory=EvalSection,
+        description="Simulated evaluation; null for real-world studies judged by operators.")
     analysis: AnalysisSection = Field(default_factory=AnalysisSection)
     report: ReportSection = Field(default_factory=ReportSection)
     sweep: SweepSection = Field(default_factory=SweepSection)
@@ -194,7 +198,7 @@ class CellConfig(Strict):
     policy: PolicySection
     train: TrainSection
     finetune: FinetuneSection | None
-    eval: EvalSection
+    eval: EvalSection | None
     analysis: AnalysisSection
     axes: dict[str, Any]
     alpha_label: str

@@ -121,7 +121,7 @@ def load_sweep_results(session: Session, name: str) -> SweepResults:
                 continue
             coords = dict(cell.coords)
             coords["finetune"] = coords.get("finetune_variant") if finetune else None
-            coords["variant"] = coords.get("sim_shifts", {}).get("variant")
+            coords["variant"] = _variant(coords.get("sim_shifts", {}))
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
             if eval_task.state != TaskState.SUCCEEDED and not trials.get(eval_id):
@@ -139,6 +139,15 @@ def load_sweep_results(session: Session, name: str) -> SweepResults:
         results.missing.append("evaluations not finished: " + ", ".join(
             f"{n} {state}" for state, n in sorted(unfinished.items())))
     return results
+
+
+def _variant(sim_shifts: dict[str, Any]) -> str | None:
+    """The paper's gap-removal variants, named as the report names them."""
+    if sim_shifts.get("visual") == "target":
+        return "no_visual_gap"
+    if sim_shifts.get("physics") == "target":
+        return "no_physics_gap"
+    return None
 
 
 def _real_evals(session: Session, policy_ids: list[str]) -> dict[str, list[str]]:

@@ -1,0 +1,27 @@
+# Reproduces: Section VII-B "Alternative cotraining loss" (Table III): vanilla cotraining vs
+# an MMD penalty and an adversarial domain loss on the observation embedding, λ swept 1e-4…1.
+#
+# Cost: (1 + 5 + 5) variants × 2 α = 22 policies, 22 × 200 trials, ≈ 140 GPU-hours.
+name: alternative-losses
+description: Vanilla vs MMD vs adversarial representation alignment.
+policy: {preset: paper}
+train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4}
+datasets:
+  target: {env: target, expert: teleop, demos: 50, shard_size: 50}
+  sim: {env: sim, expert: planner, demos: 2000, shard_size: 50}
+  test: {demos: 20}
+sweep:
+  alpha: [natural, 0.25]
+  zip:
+    - - {strategy: vanilla}
+      - {strategy: mmd, loss_weight: 0.0001}
+      - {strategy: mmd, loss_weight: 0.001}
+      - {strategy: mmd, loss_weight: 0.01}
+      - {strategy: mmd, loss_weight: 0.1}
+      - {strategy: mmd, loss_weight: 1.0}
+      - {strategy: adversarial, loss_weight: 0.0001}
+      - {strategy: adversarial, loss_weight: 0.001}
+      - {strategy: adversarial, loss_weight: 0.01}
+      - {strategy: adversarial, loss_weight: 0.1}
+      - {strategy: adversarial, loss_weight: 1.0}
+eval: {env: target, trials: 200, time_limit_s: 75, prune: bayesian}

@@ -1,0 +1,17 @@
+# Reproduces: the finetuning comparison of Sections IV-D and V-B (Fig. 7): sim-only
+# pretraining then finetuning on D_T, versus cotraining, versus cotraining then finetuning.
+#
+# Cost: 4 sim-only + 2 × 4 × 4 cotrained policies, each finetuned (lr ÷ 10, 10k steps):
+# 36 trainings + 36 finetunings, 72 evaluations × 200 trials; ≈ 250 GPU-hours (paper preset).
+name: finetuning
+description: Sim-only pretrain + finetune vs cotrain vs cotrain + finetune.
+policy: {preset: paper}
+train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4}
+finetune: {steps: 10000, lr_scale: 0.1, checkpoints: 4, variants: [sim_only, cotrain]}
+datasets:
+  target: {env: target, expert: teleop, demos: [10, 50], shard_size: 50}
+  sim: {env: sim, expert: planner, demos: [100, 250, 500, 2000], shard_size: 50}
+  test: {demos: 20}
+sweep:
+  alpha: [0, natural, 0.25, 0.5, 0.75]
+eval: {env: target, trials: 200, time_limit_s: 75, prune: bayesian}

@@ -1,0 +1,25 @@
+# Reproduces: Section V-B "Single-task cotraining asymptotes" — Fig. 6 (success vs α per
+# |D_S|, one panel per |D_T|), Fig. 8 (plateaus and the equivalent-target-data multiplier) and,
+# from the same policies' offline metrics, the power laws of Section VI-B (Fig. 11).
+#
+# Cost: 81 policies (α = 0 trained once per |D_S|, α = 1 once per |D_T|), 81 × 200 = 16,200
+# evaluation trials before pruning (Bayesian pruning of 4 checkpoints typically saves 40–60 %),
+# 20,000 + 3 × 150 + 20 demos. Paper preset, 60k steps at batch 128: ≈ 6 GPU-hours per policy
+# on one H100-class GPU (bench/bench_train.py), ≈ 500 GPU-hours in all plus evaluation.
+name: sim-sim-scaling
+description: Sim-and-sim cotraining over |D_T| × |D_S| × α with the paper's grid.
+policy: {preset: paper}
+train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4}
+datasets:
+  target: {env: target, expert: teleop, demos: [10, 50, 150], shard_size: 50}
+  sim: {env: sim, expert: planner, demos: [100, 250, 500, 2000, 4000], shard_size: 50}
+  test: {demos: 20}
+sweep:
+  alpha: [0, natural, 0.1, 0.25, 0.5, 0.75, 1]
+  # α = 0.1 is added where the natural ratio is small (< 0.1) or close to 0.25
+  only_if:
+    - {axis: alpha, value: 0.1, when: {target_demos: [10, 50]}}
+    - {axis: alpha, value: 0.1, when: {target_demos: [150], sim_demos: [500, 2000, 4000]}}
+eval: {env: target, trials: 200, time_limit_s: 75, checkpoints: all, prune: bayesian,
+       rounds: [50, 50, 100]}
+report: {best_alpha: true, plateaus: true, power_laws: [test_loss, action_mse]}

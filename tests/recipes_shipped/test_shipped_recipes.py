@@ -1,0 +1,68 @@
+"""Every recipe in recipes/ validates and plans the paper's grid (dry run, no store)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from cotrainctl.plan.builder import build_plan
+from cotrainctl.recipe.grid import expand
+from cotrainctl.recipe.loader import load_recipe
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+
+# recipe → (cells, task counts by kind); each line says where the number comes from
+EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
+    # 2 |D_T| × 1 |D_S| × 3 α; α = 1 shared by nothing else here
+    "quickstart.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 9}),
+    # 3 |D_T| × 5 |D_S| × 6 α + 13 cells with α = 0.1 = 103 cells. Trainings: α = 0 once per
+    # |D_S| (5), α = 1 once per |D_T| (3), the other 4 α + 0.1 per cell (60 + 13) = 81.
+    # Datasets: 80 sim shards (4000 / 50) + 3 target shards + 1 test shard; 9 views.
+    "paper/sim_sim_scaling.yaml": (103, {"train": 81, "eval": 81, "dataset": 9,
+                                          "datagen": 84}),
+    # 3 |D_R| × 2 |D_S| × 6 α = 36 cells; 2 sim-only + 3 real-only + 24 cotrained = 29;
+    # real data imported (target + test), evaluated by operators (no eval tasks)
+    "paper/real_world_cotraining.yaml": (36, {"train": 29, "import": 2, "dataset": 6,
+                                              "datagen": 40}),
+    # 2 × 4 × 5 α = 40 cells; 4 sim-only + 32 cotrained trainings; every cell finetunes
+    "paper/finetuning.yaml": (40, {"train": 36, "finetune": 40, "eval": 76, "dataset": 7,
+                                   "datagen": 42}),
+    # 25 sim datasets (unshifted, 22 shifted, 2 gap-removed) × 4 α
+    "paper/distribution_shifts.yaml": (100, {"train": 100, "eval": 100, "dataset": 27,
+                                             "datagen": 25 * 40 + 2}),
+    # 2 strategies × 2 × 2 × 3 α
+    "paper/one_hot.yaml": (24, {"train": 24, "eval": 24, "dataset": 5, "datagen": 42}),
+    # 3 α trainings, each evaluated at 5 guidance weights
+    "paper/cfg.yaml": (15, {"train": 3, "eval": 15, "dataset": 3, "datagen": 42}),
+    # (vanilla + 5 MMD λ + 5 adversarial λ) × 2 α
+    "paper/alternative_losses.yaml": (22, {"train": 22, "eval": 22, "dataset": 3,
+                                           "datagen": 42}),
+    # 3 α policies, each evaluated in target and in sim, probed and kNN-attributed
+    "paper/analysis.yaml": (6, {"train": 3, "eval": 6, "probe": 3, "knn": 3, "dataset": 3,
+                                "datagen": 42}),
+}
+
+
+def test_every_shipped_recipe_is_listed() -> None:
+    shipped = {str(p.relative_to(RECIPES)) for p in RECIPES.rglob("*.yaml")}
+    assert shipped == set(EXPECTED)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_recipe_plans_paper_grid(name: str) -> None:
+    loaded = load_recipe(RECIPES / name)
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    cells, counts = EXPECTED[name]
+    assert len(plan.cells) == cells
+    assert dict(Counter(t.kind for t in plan.tasks.values())) == counts
+
+
+def test_header_comment_says_what_it_reproduces() -> None:
+    for name in EXPECTED:
+        head = (RECIPES / name).read_text().splitlines()[0]
+        assert head.startswith("# "), name
+    for name in (n for n in EXPECTED if n.startswith("paper/")):
+        text = (RECIPES / name).read_text()
+        assert "# Reproduces:" in text and "# Cost:" in text, name
