@@ -59,24 +59,33 @@ def demos(env_name: str, expert: str, n: int, image_size: int) -> dict[str, floa
             "path": float(np.mean(paths)), "success": kept / tried}
 
 
-def render_rates(image_size: int, steps: int = 300) -> tuple[float, float]:
-    """Camera frames per second: env.step with rendering vs raw Drake on the same diagram."""
+def render_rates(image_size: int, steps: int = 100, rounds: int = 5) -> tuple[float, float]:
+    """Camera frames per second: env.step with rendering vs raw Drake on the same diagram.
+
+    Rounds alternate between the two and the best round of each counts, so that load from
+    other processes on the machine does not bias the ratio.
+    """
     env = PushTEnv("sim", image_size=image_size, render=True)
-    ic = InitialCondition((0.587, -0.0355, 0.4), (0.45, 0.15))
-    env.reset(ic)
-    start = time.perf_counter()
-    for k in range(steps):
-        env.step(np.array([0.45 + 0.1 * np.sin(k / 20), 0.15 + 0.05 * np.cos(k / 20)]))
-    env_rate = 2 * steps / (time.perf_counter() - start)
+    env.reset(InitialCondition((0.587, -0.0355, 0.4), (0.45, 0.15)))
     scene = env._scene_for(env.shape)
-    start = time.perf_counter()
-    for k in range(steps):
-        scene.set_state(np.array([0.587, -0.0355, 0.4]),
-                        np.array([0.45 + 0.1 * np.sin(k / 20), 0.15 + 0.05 * np.cos(k / 20)]))
-        for name in CAMERA_NAMES:
-            scene.render(name)
-    raw_rate = 2 * steps / (time.perf_counter() - start)
-    return env_rate, raw_rate
+    slider = np.array([0.587, -0.0355, 0.4])
+
+    def pusher(k: int) -> np.ndarray:
+        return np.array([0.45 + 0.1 * np.sin(k / 20), 0.15 + 0.05 * np.cos(k / 20)])
+
+    env_best = raw_best = 0.0
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for k in range(steps):
+            env.step(pusher(k))
+        env_best = max(env_best, 2 * steps / (time.perf_counter() - start))
+        start = time.perf_counter()
+        for k in range(steps):
+            scene.set_state(slider, pusher(k))
+            for name in CAMERA_NAMES:
+                scene.render(name)
+        raw_best = max(raw_best, 2 * steps / (time.perf_counter() - start))
+    return env_best, raw_best
 
 
 def main() -> None:

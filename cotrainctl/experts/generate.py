@@ -29,7 +29,9 @@ EXPERTS: tuple[str, ...] = ("planner", "teleop")
 
 class Expert(Protocol):
     name: str
-    gave_up: bool
+
+    @property
+    def gave_up(self) -> bool: ...
 
     def reset(self, model: QuasiStaticModel, goal: np.ndarray, home: np.ndarray,
               rng: np.random.Generator) -> None: ...

@@ -235,8 +235,13 @@ class PlannerExpert:
         self.settings = settings or PlannerSettings()
         self._queue: deque[np.ndarray] = deque()
         self._going_home = False
-        self.gave_up = False
+        self._gave_up = False
         self.pushes = 0
+
+    @property
+    def gave_up(self) -> bool:
+        """True when the planner stopped without reaching its goal."""
+        return self._gave_up
 
     def reset(self, model: QuasiStaticModel, goal: np.ndarray, home: np.ndarray,
               rng: np.random.Generator) -> None:
@@ -250,7 +255,7 @@ class PlannerExpert:
         self.rng = rng
         self._queue.clear()
         self._going_home = False
-        self.gave_up = False
+        self._gave_up = False
         self.pushes = 0
 
     @property
@@ -272,17 +277,17 @@ class PlannerExpert:
 
     def _replan(self, slider: np.ndarray, pusher: np.ndarray) -> None:
         s = self.settings
-        if self._going_home or self.gave_up:
+        if self._going_home or self._gave_up:
             return
         if at_goal(slider, self.goal, s) or self.pushes >= s.max_pushes:
-            self.gave_up = not at_goal(slider, self.goal, s)
-            if self.gave_up:
+            self._gave_up = not at_goal(slider, self.goal, s)
+            if self._gave_up:
                 return
             self._go_home(slider, pusher)
             return
         push = plan_push(self.model, slider, pusher, self.goal, s)
         if push is None:
-            self.gave_up = True
+            self._gave_up = True
             return
         self.pushes += 1
         for point in resample(pusher, push.travel, s.travel_step_m):
@@ -300,7 +305,7 @@ class PlannerExpert:
         roadmap = Roadmap(self.model, slider, self.settings.clearance_m, self.settings.ring_nodes)
         path = roadmap.path(pusher, self.home)
         if path is None:
-            self.gave_up = True
+            self._gave_up = True
             return
         self._going_home = True
         for point in resample(pusher, path, self.settings.travel_step_m):

@@ -60,7 +60,7 @@ class TeleopExpert:
         self._seen: deque[np.ndarray] = deque()
         self._pause = 0
         self._hand = np.zeros(2)
-        self._last_command = None
+        self._last_command: np.ndarray | None = None
         self._paused_for_plan = False
 
     @property
@@ -79,7 +79,7 @@ class TeleopExpert:
         self._seen.clear()
         self._pause = 0
         self._hand = np.zeros(2)
-        self._last_command: np.ndarray | None = None
+        self._last_command = None
         self._paused_for_plan = False
 
     def act(self, slider: np.ndarray, pusher: np.ndarray) -> np.ndarray | None:

@@ -172,6 +172,6 @@ def _integrate(slider: np.ndarray, twist: np.ndarray, cof: np.ndarray) -> np.nda
     return np.concatenate([origin, new_theta[:, None]], axis=1)
 
 
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Angle wrapped to (−π, π]."""
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
