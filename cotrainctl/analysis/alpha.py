@@ -228,17 +228,18 @@ def alpha_cells(
         The cells, ordered by configuration, real, |D_T|, |D_S|.
     """
     chosen = [p for p in policies if where is None or where(p)]
+    baselines = Baselines(chosen)
     by_cell: dict[tuple, list[PolicyResult]] = defaultdict(list)
     for policy in chosen:
         if policy.target_demos and policy.sim_demos:
             by_cell[_cell_key(policy)].append(policy)
-    cells = [_build_cell(members, chosen) for members in by_cell.values()]
+    cells = [_build_cell(members, baselines) for members in by_cell.values()]
     return sorted(
         cells, key=lambda c: (c.config != "vanilla", c.config, c.real, c.target_demos, c.sim_demos)
     )
 
 
-def _build_cell(members: list[PolicyResult], every: list[PolicyResult]) -> AlphaCell:
+def _build_cell(members: list[PolicyResult], baselines: Baselines) -> AlphaCell:
     first = members[0]
     by_alpha: dict[float, list[PolicyResult]] = defaultdict(list)
     for policy in members:
@@ -259,8 +260,8 @@ def _build_cell(members: list[PolicyResult], every: list[PolicyResult]) -> Alpha
         sim_demos=int(first.sim_demos or 0),
         points=points,
         key=config_key(first),
-        target_only=_baseline(first, every, target=True),
-        sim_only=_baseline(first, every, target=False),
+        target_only=baselines.target_only(first),
+        sim_only=baselines.sim_only(first),
     )
 
 
@@ -268,74 +269,69 @@ def _label_of(group: list[PolicyResult]) -> str:
     return "natural" if any(p.alpha_label == "natural" for p in group) else group[0].alpha_label
 
 
-def _baseline(first: PolicyResult, every: list[PolicyResult], target: bool) -> Pooled | None:
-    """Target-only (α=1, same |D_T|) or sim-only (α=0, same |D_S|) policies.
+#: The configuration key of plain vanilla cotraining.
+PLAIN_CONFIG_KEY: tuple = (
+    ("strategy", "vanilla"),
+    ("finetune", None),
+    ("cfg_weight", None),
+    ("loss_weight", None),
+    ("sim_shifts", ()),
+    ("target_shifts", ()),
+    ("variant", None),
+)
 
-    Policies of the same configuration are preferred; without them the plain vanilla ones
-    stand in (with one dataset only, the domain conditioning has nothing to tell apart).
+
+class Baselines:
+    """Target-only (α = 1) and sim-only (α = 0) policies indexed by configuration and size.
+
+    Policies of a cell's own configuration are preferred; without them the plain vanilla ones
+    stand in (with one dataset only, domain conditioning has nothing to tell apart). Within a
+    configuration, a baseline from the same cell is preferred over one from another cell.
     """
-    same = _baseline_of(first, every, target, config_key(first))
-    if same is not None or is_plain(first):
-        return same
-    return _baseline_of(first, every, target, config_key(_plain_twin(first)))
 
+    def __init__(self, policies: Iterable[PolicyResult]) -> None:
+        self._target: dict[tuple, list[PolicyResult]] = defaultdict(list)
+        self._sim: dict[tuple, list[PolicyResult]] = defaultdict(list)
+        for policy in policies:
+            key = config_key(policy)
+            if policy.is_target_only and policy.target_demos:
+                self._target[(key, policy.real, policy.target_demos)].append(policy)
+            if policy.is_sim_only and policy.sim_demos:
+                self._sim[(key, policy.real, policy.sim_demos)].append(policy)
 
-def _plain_twin(policy: PolicyResult) -> PolicyResult:
-    cell = dict(policy.cell)
-    cell.update(
-        strategy="vanilla",
-        finetune=None,
-        cfg_weight=None,
-        loss_weight=None,
-        sim_shifts={},
-        target_shifts={},
-        variant=None,
-    )
-    return PolicyResult(policy.policy_id, policy.eval_id, cell, 0, 0, real=policy.real)
+    def target_only(self, policy: PolicyResult) -> Pooled | None:
+        """Pooled target-only policies with the same |D_T| as ``policy``."""
+        return self._find(self._target, policy, policy.target_demos, same=lambda p: p.sim_demos)
 
+    def sim_only(self, policy: PolicyResult) -> Pooled | None:
+        """Pooled sim-only policies with the same |D_S| as ``policy``."""
+        return self._find(self._sim, policy, policy.sim_demos, same=lambda p: p.target_demos)
 
-def _baseline_of(
-    first: PolicyResult, every: list[PolicyResult], target: bool, key: tuple
-) -> Pooled | None:
-    real = first.real
-    if target:
-        matches = [
-            p
-            for p in every
-            if p.is_target_only
-            and p.target_demos == first.target_demos
-            and p.real == real
-            and config_key(p) == key
-        ]
-        same_cell = [p for p in matches if p.sim_demos == first.sim_demos]
-    else:
-        matches = [
-            p
-            for p in every
-            if p.is_sim_only
-            and p.sim_demos == first.sim_demos
-            and p.real == real
-            and config_key(p) == key
-        ]
-        same_cell = [p for p in matches if p.target_demos == first.target_demos]
-    chosen = same_cell or matches
-    return pool(chosen) if chosen else None
+    def target_only_curve(self, key: tuple, real: bool) -> dict[int, Pooled]:
+        """|D_T| → pooled target-only success for one configuration (else plain vanilla)."""
+        for candidate in (key, PLAIN_CONFIG_KEY):
+            curve = {
+                int(size): pool(group)
+                for (k, r, size), group in self._target.items()
+                if k == candidate and r == real
+            }
+            if curve:
+                return dict(sorted(curve.items()))
+        return {}
 
-
-def target_only_curve(
-    policies: Iterable[PolicyResult], config: tuple, real: bool
-) -> dict[int, Pooled]:
-    """|D_T| → pooled success of the target-only policies of one configuration."""
-    by_size: dict[int, list[PolicyResult]] = defaultdict(list)
-    for policy in policies:
-        if (
-            policy.is_target_only
-            and policy.target_demos
-            and policy.real == real
-            and config_key(policy) == config
-        ):
-            by_size[int(policy.target_demos)].append(policy)
-    return {size: pool(group) for size, group in sorted(by_size.items())}
+    def _find(
+        self,
+        index: dict[tuple, list[PolicyResult]],
+        policy: PolicyResult,
+        size: int | None,
+        same: Callable[[PolicyResult], int | None],
+    ) -> Pooled | None:
+        for key in (config_key(policy), PLAIN_CONFIG_KEY):
+            matches = index.get((key, policy.real, size), [])
+            if matches:
+                same_cell = [p for p in matches if same(p) == same(policy)]
+                return pool(same_cell or matches)
+        return None
 
 
 def best_over_alpha(policies: Iterable[PolicyResult]) -> AlphaPoint | None:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cotrainctl.analysis.alpha import AlphaCell, Pooled, is_natural, is_plain, target_only_curve
+from cotrainctl.analysis.alpha import AlphaCell, Baselines, Pooled, is_natural, is_plain
 from cotrainctl.analysis.power_laws import LineFit, PowerLawFit, fit_line_loglog, fit_power_law
 from cotrainctl.analysis.results import PolicyResult
 from cotrainctl.analysis.stats import (
@@ -61,6 +61,7 @@ def plateau_curves(
     Returns:
         One curve per (configuration, real, |D_T|).
     """
+    baselines = Baselines(policies)
     grouped: dict[tuple, list[AlphaCell]] = defaultdict(list)
     for cell in cells:
         grouped[(cell.config, cell.real, cell.target_demos)].append(cell)
@@ -78,7 +79,7 @@ def plateau_curves(
                 [p.n_trials for p in pooled],
                 last=last,
             )
-        baseline = target_only_curve(policies, key, real)
+        baseline = baselines.target_only_curve(key, real)
         equivalent = tuple(
             _equivalent(
                 baseline, target_demos, c.best_cotrained.success if c.best_cotrained else None

@@ -215,3 +215,18 @@ def test_policy_result_validates_counts_and_finetune():
         PolicyResult("p", "e", {"alpha": 0.5}, n_trials=5, n_success=6)
     with pytest.raises(ValueError, match="cell.finetune must be one of"):
         PolicyResult("p", "e", {"alpha": 0.5, "finetune": "later"}, n_trials=5, n_success=1)
+
+
+def test_plain_config_key_matches_a_plain_policy(make_policy):
+    from cotrainctl.analysis.alpha import PLAIN_CONFIG_KEY, config_key
+
+    assert config_key(make_policy(10, 500, 0.5, 1)) == PLAIN_CONFIG_KEY
+
+
+def test_onehot_plateau_uses_vanilla_target_only_curve(make_policy):
+    policies = [make_policy(10, s, 0.5, k, strategy="onehot") for s, k in [(500, 40), (2000, 50)]]
+    policies += [make_policy(t, None, 1.0, k) for t, k in [(10, 10), (50, 40), (150, 60)]]
+    (curve,) = plateau_curves(alpha_cells(policies), policies)
+    assert curve.config == "onehot"
+    assert sorted(curve.target_only) == [10, 50, 150]
+    assert curve.equivalent[-1].equivalent_target_demos == pytest.approx(np.sqrt(50 * 150))
