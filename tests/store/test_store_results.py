@@ -1,0 +1,108 @@
+"""The store → analysis adapter and real-world records, on a store with fabricated results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cotrainctl.plan.builder import build_plan
+from cotrainctl.recipe.grid import expand
+from cotrainctl.recipe.loader import load_recipe_text
+from cotrainctl.store.db import Store
+from cotrainctl.store.events import upsert_metrics, upsert_trials
+from cotrainctl.store.models import TaskModel, TaskState
+from cotrainctl.store.repo import record_plan
+from cotrainctl.store.results import load_sweep_results
+
+RECIPE = """\
+name: fab
+policy: {preset: tiny}
+train: {steps: 10}
+datasets:
+  target: {demos: [10], shard_size: 10}
+  sim: {env: sim, demos: [100, 400], shard_size: 50}
+sweep:
+  alpha: [natural, 0.5, 1]
+eval: {trials: 4, prune: none}
+"""
+
+
+def fabricate(store: Store) -> dict[tuple[int, str], str]:
+    """Record the plan, then mark trains/evals done with known trials and metrics."""
+    loaded = load_recipe_text(RECIPE, "fab.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    record_plan(store, plan, recipe_text=loaded.text)
+    evals = {}
+    with store.session() as session:
+        for cell in plan.cells:
+            c = cell.coords
+            eval_id, train_id = cell.tasks["eval"], cell.tasks["train"]
+            evals[(c["sim_demos"], c["alpha_label"])] = train_id
+            successes = {"natural": 3, "0.5": 2, "1": 1}[c["alpha_label"]]
+            session.query(TaskModel).filter(TaskModel.id.in_([eval_id, train_id])).update(
+                {"state": TaskState.SUCCEEDED}, synchronize_session=False)
+            session.query(TaskModel).filter(TaskModel.id == eval_id).update(
+                {"summary": {"best_checkpoint": "200"}}, synchronize_session=False)
+            upsert_trials(session, eval_id, [
+                {"checkpoint": "200", "trial": i, "success": i < successes,
+                 "failure_reason": None if i < successes else "timeout",
+                 "behaviour": [1.0, 0.5, 0.1]} for i in range(4)])
+            upsert_metrics(session, train_id, {("test_loss", 100): 0.5, ("test_loss", 200): 0.25,
+                                               ("action_mse", 200): 0.01})
+    return evals
+
+
+def test_policies_carry_trials_metrics_and_coordinates(store: Store) -> None:
+    fabricate(store)
+    with store.session(readonly=True) as session:
+        results = load_sweep_results(session, "fab")
+    assert len(results.policies) == 6 and not results.missing
+    by = {(p.cell["sim_demos"], p.cell["alpha_label"]): p for p in results.policies}
+    natural = by[(100, "natural")]
+    assert natural.cell["alpha"] == pytest.approx(10 / 110)
+    assert (natural.n_trials, natural.n_success) == (4, 3)
+    assert natural.failure_reasons == {"timeout": 1}
+    assert natural.best_checkpoint == 200
+    assert natural.test_loss == 0.25 and natural.action_mse == 0.01
+    assert natural.test_loss_curve == {100: 0.5, 200: 0.25}
+    assert len(natural.behaviour_curves) == 4
+    # the target-only policy is one task, reported in each |D_S| cell
+    assert by[(100, "1")].policy_id == by[(400, "1")].policy_id
+
+
+def test_unfinished_evaluations_are_reported_missing(store: Store) -> None:
+    loaded = load_recipe_text(RECIPE, "fab.yaml")
+    record_plan(store, build_plan(loaded.recipe, expand(loaded.recipe, loaded.source)))
+    with store.session(readonly=True) as session:
+        results = load_sweep_results(session, "fab")
+    assert results.policies == []
+    assert results.missing == ["evaluations not finished: 6 pending"]
+
+
+def test_record_real_trials_from_csv(store_dir: Path, monkeypatch, capsys,  # type: ignore[no-untyped-def]
+                                     tmp_path: Path) -> None:
+    from tests.cli.test_cli_core import cli
+
+    store = Store.open(store_dir)
+    evals = fabricate(store)
+    policy = evals[(100, "natural")]
+    csv = tmp_path / "results.csv"
+    csv.write_text("trial,success,note\n" + "".join(
+        f"{i},{'s' if i < 15 else 'f'},\n" for i in range(20)))
+    code, out, err = cli(monkeypatch, capsys, "record", policy[:10], "--trials", str(csv),
+                         "--store", str(store_dir))
+    assert code == 0, err
+    assert "recorded 20 real trials" in out and "15 successes" in out
+    with store.session(readonly=True) as session:
+        results = load_sweep_results(session, "fab")
+    real = [p for p in results.policies if p.real]
+    assert len(real) == 1 and real[0].policy_id == policy
+    assert (real[0].n_trials, real[0].n_success) == (20, 15)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("trial,success\n0,maybe\n")
+    code, _, err = cli(monkeypatch, capsys, "record", policy[:10], "--trials", str(bad),
+                       "--store", str(store_dir))
+    assert code == 2 and f"{bad}:2" in err
+    with store.session(readonly=True) as session:
+        assert len([p for p in load_sweep_results(session, "fab").policies if p.real]) == 1
