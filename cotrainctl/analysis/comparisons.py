@@ -124,7 +124,7 @@ def onehot_comparison(policies: list[PolicyResult]) -> Comparison:
         "One-hot vs vanilla",
         {
             "vanilla": is_plain,
-            "one-hot": lambda p: strategy_only(p) and p.strategy == "onehot",
+            "one-hot": lambda p: strategy_only(p) and p.strategy == "one_hot",
         },
     )
 

@@ -9,7 +9,7 @@ optional except ``alpha``):
 
 ``target_demos`` (int | None), ``sim_demos`` (int | None), ``alpha`` (float),
 ``alpha_label`` (str: ``"natural"``, ``"0.5"``, …), ``natural_alpha`` (float | None),
-``strategy`` (str: vanilla, onehot, cfg, mmd, adversarial), ``seed`` (int),
+``strategy`` (str: vanilla, one_hot, cfg, mmd, adversarial), ``seed`` (int),
 ``finetune`` (None | ``"sim_only"`` | ``"cotrain"``), ``cfg_weight`` (float | None),
 ``loss_weight`` (float | None), ``sim_shifts`` (dict name → level), ``target_shifts`` (dict),
 ``variant`` (str | None, e.g. ``"no_visual_gap"``), ``axes`` (dict of the sweep's raw axis values).
@@ -27,9 +27,9 @@ import numpy as np
 FINETUNE_MODES = (None, "sim_only", "cotrain")
 STRATEGY_ALIASES = {
     "vanilla": "vanilla",
-    "onehot": "onehot",
-    "one_hot": "onehot",
-    "one-hot": "onehot",
+    "onehot": "one_hot",
+    "one_hot": "one_hot",
+    "one-hot": "one_hot",
     "cfg": "cfg",
     "mmd": "mmd",
     "adversarial": "adversarial",
@@ -38,7 +38,7 @@ STRATEGY_ALIASES = {
 
 
 def normalize_strategy(name: str | None) -> str:
-    """The canonical strategy name (``one-hot`` → ``onehot``); unknown names pass through."""
+    """The canonical strategy name (``one-hot`` → ``one_hot``); unknown names pass through."""
     if name is None:
         return "vanilla"
     return STRATEGY_ALIASES.get(str(name).lower(), str(name).lower())

@@ -200,7 +200,7 @@ def _ablations(builder: _Builder) -> list[PolicyResult]:
         for alpha in (0.25, 0.5, 0.75):
             policies.append(
                 builder.policy(
-                    _cell(target, 2000, alpha, strategy="onehot"),
+                    _cell(target, 2000, alpha, strategy="one_hot"),
                     planted_success(alpha, target, 2000, gain=1.05),
                 )
             )

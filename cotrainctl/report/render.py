@@ -108,7 +108,7 @@ def render_html(title: str, sections: Sequence[Section], figure_png: dict[str, b
         body.append(f'<section id="{section.id}"><h2>{html.escape(section.title)}</h2>')
         body.extend(f"<p>{_inline_markdown(t)}</p>" for t in section.text)
         if section.missing:
-            items = "".join(f"<li>{html.escape(m)}</li>" for m in section.missing)
+            items = "".join(f"<li>{_inline_markdown(m)}</li>" for m in section.missing)
             body.append(f'<div class="missing"><strong>Missing:</strong><ul>{items}</ul></div>')
         body.extend(html_table(t) for t in section.tables if t.display)
         if section.code:

@@ -582,7 +582,7 @@ def ablations_section(results: SweepResults) -> Section:
         section,
         onehot_comparison(results.policies),
         "onehot_vs_vanilla",
-        "needs one-hot (`strategy: onehot`) and vanilla policies in the same cells",
+        "needs one-hot (`strategy: one_hot`) and vanilla policies in the same cells",
     )
     cfg = cfg_curves(results.policies)
     if cfg:

@@ -76,7 +76,7 @@ def test_target_only_baseline_from_policy_without_sim_data(make_policy):
 
 def test_onehot_cells_fall_back_to_vanilla_baselines(make_policy):
     policies = [make_policy(10, 500, 1.0, 10), make_policy(10, 500, 0.5, 30, strategy="onehot")]
-    onehot = next(c for c in alpha_cells(policies) if c.config == "onehot")
+    onehot = next(c for c in alpha_cells(policies) if c.config == "one_hot")
     assert onehot.target_only.success == pytest.approx(0.1)
     assert onehot.improvement == pytest.approx(3.0)
 
@@ -227,6 +227,6 @@ def test_onehot_plateau_uses_vanilla_target_only_curve(make_policy):
     policies = [make_policy(10, s, 0.5, k, strategy="onehot") for s, k in [(500, 40), (2000, 50)]]
     policies += [make_policy(t, None, 1.0, k) for t, k in [(10, 10), (50, 40), (150, 60)]]
     (curve,) = plateau_curves(alpha_cells(policies), policies)
-    assert curve.config == "onehot"
+    assert curve.config == "one_hot"
     assert sorted(curve.target_only) == [10, 50, 150]
     assert curve.equivalent[-1].equivalent_target_demos == pytest.approx(np.sqrt(50 * 150))
