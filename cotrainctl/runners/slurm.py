@@ -418,6 +418,13 @@ class SlurmRunner(Runner):
                 message=f"slurm job {job_id} is unknown to squeue and sacct",
             )
         state = record.base_state
+        if state == "PREEMPTED" and record.source == "sacct":
+            return WorkState(
+                Phase.LOST,
+                exit_code=record.exit_code,
+                external_state=record.state,
+                message=f"slurm job {job_id} was preempted and not requeued",
+            )
         if state in QUEUED_STATES:
             return WorkState(Phase.QUEUED, external_state=record.state, message=record.reason)
         if state in RUNNING_STATES:
@@ -510,7 +517,10 @@ class SlurmRunner(Runner):
         """Cancel a job that already returned its result but was requeued (preempted while
         finishing): running it again would only find the published task and exit."""
         if record is not None and record.source == "squeue" and record.base_state in QUEUED_STATES:
-            cancel_job(job_id)
+            try:
+                cancel_job(job_id)
+            except RunnerError:
+                pass  # the copy would only find the published task and exit
 
     def cancel(self, handle: Handle) -> None:
         """scancel the job; a later poll reports CANCELLED (or SUCCEEDED if it finished first)."""

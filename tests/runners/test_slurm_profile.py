@@ -188,6 +188,9 @@ def test_state_mapping_from_scheduler_records(tmp_path: Path) -> None:
 
     assert state(JobRecord("41_2", "PENDING", reason="Priority")).phase is Phase.QUEUED
     assert state(JobRecord("41_2", "REQUEUED")).phase is Phase.QUEUED
+    assert state(JobRecord("41_2", "PREEMPTED", source="squeue")).phase is Phase.QUEUED
+    gone = state(JobRecord("41_2", "PREEMPTED", 0, 0, source="sacct"))
+    assert gone.phase is Phase.LOST and "preempted and not requeued" in gone.message
     assert state(JobRecord("41_2", "COMPLETING")).phase is Phase.RUNNING
     failed = state(JobRecord("41_2", "OUT_OF_MEMORY", 0, 9, "OutOfMemory"))
     assert failed.phase is Phase.FAILED and failed.exit_code == 137
