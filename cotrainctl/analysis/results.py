@@ -380,6 +380,8 @@ class SweepResults:
         alpha_searches: Optuna α searches, one per cell searched.
         dataset_behaviour: Dataset label (e.g. ``"D_T"``, ``"D_S"``) → per-episode arrays of
             the normalized slider error over time, for the behaviour-curve figure.
+        behaviour_hz: Samples per second of simulated time of every behaviour curve (dataset
+            and rollout curves must share it); None draws the x axis in samples.
         missing: Human-readable notes on unfinished work (``"3 eval tasks not finished"``).
     """
 
@@ -390,6 +392,7 @@ class SweepResults:
     knn: list[KnnResult] = field(default_factory=list)
     alpha_searches: list[AlphaSearchResult] = field(default_factory=list)
     dataset_behaviour: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    behaviour_hz: float | None = None
     missing: list[str] = field(default_factory=list)
 
     def policy(self, policy_id: str) -> PolicyResult | None:
@@ -409,6 +412,7 @@ class SweepResults:
                 label: [np.asarray(c).tolist() for c in curves]
                 for label, curves in self.dataset_behaviour.items()
             },
+            "behaviour_hz": self.behaviour_hz,
             "missing": list(self.missing),
         }
 
@@ -426,5 +430,6 @@ class SweepResults:
                 str(label): [np.asarray(c, dtype=float) for c in curves]
                 for label, curves in (data.get("dataset_behaviour") or {}).items()
             },
+            behaviour_hz=_float_or_none(data.get("behaviour_hz")),
             missing=[str(m) for m in data.get("missing", [])],
         )

@@ -428,7 +428,7 @@ def knn_figure(results: Sequence[KnnResult]) -> Figure:
     return figure
 
 
-def behaviour_figure(series: dict[str, list[np.ndarray]]) -> Figure:
+def behaviour_figure(series: dict[str, list[np.ndarray]], hz: float | None = None) -> Figure:
     """Mean normalized slider error over time per dataset and policy, with SE bands."""
     figure = new_figure(width=5.6, height=3.8)
     axis = figure.subplots()
@@ -437,12 +437,12 @@ def behaviour_figure(series: dict[str, list[np.ndarray]]) -> Figure:
     for label, curves in series.items():
         summary = mean_behaviour_curve(curves)
         colour = fixed.get(label) or (POLICY_COLOUR if label.startswith("policy") else next(others))
-        steps = np.arange(len(summary.mean))
+        steps = np.arange(len(summary.mean)) / (hz or 1.0)
         axis.plot(steps, summary.mean, color=colour, label=f"{label} (n={summary.count})")
         axis.fill_between(
             steps, summary.mean - summary.se, summary.mean + summary.se, color=colour, alpha=0.2
         )
-    axis.set_xlabel("time step")
+    axis.set_xlabel("time [s]" if hz else "sample")
     axis.set_ylabel("normalized slider error")
     axis.grid(alpha=0.3)
     axis.legend(fontsize=7)

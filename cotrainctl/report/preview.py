@@ -319,6 +319,7 @@ def synthetic_sweep(seed: int = 0, trials: int = 200) -> SweepResults:
         knn=_knn(rng, knn_policy.policy_id),
         alpha_searches=_alpha_search(rng),
         dataset_behaviour={"D_T": _behaviour(rng, 0.007, 50), "D_S": _behaviour(rng, 0.013, 200)},
+        behaviour_hz=10.0,
         missing=["synthetic results: no store was read"],
     )
 

@@ -882,7 +882,7 @@ def behaviour_section(results: SweepResults) -> Section:
         FigureItem(
             name="behaviour",
             caption="Mean normalized slider error",
-            figure=figures.behaviour_figure(series),
+            figure=figures.behaviour_figure(series, hz=results.behaviour_hz),
         )
     )
     return section

@@ -202,6 +202,7 @@ def test_sweep_results_round_trip_through_json(make_policy):
         ],
         alpha_searches=[AlphaSearchResult(10, 500, [AlphaSearchTrial(0.3, 0.4, 50)])],
         dataset_behaviour={"D_T": [np.array([1.0, 0.2])]},
+        behaviour_hz=1.0,
         missing=["1 eval task not finished"],
     )
     again = SweepResults.from_dict(json.loads(json.dumps(results.to_dict())))
