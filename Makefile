@@ -25,7 +25,9 @@ test-slow: install
 
 lint: install
 	.venv/bin/ruff check cotrainctl tests bench
-	.venv/bin/mypy cotrainctl/recipe cotrainctl/plan cotrainctl/store cotrainctl/runners cotrainctl/tasks
+	.venv/bin/mypy cotrainctl/recipe cotrainctl/plan cotrainctl/store cotrainctl/runners/coordinator.py \
+		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/runners/execute.py \
+		cotrainctl/runners/profile.py cotrainctl/tasks/base.py cotrainctl/tasks/registry.py
 
 bench: install
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -41,7 +41,8 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     Writes Markdown, a self-contained HTML page, PNG figures and CSVs of every table, and prints
     the headline tables. A section the sweep lacks data for says what is missing.
     """
-    from cotrainctl.report.build import build_report, compare as compare_reports, headline_tables
+    from cotrainctl.report.build import build_report, headline_tables
+    from cotrainctl.report.build import compare as compare_reports
     from cotrainctl.store.db import Store
     from cotrainctl.store.results import load_sweep_results
 
@@ -85,7 +86,7 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
     from cotrainctl.plan.spec import task_id as make_task_id
     from cotrainctl.store.db import Store
     from cotrainctl.store.events import upsert_trials
-    from cotrainctl.store.models import EdgeModel, TaskModel, TaskState
+    from cotrainctl.store.models import EdgeModel, TaskModel, TaskState, table
     from cotrainctl.store.repo import find_task
     from cotrainctl.store.results import REAL_EVAL_KIND
 
@@ -111,12 +112,12 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
     summary = summarize(results)
     with db.session() as session:
         if session.get(TaskModel, real_id) is None:
-            session.execute(insert(TaskModel.__table__), [{
+            session.execute(insert(table(TaskModel)), [{
                 "id": real_id, "kind": REAL_EVAL_KIND, "version": 1, "params": params,
                 "label": f"real-world trials ({set_name})", "state": TaskState.SUCCEEDED,
                 "attempts": 0, "retry_after": 0.0, "lease_expires": 0.0, "events_offset": 0,
                 "summary": summary, "created_at": now, "updated_at": now, "finished_at": now}])
-            session.execute(insert(EdgeModel.__table__), [{"task_id": real_id, "role": "policy",
+            session.execute(insert(table(EdgeModel)), [{"task_id": real_id, "role": "policy",
                                                            "input_id": policy_id}])
         upsert_trials(session, real_id, [{**row, "checkpoint": "real"} for row in rows])
     out.print(f"recorded {summary['n_trials']} real trials for policy {policy_id[:12]}: "

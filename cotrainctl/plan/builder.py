@@ -233,9 +233,9 @@ class PlanBuilder:
         roles["train"] = self._add("train", self.train_params(cell), inputs, train_label)
         ev = cell.eval
         eval_params = self.eval_params(cell, image_size) if ev is not None else None
-        if ev is not None:
+        if eval_params is not None:
             roles["eval"] = self._add(
-                "eval", eval_params, {"policy": roles["train"]}, f"eval {ev.env} ← {train_label}"
+                "eval", eval_params, {"policy": roles["train"]}, f"eval {eval_params['env']} ← {train_label}"
             )
         finetune = cell.finetune
         variant = (
@@ -261,12 +261,12 @@ class PlanBuilder:
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )
-            if ev is not None:
+            if eval_params is not None:
                 roles["eval_finetune"] = self._add(
                     "eval",
                     eval_params,
                     {"policy": roles["finetune"]},
-                    f"eval {ev.env} ← finetune {train_label}",
+                    f"eval {eval_params['env']} ← finetune {train_label}",
                 )
         self._analysis(cell, roles, inputs)
         return Cell(cell.index, coordinates(cell, n_target, n_sim, variant), roles)

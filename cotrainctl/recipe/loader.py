@@ -113,7 +113,7 @@ def _is_union_tag(part: Any) -> bool:
                                       part.startswith("constrained-"))
 
 
-def _describe(error: dict[str, Any], loc: tuple[Any, ...], model: type[BaseModel]) -> str:
+def _describe(error: Any, loc: tuple[Any, ...], model: type[BaseModel]) -> str:
     kind = error["type"]
     if kind == "extra_forbidden":
         allowed = _allowed_fields(model, loc)

@@ -114,7 +114,7 @@ class FinetuneSection(Strict):
     lr_scale: float = Field(0.1, gt=0, description="Finetuning lr = training lr × this.")
     checkpoints: int = Field(4, gt=0)
     variants: list[Literal["sim_only", "cotrain"]] = Field(
-        default_factory=lambda: ["sim_only", "cotrain"],
+        default_factory=lambda: ["sim_only", "cotrain"],  # type: ignore[arg-type]
         description="sim_only: finetune α=0 policies; cotrain: finetune 0<α<1 policies.")
 
 
@@ -145,7 +145,7 @@ class ReportSection(Strict):
     best_alpha: bool = True
     plateaus: bool = True
     power_laws: list[Literal["test_loss", "action_mse"]] = Field(
-        default_factory=lambda: ["test_loss", "action_mse"])
+        default_factory=lambda: ["test_loss", "action_mse"])  # type: ignore[arg-type]
 
 
 class AlphaCondition(Strict):

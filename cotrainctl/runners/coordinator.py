@@ -29,7 +29,7 @@ from cotrainctl.runners.execute import read_finished
 from cotrainctl.runners.profile import resources_for
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import ingest_events
-from cotrainctl.store.models import ArtifactModel, AttemptModel, TaskModel, TaskState
+from cotrainctl.store.models import ArtifactModel, AttemptModel, TaskModel, TaskState, table
 from cotrainctl.store.repo import chunks, dependencies
 from cotrainctl.tasks.base import PROGRESS_FILE, Resources
 from cotrainctl.tasks.registry import get_kind
@@ -37,8 +37,8 @@ from cotrainctl.tasks.registry import get_kind
 LOG_TAIL_LINES = 30
 
 # Core tables and prebuilt statements: the scheduler's hot path skips the ORM's bookkeeping
-TASKS = TaskModel.__table__
-ATTEMPTS = AttemptModel.__table__
+TASKS = table(TaskModel)
+ATTEMPTS = table(AttemptModel)
 _END_TASK = (update(TASKS)
              .where(TASKS.c.id == bindparam("b_id"), TASKS.c.lease_owner == bindparam("b_owner"))
              .values(state=bindparam("b_state"), lease_owner=None, lease_expires=0.0,
@@ -531,11 +531,11 @@ def _record_artifacts(session: Any, task_id: str, artifact_dir: Path) -> None:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, ValueError):
         return
-    session.execute(ArtifactModel.__table__.delete().where(ArtifactModel.task_id == task_id))
+    session.execute(table(ArtifactModel).delete().where(ArtifactModel.task_id == task_id))
     rows = [{"task_id": task_id, "path": path, "sha256": info["sha256"], "bytes": info["bytes"]}
             for path, info in manifest.get("files", {}).items()]
     for part in chunks(rows, 500):
-        session.execute(ArtifactModel.__table__.insert(), list(part))
+        session.execute(table(ArtifactModel).insert(), list(part))
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -13,7 +13,7 @@ from typing import Any
 from sqlalchemy import delete, insert, select, tuple_, update
 from sqlalchemy.orm import Session
 
-from cotrainctl.store.models import MetricModel, RecordModel, TaskModel, TrialModel
+from cotrainctl.store.models import MetricModel, RecordModel, TaskModel, TrialModel, table
 from cotrainctl.tasks.base import EVENTS_FILE
 
 TRIAL_COLUMNS = ("success", "failure_reason", "position_error_m", "angle_error_rad",
@@ -46,7 +46,7 @@ def ingest_events(session: Session, task_id: str, workdir: Path) -> int:
     path = workdir / EVENTS_FILE
     if not path.exists():
         return 0
-    tasks = TaskModel.__table__
+    tasks = table(TaskModel)
     offset = session.scalar(select(tasks.c.events_offset).where(tasks.c.id == task_id)) or 0
     events, new_offset = read_new_events(path, offset)
     if new_offset < offset or not events:

@@ -15,6 +15,7 @@ from cotrainctl.store.models import (
     SweepTaskModel,
     TaskModel,
     TaskState,
+    table,
 )
 
 
@@ -62,7 +63,7 @@ class SweepStatus:
 
 def sweep_status(session: Session, sweep: SweepModel, *, state: str | None = None,
                  limit: int = 20) -> SweepStatus:
-    tasks, links = TaskModel.__table__, SweepTaskModel.__table__
+    tasks, links = table(TaskModel), table(SweepTaskModel)
     rows = session.execute(
         select(tasks.c.kind, tasks.c.state, func.count())
         .select_from(links.join(tasks, links.c.task_id == tasks.c.id))
@@ -73,15 +74,15 @@ def sweep_status(session: Session, sweep: SweepModel, *, state: str | None = Non
     status = SweepStatus(sweep.name, counts, updated_at=sweep.updated_at)
     in_sweep = select(links.c.task_id).where(links.c.sweep_id == sweep.id)
     if state in (None, TaskState.RUNNING):
-        attempts = AttemptModel.__table__
-        query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number,
+        attempts = table(AttemptModel)
+        query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number.label("attempt"),
                         attempts.c.started_at, attempts.c.heartbeat_at, attempts.c.progress,
                         attempts.c.external_id, attempts.c.external_state, attempts.c.runner)
                  .select_from(tasks.join(attempts, attempts.c.task_id == tasks.c.id))
                  .where(tasks.c.state == TaskState.RUNNING, attempts.c.ended_at.is_(None),
                         tasks.c.id.in_(in_sweep))
                  .order_by(attempts.c.started_at).limit(limit))
-        status.running = [RunningTask(*row) for row in session.execute(query)]
+        status.running = [RunningTask(**row._mapping) for row in session.execute(query)]
     if state in (None, TaskState.FAILED):
         query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, tasks.c.attempts, tasks.c.error)
                  .where(tasks.c.state == TaskState.FAILED, tasks.c.id.in_(in_sweep))
@@ -110,7 +111,7 @@ def reset_for_retry(session: Session, task_ids: list[str]) -> int:
                                                      TaskState.INTERRUPTED)))
         .values(state=TaskState.READY, attempts=0, retry_after=0.0, error=None,
                 updated_at=time.time()))
-    return result.rowcount or 0
+    return int(getattr(result, "rowcount", 0) or 0)
 
 
 def cancel_tasks(session: Session, task_ids: list[str]) -> int:
@@ -119,4 +120,4 @@ def cancel_tasks(session: Session, task_ids: list[str]) -> int:
         update(TaskModel).where(TaskModel.id.in_(task_ids),
                                 TaskModel.state.notin_(TaskState.DONE))
         .values(state=TaskState.CANCELLED, updated_at=time.time(), finished_at=time.time()))
-    return result.rowcount or 0
+    return int(getattr(result, "rowcount", 0) or 0)

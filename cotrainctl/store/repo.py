@@ -21,6 +21,7 @@ from cotrainctl.store.models import (
     SweepTaskModel,
     TaskModel,
     TaskState,
+    table,
 )
 
 CHUNK = 900  # stays under SQLite's bound-parameter limit
@@ -75,7 +76,7 @@ def record_plan(
         new_tasks = [t for t in plan.tasks.values() if t.id not in known]
         if new_tasks:
             session.execute(
-                insert(TaskModel.__table__),
+                insert(table(TaskModel)),
                 [
                     {
                         "id": t.id,
@@ -100,10 +101,10 @@ def record_plan(
                 for role, dep in t.inputs.items()
             ]
             if edges:
-                session.execute(insert(EdgeModel.__table__), edges)
+                session.execute(insert(table(EdgeModel)), edges)
         session.execute(delete(SweepTaskModel).where(SweepTaskModel.sweep_id == sweep.id))
         session.execute(
-            insert(SweepTaskModel.__table__),
+            insert(table(SweepTaskModel)),
             [{"sweep_id": sweep.id, "task_id": t} for t in plan.tasks],
         )
         old_cells = select(CellModel.id).where(CellModel.sweep_id == sweep.id)
@@ -111,7 +112,7 @@ def record_plan(
         session.execute(delete(CellModel).where(CellModel.sweep_id == sweep.id))
         if plan.cells:
             session.execute(
-                insert(CellModel.__table__),
+                insert(table(CellModel)),
                 [{"sweep_id": sweep.id, "index": c.index, "coords": c.coords} for c in plan.cells],
             )
             ids = dict(
@@ -120,7 +121,7 @@ def record_plan(
                 ).all()
             )
             session.execute(
-                insert(CellTaskModel.__table__),
+                insert(table(CellTaskModel)),
                 [
                     {"cell_id": ids[c.index], "role": role, "task_id": task}
                     for c in plan.cells

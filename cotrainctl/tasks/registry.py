@@ -49,10 +49,11 @@ def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
     if isinstance(kind, str):
         if name is None:
             raise ValueError("register('module:Class') needs name=")
-        _extra[name] = kind
+        key = name
     else:
-        _extra[name or kind.name] = kind
-    _loaded.pop(name or getattr(kind, "name", ""), None)
+        key = name or kind.name
+    _extra[key] = kind
+    _loaded.pop(key, None)
 
 
 def known_kinds() -> list[str]:
