@@ -49,7 +49,10 @@ class ReportFiles:
     missing: dict[str, list[str]] = field(default_factory=dict)
 
 
-def _check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+def _check_formats(formats: Sequence[str] | str) -> tuple[str, ...]:
+    """The formats asked for; a string is split at commas (``"md,html"``)."""
+    if isinstance(formats, str):
+        formats = [f for f in formats.split(",") if f.strip()]
     chosen = tuple(dict.fromkeys(f.strip().lower() for f in formats))
     unknown = [f for f in chosen if f not in FORMATS]
     if unknown or not chosen:
@@ -73,7 +76,7 @@ def _unique_names(sections: Sequence[Section]) -> None:
 
 
 def write_report(
-    title: str, sections: list[Section], out_dir: Path, formats: Sequence[str] = FORMATS
+    title: str, sections: list[Section], out_dir: Path, formats: Sequence[str] | str = FORMATS
 ) -> ReportFiles:
     """Render sections into ``out_dir`` in the given formats and close their figures."""
     chosen = _check_formats(formats)
@@ -107,7 +110,7 @@ def write_report(
 def build_report(
     results: SweepResults,
     out_dir: Path,
-    formats: Sequence[str] = FORMATS,
+    formats: Sequence[str] | str = FORMATS,
     n_bootstrap: int = 1000,
 ) -> ReportFiles:
     """Compute every analysis of a sweep and write its report.
@@ -115,7 +118,8 @@ def build_report(
     Args:
         results: The sweep's results.
         out_dir: Folder to write into (created).
-        formats: Any of "md" (Markdown + PNG figures), "html" (self-contained), "csv".
+        formats: Any of "md" (Markdown + PNG figures), "html" (self-contained), "csv"; a
+            comma-separated string ("md,html") works too.
         n_bootstrap: Bootstrap resamples of the power-law intervals.
 
     Returns:
@@ -272,7 +276,7 @@ def compare(
     results_a: SweepResults,
     results_b: SweepResults,
     out_dir: Path,
-    formats: Sequence[str] = FORMATS,
+    formats: Sequence[str] | str = FORMATS,
 ) -> ReportFiles:
     """Write a side-by-side report of two sweeps (``cotrainctl report --compare A B``).
 

@@ -219,3 +219,8 @@ def test_recipe_report_block_rejects_unknown_metric():
     results.recipe = {"report": {"power_laws": ["success"]}}
     with pytest.raises(ValueError, match="report.power_laws must list metrics of test_loss"):
         build_sections(results)
+
+
+def test_formats_as_comma_separated_string(tmp_path):
+    files = build_report(SweepResults(name="empty"), tmp_path, formats="html, csv")
+    assert files.html is not None and files.markdown is None
