@@ -7,7 +7,7 @@ table), ``missed_goal`` (at the time limit the slider is within twice the tolera
 ``timeout``. Real world: 20 fixed initial conditions, judged by an operator, 90 s.
 
 The simulated tolerances are the defaults of the environment's own checker
-(:class:`cotrainctl.sim.success.SuccessLimits`); the helpers here judge environments that report
+(:class:`cotrainctl.sim.success.SuccessLimits`); the functions here judge environments that report
 poses but no verdict, and classify a trial the rollout stops at its own time limit.
 """
 

@@ -110,7 +110,7 @@ def prompt_results(input_fn: Callable[[str], str], print_fn: Callable[[str], Any
         input_fn: reads one line given a prompt (``input``).
         print_fn: shows one line of text (``print``).
         set_name: the named set of initial conditions the trials follow.
-        start: the first trial to ask for (to continue an earlier session).
+        start: the first trial to ask for (to continue an interrupted round of trials).
 
     Returns:
         The trials answered, in order.
