@@ -4,6 +4,7 @@ Everything here works on plain records (:mod:`cotrainctl.analysis.results`) and 
 runs from a notebook as well as from ``cotrainctl report``.
 """
 
+from cotrainctl.analysis.adapt import policy_result_from_eval
 from cotrainctl.analysis.alpha import AlphaCell, AlphaPoint, Pooled, alpha_cells, config_label
 from cotrainctl.analysis.behaviour import BehaviourCurve, mean_behaviour_curve
 from cotrainctl.analysis.knn import knn_target_shares, pair_distances
@@ -56,6 +57,7 @@ __all__ = [
     "pair_distances",
     "plateau_curves",
     "plateau_test",
+    "policy_result_from_eval",
     "power_law_summary",
     "standard_error",
 ]

@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from cotrainctl.analysis.adapt import policy_result_from_eval
+
+SUMMARY = {
+    "best_checkpoint": 40000,
+    "per_checkpoint": {
+        "20000": {"n": 50, "successes": 10, "rate": 0.2, "se": 0.06},
+        "40000": {"n": 4, "successes": 2, "rate": 0.5, "se": 0.25},
+    },
+}
+TRIALS = [
+    {
+        "checkpoint": "40000",
+        "trial": 0,
+        "success": True,
+        "failure_reason": None,
+        "behaviour": [1.0, 0.1],
+    },
+    {
+        "checkpoint": "40000",
+        "trial": 1,
+        "success": False,
+        "failure_reason": "timeout",
+        "behaviour": [1.0, 0.9],
+    },
+    {
+        "checkpoint": "40000",
+        "trial": 2,
+        "success": False,
+        "failure_reason": "off_table",
+        "behaviour": [],
+    },
+    {
+        "checkpoint": "40000",
+        "trial": 3,
+        "success": True,
+        "failure_reason": None,
+        "behaviour": [1.0, 0.0],
+    },
+    {
+        "checkpoint": "20000",
+        "trial": 0,
+        "success": False,
+        "failure_reason": "timeout",
+        "behaviour": [1.0],
+    },
+]
+
+
+def test_policy_result_from_eval_uses_best_checkpoint():
+    result = policy_result_from_eval(
+        "train-1",
+        "eval-1",
+        {"alpha": 0.5, "target_demos": 10, "sim_demos": 500},
+        SUMMARY,
+        TRIALS,
+        metrics={"test_loss": {20000: 0.3, 40000: 0.2}, "train_loss": {1: 9.0}},
+    )
+    assert (result.n_trials, result.n_success, result.best_checkpoint) == (4, 2, 40000)
+    assert result.failure_reasons == {"timeout": 1, "off_table": 1}
+    assert result.test_loss == 0.2 and result.action_mse is None
+    assert result.test_loss_curve == {20000: 0.3, 40000: 0.2}
+    assert len(result.behaviour_curves) == 3
+    np.testing.assert_allclose(result.behaviour_curves[1], [1.0, 0.9])
+
+
+def test_policy_result_from_eval_rejects_unknown_best_checkpoint():
+    with pytest.raises(ValueError, match="best_checkpoint among per_checkpoint"):
+        policy_result_from_eval(
+            "t", "e", {"alpha": 0.5}, {"best_checkpoint": 7, "per_checkpoint": {}}
+        )
