@@ -217,8 +217,9 @@ def alpha_cells(
 ) -> list[AlphaCell]:
     """Group policies into (configuration, real, |D_T|, |D_S|) cells with pooled success per α.
 
-    Only cells with both |D_T| > 0 and |D_S| > 0 are returned. Seeds are pooled: the success
-    rate of an α is the total of successes over the total of trials of its evaluations.
+    Only cells with both |D_T| > 0 and |D_S| > 0 are returned, and only evaluations with
+    finished trials count. Seeds are pooled: the success rate of an α is the total of
+    successes over the total of trials of its evaluations.
 
     Args:
         policies: The evaluated policies.
@@ -227,7 +228,7 @@ def alpha_cells(
     Returns:
         The cells, ordered by configuration, real, |D_T|, |D_S|.
     """
-    chosen = [p for p in policies if where is None or where(p)]
+    chosen = [p for p in policies if p.n_trials > 0 and (where is None or where(p))]
     baselines = Baselines(chosen)
     by_cell: dict[tuple, list[PolicyResult]] = defaultdict(list)
     for policy in chosen:
@@ -293,6 +294,8 @@ class Baselines:
         self._target: dict[tuple, list[PolicyResult]] = defaultdict(list)
         self._sim: dict[tuple, list[PolicyResult]] = defaultdict(list)
         for policy in policies:
+            if not policy.n_trials:
+                continue
             key = config_key(policy)
             if policy.is_target_only and policy.target_demos:
                 self._target[(key, policy.real, policy.target_demos)].append(policy)
