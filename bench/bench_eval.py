@@ -105,17 +105,21 @@ def main() -> None:
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--sweeps", type=int, default=300)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads for inference (1 is robust on a busy machine: "
+                             "OpenMP barriers stall badly when cores are oversubscribed)")
     args = parser.parse_args()
 
     import os
 
     import torch
 
-    torch.set_num_threads(os.cpu_count() or 1)
+    torch.set_num_threads(args.threads)
     policy = make_policy(args.preset, args.image_size).to(args.device)
     print(f"# rollouts: env {args.env}, preset {args.preset}, {args.image_size} px, "
           f"{args.trials} trials of {args.time_limit:g} s, {os.cpu_count()} cores, "
-          f"{args.device}")
+          f"{args.device}, {args.threads} torch thread(s), load average "
+          f"{os.getloadavg()[0]:.1f}")
     print(f"{'K':>3} {'wall s':>8} {'trials/h':>10} {'sim s/wall s':>13} {'75 s trials/h':>14} "
           f"{'speed-up':>9}")
     base = None
