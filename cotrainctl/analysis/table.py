@@ -41,7 +41,8 @@ def format_cell(value: Any) -> str:
             return "—"
         if math.isinf(value):
             return "∞" if value > 0 else "−∞"
-        return f"{value:.3g}" if abs(value) < 1e-3 or abs(value) >= 1e4 else f"{value:.3f}"
+        small = value != 0 and abs(value) < 1e-3
+        return f"{value:.3g}" if small or abs(value) >= 1e4 else f"{value:.3f}"
     return str(value)
 
 

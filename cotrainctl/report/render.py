@@ -55,7 +55,8 @@ def render_markdown(title: str, sections: Sequence[Section], figure_paths: dict[
     parts.append("")
     for section in sections:
         parts.extend([f'<a id="{section.id}"></a>', "", f"## {section.title}", ""])
-        parts.extend([*section.text, ""])
+        for paragraph in section.text:
+            parts.extend([paragraph, ""])
         if section.missing:
             parts.append("> **Missing:**")
             parts.extend(f"> - {_md_escape(m)}" for m in section.missing)

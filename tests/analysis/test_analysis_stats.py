@@ -88,3 +88,17 @@ def test_two_proportion_z():
     assert z == pytest.approx(0.2 / math.sqrt(0.24 / 100 * 2))
     assert 0 < p < 0.01
     assert two_proportion_z(5, 10, 5, 10) == (0.0, 1.0)
+
+
+def test_table_cells_format_for_people_and_csv():
+    from cotrainctl.analysis.table import Measure, Table, format_cell
+
+    assert (
+        format_cell(0.0) == "0.000" and format_cell(1e-4) == "0.0001" and format_cell(None) == "—"
+    )
+    assert format_cell(math.inf) == "∞"
+    assert str(Measure(0.7, 0.1025, "★")) == "0.700 ± 0.102 ★"
+    table = Table("t", "T", ["cell", "success"], rows=[["a", Measure(0.5, 0.05)]])
+    assert table.csv_table() == (["cell", "success", "success se"], [["a", "0.5", "0.05"]])
+    with pytest.raises(ValueError, match="row 0 has 1 values, expected 2"):
+        Table("t", "T", ["cell", "success"], rows=[["a"]])
