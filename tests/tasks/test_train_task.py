@@ -1,0 +1,110 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from cotrainctl.errors import TaskError
+from cotrainctl.runners.execute import input_ref, run_inline
+from cotrainctl.tasks.registry import get_kind
+from cotrainctl.tasks.train import TrainParams
+from cotrainctl.train.checkpoint import load_policy, read_checkpoint
+from cotrainctl.train.synthetic import write_synthetic_dataset
+
+IMAGE = 40
+#: a tiny policy shrunk to test size is not a preset, so the task runs the tiny preset itself
+PARAMS = {"preset": "tiny", "strategy": "one_hot", "alpha": 0.5, "steps": 4, "batch_size": 4,
+          "lr": 1e-3, "warmup_steps": 1, "checkpoints": 2, "device": "cpu"}
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("datasets")
+    refs = {}
+    for role, (episodes, seed, shift) in {"target": (2, 0, 0.0), "sim": (2, 1, 0.2),
+                                          "test": (1, 2, 0.0)}.items():
+        folder = root / role
+        folder.mkdir()
+        write_synthetic_dataset(folder / "episodes.zarr", episodes, image_size=IMAGE, seed=seed,
+                                domain_shift=shift, length=20)
+        refs[role] = input_ref("import", f"{role}-id", folder)
+    return refs
+
+
+def _events(root, task_id: str) -> list[dict]:
+    lines = (root / "work" / task_id / "events.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines]
+
+
+def test_train_task_publishes_checkpoints_and_metrics(tmp_path, inputs) -> None:
+    out = run_inline("train", PARAMS, tmp_path, task_id="tr1", inputs=inputs)
+    summary = json.loads((out / "policy.json").read_text())
+    assert summary["checkpoints"] == [2, 4] and summary["latest"] == 4
+    assert summary["data"] == {"target": "target-id", "sim": "sim-id", "test": "test-id"}
+    assert summary["policy"]["image_size"] == IMAGE and summary["policy"]["crop_size"] == 35
+    assert set(summary["metrics"]) == {"2", "4"}
+    for name in ("2", "4", "latest"):
+        assert sorted(p.name for p in (out / "checkpoints" / name).iterdir()) == [
+            "checkpoint.json", "config.json", "policy.safetensors"]
+    latest = read_checkpoint(out / "checkpoints" / "latest").ema_weights
+    final = read_checkpoint(out / "checkpoints" / "4").ema_weights
+    assert all(torch.equal(latest[k], final[k]) for k in final)
+    events = _events(tmp_path, "tr1")
+    metrics = {(e["name"], e["step"]) for e in events if e["type"] == "metric"}
+    assert {("test_loss", 2), ("action_mse", 2), ("test_loss", 4), ("action_mse", 4),
+            ("train_loss", 4)} <= metrics
+    progress = json.loads((tmp_path / "work" / "tr1" / "progress.json").read_text())
+    assert progress["done"] == 4 and {"loss", "samples_per_s"} <= set(progress["info"])
+    policy = load_policy(out / "checkpoints" / "latest")
+    rng = np.random.default_rng(0)
+    obs = {"state": rng.uniform(0.4, 0.7, (2, 2, 3)).astype(np.float32),
+           "target": np.zeros((2, 2, 3), np.float32),
+           "overhead_camera": rng.integers(0, 255, (2, 2, IMAGE, IMAGE, 3), dtype=np.uint8),
+           "wrist_camera": rng.integers(0, 255, (2, 2, IMAGE, IMAGE, 3), dtype=np.uint8)}
+    assert policy.predict_action(obs).shape == (2, 16, 2)
+
+
+def test_a_restarted_task_finishes_from_its_workdir(tmp_path, inputs) -> None:
+    first = run_inline("train", PARAMS, tmp_path, task_id="again", inputs=inputs)
+    weights = read_checkpoint(first / "checkpoints" / "latest").ema_weights
+    metrics = json.loads((first / "policy.json").read_text())["metrics"]
+    shutil.rmtree(first)  # as if killed after training, before publishing
+    second = run_inline("train", PARAMS, tmp_path, task_id="again", inputs=inputs)
+    again = read_checkpoint(second / "checkpoints" / "latest").ema_weights
+    assert all(torch.equal(weights[k], again[k]) for k in weights)
+    assert json.loads((second / "policy.json").read_text())["metrics"] == metrics
+
+
+def test_finetune_task_continues_the_parent(tmp_path, inputs) -> None:
+    parent = run_inline("train", {**PARAMS, "alpha": 0.0}, tmp_path, task_id="parent",
+                        inputs={"sim": inputs["sim"], "test": inputs["test"]})
+    child = run_inline("finetune", {"steps": 2, "lr": 1e-4, "batch_size": 4, "checkpoints": 1,
+                                    "warmup_steps": 0, "device": "cpu"},
+                       tmp_path, task_id="child",
+                       inputs={"parent": input_ref("train", "parent", parent),
+                               "target": inputs["target"], "test": inputs["test"]})
+    summary = json.loads((child / "policy.json").read_text())
+    assert summary["checkpoints"] == [2]
+    assert summary["data"] == {"parent": "parent", "target": "target-id", "test": "test-id"}
+    assert summary["policy"] == json.loads((parent / "policy.json").read_text())["policy"]
+    started = read_checkpoint(parent / "checkpoints" / "latest").ema_weights
+    finished = read_checkpoint(child / "checkpoints" / "latest").ema_weights
+    assert started.keys() == finished.keys()
+    assert any(not torch.equal(started[k], finished[k]) for k in started)
+
+
+def test_missing_inputs_are_named(tmp_path, inputs) -> None:
+    with pytest.raises(TaskError, match="needs input.s. sim"):
+        run_inline("train", PARAMS, tmp_path, task_id="bad",
+                   inputs={"target": inputs["target"], "test": inputs["test"]})
+
+
+def test_params_and_resources() -> None:
+    with pytest.raises(ValueError, match="alpha"):
+        TrainParams(**{**PARAMS, "alpha": 1.5})
+    kind = get_kind("train")
+    assert kind.resources(TrainParams(**PARAMS)).cpus == 2
+    assert kind.resources(TrainParams(**PARAMS)).gpus == 0
+    assert kind.resources(TrainParams(**{**PARAMS, "device": "cuda"})).gpus == 1
+    assert get_kind("finetune").name == "finetune"
