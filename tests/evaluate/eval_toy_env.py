@@ -121,3 +121,23 @@ def push_to_goal_waypoints(slider_xy) -> list[list[float]]:
     detour = retreat + 0.2 * side
     return [list(behind + 0.2 * side), list(behind), list(stop), list(retreat), list(detour),
             list(HOME)]
+
+
+@dataclass(frozen=True)
+class FailingEnvFactory:
+    """Builds toy envs whose step raises once the clock passes ``fail_after_s``."""
+
+    fail_after_s: float = 0.5
+
+    def __call__(self) -> ToyPushEnv:
+        env = ToyPushEnv()
+        step = env.step
+        limit = self.fail_after_s
+
+        def failing_step(action):
+            if env.time_s >= limit:
+                raise FloatingPointError(f"simulated solver failure at t={env.time_s}")
+            return step(action)
+
+        env.step = failing_step
+        return env

@@ -105,3 +105,26 @@ def test_video_frames_only_for_chosen_trials() -> None:
     assert len(results[1].frames) == 10  # one per step
     assert results[1].frames[0].overhead.shape == (32, 32, 3)
     assert results[1].frames[-1].pusher_xy == pytest.approx(HOME)
+
+
+def test_a_failing_worker_surfaces_its_traceback_and_stops_the_others() -> None:
+    from eval_toy_env import FailingEnvFactory
+
+    from cotrainctl.evaluate.rollout import RolloutWorkerError
+
+    engine = RolloutEngine(FailingEnvFactory(), RolloutConfig(time_limit_s=5), n_envs=2)
+    processes = [slot._process for slot in engine._slots]
+    with pytest.raises(RolloutWorkerError, match="simulated solver failure"):
+        with engine:
+            engine.run(HoldPolicy(), specs()[:2])
+    assert all(not p.is_alive() for p in processes)
+
+
+def test_inputs_are_checked() -> None:
+    with pytest.raises(ValueError, match="n_envs"):
+        RolloutEngine(ToyEnvFactory(), RolloutConfig(), n_envs=0)
+    with pytest.raises(ValueError, match="time_limit_s"):
+        RolloutConfig(time_limit_s=0)
+    with RolloutEngine(ToyEnvFactory(), RolloutConfig(), n_obs_steps=2) as engine:
+        with pytest.raises(ValueError, match="n_obs_steps is 3"):
+            engine.run(HoldPolicy(n_obs_steps=3), specs()[:1])
