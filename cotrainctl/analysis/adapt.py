@@ -2,7 +2,7 @@
 
 The store keeps, per evaluation, the eval task's summary (best checkpoint and a per-checkpoint
 table of trials and successes) and its keyed ``trials`` records, and per training task its
-metrics (``test_loss`` and ``action_mse`` per checkpoint step). These helpers turn those plain
+metrics (``test_loss`` and ``action_mse`` per checkpoint step). These functions turn those plain
 dicts into the report's input, so reading the store stays a thin query layer.
 """
 

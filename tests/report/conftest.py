@@ -1,4 +1,4 @@
-"""Fixtures of the report tests: one full synthetic report, built once per module."""
+"""Fixtures of the report tests: one full synthetic report, built once for the folder."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from cotrainctl.report import ReportFiles, build_report
 from cotrainctl.report.preview import synthetic_sweep
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def synthetic() -> SweepResults:
     return synthetic_sweep(seed=0)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def full_report(synthetic: SweepResults, tmp_path_factory: pytest.TempPathFactory) -> ReportFiles:
     out: Path = tmp_path_factory.mktemp("report")
     return build_report(synthetic, out, n_bootstrap=100)
