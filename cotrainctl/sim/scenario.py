@@ -28,7 +28,7 @@ class _Frozen(BaseModel):
 
 
 class Light(_Frozen):
-    """A point light in the world frame."""
+    """A directional light shining from ``position`` (world frame) toward the goal."""
 
     color: Vec3 = (1.0, 1.0, 1.0)
     position: Vec3 = (0.0, 0.0, 1.0)

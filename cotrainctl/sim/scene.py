@@ -298,9 +298,12 @@ def render_engine_params(scenario: Scenario) -> Any:
     from pydrake.geometry import LightParameter, RenderEngineVtkParams
 
     visual = scenario.visual
-    lights = [LightParameter(type="point", color=_rgba(light.color),
-                             position=list(light.position), frame="world",
-                             intensity=light.intensity, attenuation_values=[1.0, 0.0, 0.0])
+    # VTK casts shadows from directional and spot lights only: each light shines from its
+    # position toward the goal
+    aim = np.array([*scenario.goal[:2], 0.0])
+    lights = [LightParameter(type="directional", color=_rgba(light.color),
+                             direction=list(aim - np.asarray(light.position)), frame="world",
+                             intensity=light.intensity)
               for light in visual.lights]
     return RenderEngineVtkParams(lights=lights, cast_shadows=visual.shadows,
                                  shadow_map_size=visual.shadow_map_size,
