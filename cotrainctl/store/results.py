@@ -14,6 +14,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from cotrainctl.analysis.adapt import policy_result_from_eval
 from cotrainctl.analysis.results import KnnResult, PolicyResult, ProbeResult, SweepResults
 from cotrainctl.store.models import (
     CellModel,
@@ -59,31 +60,27 @@ def _best_checkpoint(summary: dict[str, Any] | None, trials: dict[str, list]) ->
                                       len(trials[c])))
 
 
-def _step(checkpoint: str | None, curve: dict[int, float]) -> int | None:
-    if checkpoint is None:
-        return None
-    if checkpoint.isdigit():
-        return int(checkpoint)
-    return max(curve) if curve else None  # "latest"
-
-
 def _policy_result(policy_id: str, eval_id: str, cell: dict[str, Any],
                    summary: dict[str, Any] | None, trials: dict[str, list],
                    curves: dict[str, dict[int, float]], *, real: bool = False) -> PolicyResult:
-    checkpoint = _best_checkpoint(summary, trials)
-    chosen = trials.get(checkpoint, []) if checkpoint is not None else []
-    loss_curve, mse_curve = dict(curves.get("test_loss", {})), dict(curves.get("action_mse", {}))
-    step = _step(checkpoint, loss_curve or mse_curve)
-    failures = Counter(t.failure_reason or "unknown" for t in chosen if not t.success)
-    behaviour = [np.asarray(t.data["behaviour"], dtype=float) for t in chosen
-                 if t.data and t.data.get("behaviour")]
-    return PolicyResult(
-        policy_id=policy_id, eval_id=eval_id, cell=cell, n_trials=len(chosen),
-        n_success=sum(t.success for t in chosen), real=real,
-        best_checkpoint=step, failure_reasons=dict(failures),
-        test_loss=loss_curve.get(step) if step is not None else None,
-        action_mse=mse_curve.get(step) if step is not None else None,
-        test_loss_curve=loss_curve, action_mse_curve=mse_curve, behaviour_curves=behaviour)
+    """The eval's trials as the analyses' record; a ``latest`` checkpoint gets its step."""
+    checkpoint = _best_checkpoint(summary, trials) or "none"
+    last_step = max((s for c in curves.values() for s in c), default=None)
+
+    def name(c: str) -> str:
+        return str(last_step) if c == "latest" and last_step is not None else c
+
+    per_checkpoint = {name(c): {"n": len(ts), "successes": sum(t.success for t in ts)}
+                      for c, ts in trials.items()}
+    per_checkpoint.setdefault(name(checkpoint), {"n": 0, "successes": 0})
+    records = [{"checkpoint": name(c), "success": t.success,
+                "failure_reason": t.failure_reason,
+                "behaviour": (t.data or {}).get("behaviour")}
+               for c, ts in trials.items() for t in ts]
+    return policy_result_from_eval(
+        policy_id, eval_id, cell,
+        {"best_checkpoint": name(checkpoint), "per_checkpoint": per_checkpoint},
+        records, curves, real=real)
 
 
 def load_sweep_results(session: Session, name: str) -> SweepResults:
