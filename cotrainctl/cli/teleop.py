@@ -3,7 +3,8 @@
 With pygame installed a window shows both cameras and the arrow keys (or WASD) move the pusher
 while held. Without it, the terminal front end reads keys in raw mode: a direction key sets
 the pusher's heading, space stops it; ``--view frame.png`` keeps an image of both cameras
-up to date for an image viewer. ``r`` drops the current episode, ``q`` (or Esc) quits.
+up to date for an image viewer. An episode's clock starts with the first key; ``r`` drops the
+current episode, ``q`` (or Esc) quits.
 """
 
 from __future__ import annotations
@@ -111,7 +112,8 @@ def _run_terminal(session, episodes: int, view: Path | None) -> None:  # noqa: A
                     heading = (0.0, 0.0)
                 elif char in "wasd":
                     heading = _heading(char)
-            session.step(heading)
+            if session.last_info is not None or heading != (0.0, 0.0):  # clock starts on a key
+                session.step(heading)
             if view is not None:
                 _write_view(session, view)
             sys.stderr.write("\r" + _status(session) + "   ")
@@ -159,7 +161,9 @@ def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
                 if event.type == pygame.KEYDOWN and event.key == pygame.K_r:
                     session.finish(keep=False)
             held = pygame.key.get_pressed()
-            session.step(direction_from_keys({n for k, n in names.items() if held[k]}))
+            direction = direction_from_keys({n for k, n in names.items() if held[k]})
+            if session.last_info is not None or direction != (0.0, 0.0):  # clock starts on a key
+                session.step(direction)
             frame = np.concatenate([session.obs["overhead_camera"],
                                     session.obs["wrist_camera"]], 1)
             surface = pygame.surfarray.make_surface(frame.swapaxes(0, 1))
