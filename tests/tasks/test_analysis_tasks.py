@@ -1,0 +1,113 @@
+"""The ``probe`` and ``knn`` kinds on a tiny policy trained in process on synthetic data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cotrainctl.runners.execute import input_ref, run_inline
+from cotrainctl.tasks.analysis import KnnParams, ProbeParams, evenly_spaced
+from cotrainctl.tasks.registry import get_kind
+from cotrainctl.train.synthetic import write_synthetic_dataset
+
+IMAGE = 40  # the smallest size whose crop leaves a 2x2 ResNet feature map
+TRAIN = {"preset": "tiny", "alpha": 0.5, "steps": 4, "batch_size": 4, "lr": 1e-3,
+         "warmup_steps": 1, "checkpoints": 1, "device": "cpu"}
+#: background tint of the sim images: a strong visual gap the embedding must show
+SIM_SHIFT = 0.4
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> dict:
+    """Dataset refs and a trained policy's ref: target untinted, sim strongly tinted."""
+    root = tmp_path_factory.mktemp("analysis")
+    refs = {}
+    for role, (episodes, seed, shift) in {"target": (3, 0, 0.0), "sim": (3, 1, SIM_SHIFT),
+                                          "test": (1, 2, 0.0)}.items():
+        folder = root / role
+        folder.mkdir()
+        write_synthetic_dataset(folder / "episodes.zarr", episodes, image_size=IMAGE, seed=seed,
+                                domain_shift=shift, length=20)
+        refs[role] = input_ref("import", f"{role}-id", folder)
+    policy = run_inline("train", TRAIN, root, task_id="policy", inputs=refs)
+    refs["policy"] = input_ref("train", "policy", policy)
+    return refs
+
+
+def test_probe_reports_both_locations_and_separates_a_colour_gap(tmp_path, trained) -> None:
+    inputs = {role: trained[role] for role in ("policy", "target", "sim")}
+    out = run_inline("probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="pr",
+                     inputs=inputs)
+    summary = json.loads((out / "probes.json").read_text())
+    assert summary == json.loads((out / "MANIFEST.json").read_text())["summary"]
+    assert [row["location"] for row in summary["probes"]] == ["obs_embedding",
+                                                             "final_activation"]
+    for row in summary["probes"]:
+        assert set(row) == {"location", "accuracy", "n_train", "n_test"}
+        assert 0.0 <= row["accuracy"] <= 1.0
+        # 3 episodes × 13 windows = 39 per domain (fewer than asked for); 10 of each held out
+        assert row["n_test"] == 20 and row["n_train"] == 58
+    embedding = summary["probes"][0]
+    assert embedding["accuracy"] > 0.9
+    progress = json.loads((tmp_path / "work" / "pr" / "progress.json").read_text())
+    assert progress["done"] == progress["total"]
+
+
+def test_probe_is_chance_level_when_both_domains_are_the_same_data(tmp_path, trained) -> None:
+    inputs = {"policy": trained["policy"], "target": trained["target"],
+              "sim": trained["target"]}
+    out = run_inline("probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="same",
+                     inputs=inputs)
+    probes = json.loads((out / "probes.json").read_text())["probes"]
+    # identical features in both classes: the probe cannot beat guessing by much
+    assert probes[0]["accuracy"] <= 0.75
+
+
+def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> None:
+    params = {"k": 3, "tau": 1.0, "rollouts": 1, "time_limit_s": 2.0, "image_size": IMAGE}
+    out = run_inline("knn", params, tmp_path, task_id="kn",
+                     inputs={role: trained[role] for role in ("policy", "target", "sim")})
+    rows = json.loads((out / "knn.json").read_text())["knn"]
+    assert [row["env"] for row in rows] == ["target", "sim"]
+    for row in rows:
+        chunks = np.asarray(row["action_chunks"])
+        shares = np.asarray(row["target_share"])
+        # 2 s at 10 Hz, 8 actions per chunk: inferences at steps 0, 8 and 16
+        assert chunks.shape == (3, 16, 2) and shares.shape == (3,)
+        assert ((shares >= 0) & (shares <= 1)).all()
+        assert np.isin(np.round(shares * 3), [0, 1, 2, 3]).all()
+        assert row["k"] == 3 and row["tau"] == 1.0
+    assert sorted(p.name for p in (tmp_path / "work" / "kn").glob("rollouts_*.npz")) == [
+        "rollouts_sim.npz", "rollouts_target.npz"]
+
+    only_target = run_inline("knn", params, tmp_path, task_id="kt",
+                             inputs={role: trained[role] for role in ("policy", "target")})
+    rows_target = json.loads((only_target / "knn.json").read_text())["knn"]
+    for row, first in zip(rows_target, rows, strict=True):
+        assert row["target_share"] == [1.0] * len(first["target_share"])
+        # same seed, same trials: the same rollouts
+        assert row["action_chunks"] == first["action_chunks"]
+
+
+def test_knn_checks_image_size_and_k(tmp_path, trained) -> None:
+    inputs = {role: trained[role] for role in ("policy", "target", "sim")}
+    with pytest.raises(ValueError, match="image_size is 96 .* set image_size=40"):
+        run_inline("knn", {"rollouts": 1, "time_limit_s": 1.0}, tmp_path, task_id="bad",
+                   inputs=inputs)
+    with pytest.raises(ValueError, match="k is 100000 but the training set has only"):
+        run_inline("knn", {"k": 100000, "rollouts": 1, "time_limit_s": 1.0,
+                           "image_size": IMAGE}, tmp_path, task_id="bad_k", inputs=inputs)
+
+
+def test_params_and_resources() -> None:
+    with pytest.raises(ValueError, match="samples_per_domain"):
+        ProbeParams(samples_per_domain=1)
+    with pytest.raises(ValueError, match="extra"):
+        KnnParams(neighbours=3)
+    assert get_kind("probe").resources(ProbeParams()).cpus == 2
+    assert get_kind("knn").resources(KnnParams()).cpus == 2
+    assert get_kind("knn").resources(KnnParams(device="cuda")).gpus == 1
+    assert evenly_spaced(5, 10).tolist() == [0, 1, 2, 3, 4]
+    assert evenly_spaced(9, 3).tolist() == [0, 4, 8]
