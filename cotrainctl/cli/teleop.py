@@ -1,7 +1,7 @@
 """``cotrainctl teleop``: drive the target simulator by hand and save the episodes to a dataset.
 
-With pygame installed a window shows both cameras and the arrow keys (or WASD) move the pusher
-while held. Without it, the terminal front end reads keys in raw mode: a direction key sets
+With pygame installed a window shows both cameras and the arrow keys (or WASD, or a gamepad's
+left stick) move the pusher while held. Without it, the terminal front end reads keys in raw mode: a direction key sets
 the pusher's heading, space stops it; ``--view frame.png`` keeps an image of both cameras
 up to date for an image viewer. An episode's clock starts with the first key; ``r`` drops the
 current episode, ``q`` (or Esc) quits.
@@ -149,6 +149,8 @@ def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
     size = session.env.image_size
     screen = pygame.display.set_mode((2 * size * scale, size * scale))
     clock = pygame.time.Clock()
+    pygame.joystick.init()
+    pads = [pygame.joystick.Joystick(i) for i in range(pygame.joystick.get_count())]
     names = {pygame.K_UP: "up", pygame.K_DOWN: "down", pygame.K_LEFT: "left",
              pygame.K_RIGHT: "right", pygame.K_w: "w", pygame.K_a: "a", pygame.K_s: "s",
              pygame.K_d: "d"}
@@ -162,6 +164,8 @@ def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
                     session.finish(keep=False)
             held = pygame.key.get_pressed()
             direction = direction_from_keys({n for k, n in names.items() if held[k]})
+            if direction == (0.0, 0.0) and pads:
+                direction = _stick(pads[0])
             if session.last_info is not None or direction != (0.0, 0.0):  # clock starts on a key
                 session.step(direction)
             frame = np.concatenate([session.obs["overhead_camera"],
@@ -173,6 +177,14 @@ def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
             clock.tick(1.0 / session.env.control_period_s)
     finally:
         pygame.quit()
+
+
+def _stick(pad, deadzone: float = 0.15) -> tuple[float, float]:  # noqa: ANN001
+    """Left-stick direction of a gamepad (screen y points down, world y up)."""
+    x, y = pad.get_axis(0), -pad.get_axis(1)
+    if np.hypot(x, y) < deadzone:
+        return (0.0, 0.0)
+    return (float(x), float(y))
 
 
 def register(app: typer.Typer) -> None:
