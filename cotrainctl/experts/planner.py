@@ -7,9 +7,11 @@ no commercial solver. It plans one push at a time, closed loop:
    directions around the inward normal, each a straight pusher path up to 12 cm long;
 2. all candidates are rolled out at once on the quasi-static model (the very model of the
    ``sim`` scenario, so the prediction is exact there) and scored at every step by the
-   normalised pose error to the goal plus the length of the collision-free travel to the
-   contact (a shortest path on a visibility roadmap around the slider);
-3. the best (candidate, length) is executed; then the planner replans from the observed state.
+   normalised pose error to the goal plus the distance the pusher must travel to the push's
+   approach point;
+3. the best (candidate, length) whose approach is reachable is executed — the pusher travels
+   on a shortest collision-free path of a visibility roadmap around the slider — and then the
+   planner replans from the observed state.
 
 When the slider is within tolerance of its goal (the goal plus the demos' final-pose noise) the
 pusher returns home along a collision-free path. In the ``sim`` scenario this is a direct
@@ -144,12 +146,6 @@ class Roadmap:
         while chain[-1] != 0:
             chain.append(parent[chain[-1]])
         return nodes[chain[::-1][1:]]
-
-
-def polyline_length(start: np.ndarray, waypoints: np.ndarray) -> float:
-    """Length of start → waypoints[0] → … → waypoints[-1]."""
-    points = np.concatenate([start[None], waypoints])
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
 def resample(start: np.ndarray, waypoints: np.ndarray, step: float) -> np.ndarray:
