@@ -55,14 +55,17 @@ def test_probe_reports_both_locations_and_separates_a_colour_gap(tmp_path, train
     assert progress["done"] == progress["total"]
 
 
-def test_probe_is_chance_level_when_both_domains_are_the_same_data(tmp_path, trained) -> None:
+def test_probe_cannot_beat_chance_when_both_domains_are_the_same_data(tmp_path, trained
+                                                                      ) -> None:
     inputs = {"policy": trained["policy"], "target": trained["target"],
               "sim": trained["target"]}
     out = run_inline("probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="same",
                      inputs=inputs)
     probes = json.loads((out / "probes.json").read_text())["probes"]
-    # identical features in both classes: the probe cannot beat guessing by much
-    assert probes[0]["accuracy"] <= 0.75
+    # every feature appears once with each label; a held-out example's twin with the other
+    # label sits in the training split, so the probe can only do as well as guessing, or worse
+    for row in probes:
+        assert row["accuracy"] <= 0.5
 
 
 def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> None:
