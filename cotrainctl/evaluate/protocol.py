@@ -120,11 +120,14 @@ class TrialResult:
     behaviour: list[float] = field(default_factory=list)
     #: frames for a video, one per step, only for video trials
     frames: list[VideoFrame] = field(default_factory=list, repr=False)
+    #: the overhead camera's view of the goal (slider at the goal, pusher home), video trials only
+    goal_overhead: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict of the result, without video frames."""
         data = asdict(self)
         data.pop("frames")
+        data.pop("goal_overhead")
         data["behaviour"] = [round(v, 5) for v in self.behaviour]
         return data
 

@@ -63,6 +63,8 @@ class TrialRunner:
 
     def start(self, spec: TrialSpec) -> dict[str, np.ndarray]:
         """Reset the environment to the trial's initial condition; the stacked first observation."""
+        record_video = spec.trial in self.config.video_trials
+        self._goal_overhead = self._render_goal(spec.initial_condition) if record_video else None
         obs = self.env.reset(spec.initial_condition)
         self._spec = spec
         self._history: deque[dict[str, np.ndarray]] = deque([obs] * self.n_obs_steps,
@@ -71,8 +73,24 @@ class TrialRunner:
         self._behaviour: list[float] = []
         self._initial_errors: tuple[float, float] | None = None
         self._frames: list[VideoFrame] = []
-        self._record_video = spec.trial in self.config.video_trials
+        self._record_video = record_video
         return self.stacked_obs()
+
+    def _render_goal(self, initial_condition: Any) -> np.ndarray | None:
+        """The overhead view with the slider at the goal and the pusher at its start.
+
+        Rendered by resetting the environment to that pose before the trial's own reset, which
+        re-randomizes everything from the trial's initial condition, so the trial is unchanged.
+        Needs an initial condition with a ``slider_pose`` field (``cotrainctl.sim``'s).
+        """
+        if not hasattr(initial_condition, "slider_pose"):
+            return None
+        from dataclasses import replace
+
+        goal = tuple(float(v) for v in np.ravel(self.env.goal))
+        obs = self.env.reset(replace(initial_condition, slider_pose=goal))
+        image = obs.get("overhead_camera")
+        return None if image is None else np.asarray(image).copy()
 
     def stacked_obs(self) -> dict[str, np.ndarray]:
         """The last ``n_obs_steps`` observations, stacked along a new first axis."""
@@ -122,7 +140,8 @@ class TrialRunner:
             position_error_m=float(info.position_error_m),
             angle_error_rad=float(info.angle_error_rad),
             duration_s=float(info.time_s), steps=self._steps,
-            behaviour=list(self._behaviour), frames=self._frames)
+            behaviour=list(self._behaviour), frames=self._frames,
+            goal_overhead=self._goal_overhead)
         self._spec = None
         return result
 

@@ -23,8 +23,12 @@ PUSHER_COLOR = (255, 88, 26)
 
 
 def write_trial_gif(path: Path | str, frames: Sequence[VideoFrame],
-                    goal: Sequence[float], *, shape: str = "T", fps: float = 10.0) -> Path:
+                    goal: Sequence[float], *, shape: str = "T", fps: float = 10.0,
+                    goal_overhead: np.ndarray | None = None) -> Path:
     """Write a GIF of one trial: overhead camera, wrist camera, top-down goal panel.
+
+    With ``goal_overhead`` (the overhead camera's image of the goal pose) the goal also shows
+    as a translucent ghost in the overhead view.
 
     Args:
         path: output file (``.gif``).
@@ -32,6 +36,7 @@ def write_trial_gif(path: Path | str, frames: Sequence[VideoFrame],
         goal: goal slider pose (x, y, θ), drawn as an outline in the top-down panel.
         shape: slider shape name (``cotrainctl.sim.geometry``), to draw its footprint.
         fps: playback rate; 10 plays the 10 Hz control rate in real time.
+        goal_overhead: the overhead camera's view of the goal, blended into each overhead frame.
 
     Returns:
         The path written.
@@ -42,7 +47,8 @@ def write_trial_gif(path: Path | str, frames: Sequence[VideoFrame],
         raise ValueError(f"cannot write {path}: the trial has no recorded frames")
     if fps <= 0:
         raise ValueError(f"fps must be > 0, got {fps}")
-    images = [Image.fromarray(compose_frame(frame, goal, shape=shape)) for frame in frames]
+    images = [Image.fromarray(compose_frame(frame, goal, shape=shape,
+                                            goal_overhead=goal_overhead)) for frame in frames]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(path, save_all=True, append_images=images[1:], loop=0,
@@ -50,14 +56,26 @@ def write_trial_gif(path: Path | str, frames: Sequence[VideoFrame],
     return path
 
 
-def compose_frame(frame: VideoFrame, goal: Sequence[float], *, shape: str = "T") -> np.ndarray:
+def compose_frame(frame: VideoFrame, goal: Sequence[float], *, shape: str = "T",
+                  goal_overhead: np.ndarray | None = None) -> np.ndarray:
     """One video frame (H, W, 3) uint8: the two cameras scaled to the panel height, then the panel."""
     from PIL import Image
 
     panel = top_down_panel(frame, goal, shape=shape)
+    overhead = np.asarray(frame.overhead, dtype=np.uint8)
+    if goal_overhead is not None and goal_overhead.shape == overhead.shape:
+        overhead = ghost(overhead, goal_overhead)
     cameras = [np.asarray(Image.fromarray(np.asarray(image, dtype=np.uint8)).resize(
-        (PANEL_PX, PANEL_PX), Image.NEAREST)) for image in (frame.overhead, frame.wrist)]
+        (PANEL_PX, PANEL_PX), Image.NEAREST)) for image in (overhead, frame.wrist)]
     return np.concatenate([*cameras, panel], axis=1)
+
+
+def ghost(image: np.ndarray, goal_image: np.ndarray, opacity: float = 0.4) -> np.ndarray:
+    """``image`` with ``goal_image`` blended in where the two differ (the goal as a ghost)."""
+    image_f, goal_f = image.astype(np.float32), goal_image.astype(np.float32)
+    differs = np.abs(image_f - goal_f).max(axis=-1, keepdims=True) > 24
+    blended = np.where(differs, (1 - opacity) * image_f + opacity * goal_f, image_f)
+    return blended.clip(0, 255).astype(np.uint8)
 
 
 def top_down_panel(frame: VideoFrame, goal: Sequence[float], *, shape: str = "T") -> np.ndarray:

@@ -163,7 +163,7 @@ def _write_video(output_dir: Path, checkpoint: str, result: Any, goal: Any, shap
     from cotrainctl.evaluate.video import write_trial_gif
 
     path = output_dir / VIDEOS_DIR / checkpoint / f"trial_{result.trial:04d}.gif"
-    write_trial_gif(path, result.frames, goal, shape=shape)
+    write_trial_gif(path, result.frames, goal, shape=shape, goal_overhead=result.goal_overhead)
 
 
 def _summary(selection: Any) -> dict[str, Any]:

@@ -120,3 +120,24 @@ def test_real_world_set_is_valid() -> None:
         assert shape.signed_distance(local)[0] > PUSHER_RADIUS_M
     with pytest.raises(ValueError, match="real20"):
         named_initial_conditions("real")
+
+
+def test_video_trials_render_the_goal_without_changing_the_trial(planner_plans, tmp_path) -> None:
+    from PIL import Image
+
+    from cotrainctl.evaluate.video import write_trial_gif
+
+    ics, plans = planner_plans
+    factory = SimEnvFactory("sim", image_size=32, time_limit_s=8)
+    spec = [TrialSpec(0, ics[0])]
+    plain = run_trials(ReplayPolicy(plans), factory, spec, RolloutConfig(time_limit_s=8))[0]
+    filmed = run_trials(ReplayPolicy(plans), factory, spec,
+                        RolloutConfig(time_limit_s=8, video_trials=frozenset({0})))[0]
+    assert filmed.to_json() == plain.to_json()
+    assert len(filmed.frames) == filmed.steps and filmed.goal_overhead.shape == (32, 32, 3)
+    # the goal view differs from the first frame where the slider is (it is elsewhere)
+    assert np.abs(filmed.goal_overhead.astype(int) - filmed.frames[0].overhead).max() > 50
+    path = write_trial_gif(tmp_path / "t.gif", filmed.frames, (0.587, -0.0355, 0.0),
+                           goal_overhead=filmed.goal_overhead)
+    with Image.open(path) as gif:
+        assert gif.n_frames == filmed.steps and gif.size == (480, 160)
