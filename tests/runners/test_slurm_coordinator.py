@@ -238,6 +238,52 @@ def test_status_shows_job_ids_and_cancel_cancels_jobs(partition: str, tmp_path: 
     assert sacct_job_ids(f"{name}-steps", job_ids) == job_ids  # nothing resubmitted
 
 
+@pytest.mark.slurm
+def test_scheduler_outage_fails_nothing(partition: str, tmp_path: Path) -> None:
+    state_dir = Path(os.environ.get("COTRAINCTL_SLURM_STATE", "/tmp/cotrainctl-slurm"))
+    pid_file = state_dir / "run" / "slurmctld.pid"
+    if not pid_file.exists() or os.geteuid() != 0:
+        pytest.skip("needs the CI cluster of .ci/slurm/start.sh (as root) to restart slurmctld")
+    name = unique_name("outage")
+    profile = write_profile(tmp_path / "slurm.yaml", partition, name)
+    store_dir = tmp_path / "store"
+    args = [
+        sys.executable,
+        "-m",
+        "tests.runners.test_slurm_coordinator",
+        str(store_dir),
+        str(profile),
+        "2",
+        "20",
+        "0.5",
+    ]
+    coordinator = subprocess.Popen(
+        args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        rows = wait_for_jobs(store_dir, 2, coordinator)
+        os.kill(int(pid_file.read_text()), signal.SIGTERM)  # the controller goes away
+        deadline = time.monotonic() + 30
+        while subprocess.run(["scontrol", "ping"], capture_output=True).returncode == 0:
+            assert time.monotonic() < deadline, "slurmctld did not stop"
+            time.sleep(0.5)
+        time.sleep(5.0)  # the coordinator polls into the outage
+        assert coordinator.poll() is None, coordinator.communicate()[0]
+        restart = subprocess.run(
+            [str(REPO / ".ci" / "slurm" / "start.sh")], capture_output=True, text=True, timeout=180
+        )
+        assert restart.returncode == 0, restart.stderr
+        output, _ = coordinator.communicate(timeout=300)
+    finally:
+        if coordinator.poll() is None:
+            coordinator.kill()
+    assert coordinator.returncode == 0, output
+    assert set(task_states(store_dir).values()) == {TaskState.SUCCEEDED}
+    after = attempts(store_dir)
+    assert len(after) == 3 and all(r.number == 1 for r in after)  # nothing failed or retried
+    assert {r.external_id for r in rows} <= {r.external_id for r in after}
+
+
 if __name__ == "__main__":
     store_arg, profile_arg, n_arg, steps_arg, step_s_arg = sys.argv[1:6]
     sys.exit(
