@@ -68,6 +68,8 @@ class DiffusionPolicy(nn.Module):
         self.norm = TensorNormalizer(normalizer)
         self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
                                       for name in config.cameras})
+        # NHWC convolutions are ~20 % faster on CPU (oneDNN) and suit tensor cores on GPU
+        self.cameras.to(memory_format=torch.channels_last)
         self.unet = ConditionalUnet1D(config.action_dim, config.global_cond_dim,
                                       config.diffusion_step_embed_dim, config.down_dims,
                                       config.kernel_size, config.n_groups)
@@ -86,7 +88,8 @@ class DiffusionPolicy(nn.Module):
         """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1]."""
         x = images.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
         size = self.config.crop_size
-        return random_crop(x, size, generator) if self.training else center_crop(x, size)
+        x = random_crop(x, size, generator) if self.training else center_crop(x, size)
+        return x.contiguous(memory_format=torch.channels_last)
 
     def embed(self, obs: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
         """Observation embedding ``(B, embedding_dim)`` from tensors with an obs-horizon axis."""

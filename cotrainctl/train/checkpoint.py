@@ -19,8 +19,8 @@ import json
 import os
 import shutil
 import subprocess
-from importlib import metadata
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 

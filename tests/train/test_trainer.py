@@ -45,7 +45,7 @@ def _weights(trainer: Trainer) -> dict[str, torch.Tensor]:
 @pytest.mark.parametrize(("strategy", "interrupt"), [
     ("adversarial", 7),  # resumes from a between-checkpoints state (step 6)
     pytest.param("vanilla", 5, marks=pytest.mark.slow),  # resumes from checkpoint step 4
-    pytest.param("cfg", 3, marks=pytest.mark.slow),
+    pytest.param("cfg", 4, marks=pytest.mark.slow),  # from step 3, interrupted before saving 4
 ])
 def test_resume_after_interruption_is_bit_exact(tmp_path, micro_config, train_data, strategy,
                                                 interrupt) -> None:
@@ -179,3 +179,20 @@ def test_missing_data_and_wrong_images_are_errors(tmp_path, micro_config, train_
         Trainer(wrong, _config(), train_data, tmp_path)
     with pytest.raises(ValueError, match=r"train.checkpoints \(20\) must be <= train.steps"):
         _config(checkpoints=20).validate()
+
+
+def test_bf16_autocast_trains_float32_weights(tmp_path, micro_config, train_data) -> None:
+    trainer = Trainer(micro_config("mmd"), _config(bf16=True), train_data, tmp_path)
+    before = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+    losses = [trainer.train_step() for _ in range(2)]
+    assert all(math.isfinite(loss) for loss in losses)
+    after = trainer.policy.state_dict()
+    assert all(v.dtype == before[k].dtype for k, v in after.items())
+    assert any(not torch.equal(v, before[k]) for k, v in after.items())
+
+
+@pytest.mark.slow
+def test_compiled_loss_matches_eager(tmp_path, micro_config, train_data) -> None:
+    eager = Trainer(micro_config(), _config(), train_data, tmp_path / "eager")
+    compiled = Trainer(micro_config(), _config(compile=True), train_data, tmp_path / "compiled")
+    assert compiled.train_step() == pytest.approx(eager.train_step(), rel=1e-4)
