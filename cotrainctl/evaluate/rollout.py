@@ -165,8 +165,17 @@ def _video_frame(obs: dict[str, np.ndarray], info: Any) -> VideoFrame:
         raise ValueError("video trials need camera images: build the environment with render=True")
     return VideoFrame(overhead=np.asarray(obs["overhead_camera"]).copy(),
                       wrist=np.asarray(obs["wrist_camera"]).copy(),
-                      slider_pose=tuple(float(v) for v in info.slider_pose),
-                      pusher_xy=tuple(float(v) for v in info.pusher_xy))
+                      slider_pose=_floats3(info.slider_pose), pusher_xy=_floats2(info.pusher_xy))
+
+
+def _floats3(values: Any) -> tuple[float, float, float]:
+    x, y, theta = (float(v) for v in np.ravel(values)[:3])
+    return x, y, theta
+
+
+def _floats2(values: Any) -> tuple[float, float]:
+    x, y = (float(v) for v in np.ravel(values)[:2])
+    return x, y
 
 
 # -- slots: where a trial runs (this process or a worker process) ---------------------------------

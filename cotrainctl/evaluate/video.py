@@ -66,7 +66,7 @@ def compose_frame(frame: VideoFrame, goal: Sequence[float], *, shape: str = "T",
     if goal_overhead is not None and goal_overhead.shape == overhead.shape:
         overhead = ghost(overhead, goal_overhead)
     cameras = [np.asarray(Image.fromarray(np.asarray(image, dtype=np.uint8)).resize(
-        (PANEL_PX, PANEL_PX), Image.NEAREST)) for image in (overhead, frame.wrist)]
+        (PANEL_PX, PANEL_PX), Image.Resampling.NEAREST)) for image in (overhead, frame.wrist)]
     return np.concatenate([*cameras, panel], axis=1)
 
 
