@@ -52,7 +52,7 @@ from cotrainctl.runners._slurm_profile import (
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.execute import execute
 from cotrainctl.tasks.base import Resources
-from cotrainctl.tasks.registry import SHIPPED_KINDS, register
+from cotrainctl.tasks.registry import SHIPPED_KINDS, get_kind, register
 
 __all__ = ["SlurmProfile", "SlurmRunner", "SlurmWork", "load_profile", "scancel_jobs"]
 
@@ -138,14 +138,14 @@ def scancel_jobs(job_ids: Sequence[str]) -> int:
 
 
 def _kind_payload(kind: str) -> type | None:
-    """The kind class to ship with the job when the job's registry would not know the kind."""
+    """The kind class to ship with the job when the job's registry would not know the kind.
+
+    Raises:
+        UsageError: the kind is not registered here either.
+    """
     if kind in SHIPPED_KINDS:
         return None
-    from cotrainctl.tasks import registry
-
-    target = registry._extra.get(kind)
-    if target is None or isinstance(target, str):
-        return None  # unknown kinds fail in the job with the registry's message; paths import
+    target = type(get_kind(kind))
     module = sys.modules.get(target.__module__)
     if module is not None and target.__module__ != "__main__":
         # test and notebook modules are often not importable from the job's working directory
