@@ -9,7 +9,6 @@ from typing import Any
 
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from cotrainctl.cli.common import err
 from cotrainctl.plan.builder import Plan
@@ -82,10 +81,11 @@ def execute_plan(plan: Plan, loaded: LoadedRecipe, *, recipe_path: str, override
                  runner_path: Path | None, store_location: str | None) -> int:
     """Record the plan, run it to completion on the runner, print the outcome. Exit code."""
     from cotrainctl.runners.profile import load_runner
-    from cotrainctl.store.db import Store
+    from cotrainctl.store.db import Store, resolve_store
     from cotrainctl.store.repo import record_plan, sweep_task_ids
 
-    runner, lease_s = load_runner(runner_path, Path(store_location or "store"))
+    # the runner profile is checked before the store is opened: bad input changes nothing
+    runner, lease_s = load_runner(runner_path, resolve_store(store_location)[1].root)
     store = Store.open(store_location)
     recipe = loaded.recipe
     sweep_id, new = record_plan(store, plan, recipe_path=recipe_path, recipe_text=loaded.text,

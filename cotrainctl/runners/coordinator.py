@@ -23,7 +23,7 @@ from typing import Any
 
 from sqlalchemy import JSON, and_, bindparam, insert, or_, select, update
 
-from cotrainctl.errors import RunnerUnavailable
+from cotrainctl.errors import RunnerError, RunnerUnavailable
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.execute import read_finished
 from cotrainctl.runners.profile import resources_for
@@ -82,6 +82,7 @@ class _Active:
     resources: Resources
     started: float
     log_path: str
+    external_state: str = ""  # the scheduler's word for it (PENDING, RUNNING, …)
 
 
 @dataclass
@@ -363,6 +364,9 @@ class Coordinator:
         except RunnerUnavailable as exc:
             self._release([t for t, _ in fresh], str(exc))
             return
+        except RunnerError as exc:  # a request the runner can never satisfy
+            self._reject([t for t, _ in fresh], str(exc))
+            return
         rows = []
         for (task, resources), item, handle in zip(fresh, items, handles, strict=True):
             rows.append({"task_id": task.id, "number": item.attempt, "coordinator": self.owner,
@@ -374,6 +378,18 @@ class Coordinator:
             self._note(f"started {task.kind} {task.id[:12]} {task.label}")
         with self.store.session() as session:
             session.execute(insert(ATTEMPTS), rows)
+
+    def _reject(self, tasks: list[_Task], why: str) -> None:
+        """Fail claimed tasks the runner refused outright (unknown partition, too big)."""
+        now = time.time()
+        with self.store.session() as session:
+            for task in tasks:
+                task.state = TaskState.FAILED
+                session.execute(update(TASKS).where(TASKS.c.id == task.id).values(
+                    state=TaskState.FAILED, lease_owner=None, lease_expires=0.0,
+                    error=f"the runner refused the task: {why}", finished_at=now,
+                    updated_at=now))
+                self._note(f"FAILED {task.kind} {task.id[:12]} {task.label} (runner: {why})")
 
     def _release(self, tasks: list[_Task], why: str) -> None:
         """Give claimed tasks back (scheduler briefly unavailable): nothing is marked failed."""
@@ -409,6 +425,9 @@ class Coordinator:
         except RunnerUnavailable as exc:
             self._note(f"runner unavailable, still following {len(ids)} tasks: {exc}")
             return []
+        for task_id, state in zip(ids, states, strict=True):
+            if state.external_state:
+                self.active[task_id].external_state = state.external_state
         return [(t, s) for t, s in zip(ids, states, strict=True) if s.phase in FINISHED]
 
     def _finish(self, session: Any, task_id: str, state: WorkState) -> None:
@@ -417,6 +436,12 @@ class Coordinator:
             self._end_attempt(session, task_id, state, TaskState.SUCCEEDED)
             return
         if state.phase == Phase.CANCELLED and task.state == TaskState.CANCELLED:
+            self._end_attempt(session, task_id, state, TaskState.CANCELLED)
+            return
+        # `cotrainctl cancel` may have cancelled it while we were not looking: keep that
+        if session.scalar(select(TASKS.c.state).where(TASKS.c.id == task_id)) == \
+                TaskState.CANCELLED:
+            task.state = TaskState.CANCELLED
             self._end_attempt(session, task_id, state, TaskState.CANCELLED)
             return
         # a task may have published its outputs and died before answering: it is done
@@ -471,10 +496,15 @@ class Coordinator:
                 workdir = self.store.layout.workdir(task_id)
                 ingest_events(session, task_id, workdir)
                 progress = read_progress(workdir)
+                values: dict[str, Any] = {}
                 if progress is not None:
-                    session.execute(update(AttemptModel).where(
-                        AttemptModel.task_id == task_id, AttemptModel.ended_at.is_(None))
-                        .values(progress=progress, heartbeat_at=progress.get("time")))
+                    values.update(progress=progress, heartbeat_at=progress.get("time"))
+                if self.active[task_id].external_state:
+                    values["external_state"] = self.active[task_id].external_state
+                if values:
+                    session.execute(update(ATTEMPTS).where(
+                        ATTEMPTS.c.task_id == task_id, ATTEMPTS.c.ended_at.is_(None))
+                        .values(**values))
 
     def _renew(self, now: float) -> None:
         self._last_renew = now
