@@ -9,9 +9,9 @@ target input), so the target-only baseline is one task per |D_T| whatever |D_S| 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from cotrainctl.plan.spec import TaskSpec, canonical_json
