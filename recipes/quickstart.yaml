@@ -8,12 +8,12 @@
 #   cotrainctl run recipes/quickstart.yaml      then      cotrainctl report quickstart
 name: quickstart
 description: Does cotraining with 50 planner demos help a policy trained on 5 or 10 teleop demos?
-policy: {preset: tiny}
-train: {steps: 1500, batch_size: 32, lr: 3.0e-4, warmup_steps: 100, checkpoints: 2, device: cpu}
+policy: {preset: tiny, image_size: 40}
+train: {steps: 1000, batch_size: 32, lr: 3.0e-4, warmup_steps: 100, checkpoints: 2, device: cpu}
 datasets:
   target: {env: target, expert: teleop, demos: [5, 10], shard_size: 5}
   sim: {env: sim, expert: planner, demos: 50, shard_size: 10}
   test: {demos: 6}
 sweep:
   alpha: [natural, 0.5, 1]
-eval: {env: target, trials: 12, checkpoints: latest, prune: none, n_envs: 1}
+eval: {env: target, trials: 10, checkpoints: latest, prune: none, n_envs: 1}

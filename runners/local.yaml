@@ -8,5 +8,6 @@ cpus: auto
 gpus: auto
 memory_gb: auto
 lease_s: 60
-overrides: {}
-#  train: {cpus: 2}
+overrides:
+  # small models train faster as parallel one-thread jobs than as one two-thread job
+  train: {cpus: 1}
