@@ -87,7 +87,9 @@ def register(app: typer.Typer) -> None:
                 help="Recipe YAML file.", show_default=False)] = None,
             overrides: OverridesArg = None,
             runner: Annotated[Path | None, typer.Option(
-                "--runner", help="Runner profile (default: local, all cores).")] = None,
+                "--runner",
+                help="Runner profile (default: runners/local.yaml if present, else local).")]
+            = None,
             store: StoreOpt = None,
             dry_run: Annotated[bool, typer.Option(
                 "--dry-run", help="Print cells and task graph, then exit.")] = False,

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import ValidationError
 
 from cotrainctl.errors import RecipeError, UsageError
@@ -17,10 +16,16 @@ from cotrainctl.tasks.base import Resources
 RUNNER_TYPES = ("local", "slurm")
 
 
+#: the profile used when ``--runner`` is not given, if it exists (else built-in defaults)
+DEFAULT_PROFILE = Path("runners/local.yaml")
+
+
 def read_profile(path: str | Path | None) -> tuple[str, dict[str, Any]]:
-    """(type, fields) of a profile; no path means the local runner with defaults."""
+    """(type, fields) of a profile; no path means ``runners/local.yaml`` or local defaults."""
     if path is None:
-        return "local", {}
+        if not DEFAULT_PROFILE.is_file():
+            return "local", {}
+        path = DEFAULT_PROFILE
     path = Path(path)
     try:
         text = path.read_text()
@@ -58,7 +63,3 @@ def resources_for(kind: str, requested: Resources, overrides: dict[str, dict[str
     if not extra:
         return requested
     return Resources.model_validate({**requested.model_dump(), **extra})
-
-
-def dump_profile(profile: LocalProfile) -> str:
-    return yaml.safe_dump(profile.model_dump(), sort_keys=False)
