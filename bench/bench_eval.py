@@ -122,14 +122,18 @@ def main() -> None:
           f"{os.getloadavg()[0]:.1f}")
     print(f"{'K':>3} {'wall s':>8} {'trials/h':>10} {'sim s/wall s':>13} {'75 s trials/h':>14} "
           f"{'speed-up':>9}")
-    base = None
-    for n_envs in args.envs:
-        row = bench_rollouts(policy, args.env, args.image_size, args.trials, args.time_limit,
-                             n_envs)
-        base = base or row["trials_per_hour"]
-        print(f"{n_envs:>3} {row['wall_s']:>8.1f} {row['trials_per_hour']:>10.0f} "
-              f"{row['sim_s_per_wall_s']:>13.2f} {row['paper_trials_per_hour']:>14.1f} "
-              f"{row['trials_per_hour'] / base:>9.2f}")
+    from cotrainctl.evaluate.scripted import HoldPolicy
+
+    for label, controller in (("diffusion policy", policy), ("no inference (hold)", HoldPolicy())):
+        print(f"## {label}")
+        base = None
+        for n_envs in args.envs:
+            row = bench_rollouts(controller, args.env, args.image_size, args.trials,
+                                 args.time_limit, n_envs)
+            base = base or row["trials_per_hour"]
+            print(f"{n_envs:>3} {row['wall_s']:>8.1f} {row['trials_per_hour']:>10.0f} "
+                  f"{row['sim_s_per_wall_s']:>13.2f} {row['paper_trials_per_hour']:>14.1f} "
+                  f"{row['trials_per_hour'] / base:>9.2f}")
 
     batches = sorted({1, *args.envs, 4, 8})
     ms = bench_inference(policy, batches, repeats=5)
