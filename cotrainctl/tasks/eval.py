@@ -116,17 +116,18 @@ class EvalTask(TaskKind):
         log = TrialLog(ctx.workdir / TRIAL_LOG)
         done = log.load()
         total = params.trials * len(folders)
-        finished = [sum(len(rows) for rows in done.values())]
+        finished = sum(len(rows) for rows in done.values())
         goal, shape = self.video_goal(params) if params.video_trials else ((0.0, 0.0, 0.0), "T")
 
         def on_result(checkpoint: str, result: Any) -> None:
+            nonlocal finished
             row = {"checkpoint": checkpoint, **result.to_json()}
             log.append(row)
             ctx.record("trials", key=f"{checkpoint}:{result.trial}", data=_trial_record(row))
             if result.frames:
                 _write_video(ctx.output_dir, checkpoint, result, goal, shape)
-            finished[0] += 1
-            ctx.progress(finished[0], total, checkpoint=checkpoint, trial=result.trial)
+            finished += 1
+            ctx.progress(finished, total, checkpoint=checkpoint, trial=result.trial)
 
         def on_prune(decision: Any) -> None:
             ctx.record("pruning", key=f"round{decision.round_index}", data=decision.to_json())
