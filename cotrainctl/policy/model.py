@@ -13,6 +13,7 @@ target code is used, and CFG combines ε = (1 + w)·ε(c) − w·ε(∅).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -69,15 +70,17 @@ class DiffusionPolicy(nn.Module):
         self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
                                       for name in config.cameras})
         # NHWC convolutions are ~20 % faster on CPU (oneDNN) and suit tensor cores on GPU
-        self.cameras.to(memory_format=torch.channels_last)
+        for param in self.cameras.parameters():
+            if param.ndim == 4:
+                param.data = param.data.contiguous(memory_format=torch.channels_last)
         self.unet = ConditionalUnet1D(config.action_dim, config.global_cond_dim,
                                       config.diffusion_step_embed_dim, config.down_dims,
                                       config.kernel_size, config.n_groups)
         schedule = {"num_train_timesteps": config.num_train_timesteps,
                     "beta_schedule": config.beta_schedule, "clip_sample": config.clip_sample,
                     "prediction_type": "epsilon"}
-        self.train_scheduler = DDPMScheduler(**schedule)
-        self.sample_scheduler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
+        self.train_scheduler: Any = DDPMScheduler(**schedule)
+        self.sample_scheduler: Any = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
 
     # -- observations ----------------------------------------------------------------------
     @property
@@ -171,21 +174,26 @@ class DiffusionPolicy(nn.Module):
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
                cfg_weight: float = 0.0, generator: torch.Generator | None = None,
-               return_final_activation: bool = False,
-               ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+               ) -> torch.Tensor:
         """DDIM-denoise normalized action chunks ``(B, horizon, action_dim)``.
 
         With ``uncond`` and ``cfg_weight`` w > 0: ε = (1 + w)·ε(cond) − w·ε(uncond).
         """
+        return self.denoise(cond, uncond=uncond, cfg_weight=cfg_weight, generator=generator)[0]
+
+    @torch.no_grad()
+    def denoise(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
+                cfg_weight: float = 0.0, generator: torch.Generator | None = None,
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`sample`, also returning the U-Net's final activation at the last step."""
         shape = (cond.shape[0], self.horizon, self.config.action_dim)
         x = torch.randn(shape, generator=generator, device="cpu").to(cond.device)
         scheduler = self.sample_scheduler
         scheduler.set_timesteps(self.config.num_inference_steps)
-        guided = uncond is not None and cfg_weight != 0.0
         activation = torch.zeros(0)
         for t in scheduler.timesteps:
             steps = torch.full((shape[0],), int(t), device=cond.device, dtype=torch.long)
-            if guided:
+            if uncond is not None and cfg_weight != 0.0:
                 both, act = self.unet(torch.cat([x, x]), torch.cat([steps, steps]),
                                       torch.cat([cond, uncond]), return_final_activation=True)
                 eps_c, eps_u = both.chunk(2)
@@ -194,9 +202,7 @@ class DiffusionPolicy(nn.Module):
             else:
                 eps, activation = self.unet(x, steps, cond, return_final_activation=True)
             x = scheduler.step(eps, t, x).prev_sample
-        if return_final_activation:
-            return x, activation
-        return x
+        return x, activation
 
     def _inference_conditioning(self, obs: Mapping[str, np.ndarray | torch.Tensor]
                                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -241,8 +247,8 @@ class DiffusionPolicy(nn.Module):
         try:
             cond, uncond = self._inference_conditioning(obs)
             weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
-            _, activation = self.sample(cond, uncond=uncond, cfg_weight=weight,
-                                        generator=generator, return_final_activation=True)
+            _, activation = self.denoise(cond, uncond=uncond, cfg_weight=weight,
+                                         generator=generator)
             return activation
         finally:
             self.train(was_training)

@@ -8,6 +8,7 @@ global conditioning (observation features, plus a domain code for one-hot/CFG co
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -102,13 +103,15 @@ class ConditionalUnet1D(nn.Module):
         x = sample.transpose(1, 2)
         cond = torch.cat([self.step_encoder(steps), global_cond], dim=-1)
         skips = []
-        for res1, res2, downsample in self.down:
+        for level in self.down:
+            res1, res2, downsample = cast(nn.ModuleList, level)
             x = res2(res1(x, cond), cond)
             skips.append(x)
             x = downsample(x)
         for res in self.mid:
             x = res(x, cond)
-        for res1, res2, upsample in self.up:
+        for level in self.up:
+            res1, res2, upsample = cast(nn.ModuleList, level)
             x = torch.cat([x, skips.pop()], dim=1)
             x = upsample(res2(res1(x, cond), cond))
         activation = self.final_block(x)

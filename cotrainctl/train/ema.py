@@ -44,6 +44,6 @@ class EMA:
         decay = self.decay()
         for averaged, current in zip(self.averaged.parameters(), model.parameters(), strict=True):
             averaged.mul_(decay).add_(current.detach(), alpha=1.0 - decay)
-        for averaged, current in zip(self.averaged.buffers(), model.buffers(), strict=True):
-            averaged.copy_(current)
+        for averaged_buffer, buffer in zip(self.averaged.buffers(), model.buffers(), strict=True):
+            averaged_buffer.copy_(buffer)
         self.step_count += 1

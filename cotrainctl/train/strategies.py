@@ -79,7 +79,7 @@ def rbf_mmd2(x: torch.Tensor, y: torch.Tensor, bandwidths: tuple[float, ...]) ->
     distances = torch.cdist(pooled, pooled).pow(2)
     base = distances.detach().sum() / max(1, pooled.shape[0] ** 2 - pooled.shape[0])
     base = torch.clamp(base, min=1e-8)
-    kernel = sum(torch.exp(-distances / (base * b)) for b in bandwidths)
+    kernel = torch.stack([torch.exp(-distances / (base * b)) for b in bandwidths]).sum(dim=0)
     n = x.shape[0]
     k_xx, k_yy, k_xy = kernel[:n, :n], kernel[n:, n:], kernel[:n, n:]
     return torch.clamp(k_xx.mean() + k_yy.mean() - 2 * k_xy.mean(), min=0.0)

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -197,8 +197,9 @@ class Trainer:
             raise ValueError(f"alpha={alpha} needs a target dataset")
         if alpha < 1 and self.data.sim is None:
             raise ValueError(f"alpha={alpha} needs a sim dataset")
-        self.target_windows = self._sampler(self.data.target) if alpha > 0 else None
-        self.sim_windows = self._sampler(self.data.sim) if alpha < 1 else None
+        target, sim = self.data.target, self.data.sim
+        self.target_windows = self._sampler(target) if target is not None and alpha > 0 else None
+        self.sim_windows = self._sampler(sim) if sim is not None and alpha < 1 else None
         self.test_windows = self._sampler(self.data.test)
         if len(self.test_windows) == 0:
             raise ValueError("the test dataset has no windows")
@@ -288,7 +289,7 @@ class Trainer:
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
         """Denoising test loss and action MSE of the EMA policy on the target test windows."""
-        policy = self.ema.averaged.eval()
+        policy = cast(DiffusionPolicy, self.ema.averaged).eval()
         generator = torch.Generator().manual_seed(EVAL_SEED)
         windows = self.evaluation_windows()
         losses, errors = [], []
