@@ -148,7 +148,8 @@ def test_ctrl_c_marks_interrupted_and_rerun_resumes(tmp_path: Path) -> None:
     proc = _coordinator(store_dir, 4, 20, 0.05)
     _wait_started(store_dir, 2)
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 130
+    output = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, output
     store = Store.open(store_dir)
     with store.session(readonly=True) as session:
         interrupted = session.scalar(select(func.count()).where(
@@ -157,7 +158,8 @@ def test_ctrl_c_marks_interrupted_and_rerun_resumes(tmp_path: Path) -> None:
         assert session.scalar(select(func.count()).where(
             TaskModel.state == TaskState.RUNNING)) == 0
     again = _coordinator(store_dir, 4, 20, 0.05)
-    assert again.wait(timeout=120) == 0, again.stdout.read() if again.stdout else ""
+    output = again.communicate(timeout=240)[0]
+    assert again.returncode == 0, output
     _check_all_done_once(store_dir, 4, 20, 0.05)
 
 
