@@ -56,14 +56,15 @@ def time_loader(trainer: Trainer, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def time_steps_with_loader(trainer: Trainer, steps: int) -> float:
+def time_steps_with_loader(trainer: Trainer, steps: int) -> tuple[float, float]:
+    """Wall and process-CPU seconds per step (CPU time shows the cost on a busy machine)."""
     trainer.train_step()  # warm-up (allocations, compilation)
     _sync(trainer)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(steps):
         trainer.train_step()
     _sync(trainer)
-    return (time.perf_counter() - start) / steps
+    return (time.perf_counter() - start) / steps, (time.process_time() - cpu_start) / steps
 
 
 def time_steps_on_tensors(trainer: Trainer, steps: int) -> float:
@@ -101,20 +102,21 @@ def main() -> None:
         for preset in args.presets.split(","):
             trainer = build_trainer(preset, args, Path(tmp))
             loader_s = time_loader(trainer, 20)
-            with_loader = time_steps_with_loader(trainer, args.steps)
+            with_loader, cpu_s = time_steps_with_loader(trainer, args.steps)
             on_tensors = time_steps_on_tensors(trainer, args.steps)
             rows.append((preset, trainer.policy_config.image_size, args.batch_size,
                          with_loader, args.batch_size / with_loader, on_tensors,
                          args.batch_size / on_tensors, loader_s * 1e3,
-                         100 * loader_s / with_loader))
+                         100 * loader_s / with_loader, cpu_s))
             device = trainer.device.type
     header = ("preset", "image", "batch", "step s (zarr)", "samples/s (zarr)", "step s (tensors)",
-              "samples/s (tensors)", "loader ms", "loader %")
+              "samples/s (tensors)", "loader ms", "loader %", "cpu s/step")
     print(f"device={device} bf16={args.bf16} compile={args.compile} threads={args.threads}")
     print(" | ".join(header))
     for row in rows:
         print(" | ".join([row[0], str(row[1]), str(row[2]), f"{row[3]:.3f}", f"{row[4]:.1f}",
-                          f"{row[5]:.3f}", f"{row[6]:.1f}", f"{row[7]:.2f}", f"{row[8]:.2f}"]))
+                          f"{row[5]:.3f}", f"{row[6]:.1f}", f"{row[7]:.2f}", f"{row[8]:.2f}",
+                          f"{row[9]:.3f}"]))
 
 
 if __name__ == "__main__":
