@@ -23,7 +23,7 @@ out again; both kinds are deterministic for their params.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -116,8 +116,13 @@ def domain_windows(ctx: TaskContext, role: str, policy: Any) -> DomainWindows:
     return DomainWindows(role, sampler)
 
 
+#: called with the number of examples (windows, trials) finished since the last call
+Advance = Callable[[int], None]
+
+
 def window_features(policy: Any, windows: DomainWindows, indices: np.ndarray, location: str,
-                    batch_size: int, seed: int = 0) -> np.ndarray:
+                    batch_size: int, seed: int = 0, on_batch: Advance | None = None
+                    ) -> np.ndarray:
     """Features of the chosen windows at ``location``, ``(len(indices), dim)``.
 
     Args:
@@ -127,6 +132,7 @@ def window_features(policy: Any, windows: DomainWindows, indices: np.ndarray, lo
         location: ``obs_embedding`` (g(O)) or ``final_activation`` (U-Net, last DDIM step).
         batch_size: windows per forward pass.
         seed: seed of the sampling noise behind the final activation.
+        on_batch: called with the batch size after each batch (progress).
     """
     import torch
 
@@ -143,6 +149,8 @@ def window_features(policy: Any, windows: DomainWindows, indices: np.ndarray, lo
         else:
             features = policy.final_activation(obs, generator=generator)
         parts.append(features.float().cpu().numpy())
+        if on_batch is not None:
+            on_batch(len(parts[-1]))
     return np.concatenate(parts) if parts else np.zeros((0, 0), np.float32)
 
 
@@ -180,21 +188,20 @@ class ProbeTask(TaskKind):
 
         p = _as(params, ProbeParams)
         policy = load_latest_policy(ctx, p.device)
-        total = len(PROBE_LOCATIONS) * len(DATASET_ROLES) + 1
-        ctx.progress(0, total, stage="loading")
+        ctx.progress(0, 1, stage="loading datasets")
         windows = {role: domain_windows(ctx, role, policy) for role in DATASET_ROLES}
         chosen = {role: choose_windows(len(w), p.samples_per_domain, p.seed + i)
                   for i, (role, w) in enumerate(windows.items())}
         labels = np.concatenate([np.full(len(chosen[role]), _label(role))
                                  for role in DATASET_ROLES])
-        probes, done = [], 0
+        counter = ProgressCounter(ctx, len(PROBE_LOCATIONS) * len(labels))
+        probes = []
         for location in PROBE_LOCATIONS:
             features = []
             for role in DATASET_ROLES:
+                advance = counter.callback(location=location, domain=role)
                 features.append(window_features(policy, windows[role], chosen[role], location,
-                                                p.batch_size, seed=p.seed))
-                done += 1
-                ctx.progress(done, total, location=location, domain=role)
+                                                p.batch_size, seed=p.seed, on_batch=advance))
             fit = fit_probe(np.concatenate(features), labels, test_fraction=p.test_fraction,
                             l2=p.l2, seed=p.seed)
             probes.append({"location": location, "accuracy": fit.accuracy,
@@ -202,12 +209,30 @@ class ProbeTask(TaskKind):
             ctx.metric(f"probe_accuracy_{location}", fit.accuracy)
         summary = {"probes": probes}
         (ctx.output_dir / PROBES_FILE).write_text(json.dumps(summary, indent=1))
-        ctx.progress(total, total)
+        ctx.progress(counter.total, counter.total)
         return TaskResult(summary)
 
 
 def _label(role: str) -> int:
     return TARGET_LABEL if role == "target" else 1 - TARGET_LABEL
+
+
+class ProgressCounter:
+    """Counts finished examples across stages and reports them through ``ctx.progress``."""
+
+    def __init__(self, ctx: TaskContext, total: int) -> None:
+        self.ctx = ctx
+        self.total = total
+        self.done = 0
+
+    def advance(self, count: int, **info: Any) -> None:
+        """Add ``count`` finished examples and report."""
+        self.done += count
+        self.ctx.progress(min(self.done, self.total), self.total, **info)
+
+    def callback(self, **info: Any) -> Advance:
+        """An :data:`Advance` that reports with ``info``."""
+        return lambda count: self.advance(count, **info)
 
 
 # -- knn ----------------------------------------------------------------------------------------
@@ -237,10 +262,12 @@ class RecordingPolicy:
         return np.concatenate(self.chunks), np.concatenate(self.embeddings)
 
 
-def rollout_chunks(policy: Any, env: str, params: KnnParams) -> tuple[np.ndarray, np.ndarray]:
+def rollout_chunks(policy: Any, env: str, params: KnnParams, on_trial: Advance | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Roll ``policy`` out ``params.rollouts`` times in ``env``; its chunks and embeddings.
 
-    The trials are the first ``rollouts`` of the environment's seeded evaluation set.
+    The trials are the first ``rollouts`` of the environment's seeded evaluation set;
+    ``on_trial`` is called with 1 after each finished trial.
     """
     from cotrainctl.evaluate.envs import SimEnvFactory
     from cotrainctl.evaluate.initial_conditions import evaluation_initial_conditions
@@ -252,18 +279,20 @@ def rollout_chunks(policy: Any, env: str, params: KnnParams) -> tuple[np.ndarray
     trials = [TrialSpec(i, ic) for i, ic in enumerate(
         evaluation_initial_conditions(env, params.seed, params.rollouts))]
     config = RolloutConfig(time_limit_s=params.time_limit_s, seed=params.seed)
-    run_trials(recorder, factory, trials, config)
+    run_trials(recorder, factory, trials, config,
+               on_result=None if on_trial is None else lambda _result: on_trial(1))
     return recorder.recorded()
 
 
-def _cached_rollout(ctx: TaskContext, policy: Any, env: str, params: KnnParams
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def _cached_rollout(ctx: TaskContext, policy: Any, env: str, params: KnnParams,
+                    on_trial: Advance) -> tuple[np.ndarray, np.ndarray]:
     """Rollouts of ``env``, from the workdir cache when an earlier attempt finished them."""
     cache = ctx.workdir / f"rollouts_{env}.npz"
     if cache.exists():
+        on_trial(params.rollouts)
         with np.load(cache) as saved:
             return saved["chunks"], saved["embeddings"]
-    chunks, embeddings = rollout_chunks(policy, env, params)
+    chunks, embeddings = rollout_chunks(policy, env, params, on_trial)
     partial = cache.with_suffix(".partial.npz")
     np.savez(partial, chunks=chunks, embeddings=embeddings)
     partial.replace(cache)
@@ -279,11 +308,16 @@ class TrainingSet:
     is_target: np.ndarray
 
 
-def training_set(policy: Any, windows: list[DomainWindows], max_windows: int | None,
-                 batch_size: int) -> TrainingSet:
-    """The training windows (all, or ``max_windows`` evenly spaced over the union)."""
+def training_indices(windows: list[DomainWindows], max_windows: int | None) -> np.ndarray:
+    """Indices into the union of ``windows``: all, or ``max_windows`` evenly spaced."""
+    total = sum(len(w) for w in windows)
+    return evenly_spaced(total, max_windows or total)
+
+
+def training_set(policy: Any, windows: list[DomainWindows], keep: np.ndarray, batch_size: int,
+                 on_batch: Advance | None = None) -> TrainingSet:
+    """The chosen training windows (indices into the union, see :func:`training_indices`)."""
     sizes = [len(w) for w in windows]
-    keep = evenly_spaced(sum(sizes), max_windows or sum(sizes))
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     actions, embeddings, is_target = [], [], []
     for i, domain in enumerate(windows):
@@ -292,7 +326,8 @@ def training_set(policy: Any, windows: list[DomainWindows], max_windows: int | N
             continue
         raw = domain.sampler.sample(local, ["action"])["action"]
         actions.append(normalize_actions(policy, raw))
-        embeddings.append(window_features(policy, domain, local, "obs_embedding", batch_size))
+        embeddings.append(window_features(policy, domain, local, "obs_embedding", batch_size,
+                                          on_batch=on_batch))
         is_target.append(np.full(len(local), domain.role == "target"))
     return TrainingSet(np.concatenate(actions), np.concatenate(embeddings),
                        np.concatenate(is_target))
@@ -331,30 +366,33 @@ class KnnTask(TaskKind):
         if "target" not in roles:
             raise TaskError(f"task {ctx.task_id} needs input 'target'; got "
                             f"{', '.join(sorted(ctx.inputs)) or 'none'}")
-        total = len(ROLLOUT_ENVS) + 2
-        ctx.progress(0, total, stage="training windows")
-        train = training_set(policy, [domain_windows(ctx, role, policy) for role in roles],
-                             p.max_train_windows, p.batch_size)
-        if not p.k <= len(train.is_target):
-            raise ValueError(f"k is {p.k} but the training set has only "
-                             f"{len(train.is_target)} windows; choose k <= {len(train.is_target)}")
-        ctx.progress(1, total, stage="rollouts", windows=len(train.is_target))
+        ctx.progress(0, 1, stage="loading datasets")
+        windows = [domain_windows(ctx, role, policy) for role in roles]
+        keep = training_indices(windows, p.max_train_windows)
+        if not p.k <= len(keep):
+            raise ValueError(f"k is {p.k} but the training set has only {len(keep)} windows; "
+                             f"choose k <= {len(keep)}")
+        # progress counts training windows embedded plus trials rolled out
+        counter = ProgressCounter(ctx, len(keep) + len(ROLLOUT_ENVS) * p.rollouts)
+        train = training_set(policy, windows, keep, p.batch_size,
+                             on_batch=counter.callback(stage="training windows"))
         rows = []
-        for i, env in enumerate(ROLLOUT_ENVS):
-            chunks, embeddings = _cached_rollout(ctx, policy, env, p)
-            keep = evenly_spaced(len(chunks), p.max_chunks)
-            shares = knn_target_shares(normalize_actions(policy, chunks[keep]), embeddings[keep],
+        for env in ROLLOUT_ENVS:
+            chunks, embeddings = _cached_rollout(ctx, policy, env, p,
+                                                 counter.callback(stage="rollouts", env=env))
+            chosen = evenly_spaced(len(chunks), p.max_chunks)
+            shares = knn_target_shares(normalize_actions(policy, chunks[chosen]),
+                                       embeddings[chosen],
                                        train.actions, train.embeddings, train.is_target,
                                        k=p.k, tau=p.tau)
             rows.append({"env": env, "k": p.k, "tau": p.tau,
-                         "action_chunks": np.round(chunks[keep].astype(float),
+                         "action_chunks": np.round(chunks[chosen].astype(float),
                                                    CHUNK_DECIMALS).tolist(),
                          "target_share": [float(s) for s in shares]})
             ctx.metric(f"knn_mean_target_share_{env}", float(np.mean(shares)))
-            ctx.progress(2 + i, total, env=env, chunks=len(keep))
         summary = {"knn": rows}
         (ctx.output_dir / KNN_FILE).write_text(json.dumps(summary))
-        ctx.progress(total, total)
+        ctx.progress(counter.total, counter.total)
         return TaskResult(summary)
 
 
@@ -364,5 +402,6 @@ def _as(params: TaskParams, cls: type[TaskParams]) -> Any:
     return params
 
 
-__all__ = ["KnnParams", "KnnTask", "ProbeParams", "ProbeTask", "RecordingPolicy",
-           "rollout_chunks", "training_set", "window_features"]
+__all__ = ["KnnParams", "KnnTask", "ProbeParams", "ProbeTask", "ProgressCounter",
+           "RecordingPolicy", "rollout_chunks", "training_indices", "training_set",
+           "window_features"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -82,8 +83,19 @@ def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> 
         assert ((shares >= 0) & (shares <= 1)).all()
         assert np.isin(np.round(shares * 3), [0, 1, 2, 3]).all()
         assert row["k"] == 3 and row["tau"] == 1.0
-    assert sorted(p.name for p in (tmp_path / "work" / "kn").glob("rollouts_*.npz")) == [
-        "rollouts_sim.npz", "rollouts_target.npz"]
+    workdir = tmp_path / "work" / "kn"
+    caches = sorted(workdir.glob("rollouts_*.npz"))
+    assert [p.name for p in caches] == ["rollouts_sim.npz", "rollouts_target.npz"]
+    progress = json.loads((workdir / "progress.json").read_text())
+    assert progress["done"] == progress["total"] == 78 + 2  # windows of D_T ∪ D_S + trials
+
+    # killed before publishing: the rerun takes the rollouts from the workdir, same result
+    stamps = [p.stat().st_mtime_ns for p in caches]
+    shutil.rmtree(out)
+    again = run_inline("knn", params, tmp_path, task_id="kn",
+                       inputs={role: trained[role] for role in ("policy", "target", "sim")})
+    assert json.loads((again / "knn.json").read_text())["knn"] == rows
+    assert [p.stat().st_mtime_ns for p in caches] == stamps
 
     only_target = run_inline("knn", params, tmp_path, task_id="kt",
                              inputs={role: trained[role] for role in ("policy", "target")})
