@@ -8,20 +8,43 @@ from typing import Annotated
 import typer
 
 from cotrainctl.cli.common import out
+from cotrainctl.cli.run import StoreOpt
+from cotrainctl.errors import UsageError
+
+
+def _policy_folder(policy: str, store: str | None) -> Path:
+    """A checkpoint/training-output folder, or the artifacts of a train/finetune task id."""
+    path = Path(policy)
+    if path.exists():
+        return path
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.models import TaskState
+    from cotrainctl.store.repo import find_task
+
+    db = Store.open(store)
+    with db.session(readonly=True) as session:
+        task = find_task(session, policy)
+        kind, state, task_id = task.kind, task.state, task.id
+    if kind not in ("train", "finetune"):
+        raise UsageError(f"task {task_id[:12]} is a {kind} task; export a train or finetune task")
+    if state != TaskState.SUCCEEDED:
+        raise UsageError(f"task {task_id[:12]} has not finished ({state}); nothing to export")
+    return db.layout.artifact_dir(kind, task_id)
 
 
 def export(
-    policy: Annotated[Path, typer.Argument(help="A checkpoint folder or a train/finetune output "
-                                                "folder (checkpoints/<step>/).")],
+    policy: Annotated[str, typer.Argument(help="A train/finetune task id (or prefix), a "
+                                               "training output folder or a checkpoint folder.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="The bundle folder to write.")],
     step: Annotated[str | None, typer.Option(help="Checkpoint step of a training output "
                                                   "(default: the latest).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing bundle.")] = False,
+    store: StoreOpt = None,
 ) -> None:
     """Export a policy bundle: weights, config, normalizer and a loader with predict(obs)."""
     from cotrainctl.evaluate.export import export_bundle
 
-    bundle = export_bundle(policy, output, step=step, overwrite=force)
+    bundle = export_bundle(_policy_folder(policy, store), output, step=step, overwrite=force)
     out.print(str(bundle), highlight=False)
 
 
