@@ -160,6 +160,12 @@ def publish_checkpoint(source: Path, destination: Path) -> Path:
     return destination
 
 
+def strip_training_state(folder: Path) -> None:
+    """Delete the resumable-state files of a checkpoint, keeping the published ones."""
+    for name in (MODEL_WEIGHTS, STATE_TENSORS, STATE_FILE):
+        (Path(folder) / name).unlink(missing_ok=True)
+
+
 def write_latest_pointer(root: Path, name: str) -> None:
     """Atomically point ``root/LATEST`` at the checkpoint folder ``name``."""
     tmp = root / f".{LATEST_POINTER}.tmp"

@@ -36,6 +36,7 @@ from cotrainctl.train.checkpoint import (
     code_version,
     latest_checkpoint,
     read_checkpoint,
+    strip_training_state,
     write_checkpoint,
     write_latest_pointer,
 )
@@ -338,9 +339,11 @@ class Trainer:
             model_weights=self.policy.state_dict(), state_tensors=tensors, state=state))
         previous = latest_checkpoint(self.root)
         write_latest_pointer(self.root, folder.name)
-        if previous is not None and previous != folder and \
-                int(previous.name) not in self.config.checkpoint_steps():
-            shutil.rmtree(previous, ignore_errors=True)
+        if previous is not None and previous != folder:
+            if int(previous.name) in self.config.checkpoint_steps():
+                strip_training_state(previous)  # keep what evaluation needs, not 3x the weights
+            else:
+                shutil.rmtree(previous, ignore_errors=True)
         return folder
 
     def _kept_milestones(self, milestone: bool) -> list[int]:

@@ -87,6 +87,9 @@ def test_checkpoints_on_disk(tmp_path, micro_config, train_data) -> None:
         assert info["code_version"].startswith("0.")
         assert set(info["metrics"]) == {"test_loss", "action_mse"}
         assert all((root / str(step) / name).exists() for name in PUBLISHED_FILES)
+    # only the newest folder keeps the training state
+    assert sorted(p.name for p in (root / "4").iterdir()) == sorted(PUBLISHED_FILES)
+    assert (root / "8" / "state.json").exists() and (root / "8" / "model.safetensors").exists()
     names = [(name, step) for name, _, step in metrics]
     assert names == [("train_loss", 3), ("test_loss", 4), ("action_mse", 4), ("train_loss", 6),
                      ("train_loss", 8), ("test_loss", 8), ("action_mse", 8)]
