@@ -75,6 +75,7 @@ class KnnParams(TaskParams):
 
 # -- shared: the policy and its training windows ------------------------------------------------
 
+
 def _analysis_resources(device: str, time_min: int) -> Resources:
     gpus = 1 if device.startswith("cuda") else 0
     return Resources(cpus=2, gpus=gpus, memory_gb=8.0, time_min=time_min)
@@ -109,8 +110,13 @@ def domain_windows(ctx: TaskContext, role: str, policy: Any) -> DomainWindows:
     config = policy.config
     data = WindowData.from_dataset(open_dataset(ctx.input(role)), data_keys(config))
     first_k = {key: config.n_obs_steps for key in (*config.cameras, "state", "target")}
-    sampler = SequenceSampler(data, config.horizon, pad_before=config.n_obs_steps - 1,
-                              pad_after=config.n_action_steps - 1, first_k=first_k)
+    sampler = SequenceSampler(
+        data,
+        config.horizon,
+        pad_before=config.n_obs_steps - 1,
+        pad_after=config.n_action_steps - 1,
+        first_k=first_k,
+    )
     if len(sampler) == 0:
         raise TaskError(f"input '{role}' has no windows of {config.horizon} frames")
     return DomainWindows(role, sampler)
@@ -120,9 +126,15 @@ def domain_windows(ctx: TaskContext, role: str, policy: Any) -> DomainWindows:
 Advance = Callable[[int], None]
 
 
-def window_features(policy: Any, windows: DomainWindows, indices: np.ndarray, location: str,
-                    batch_size: int, seed: int = 0, on_batch: Advance | None = None
-                    ) -> np.ndarray:
+def window_features(
+    policy: Any,
+    windows: DomainWindows,
+    indices: np.ndarray,
+    location: str,
+    batch_size: int,
+    seed: int = 0,
+    on_batch: Advance | None = None,
+) -> np.ndarray:
     """Features of the chosen windows at ``location``, ``(len(indices), dim)``.
 
     Args:
@@ -137,13 +149,14 @@ def window_features(policy: Any, windows: DomainWindows, indices: np.ndarray, lo
     import torch
 
     if location not in ("obs_embedding", "final_activation"):
-        raise ValueError(f"location must be 'obs_embedding' or 'final_activation', "
-                         f"got {location!r}")
+        raise ValueError(
+            f"location must be 'obs_embedding' or 'final_activation', got {location!r}"
+        )
     generator = torch.Generator().manual_seed(seed)
     keys = ["state", "target", *policy.config.cameras]
     parts = []
     for start in range(0, len(indices), batch_size):
-        obs = windows.sampler.sample(indices[start:start + batch_size], keys)
+        obs = windows.sampler.sample(indices[start : start + batch_size], keys)
         if location == "obs_embedding":
             features = policy.encode_observations(obs)
         else:
@@ -190,22 +203,45 @@ class ProbeTask(TaskKind):
         policy = load_latest_policy(ctx, p.device)
         ctx.progress(0, 1, stage="loading datasets")
         windows = {role: domain_windows(ctx, role, policy) for role in DATASET_ROLES}
-        chosen = {role: choose_windows(len(w), p.samples_per_domain, p.seed + i)
-                  for i, (role, w) in enumerate(windows.items())}
-        labels = np.concatenate([np.full(len(chosen[role]), _label(role))
-                                 for role in DATASET_ROLES])
+        chosen = {
+            role: choose_windows(len(w), p.samples_per_domain, p.seed + i)
+            for i, (role, w) in enumerate(windows.items())
+        }
+        labels = np.concatenate(
+            [np.full(len(chosen[role]), _label(role)) for role in DATASET_ROLES]
+        )
         counter = ProgressCounter(ctx, len(PROBE_LOCATIONS) * len(labels))
         probes = []
         for location in PROBE_LOCATIONS:
             features = []
             for role in DATASET_ROLES:
                 advance = counter.callback(location=location, domain=role)
-                features.append(window_features(policy, windows[role], chosen[role], location,
-                                                p.batch_size, seed=p.seed, on_batch=advance))
-            fit = fit_probe(np.concatenate(features), labels, test_fraction=p.test_fraction,
-                            l2=p.l2, seed=p.seed)
-            probes.append({"location": location, "accuracy": fit.accuracy,
-                           "n_train": fit.n_train, "n_test": fit.n_test})
+                features.append(
+                    window_features(
+                        policy,
+                        windows[role],
+                        chosen[role],
+                        location,
+                        p.batch_size,
+                        seed=p.seed,
+                        on_batch=advance,
+                    )
+                )
+            fit = fit_probe(
+                np.concatenate(features),
+                labels,
+                test_fraction=p.test_fraction,
+                l2=p.l2,
+                seed=p.seed,
+            )
+            probes.append(
+                {
+                    "location": location,
+                    "accuracy": fit.accuracy,
+                    "n_train": fit.n_train,
+                    "n_test": fit.n_test,
+                }
+            )
             ctx.metric(f"probe_accuracy_{location}", fit.accuracy)
         summary = {"probes": probes}
         (ctx.output_dir / PROBES_FILE).write_text(json.dumps(summary, indent=1))
@@ -237,6 +273,7 @@ class ProgressCounter:
 
 # -- knn ----------------------------------------------------------------------------------------
 
+
 class RecordingPolicy:
     """Wraps a policy in a rollout: keeps every predicted chunk and its observation embedding."""
 
@@ -247,8 +284,13 @@ class RecordingPolicy:
         self.chunks: list[np.ndarray] = []
         self.embeddings: list[np.ndarray] = []
 
-    def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
-                       generator: Any = None) -> np.ndarray:
+    def predict_action(
+        self,
+        obs: Mapping[str, np.ndarray],
+        *,
+        cfg_weight: float | None = None,
+        generator: Any = None,
+    ) -> np.ndarray:
         """The wrapped policy's chunks ``(B, horizon, 2)``; records them and g(O)."""
         actions = self.policy.predict_action(obs, cfg_weight=cfg_weight, generator=generator)
         self.embeddings.append(self.policy.encode_observations(obs).float().cpu().numpy())
@@ -262,8 +304,9 @@ class RecordingPolicy:
         return np.concatenate(self.chunks), np.concatenate(self.embeddings)
 
 
-def rollout_chunks(policy: Any, env: str, params: KnnParams, on_trial: Advance | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def rollout_chunks(
+    policy: Any, env: str, params: KnnParams, on_trial: Advance | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Roll ``policy`` out ``params.rollouts`` times in ``env``; its chunks and embeddings.
 
     The trials are the first ``rollouts`` of the environment's seeded evaluation set;
@@ -276,16 +319,24 @@ def rollout_chunks(policy: Any, env: str, params: KnnParams, on_trial: Advance |
 
     recorder = RecordingPolicy(policy)
     factory = SimEnvFactory(env, {}, params.image_size, params.time_limit_s)
-    trials = [TrialSpec(i, ic) for i, ic in enumerate(
-        evaluation_initial_conditions(env, params.seed, params.rollouts))]
+    trials = [
+        TrialSpec(i, ic)
+        for i, ic in enumerate(evaluation_initial_conditions(env, params.seed, params.rollouts))
+    ]
     config = RolloutConfig(time_limit_s=params.time_limit_s, seed=params.seed)
-    run_trials(recorder, factory, trials, config,
-               on_result=None if on_trial is None else lambda _result: on_trial(1))
+    run_trials(
+        recorder,
+        factory,
+        trials,
+        config,
+        on_result=None if on_trial is None else lambda _result: on_trial(1),
+    )
     return recorder.recorded()
 
 
-def _cached_rollout(ctx: TaskContext, policy: Any, env: str, params: KnnParams,
-                    on_trial: Advance) -> tuple[np.ndarray, np.ndarray]:
+def _cached_rollout(
+    ctx: TaskContext, policy: Any, env: str, params: KnnParams, on_trial: Advance
+) -> tuple[np.ndarray, np.ndarray]:
     """Rollouts of ``env``, from the workdir cache when an earlier attempt finished them."""
     cache = ctx.workdir / f"rollouts_{env}.npz"
     if cache.exists():
@@ -314,8 +365,13 @@ def training_indices(windows: list[DomainWindows], max_windows: int | None) -> n
     return evenly_spaced(total, max_windows or total)
 
 
-def training_set(policy: Any, windows: list[DomainWindows], keep: np.ndarray, batch_size: int,
-                 on_batch: Advance | None = None) -> TrainingSet:
+def training_set(
+    policy: Any,
+    windows: list[DomainWindows],
+    keep: np.ndarray,
+    batch_size: int,
+    on_batch: Advance | None = None,
+) -> TrainingSet:
     """The chosen training windows (indices into the union, see :func:`training_indices`)."""
     sizes = [len(w) for w in windows]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
@@ -326,11 +382,13 @@ def training_set(policy: Any, windows: list[DomainWindows], keep: np.ndarray, ba
             continue
         raw = domain.sampler.sample(local, ["action"])["action"]
         actions.append(normalize_actions(policy, raw))
-        embeddings.append(window_features(policy, domain, local, "obs_embedding", batch_size,
-                                          on_batch=on_batch))
+        embeddings.append(
+            window_features(policy, domain, local, "obs_embedding", batch_size, on_batch=on_batch)
+        )
         is_target.append(np.full(len(local), domain.role == "target"))
-    return TrainingSet(np.concatenate(actions), np.concatenate(embeddings),
-                       np.concatenate(is_target))
+    return TrainingSet(
+        np.concatenate(actions), np.concatenate(embeddings), np.concatenate(is_target)
+    )
 
 
 def normalize_actions(policy: Any, actions: np.ndarray) -> np.ndarray:
@@ -359,36 +417,56 @@ class KnnTask(TaskKind):
         p = _as(params, KnnParams)
         policy = load_latest_policy(ctx, p.device)
         if policy.config.image_size != p.image_size:
-            raise ValueError(f"image_size is {p.image_size} but the policy was trained on "
-                             f"{policy.config.image_size}-px images; set image_size="
-                             f"{policy.config.image_size}")
+            raise ValueError(
+                f"image_size is {p.image_size} but the policy was trained on "
+                f"{policy.config.image_size}-px images; set image_size="
+                f"{policy.config.image_size}"
+            )
         roles = [role for role in DATASET_ROLES if role in ctx.inputs]
         if "target" not in roles:
-            raise TaskError(f"task {ctx.task_id} needs input 'target'; got "
-                            f"{', '.join(sorted(ctx.inputs)) or 'none'}")
+            raise TaskError(
+                f"task {ctx.task_id} needs input 'target'; got "
+                f"{', '.join(sorted(ctx.inputs)) or 'none'}"
+            )
         ctx.progress(0, 1, stage="loading datasets")
         windows = [domain_windows(ctx, role, policy) for role in roles]
         keep = training_indices(windows, p.max_train_windows)
         if not p.k <= len(keep):
-            raise ValueError(f"k is {p.k} but the training set has only {len(keep)} windows; "
-                             f"choose k <= {len(keep)}")
+            raise ValueError(
+                f"k is {p.k} but the training set has only {len(keep)} windows; "
+                f"choose k <= {len(keep)}"
+            )
         # progress counts training windows embedded plus trials rolled out
         counter = ProgressCounter(ctx, len(keep) + len(ROLLOUT_ENVS) * p.rollouts)
-        train = training_set(policy, windows, keep, p.batch_size,
-                             on_batch=counter.callback(stage="training windows"))
+        train = training_set(
+            policy, windows, keep, p.batch_size, on_batch=counter.callback(stage="training windows")
+        )
         rows = []
         for env in ROLLOUT_ENVS:
-            chunks, embeddings = _cached_rollout(ctx, policy, env, p,
-                                                 counter.callback(stage="rollouts", env=env))
+            chunks, embeddings = _cached_rollout(
+                ctx, policy, env, p, counter.callback(stage="rollouts", env=env)
+            )
             chosen = evenly_spaced(len(chunks), p.max_chunks)
-            shares = knn_target_shares(normalize_actions(policy, chunks[chosen]),
-                                       embeddings[chosen],
-                                       train.actions, train.embeddings, train.is_target,
-                                       k=p.k, tau=p.tau)
-            rows.append({"env": env, "k": p.k, "tau": p.tau,
-                         "action_chunks": np.round(chunks[chosen].astype(float),
-                                                   CHUNK_DECIMALS).tolist(),
-                         "target_share": [float(s) for s in shares]})
+            shares = knn_target_shares(
+                normalize_actions(policy, chunks[chosen]),
+                embeddings[chosen],
+                train.actions,
+                train.embeddings,
+                train.is_target,
+                k=p.k,
+                tau=p.tau,
+            )
+            rows.append(
+                {
+                    "env": env,
+                    "k": p.k,
+                    "tau": p.tau,
+                    "action_chunks": np.round(
+                        chunks[chosen].astype(float), CHUNK_DECIMALS
+                    ).tolist(),
+                    "target_share": [float(s) for s in shares],
+                }
+            )
             ctx.metric(f"knn_mean_target_share_{env}", float(np.mean(shares)))
         summary = {"knn": rows}
         (ctx.output_dir / KNN_FILE).write_text(json.dumps(summary))
@@ -402,6 +480,15 @@ def _as(params: TaskParams, cls: type[TaskParams]) -> Any:
     return params
 
 
-__all__ = ["KnnParams", "KnnTask", "ProbeParams", "ProbeTask", "ProgressCounter",
-           "RecordingPolicy", "rollout_chunks", "training_indices", "training_set",
-           "window_features"]
+__all__ = [
+    "KnnParams",
+    "KnnTask",
+    "ProbeParams",
+    "ProbeTask",
+    "ProgressCounter",
+    "RecordingPolicy",
+    "rollout_chunks",
+    "training_indices",
+    "training_set",
+    "window_features",
+]

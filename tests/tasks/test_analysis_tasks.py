@@ -14,8 +14,16 @@ from cotrainctl.tasks.registry import get_kind
 from cotrainctl.train.synthetic import write_synthetic_dataset
 
 IMAGE = 40  # the smallest size whose crop leaves a 2x2 ResNet feature map
-TRAIN = {"preset": "tiny", "alpha": 0.5, "steps": 4, "batch_size": 4, "lr": 1e-3,
-         "warmup_steps": 1, "checkpoints": 1, "device": "cpu"}
+TRAIN = {
+    "preset": "tiny",
+    "alpha": 0.5,
+    "steps": 4,
+    "batch_size": 4,
+    "lr": 1e-3,
+    "warmup_steps": 1,
+    "checkpoints": 1,
+    "device": "cpu",
+}
 #: background tint of the sim images: a strong visual gap the embedding must show
 SIM_SHIFT = 0.4
 
@@ -25,12 +33,21 @@ def trained(tmp_path_factory) -> dict:
     """Dataset refs and a trained policy's ref: target untinted, sim strongly tinted."""
     root = tmp_path_factory.mktemp("analysis")
     refs = {}
-    for role, (episodes, seed, shift) in {"target": (3, 0, 0.0), "sim": (3, 1, SIM_SHIFT),
-                                          "test": (1, 2, 0.0)}.items():
+    for role, (episodes, seed, shift) in {
+        "target": (3, 0, 0.0),
+        "sim": (3, 1, SIM_SHIFT),
+        "test": (1, 2, 0.0),
+    }.items():
         folder = root / role
         folder.mkdir()
-        write_synthetic_dataset(folder / "episodes.zarr", episodes, image_size=IMAGE, seed=seed,
-                                domain_shift=shift, length=20)
+        write_synthetic_dataset(
+            folder / "episodes.zarr",
+            episodes,
+            image_size=IMAGE,
+            seed=seed,
+            domain_shift=shift,
+            length=20,
+        )
         refs[role] = input_ref("import", f"{role}-id", folder)
     policy = run_inline("train", TRAIN, root, task_id="policy", inputs=refs)
     refs["policy"] = input_ref("train", "policy", policy)
@@ -39,12 +56,12 @@ def trained(tmp_path_factory) -> dict:
 
 def test_probe_reports_both_locations_and_separates_a_colour_gap(tmp_path, trained) -> None:
     inputs = {role: trained[role] for role in ("policy", "target", "sim")}
-    out = run_inline("probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="pr",
-                     inputs=inputs)
+    out = run_inline(
+        "probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="pr", inputs=inputs
+    )
     summary = json.loads((out / "probes.json").read_text())
     assert summary == json.loads((out / "MANIFEST.json").read_text())["summary"]
-    assert [row["location"] for row in summary["probes"]] == ["obs_embedding",
-                                                             "final_activation"]
+    assert [row["location"] for row in summary["probes"]] == ["obs_embedding", "final_activation"]
     for row in summary["probes"]:
         assert set(row) == {"location", "accuracy", "n_train", "n_test"}
         assert 0.0 <= row["accuracy"] <= 1.0
@@ -56,12 +73,11 @@ def test_probe_reports_both_locations_and_separates_a_colour_gap(tmp_path, train
     assert progress["done"] == progress["total"]
 
 
-def test_probe_cannot_beat_chance_when_both_domains_are_the_same_data(tmp_path, trained
-                                                                      ) -> None:
-    inputs = {"policy": trained["policy"], "target": trained["target"],
-              "sim": trained["target"]}
-    out = run_inline("probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="same",
-                     inputs=inputs)
+def test_probe_cannot_beat_chance_when_both_domains_are_the_same_data(tmp_path, trained) -> None:
+    inputs = {"policy": trained["policy"], "target": trained["target"], "sim": trained["target"]}
+    out = run_inline(
+        "probe", {"seed": 0, "samples_per_domain": 40}, tmp_path, task_id="same", inputs=inputs
+    )
     probes = json.loads((out / "probes.json").read_text())["probes"]
     # every feature appears once with each label; a held-out example's twin with the other
     # label sits in the training split, so the probe can only do as well as guessing, or worse
@@ -71,8 +87,13 @@ def test_probe_cannot_beat_chance_when_both_domains_are_the_same_data(tmp_path, 
 
 def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> None:
     params = {"k": 3, "tau": 1.0, "rollouts": 1, "time_limit_s": 2.0, "image_size": IMAGE}
-    out = run_inline("knn", params, tmp_path, task_id="kn",
-                     inputs={role: trained[role] for role in ("policy", "target", "sim")})
+    out = run_inline(
+        "knn",
+        params,
+        tmp_path,
+        task_id="kn",
+        inputs={role: trained[role] for role in ("policy", "target", "sim")},
+    )
     rows = json.loads((out / "knn.json").read_text())["knn"]
     assert [row["env"] for row in rows] == ["target", "sim"]
     for row in rows:
@@ -92,13 +113,23 @@ def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> 
     # killed before publishing: the rerun takes the rollouts from the workdir, same result
     stamps = [p.stat().st_mtime_ns for p in caches]
     shutil.rmtree(out)
-    again = run_inline("knn", params, tmp_path, task_id="kn",
-                       inputs={role: trained[role] for role in ("policy", "target", "sim")})
+    again = run_inline(
+        "knn",
+        params,
+        tmp_path,
+        task_id="kn",
+        inputs={role: trained[role] for role in ("policy", "target", "sim")},
+    )
     assert json.loads((again / "knn.json").read_text())["knn"] == rows
     assert [p.stat().st_mtime_ns for p in caches] == stamps
 
-    only_target = run_inline("knn", params, tmp_path, task_id="kt",
-                             inputs={role: trained[role] for role in ("policy", "target")})
+    only_target = run_inline(
+        "knn",
+        params,
+        tmp_path,
+        task_id="kt",
+        inputs={role: trained[role] for role in ("policy", "target")},
+    )
     rows_target = json.loads((only_target / "knn.json").read_text())["knn"]
     for row, first in zip(rows_target, rows, strict=True):
         assert row["target_share"] == [1.0] * len(first["target_share"])
@@ -109,11 +140,17 @@ def test_knn_shares_per_chunk_and_all_target_training_set(tmp_path, trained) -> 
 def test_knn_checks_image_size_and_k(tmp_path, trained) -> None:
     inputs = {role: trained[role] for role in ("policy", "target", "sim")}
     with pytest.raises(ValueError, match="image_size is 96 .* set image_size=40"):
-        run_inline("knn", {"rollouts": 1, "time_limit_s": 1.0}, tmp_path, task_id="bad",
-                   inputs=inputs)
+        run_inline(
+            "knn", {"rollouts": 1, "time_limit_s": 1.0}, tmp_path, task_id="bad", inputs=inputs
+        )
     with pytest.raises(ValueError, match="k is 100000 but the training set has only"):
-        run_inline("knn", {"k": 100000, "rollouts": 1, "time_limit_s": 1.0,
-                           "image_size": IMAGE}, tmp_path, task_id="bad_k", inputs=inputs)
+        run_inline(
+            "knn",
+            {"k": 100000, "rollouts": 1, "time_limit_s": 1.0, "image_size": IMAGE},
+            tmp_path,
+            task_id="bad_k",
+            inputs=inputs,
+        )
 
 
 def test_params_and_resources() -> None:
