@@ -163,3 +163,24 @@ def test_params_and_resources() -> None:
     assert get_kind("knn").resources(KnnParams(device="cuda")).gpus == 1
     assert evenly_spaced(5, 10).tolist() == [0, 1, 2, 3, 4]
     assert evenly_spaced(9, 3).tolist() == [0, 4, 8]
+
+
+def test_the_planned_analysis_tasks_validate_against_the_kinds() -> None:
+    from pathlib import Path
+
+    from cotrainctl.plan.builder import build_plan
+    from cotrainctl.recipe.grid import expand
+    from cotrainctl.recipe.loader import load_recipe
+
+    recipe = Path(__file__).resolve().parents[2] / "recipes" / "paper" / "analysis.yaml"
+    loaded = load_recipe(recipe)
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    planned = [t for t in plan.tasks.values() if t.kind in ("probe", "knn")]
+    assert {t.kind for t in planned} == {"probe", "knn"}
+    for spec in planned:
+        kind = get_kind(spec.kind)
+        params = kind.Params.model_validate(spec.params)
+        assert spec.version == kind.version
+        assert set(spec.inputs) == {"policy", "target", "sim"}
+        if spec.kind == "knn":
+            assert (params.k, params.rollouts, params.image_size) == (3, 10, 96)
