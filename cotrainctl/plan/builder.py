@@ -27,6 +27,7 @@ KIND_VERSIONS: dict[str, int] = {
     "eval": 1,
     "probe": 1,
     "knn": 1,
+    "alpha_search": 1,
 }
 
 
@@ -222,6 +223,8 @@ class PlanBuilder:
             inputs["sim"] = roles["sim_data"] = self.dataset(
                 sim_spec, n_sim, sim_spec.image_size or image_size, "sim"
             )
+        if cell.alpha_search is not None:
+            return self._alpha_search(cell, roles, inputs, n_target, n_sim, image_size)
         label = f"α={cell.alpha_label}" + (
             f"({cell.alpha_value:.3g})" if cell.alpha_label == "natural" else ""
         )
@@ -270,6 +273,19 @@ class PlanBuilder:
                 )
         self._analysis(cell, roles, inputs)
         return Cell(cell.index, coordinates(cell, n_target, n_sim, variant), roles)
+
+    def _alpha_search(self, cell: CellConfig, roles: dict[str, str], inputs: dict[str, str],
+                      n_target: int | None, n_sim: int | None, image_size: int) -> Cell:
+        """One Optuna study per cell: it trains and evaluates its own policies."""
+        search = cell.alpha_search
+        assert search is not None and cell.eval is not None
+        train = {k: v for k, v in self.train_params(cell).items() if k != "alpha"}
+        params = {"trials": search.trials, "seed": search.seed, "train": train,
+                  "eval": self.eval_params(cell, image_size)}
+        roles["alpha_search"] = self._add(
+            "alpha_search", params, inputs,
+            f"α search ({search.trials} trials) |D_T|={n_target} |D_S|={n_sim}")
+        return Cell(cell.index, coordinates(cell, n_target, n_sim, None), roles)
 
     def _analysis(self, cell: CellConfig, roles: dict[str, str], inputs: dict[str, str]) -> None:
         spec = cell.analysis

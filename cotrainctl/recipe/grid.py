@@ -26,6 +26,7 @@ from pydantic import BaseModel, ValidationError
 from cotrainctl.errors import RecipeError
 from cotrainctl.recipe.loader import SourceMap, format_validation_error
 from cotrainctl.recipe.models import (
+    AlphaSearch,
     AnalysisSection,
     CellConfig,
     Datasets,
@@ -116,6 +117,8 @@ def collect_axes(recipe: Recipe, source: SourceMap,
     for name, values in recipe.sweep.axes().items():
         path = canonical_axis(name)
         loc = f"sweep.{name}"
+        if path == "train.alpha" and isinstance(values, dict):
+            continue  # an α search, read by alpha_search()
         problem = _check_path(path)
         if problem:
             problems.append(f"{source.where(loc)}: {loc}: {problem}")
@@ -157,9 +160,24 @@ def collect_axes(recipe: Recipe, source: SourceMap,
     return axes, groups
 
 
+def alpha_search(recipe: Recipe, source: SourceMap) -> AlphaSearch | None:
+    """The recipe's Optuna α search (``sweep.alpha: {search: optuna, trials: N}``), if any."""
+    for name, value in recipe.sweep.axes().items():
+        if canonical_axis(name) == "train.alpha" and isinstance(value, dict):
+            try:
+                return AlphaSearch.model_validate(value)
+            except ValidationError as exc:
+                lines = format_validation_error(exc, SourceMap(source.file), AlphaSearch)
+                loc = f"sweep.{name}"
+                raise RecipeError([f"{source.where(loc)}: {loc}." + line.split(": ", 1)[1]
+                                   for line in lines]) from None
+    return None
+
+
 def check_axes(recipe: Recipe, source: SourceMap) -> None:
     """Raise :class:`RecipeError` if the sweep is malformed (cheap; no expansion)."""
     collect_axes(recipe, source)
+    alpha_search(recipe, source)
 
 
 def _combinations(axes: dict[str, list[Any]], groups: list[list[dict[str, Any]]],
@@ -259,6 +277,7 @@ def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
     for role in ("target", "sim"):
         locs.setdefault(f"datasets.{role}.demos", f"datasets.{role}.demos")
     sections = _SectionCache(recipe, source, locs)
+    search = alpha_search(recipe, source)
     cells: list[CellConfig] = []
     for combo in _combinations(axes, groups):
         if not _keep(combo, recipe):
@@ -268,12 +287,12 @@ def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
             section, _, rest = path.partition(".")
             by_section.setdefault(section, []).append((rest, value))
         parts = {name: sections.get(name, by_section.get(name, [])) for name in SECTIONS}
-        cells.append(_make_cell(len(cells), parts, combo, source))
+        cells.append(_make_cell(len(cells), parts, combo, source, search))
     return cells
 
 
 def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source: SourceMap,
-               ) -> CellConfig:
+               search: AlphaSearch | None = None) -> CellConfig:
     datasets: Datasets = parts["datasets"]
     train: TrainSection = parts["train"]
     n_target = datasets.target.demos if isinstance(datasets.target.demos, int) else None
@@ -281,6 +300,15 @@ def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source:
     if datasets.sim is not None and isinstance(datasets.sim.demos, int):
         n_sim = datasets.sim.demos
     natural = natural_alpha(n_target, n_sim) if n_target and n_sim else None
+    if search is not None:
+        if datasets.sim is None or natural is None:
+            raise RecipeError([f"{source.where('sweep.alpha')}: sweep.alpha: an α search needs "
+                               "datasets.target.demos and datasets.sim.demos as numbers"])
+        return CellConfig.model_construct(
+            index=index, datasets=datasets, policy=parts["policy"], train=train,
+            finetune=parts["finetune"], eval=parts["eval"], analysis=parts["analysis"],
+            axes=combo, alpha_label="optuna", alpha_value=natural, natural_alpha=natural,
+            alpha_search=search)
     if datasets.sim is None:
         if train.alpha not in (1.0, "natural"):
             raise RecipeError([f"{source.where('train.alpha')}: train.alpha: must be 1 when the "

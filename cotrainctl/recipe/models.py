@@ -148,6 +148,14 @@ class ReportSection(Strict):
         default_factory=lambda: ["test_loss", "action_mse"])  # type: ignore[arg-type]
 
 
+class AlphaSearch(Strict):
+    """``sweep: {alpha: {search: optuna, trials: 6}}``: search α per cell instead of a grid."""
+
+    search: Literal["optuna"]
+    trials: int = Field(gt=0, description="Policies trained per cell by the search.")
+    seed: int = Field(0, description="Seed of the TPE sampler.")
+
+
 class AlphaCondition(Strict):
     """Keep ``value`` on the ``axis`` only in cells matching every entry of ``when``."""
 
@@ -204,3 +212,4 @@ class CellConfig(Strict):
     alpha_label: str
     alpha_value: float
     natural_alpha: float | None
+    alpha_search: AlphaSearch | None = None

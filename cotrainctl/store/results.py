@@ -15,7 +15,14 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from cotrainctl.analysis.adapt import policy_result_from_eval
-from cotrainctl.analysis.results import KnnResult, PolicyResult, ProbeResult, SweepResults
+from cotrainctl.analysis.results import (
+    AlphaSearchResult,
+    AlphaSearchTrial,
+    KnnResult,
+    PolicyResult,
+    ProbeResult,
+    SweepResults,
+)
 from cotrainctl.store.models import (
     CellModel,
     CellTaskModel,
@@ -132,10 +139,23 @@ def load_sweep_results(session: Session, name: str) -> SweepResults:
                     policy_id, real_id, coords, real_summaries.get(real_id),
                     trials.get(real_id, {}), curves.get(policy_id, {}), real=True))
         _analysis_results(results, cell_roles, tasks)
+        _alpha_search_result(results, cell.coords, tasks.get(cell_roles.get("alpha_search", "")))
     if unfinished:
         results.missing.append("evaluations not finished: " + ", ".join(
             f"{n} {state}" for state, n in sorted(unfinished.items())))
     return results
+
+
+def _alpha_search_result(results: SweepResults, coords: dict[str, Any],
+                         task: TaskModel | None) -> None:
+    """An α search's trials, when the cell ran one and it finished."""
+    if task is None or task.state != TaskState.SUCCEEDED or not task.summary:
+        return
+    results.alpha_searches.append(AlphaSearchResult(
+        target_demos=coords["target_demos"], sim_demos=coords["sim_demos"],
+        trials=[AlphaSearchTrial(alpha=t["alpha"], objective=t["objective"],
+                                 n_trials=t.get("n_trials")) for t in task.summary["trials"]],
+        study_name=task.summary.get("study_name", task.id[:12])))
 
 
 def _variant(sim_shifts: dict[str, Any]) -> str | None:

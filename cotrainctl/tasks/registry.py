@@ -22,6 +22,7 @@ SHIPPED_KINDS: dict[str, str] = {
     "eval": "cotrainctl.tasks.eval:EvalTask",
     "probe": "cotrainctl.tasks.analysis:ProbeTask",
     "knn": "cotrainctl.tasks.analysis:KnnTask",
+    "alpha_search": "cotrainctl.tasks.alpha_search:AlphaSearchTask",
 }
 
 _loaded: dict[str, TaskKind] = {}

@@ -61,3 +61,26 @@ sweep:
 """
     cells = cells_of(text)
     assert [c.datasets.sim.shifts["color_mean"] for c in cells] == [0, 0.05, 0.2, 0.5]
+
+
+def test_alpha_search_replaces_the_alpha_grid() -> None:
+    from cotrainctl.plan.builder import build_plan
+    from cotrainctl.recipe.loader import load_recipe_text
+
+    text = """\
+name: search
+datasets:
+  target: {demos: [10, 50]}
+  sim: {env: sim, demos: 400}
+sweep:
+  alpha: {search: optuna, trials: 6, seed: 3}
+"""
+    loaded = load_recipe_text(text, "s.yaml")
+    cells = expand(loaded.recipe, loaded.source)
+    assert [c.alpha_label for c in cells] == ["optuna", "optuna"]
+    plan = build_plan(loaded.recipe, cells)
+    searches = [t for t in plan.tasks.values() if t.kind == "alpha_search"]
+    assert len(searches) == 2 and not [t for t in plan.tasks.values() if t.kind == "train"]
+    assert {t.params["trials"] for t in searches} == {6}
+    assert all("alpha" not in t.params["train"] and set(t.inputs) == {"target", "sim", "test"}
+               for t in searches)
