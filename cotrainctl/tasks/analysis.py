@@ -41,6 +41,8 @@ TARGET_LABEL = 1
 DATASET_ROLES: tuple[str, ...] = ("target", "sim")
 #: environments the ``knn`` kind rolls out in, in order
 ROLLOUT_ENVS: tuple[str, ...] = ("target", "sim")
+#: query × training distances computed at once (bounds the memory of large D_S to ≈1 GB)
+DISTANCE_BLOCK = 20_000_000
 #: decimals of the action chunks in the summary (10 µm; keeps knn.json modest)
 CHUNK_DECIMALS = 5
 
@@ -455,6 +457,7 @@ class KnnTask(TaskKind):
                 train.is_target,
                 k=p.k,
                 tau=p.tau,
+                batch=max(1, DISTANCE_BLOCK // len(train.is_target)),
             )
             rows.append(
                 {
