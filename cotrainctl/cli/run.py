@@ -45,12 +45,12 @@ def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
             table.add_row("…", f"{len(plan.cells) - limit} more", "", "", "", "", "")
         out.print(table)
     counts, requests, shared = plan.counts(), plan.requests(), shared_by_kind(plan)
-    table = Table("kind", "tasks", "requested by cells", "shared tasks", title="task graph",
+    table = Table("kind", "tasks", "asked for", "shared tasks (users)", title="task graph",
                   title_justify="left")
     for kind in sorted(counts):
         n_shared, served = shared.get(kind, (0, 0))
         table.add_row(kind, str(counts[kind]), str(requests.get(kind, 0)),
-                      f"{n_shared} ({served} uses by cells)" if n_shared else "0")
+                      f"{n_shared} ({served})" if n_shared else "0")
     out.print(table)
     if plan.generators:
         table = Table("generator", "shards", "views (first N episodes)", title="datasets",

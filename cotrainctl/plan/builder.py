@@ -52,19 +52,25 @@ class Plan:
         return Counter(spec.kind for spec in self.tasks.values())
 
     def requests(self) -> Counter[str]:
-        """How many (cell, role) slots ask for a task of each kind, before dedup."""
+        """How often each kind is asked for (by cells and as an input), before dedup."""
         kinds: Counter[str] = Counter()
         for cell in self.cells:
             for task in cell.tasks.values():
                 kinds[self.tasks[task].kind] += 1
+        for spec in self.tasks.values():
+            for dep in spec.inputs.values():
+                kinds[self.tasks[dep].kind] += 1
         return kinds
 
     def shared(self) -> dict[str, int]:
-        """Task id → number of cells using it, for tasks used by more than one cell."""
+        """Task id → its users (cells naming it, tasks taking it as input), if more than one."""
         users: Counter[str] = Counter()
         for cell in self.cells:
             for task in set(cell.tasks.values()):
                 users[task] += 1
+        for spec in self.tasks.values():
+            for dep in set(spec.inputs.values()):
+                users[dep] += 1
         return {task: n for task, n in users.items() if n > 1}
 
     def topological(self) -> list[TaskSpec]:
@@ -214,13 +220,12 @@ class PlanBuilder:
         n_sim = sim_spec.demos if sim_spec is not None and isinstance(sim_spec.demos, int) else None
         roles: dict[str, str] = {}
         inputs: dict[str, str] = {"test": self.test_set(cell, image_size)}
-        roles["test_data"] = inputs["test"]
         if cell.alpha_value > 0:
-            inputs["target"] = roles["target_data"] = self.dataset(
+            inputs["target"] = self.dataset(
                 target_spec, n_target, target_spec.image_size or image_size, "target"
             )
         if cell.alpha_value < 1 and sim_spec is not None:
-            inputs["sim"] = roles["sim_data"] = self.dataset(
+            inputs["sim"] = self.dataset(
                 sim_spec, n_sim, sim_spec.image_size or image_size, "sim"
             )
         if cell.alpha_search is not None:
@@ -252,7 +257,6 @@ class PlanBuilder:
                     target_spec, n_target, target_spec.image_size or image_size, "target"
                 ),
             }
-            roles["target_data"] = ft_inputs["target"]
             ft_params = {
                 "steps": finetune.steps,
                 "lr": cell.train.lr * finetune.lr_scale,

@@ -19,9 +19,13 @@ def canonical_json(value: Any) -> str:
 
 
 def task_id(kind: str, version: int, params: dict[str, Any], inputs: dict[str, str]) -> str:
-    payload = canonical_json(
-        {"kind": kind, "version": version, "params": params, "inputs": sorted(inputs.items())}
-    )
+    return _hash(kind, version, canonical_json(params), inputs)
+
+
+def _hash(kind: str, version: int, params_json: str, inputs: dict[str, str]) -> str:
+    # exactly canonical_json({"inputs", "kind", "params", "version"}), built from the parts
+    payload = (f'{{"inputs":{canonical_json(sorted(inputs.items()))},'
+               f'"kind":{json.dumps(kind)},"params":{params_json},"version":{int(version)}}}')
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -35,12 +39,15 @@ class TaskSpec:
     inputs: dict[str, str]  # role → input task id
     label: str
     id: str = field(default="")
+    #: canonical JSON of ``params`` (what the id hashes; stored as is)
+    params_json: str = field(default="", repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not self.params_json:
+            object.__setattr__(self, "params_json", canonical_json(self.params))
         if not self.id:
-            object.__setattr__(
-                self, "id", task_id(self.kind, self.version, self.params, self.inputs)
-            )
+            object.__setattr__(self, "id", _hash(self.kind, self.version, self.params_json,
+                                                 self.inputs))
 
     @property
     def short_id(self) -> str:

@@ -243,7 +243,7 @@ class _SectionCache:
     def get(self, section: str, overrides: list[tuple[str, Any]]) -> Any:
         if not overrides:
             return getattr(self.recipe, section)
-        key = (section, json.dumps(overrides, sort_keys=True, default=str))
+        key = (section, repr(overrides))  # values are plain YAML data: repr is exact
         if key not in self.cache:
             data = copy.deepcopy(self.base[section]) or {}
             for path, value in overrides:

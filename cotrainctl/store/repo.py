@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -14,6 +15,7 @@ from cotrainctl.errors import UsageError
 from cotrainctl.plan.builder import Plan
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import (
+    Base,
     CellModel,
     CellTaskModel,
     EdgeModel,
@@ -21,7 +23,6 @@ from cotrainctl.store.models import (
     SweepTaskModel,
     TaskModel,
     TaskState,
-    table,
 )
 
 CHUNK = 900  # stays under SQLite's bound-parameter limit
@@ -37,6 +38,27 @@ def existing_task_ids(session: Session, ids: Sequence[str]) -> set[str]:
     for part in chunks(list(ids)):
         found.update(session.scalars(select(TaskModel.id).where(TaskModel.id.in_(part))))
     return found
+
+
+def bulk_insert(session: Session, table_name: str, columns: Sequence[str],
+                rows: Sequence[tuple[Any, ...]]) -> None:
+    """Insert many rows through the driver's executemany (JSON columns given as JSON text).
+
+    Planning a 100k-task grid inserts a few hundred thousand rows; SQLAlchemy's per-row
+    parameter processing would cost more than the database does.
+    """
+    if not rows:
+        return
+    connection = session.connection()
+    style = connection.dialect.paramstyle
+    marks = {"qmark": "?", "format": "%s", "pyformat": "%s"}.get(style)
+    quoted = ", ".join(connection.dialect.identifier_preparer.quote(c) for c in columns)
+    if marks is None:  # an unusual driver: go through SQLAlchemy
+        session.execute(insert(Base.metadata.tables[table_name]),
+                        [dict(zip(columns, row, strict=True)) for row in rows])
+        return
+    sql = f"INSERT INTO {table_name} ({quoted}) VALUES ({', '.join([marks] * len(columns))})"
+    connection.exec_driver_sql(sql, list(rows))
 
 
 def record_plan(
@@ -74,60 +96,26 @@ def record_plan(
         session.flush()
         known = existing_task_ids(session, list(plan.tasks))
         new_tasks = [t for t in plan.tasks.values() if t.id not in known]
-        if new_tasks:
-            session.execute(
-                insert(table(TaskModel)),
-                [
-                    {
-                        "id": t.id,
-                        "kind": t.kind,
-                        "version": t.version,
-                        "params": t.params,
-                        "label": t.label,
-                        "state": TaskState.PENDING,
-                        "attempts": 0,
-                        "retry_after": 0.0,
-                        "lease_expires": 0.0,
-                        "events_offset": 0,
-                        "created_at": now,
-                        "updated_at": now,
-                    }
-                    for t in new_tasks
-                ],
-            )
-            edges = [
-                {"task_id": t.id, "role": role, "input_id": dep}
-                for t in new_tasks
-                for role, dep in t.inputs.items()
-            ]
-            if edges:
-                session.execute(insert(table(EdgeModel)), edges)
+        bulk_insert(session, "tasks", (
+            "id", "kind", "version", "params", "label", "state", "attempts", "retry_after",
+            "lease_expires", "events_offset", "created_at", "updated_at"), [
+            (t.id, t.kind, t.version, t.params_json, t.label, TaskState.PENDING, 0, 0.0, 0.0, 0,
+             now, now) for t in new_tasks])
+        bulk_insert(session, "edges", ("task_id", "role", "input_id"), [
+            (t.id, role, dep) for t in new_tasks for role, dep in t.inputs.items()])
         session.execute(delete(SweepTaskModel).where(SweepTaskModel.sweep_id == sweep.id))
-        session.execute(
-            insert(table(SweepTaskModel)),
-            [{"sweep_id": sweep.id, "task_id": t} for t in plan.tasks],
-        )
+        bulk_insert(session, "sweep_tasks", ("sweep_id", "task_id"),
+                    [(sweep.id, t) for t in plan.tasks])
         old_cells = select(CellModel.id).where(CellModel.sweep_id == sweep.id)
         session.execute(delete(CellTaskModel).where(CellTaskModel.cell_id.in_(old_cells)))
         session.execute(delete(CellModel).where(CellModel.sweep_id == sweep.id))
+        bulk_insert(session, "cells", ("sweep_id", "index", "coords"),
+                    [(sweep.id, c.index, json.dumps(c.coords)) for c in plan.cells])
         if plan.cells:
-            session.execute(
-                insert(table(CellModel)),
-                [{"sweep_id": sweep.id, "index": c.index, "coords": c.coords} for c in plan.cells],
-            )
-            ids = dict(
-                session.execute(
-                    select(CellModel.index, CellModel.id).where(CellModel.sweep_id == sweep.id)
-                ).all()
-            )
-            session.execute(
-                insert(table(CellTaskModel)),
-                [
-                    {"cell_id": ids[c.index], "role": role, "task_id": task}
-                    for c in plan.cells
-                    for role, task in c.tasks.items()
-                ],
-            )
+            ids = dict(session.execute(select(CellModel.index, CellModel.id)
+                                       .where(CellModel.sweep_id == sweep.id)).all())
+            bulk_insert(session, "cell_tasks", ("cell_id", "role", "task_id"), [
+                (ids[c.index], role, task) for c in plan.cells for role, task in c.tasks.items()])
         return sweep.id, len(new_tasks)
 
 
