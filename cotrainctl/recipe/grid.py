@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import copy
 import itertools
-import json
 from collections.abc import Iterator
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
 from cotrainctl.errors import RecipeError
-from cotrainctl.recipe.loader import SourceMap, format_validation_error
+from cotrainctl.recipe.loader import SourceMap, format_validation_error, model_in
 from cotrainctl.recipe.models import (
     AlphaSearch,
     AnalysisSection,
@@ -75,17 +74,7 @@ def _check_path(path: str) -> str | None:
         if fields is None or part not in fields:
             allowed = ", ".join(sorted(fields)) if fields else "none"
             return f"'{part}' is not a field of '{'.'.join(parts[:i])}' (fields: {allowed})"
-        model = _submodel(fields[part].annotation)
-    return None
-
-
-def _submodel(annotation: Any) -> Any:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in getattr(annotation, "__args__", ()) or ():
-        found = _submodel(arg)
-        if found is not None:
-            return found
+        model = model_in(fields[part].annotation)
     return None
 
 
