@@ -31,3 +31,12 @@ def test_planned_params_validate(kind: str) -> None:
     model = get_kind(kind).Params
     for spec in specs:
         model.model_validate(spec.params)
+
+
+def test_alpha_search_params_validate() -> None:
+    text = RECIPE.replace("  alpha: [0, natural, 1]", "  alpha: {search: optuna, trials: 3}")
+    loaded = load_recipe_text(text, "kinds.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    specs = [t for t in plan.tasks.values() if t.kind == "alpha_search"]
+    assert len(specs) == 1
+    get_kind("alpha_search").Params.model_validate(specs[0].params)
