@@ -9,9 +9,9 @@ Presets:
 
 * ``paper`` — the sizes of the paper's configs: two width-64 ResNet18s, U-Net (256, 512, 1024),
   diffusion-step embedding 128, 128² images cropped to 112².
-* ``small`` — width-32 ResNet18s, U-Net (128, 256, 512), 96² images cropped to 84².
-* ``tiny`` — width-16 ResNet18s, U-Net (64, 128, 256), 64² images cropped to 56²; a training
-  step at batch 64 takes a fraction of a second on a 2-core CPU.
+* ``small`` — width-32 ResNet18s, U-Net (128, 256, 512), 64² images cropped to 56².
+* ``tiny`` — width-16 ResNet18s, U-Net (64, 128, 256), 48² images cropped to 42²; a training
+  step at batch 64 takes about half a second on one CPU core.
 """
 
 from __future__ import annotations
@@ -112,8 +112,8 @@ class PolicyConfig:
     """
 
     preset: str = "tiny"
-    image_size: int = 64
-    crop_size: int = 56
+    image_size: int = 48
+    crop_size: int = 42
     cameras: tuple[str, ...] = CAMERAS
     resnet_width: int = 16
     keypoints: int = 16
@@ -261,8 +261,8 @@ def feature_map_side(crop_size: int) -> int:
 _PRESET_FIELDS: dict[str, dict[str, Any]] = {
     "paper": {"image_size": 128, "crop_size": 112, "resnet_width": 64, "keypoints": 32,
               "down_dims": (256, 512, 1024), "diffusion_step_embed_dim": 128},
-    "small": {"image_size": 96, "crop_size": 84, "resnet_width": 32, "keypoints": 32,
+    "small": {"image_size": 64, "crop_size": 56, "resnet_width": 32, "keypoints": 32,
               "down_dims": (128, 256, 512), "diffusion_step_embed_dim": 128},
-    "tiny": {"image_size": 64, "crop_size": 56, "resnet_width": 16, "keypoints": 16,
+    "tiny": {"image_size": 48, "crop_size": 42, "resnet_width": 16, "keypoints": 16,
              "down_dims": (64, 128, 256), "diffusion_step_embed_dim": 64},
 }
