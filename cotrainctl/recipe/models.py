@@ -15,7 +15,7 @@ PRESETS = ("tiny", "small", "paper")
 STRATEGIES = ("vanilla", "one_hot", "cfg", "mmd", "adversarial")
 EXPERTS = ("planner", "teleop")
 #: image size (pixels, square) each preset renders at when the recipe does not say
-PRESET_IMAGE_SIZE = {"tiny": 48, "small": 64, "paper": 96}
+PRESET_IMAGE_SIZE = {"tiny": 48, "small": 64, "paper": 128}
 
 Alpha = float | Literal["natural"]
 ShiftValue = float | int | str
