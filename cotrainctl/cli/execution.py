@@ -45,12 +45,12 @@ class RunDisplay:
         if self.live is not None:
             self.live.__exit__(*exc)
 
-    def __call__(self, coordinator: Coordinator) -> None:
+    def __call__(self, coordinator: Coordinator, *, final: bool = False) -> None:
         for line in coordinator.events[self.printed:]:
             err.print(f"  {line}", highlight=False, markup=False)
         self.printed = len(coordinator.events)
         now = time.time()
-        if now - self.last_draw < 0.5:
+        if now - self.last_draw < 0.5 and not final:
             return
         self.last_draw = now
         counts = coordinator.counts()
@@ -103,7 +103,7 @@ def execute_plan(plan: Plan, loaded: LoadedRecipe, *, recipe_path: str, override
     try:
         with display:
             outcome = coordinator.run()
-            display(coordinator)
+            display(coordinator, final=True)
     finally:
         runner.close()
     counts = outcome.counts
