@@ -82,17 +82,18 @@ def execute_plan(plan: Plan, loaded: LoadedRecipe, *, recipe_path: str, override
     """Record the plan, run it to completion on the runner, print the outcome. Exit code."""
     from cotrainctl.runners.profile import load_runner
     from cotrainctl.store.db import Store, resolve_store
-    from cotrainctl.store.repo import record_plan, sweep_task_ids
+    from cotrainctl.store.repo import record_plan
 
     # the runner profile is checked before the store is opened: bad input changes nothing
     runner, lease_s = load_runner(runner_path, resolve_store(store_location)[1].root)
     store = Store.open(store_location)
     recipe = loaded.recipe
-    sweep_id, new = record_plan(store, plan, recipe_path=recipe_path, recipe_text=loaded.text,
+    _, new = record_plan(store, plan, recipe_path=recipe_path, recipe_text=loaded.text,
                                 overrides=overrides, retries=recipe.retries,
                                 retry_backoff_s=recipe.retry_backoff_s)
-    with store.session(readonly=True) as session:
-        task_ids = sweep_task_ids(session, sweep_id)
+    # plan order is cell by cell, inputs first: a cell's evaluation runs soon after its
+    # training instead of after every training of the sweep
+    task_ids = list(plan.tasks)
     err.print(f"sweep [bold]{plan.name}[/]: {len(plan.cells)} cells, {len(task_ids)} tasks "
               f"({new} new) in {store.url}")
     overrides_by_kind = getattr(getattr(runner, "profile", None), "overrides", {}) or {}
