@@ -183,4 +183,4 @@ def test_the_planned_analysis_tasks_validate_against_the_kinds() -> None:
         assert spec.version == kind.version
         assert set(spec.inputs) == {"policy", "target", "sim"}
         if spec.kind == "knn":
-            assert (params.k, params.rollouts, params.image_size) == (3, 10, 96)
+            assert (params.k, params.rollouts, params.image_size) == (3, 10, 128)
