@@ -9,7 +9,7 @@
 name: quickstart
 description: Does cotraining with 50 planner demos help a policy trained on 5 or 10 teleop demos?
 policy: {preset: tiny, image_size: 40}
-train: {steps: 1000, batch_size: 32, lr: 3.0e-4, warmup_steps: 100, checkpoints: 2, device: cpu}
+train: {steps: 800, batch_size: 32, lr: 3.0e-4, warmup_steps: 100, checkpoints: 2, device: cpu}
 datasets:
   target: {env: target, expert: teleop, demos: [5, 10], shard_size: 5}
   sim: {env: sim, expert: planner, demos: 50, shard_size: 10}
