@@ -16,4 +16,4 @@ datasets:
   test: {demos: 6}
 sweep:
   alpha: [natural, 0.5, 1]
-eval: {env: target, trials: 10, checkpoints: latest, prune: none, n_envs: 1}
+eval: {env: target, trials: 8, checkpoints: latest, prune: none, n_envs: 1}
