@@ -27,7 +27,8 @@ def handle_errors(app: Any) -> int:
         sys.argv.remove("--debug")
         os.environ["COTRAINCTL_DEBUG"] = "1"
     try:
-        app(standalone_mode=False)
+        # without standalone mode click returns a command's typer.Exit code instead of exiting
+        code = app(standalone_mode=False)
     except CotrainError as exc:
         if debug_enabled():
             raise
@@ -50,4 +51,4 @@ def handle_errors(app: Any) -> int:
             err.print("aborted")
             return EXIT_INTERRUPTED
         raise
-    return EXIT_OK
+    return code if isinstance(code, int) else EXIT_OK

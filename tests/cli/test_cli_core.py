@@ -117,3 +117,22 @@ def test_docs_reference_is_current() -> None:
     path = Path(__file__).resolve().parents[2] / "docs" / "recipe-reference.md"
     assert path.read_text() == recipe_reference_markdown(), (
         "docs/recipe-reference.md is stale: run cotrainctl schema --docs docs/recipe-reference.md")
+
+
+def test_exit_code_of_a_command_is_returned(monkeypatch, capsys, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    import typer
+
+    from cotrainctl.cli.common import handle_errors
+
+    app = typer.Typer()
+
+    @app.command()
+    def interrupted() -> None:
+        raise typer.Exit(130)
+
+    @app.command()
+    def other() -> None:
+        pass
+
+    monkeypatch.setattr(sys, "argv", ["x", "interrupted"])
+    assert handle_errors(app) == 130
