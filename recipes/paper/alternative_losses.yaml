@@ -1,7 +1,7 @@
 # Reproduces: Section VII-B "Alternative cotraining loss" (Table III): vanilla cotraining vs
 # an MMD penalty and an adversarial domain loss on the observation embedding, λ swept 1e-4…1.
 #
-# Cost: (1 + 5 + 5) variants × 2 α = 22 policies, 22 × 200 trials, ≈ 140 GPU-hours.
+# Cost: (1 + 5 + 5) variants × 2 α = 22 policies × 60k steps (1.3 M steps), 22 × 200 trials.
 name: alternative-losses
 description: Vanilla vs MMD vs adversarial representation alignment.
 policy: {preset: paper}

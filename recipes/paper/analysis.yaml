@@ -4,8 +4,8 @@
 # curves of policies deployed in target and in sim (Fig. 10) — each policy is evaluated in
 # both environments.
 #
-# Cost: 3 policies, 3 × 2 envs × 200 trials, plus probes and kNN on each (minutes on a GPU);
-# ≈ 18 GPU-hours of training.
+# Cost: 3 policies, 3 × 2 envs × 200 trials, plus a probe and a kNN analysis of each;
+# 3 × 60k = 180k optimizer steps.
 name: analysis
 description: Why cotraining works — discernibility, coverage and behaviour.
 policy: {preset: paper}

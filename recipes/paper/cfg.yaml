@@ -2,7 +2,7 @@
 # sim2target gap with guidance weight w. One CFG policy per α serves every w (the weight is an
 # evaluation option), so w adds evaluations, not trainings.
 #
-# Cost: 3 policies, 3 × 5 weights × 200 = 3,000 trials, ≈ 18 GPU-hours of training.
+# Cost: 3 policies × 60k steps (180k steps), 3 × 5 weights × 200 = 3,000 trials.
 name: cfg
 description: CFG policies evaluated at guidance weights w ∈ {0, 0.25, 0.5, 1, 2}.
 policy: {preset: paper, strategy: cfg, cfg_drop_prob: 0.1}

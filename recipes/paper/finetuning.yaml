@@ -2,7 +2,7 @@
 # pretraining then finetuning on D_T, versus cotraining, versus cotraining then finetuning.
 #
 # Cost: 4 sim-only + 2 × 4 × 4 cotrained policies, each finetuned (lr ÷ 10, 10k steps):
-# 36 trainings + 36 finetunings, 72 evaluations × 200 trials; ≈ 250 GPU-hours (paper preset).
+# 36 trainings (2.2 M steps) + 40 finetunings (0.4 M steps), 76 evaluations × 200 trials.
 name: finetuning
 description: Sim-only pretrain + finetune vs cotrain vs cotrain + finetune.
 policy: {preset: paper}

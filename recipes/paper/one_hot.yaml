@@ -2,7 +2,7 @@
 # discernibility): vanilla cotraining vs a 2-dim domain code in the conditioning (target code
 # at inference).
 #
-# Cost: 2 strategies × 2 × 2 × 3 α = 24 policies, 24 × 200 trials, ≈ 145 GPU-hours.
+# Cost: 2 strategies × 2 × 2 × 3 α = 24 policies × 60k steps (1.4 M steps), 24 × 200 trials.
 name: one-hot
 description: Vanilla vs one-hot domain conditioning.
 policy: {preset: paper}

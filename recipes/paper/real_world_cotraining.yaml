@@ -8,7 +8,7 @@
 #   cotrainctl export TASK -o bundle/      (run it on the robot)
 #   cotrainctl record TASK --trials results.csv
 # Cost: 29 policies, 29 × 20 = 580 real trials, 4,000 sim demos; paper preset, 60k steps at
-# batch 64: ≈ 4 GPU-hours per policy (bench/bench_train.py), ≈ 120 GPU-hours.
+# batch 64: 1.7 M optimizer steps in all.
 name: real-world-cotraining
 description: Sim-and-real cotraining with imported real demonstrations.
 policy: {preset: paper}

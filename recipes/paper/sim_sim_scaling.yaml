@@ -4,8 +4,7 @@
 #
 # Cost: 81 policies (α = 0 trained once per |D_S|, α = 1 once per |D_T|), 81 × 200 = 16,200
 # evaluation trials before pruning (Bayesian pruning of 4 checkpoints typically saves 40–60 %),
-# 20,000 + 3 × 150 + 20 demos. Paper preset, 60k steps at batch 128: ≈ 6 GPU-hours per policy
-# on one H100-class GPU (bench/bench_train.py), ≈ 500 GPU-hours in all plus evaluation.
+# 4,000 + 150 + 20 demos, 81 × 60k = 4.9 M optimizer steps at batch 128.
 name: sim-sim-scaling
 description: Sim-and-sim cotraining over |D_T| × |D_S| × α with the paper's grid.
 policy: {preset: paper}
