@@ -293,7 +293,7 @@ def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source:
         if datasets.sim is None or natural is None:
             raise RecipeError([f"{source.where('sweep.alpha')}: sweep.alpha: an α search needs "
                                "datasets.target.demos and datasets.sim.demos as numbers"])
-        return CellConfig.model_construct(
+        return CellConfig(
             index=index, datasets=datasets, policy=parts["policy"], train=train,
             finetune=parts["finetune"], eval=parts["eval"], analysis=parts["analysis"],
             axes=combo, alpha_label="optuna", alpha_value=natural, natural_alpha=natural,
@@ -310,7 +310,7 @@ def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source:
         value = natural
     else:
         value = float(train.alpha)
-    return CellConfig.model_construct(
+    return CellConfig(
         index=index, datasets=datasets, policy=parts["policy"], train=train,
         finetune=parts["finetune"], eval=parts["eval"], analysis=parts["analysis"],
         axes=combo, alpha_label=alpha_label(train.alpha), alpha_value=value,

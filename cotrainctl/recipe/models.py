@@ -7,6 +7,7 @@ grid; :mod:`cotrainctl.recipe.grid` expands them into cells, each a :class:`Cell
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -198,8 +199,13 @@ class Recipe(Strict):
     retry_backoff_s: float = Field(5.0, ge=0)
 
 
-class CellConfig(Strict):
-    """One point of the grid: the recipe with every axis fixed to a scalar."""
+@dataclass(frozen=True, slots=True)
+class CellConfig:
+    """One point of the grid: the recipe with every axis fixed to a scalar.
+
+    A plain dataclass, not a model: its parts are already validated sections, and a
+    100k-task grid builds tens of thousands of cells.
+    """
 
     index: int
     datasets: Datasets
