@@ -84,9 +84,12 @@ class PlanBuilder:
         self.tasks: dict[str, TaskSpec] = {}
         self.generators: dict[str, dict[str, Any]] = {}
         self._datasets: dict[tuple[Any, ...], tuple[Any, str]] = {}
+        # cells share validated sections: params (and their JSON) are computed once per section
+        self._params: dict[tuple[Any, ...], tuple[Any, dict[str, Any], str]] = {}
 
-    def _add(self, kind: str, params: dict[str, Any], inputs: dict[str, str], label: str) -> str:
-        spec = TaskSpec(kind, KIND_VERSIONS[kind], params, inputs, label)
+    def _add(self, kind: str, params: dict[str, Any], inputs: dict[str, str], label: str,
+             params_json: str = "") -> str:
+        spec = TaskSpec(kind, KIND_VERSIONS[kind], params, inputs, label, params_json=params_json)
         if spec.id not in self.tasks:
             self.tasks[spec.id] = spec
         return spec.id
@@ -169,6 +172,14 @@ class PlanBuilder:
         return self.dataset(spec, test.demos if test.path is None else None, image_size, "test")
 
     # -- policies --------------------------------------------------------------------------------
+    def _cached(self, key: tuple[Any, ...], keep_alive: Any,
+                make: Any) -> tuple[dict[str, Any], str]:
+        if key not in self._params:
+            params = make()
+            self._params[key] = (keep_alive, params, canonical_json(params))
+        _, params, text = self._params[key]
+        return params, text
+
     def train_params(self, cell: CellConfig) -> dict[str, Any]:
         policy, train = cell.policy, cell.train
         strategy, weight = policy.strategy, policy.loss_weight
@@ -238,12 +249,18 @@ class PlanBuilder:
             f"{n_target if cell.alpha_value > 0 else '-'} "
             f"|D_S|={n_sim if cell.alpha_value < 1 else '-'} seed {cell.train.seed}"
         )
-        roles["train"] = self._add("train", self.train_params(cell), inputs, train_label)
+        train_params, train_json = self._cached(
+            (id(cell.policy), id(cell.train), cell.alpha_value), (cell.policy, cell.train),
+            lambda: self.train_params(cell))
+        roles["train"] = self._add("train", train_params, inputs, train_label, train_json)
         ev = cell.eval
-        eval_params = self.eval_params(cell, image_size) if ev is not None else None
+        eval_params, eval_json = (None, "") if ev is None else self._cached(
+            (id(ev), id(cell.policy), image_size), (ev, cell.policy),
+            lambda: self.eval_params(cell, image_size))
         if eval_params is not None:
             roles["eval"] = self._add(
-                "eval", eval_params, {"policy": roles["train"]}, f"eval {eval_params['env']} ← {train_label}"
+                "eval", eval_params, {"policy": roles["train"]},
+                f"eval {eval_params['env']} ← {train_label}", eval_json,
             )
         finetune = cell.finetune
         variant = (

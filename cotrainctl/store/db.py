@@ -67,6 +67,7 @@ def _sqlite_pragmas(engine: Engine, begin: str) -> None:
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA cache_size=-131072")  # 128 MiB: large plans are index-bound
         cursor.close()
 
     @event.listens_for(engine, "begin")
