@@ -7,7 +7,7 @@ Each finished trial is appended to ``trials.jsonl`` in the workdir and reported 
 ``ctx.record("trials", …)``, so an interrupted evaluation resumes at the first unfinished trial.
 
 Outputs: ``results.json`` (per checkpoint n, successes, rate, se; the best checkpoint; the
-pruning log), ``trials.jsonl`` (every trial) and ``videos/<checkpoint>/trial_XXXX.gif``.
+pruning log), ``trials.jsonl`` (every trial) and ``videos/<checkpoint>/trial_<n>.gif``.
 """
 
 from __future__ import annotations
