@@ -261,31 +261,20 @@ def test_failing_task_reports_exit_code_and_trace(
 
 
 def test_time_limit_requeues_and_resumes(slurm_env: dict[str, str], tmp_path: Path) -> None:
-    # Slurm may send the warning signal up to a minute early, so with a 1-minute limit a run
-    # lasts anywhere between a second and 30 s: allow many requeues and 30 s of work in total.
-    runner = make_runner(tmp_path, slurm_env["partition"], max_requeues=12)
-    item = make_item(tmp_path, "limited", 5, steps=15, step_s=2.0, time_min=1)
+    # Slurm may send the warning signal up to a minute early: with a 2-minute limit and a 30-s
+    # delay each run lasts 30-90 s (long enough to start Python and install submitit's handler),
+    # so 100 s of work needs at least one requeue. CI's slurm.conf lets a requeued job start
+    # again after 10 s (AuthInfo cred_expire) instead of the default two minutes.
+    runner = make_runner(tmp_path, slurm_env["partition"], max_requeues=6)
+    item = make_item(tmp_path, "limited", 5, steps=50, step_s=2.0, time_min=2)
     (handle,) = runner.submit([item])
-    deadline = time.monotonic() + 400
-    while True:
-        (state,) = runner.poll([handle])
-        if state.phase in FINISHED or time.monotonic() > deadline:
-            break
-        if state.phase is Phase.QUEUED and "BeginTime" in state.message:
-            # a requeued job waits two minutes before it is eligible again; skip the wait
-            subprocess.run(
-                ["scontrol", "update", f"JobId={handle.external_id}", "StartTime=now"],
-                check=False,
-                capture_output=True,
-                timeout=30,
-            )
-        time.sleep(1.0)
+    (state,) = wait_for(runner, [handle], FINISHED, timeout_s=480)
     assert state.phase is Phase.SUCCEEDED, state
-    assert state.summary["done"] == 15
+    assert state.summary["done"] == 50
     assert state.summary["starts"] >= 2
     assert state.summary["restart_count"] >= 1
     # resumed from the checkpoint: the last start did only what was left
-    assert state.summary["executed_last_start"] < 15
+    assert state.summary["executed_last_start"] < 50
     log = Path(item.log_path).read_text()
     assert log.count(f"slurm job {handle.external_id} ") == state.summary["starts"]
 
@@ -309,14 +298,6 @@ def test_preempted_job_is_requeued_and_resumes(slurm_env: dict[str, str], tmp_pa
         if victim_state.phase in FINISHED and urgent_state.phase in FINISHED:
             break
         assert time.monotonic() < deadline, (victim_state, urgent_state)
-        if victim_state.phase is Phase.QUEUED and "BeginTime" in victim_state.message:
-            # a requeued job waits two minutes before it is eligible again; skip the wait
-            subprocess.run(
-                ["scontrol", "update", f"JobId={victim_handle.external_id}", "StartTime=now"],
-                check=False,
-                capture_output=True,
-                timeout=30,
-            )
         time.sleep(1.0)
     assert urgent_state.phase is Phase.SUCCEEDED, urgent_state
     assert victim_state.phase is Phase.SUCCEEDED, victim_state
