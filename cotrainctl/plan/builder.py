@@ -203,6 +203,8 @@ class PlanBuilder:
             "bf16": train.bf16,
             "compile": train.compile,
             "image_size": policy.resolved_image_size(),
+            # only when set, so recipes without it keep their task ids
+            **({"down_dims": list(policy.down_dims)} if policy.down_dims else {}),
         }
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:

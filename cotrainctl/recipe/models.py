@@ -78,6 +78,17 @@ class PolicySection(Strict):
         None, ge=0, description="λ of the MMD or adversarial term.")
     cfg_drop_prob: float = Field(0.1, ge=0, le=1, description="CFG: domain-code dropout.")
     image_size: int | None = Field(None, gt=0, description="Image size; default by preset.")
+    down_dims: list[int] | None = Field(
+        None, min_length=1, max_length=5,
+        description="U-Net channel widths, multiples of 8 (default by preset: tiny "
+                    "[64, 128, 256], small [128, 256, 512], paper [256, 512, 1024]).")
+
+    @field_validator("down_dims")
+    @classmethod
+    def _down_dims(cls, value: list[int] | None) -> list[int] | None:
+        if value is not None and any(d <= 0 or d % 8 for d in value):
+            raise ValueError(f"down_dims must be positive multiples of 8, got {value}")
+        return value
 
     @model_validator(mode="after")
     def _weights(self) -> PolicySection:

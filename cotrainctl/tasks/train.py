@@ -58,6 +58,8 @@ class TrainParams(TaskParams):
     compile: bool = False
     #: side of the stored images; None takes it from the datasets (the crop is derived)
     image_size: int | None = Field(default=None, gt=0)
+    #: U-Net channel widths; None takes the preset's
+    down_dims: tuple[int, ...] | None = None
 
 
 class FinetuneParams(TaskParams):
@@ -187,7 +189,13 @@ class TrainTask(TaskKind):
             adversarial_lambda=p.adversarial_lambda,
         )
         image_size = p.image_size or _image_size(ctx, roles)
-        policy_config = PolicyConfig.from_preset(p.preset, image_size=image_size, strategy=strategy)
+        overrides = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
+        try:
+            policy_config = PolicyConfig.from_preset(
+                p.preset, image_size=image_size, strategy=strategy, **overrides
+            )
+        except ValueError as error:
+            raise TaskError(str(error)) from None
         keys = data_keys(policy_config)
         data = TrainData(
             test=_load_windows(ctx, "test", keys),

@@ -40,3 +40,24 @@ def test_alpha_search_params_validate() -> None:
     specs = [t for t in plan.tasks.values() if t.kind == "alpha_search"]
     assert len(specs) == 1
     get_kind("alpha_search").Params.model_validate(specs[0].params)
+
+
+def _train_params(text: str) -> list[dict]:
+    loaded = load_recipe_text(text, "kinds.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    return [t.params for t in plan.tasks.values() if t.kind == "train"]
+
+
+def test_down_dims_reach_the_train_params_only_when_set() -> None:
+    assert all("down_dims" not in p for p in _train_params(RECIPE))
+    narrow = RECIPE.replace("loss_weight: 0.1}", "loss_weight: 0.1, down_dims: [32, 64, 128]}")
+    params = _train_params(narrow)
+    assert params and all(p["down_dims"] == [32, 64, 128] for p in params)
+
+
+def test_bad_down_dims_are_a_recipe_error() -> None:
+    from cotrainctl.errors import RecipeError
+
+    bad = RECIPE.replace("loss_weight: 0.1}", "loss_weight: 0.1, down_dims: [32, 60]}")
+    with pytest.raises(RecipeError, match=r"kinds.yaml:2.*down_dims.*multiples of 8"):
+        load_recipe_text(bad, "kinds.yaml")

@@ -108,3 +108,15 @@ def test_params_and_resources() -> None:
     assert kind.resources(TrainParams(**PARAMS)).gpus == 0
     assert kind.resources(TrainParams(**{**PARAMS, "device": "cuda"})).gpus == 1
     assert get_kind("finetune").name == "finetune"
+
+
+def test_down_dims_override_shapes_the_unet(tmp_path, inputs) -> None:
+    params = {**PARAMS, "steps": 2, "checkpoints": 1, "down_dims": [32, 64, 128]}
+    out = run_inline("train", params, tmp_path, task_id="narrow", inputs=inputs)
+    summary = json.loads((out / "policy.json").read_text())
+    assert summary["policy"]["down_dims"] == [32, 64, 128]
+    policy = load_policy(out / "checkpoints" / "latest")
+    assert policy.config.down_dims == (32, 64, 128)
+    with pytest.raises(TaskError, match="down_dims"):
+        run_inline("train", {**params, "down_dims": [12]}, tmp_path, task_id="bad-dims",
+                   inputs=inputs)
