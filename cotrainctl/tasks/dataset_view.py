@@ -43,10 +43,10 @@ class DatasetViewTask(TaskKind):
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         assert isinstance(params, DatasetViewParams)
-        stores = [str(store_path(ctx.input(shard_role(k)))) for k in range(params.n_shards)]
-        dataset = EpisodeDataset.open(stores, params.n_episodes)
-        view = {"stores": stores, "n_episodes": params.n_episodes, "attrs": dataset.attrs,
-                "frames": dataset.n_frames}
+        shards = [ctx.input(shard_role(k)) for k in range(params.n_shards)]
+        dataset = EpisodeDataset.open([store_path(a) for a in shards], params.n_episodes)
+        view = {"stores": [_view_entry(a) for a in shards], "n_episodes": params.n_episodes,
+                "attrs": dataset.attrs, "frames": dataset.n_frames}
         (ctx.output_dir / VIEW_FILE).write_text(json.dumps(view, indent=2))
         ctx.progress(1, 1)
         return TaskResult({"episodes": dataset.n_episodes, "frames": dataset.n_frames})
@@ -54,6 +54,16 @@ class DatasetViewTask(TaskKind):
 
 def shard_role(index: int) -> str:
     return f"shard{index:05d}"
+
+
+def _view_entry(shard: InputArtifact) -> str:
+    """How a view names a shard's store: relative to the artifacts root when the store is a
+    generated shard inside it (so a store folder can be moved or copied whole), else absolute
+    (an import that references data in place)."""
+    store = store_path(shard)
+    if store == shard.path / "episodes.zarr" and shard.path.name == shard.task_id:
+        return f"{shard.path.parent.name}/{shard.task_id}/episodes.zarr"
+    return str(store.resolve())
 
 
 def store_path(artifact: InputArtifact) -> Path:
@@ -69,5 +79,8 @@ def open_dataset(artifact: InputArtifact, *, validate: bool = False) -> EpisodeD
     view_file = artifact.path / VIEW_FILE
     if view_file.exists():
         view: dict[str, Any] = json.loads(view_file.read_text())
-        return EpisodeDataset.open(view["stores"], view["n_episodes"], validate=validate)
+        # relative entries live in the same store: <artifacts>/<kind>/<id>/episodes.zarr
+        artifacts_root = artifact.path.parent.parent
+        stores = [artifacts_root / entry for entry in view["stores"]]
+        return EpisodeDataset.open(stores, view["n_episodes"], validate=validate)
     return EpisodeDataset.open(store_path(artifact), validate=validate)

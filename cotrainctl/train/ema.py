@@ -42,8 +42,12 @@ class EMA:
     def update(self, model: nn.Module) -> None:
         """Blend the model's current weights into the average."""
         decay = self.decay()
-        for averaged, current in zip(self.averaged.parameters(), model.parameters(), strict=True):
-            averaged.mul_(decay).add_(current.detach(), alpha=1.0 - decay)
+        averaged = list(self.averaged.parameters())
+        current = [p.detach() for p in model.parameters()]
+        if len(averaged) != len(current):
+            raise ValueError("EMA: the model's parameters differ from the averaged copy's")
+        torch._foreach_mul_(averaged, decay)
+        torch._foreach_add_(averaged, current, alpha=1.0 - decay)
         for averaged_buffer, buffer in zip(self.averaged.buffers(), model.buffers(), strict=True):
             averaged_buffer.copy_(buffer)
         self.step_count += 1

@@ -154,8 +154,11 @@ class Trainer:
         self.policy.to(self.device).train()
         self.ema = EMA(self.policy, config.ema_power, config.ema_max_decay)
         self.strategy = make_strategy(self.policy).to(self.device)
+        # foreach: one kernel per op over all tensors (the per-tensor loop costs ~10 % of a
+        # tiny-preset CPU step)
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.lr,
-                                           betas=config.betas, weight_decay=config.weight_decay)
+                                           betas=config.betas, weight_decay=config.weight_decay,
+                                           foreach=True)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, cosine_with_warmup(config.warmup_steps, config.steps))
         self.generator = torch.Generator().manual_seed(config.seed + 1)

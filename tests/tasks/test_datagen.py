@@ -139,3 +139,20 @@ def test_bookkeeping_lost_in_a_kill_is_rebuilt_from_the_store(tmp_path) -> None:
     rebuilt = json.loads((tmp_path / "w" / "output.staging" / "stats.json").read_text())
     assert rebuilt["lengths"] == stats["lengths"]
     assert rebuilt["path_lengths_m"][0] == pytest.approx(stats["path_lengths_m"][0], rel=1e-4)
+
+
+def test_a_store_folder_moved_whole_still_opens_its_dataset_views(tmp_path) -> None:
+    root = tmp_path / "store"
+    shards = [generate(root, k, 1, f"shard{k}") for k in range(2)]
+    inputs = {f"shard{k:05d}": {"task_id": f"shard{k}", "kind": "datagen", "params": {},
+                                "path": str(path)} for k, path in enumerate(shards)}
+    run_inline("dataset", {"n_episodes": 2, "n_shards": 2}, root, task_id="view", inputs=inputs)
+    view = json.loads((root / "artifacts" / "dataset" / "view" / "dataset.json").read_text())
+    assert view["stores"] == ["datagen/shard0/episodes.zarr", "datagen/shard1/episodes.zarr"]
+    moved = tmp_path / "moved"
+    root.rename(moved)
+    from cotrainctl.tasks.dataset_view import open_dataset
+
+    artifact = InputArtifact(role="target", task_id="view", kind="dataset", params={},
+                             path=moved / "artifacts" / "dataset" / "view")
+    assert open_dataset(artifact).n_episodes == 2
