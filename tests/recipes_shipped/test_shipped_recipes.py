@@ -16,7 +16,7 @@ RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 # recipe → (cells, task counts by kind); each line says where the number comes from
 EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # 2 |D_T| × 1 |D_S| × 3 α; α = 1 shared by nothing else here
-    "quickstart.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 9}),
+    "quickstart.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 8}),
     # 3 |D_T| × 5 |D_S| × 6 α + 13 cells with α = 0.1 = 103 cells. Trainings: α = 0 once per
     # |D_S| (5), α = 1 once per |D_T| (3), the other 4 α + 0.1 per cell (60 + 13) = 81.
     # Datasets: 80 sim shards (4000 / 50) + 3 target shards + 1 test shard; 9 views.
