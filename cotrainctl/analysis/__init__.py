@@ -1,4 +1,4 @@
-"""Analyses of a sweep's results: best α, plateaus, power laws, SE, probes, kNN attribution.
+"""Analyses of a sweep's results: best α, offline metrics, plateaus, power laws, SE, probes, kNN.
 
 Everything here works on plain records (:mod:`cotrainctl.analysis.results`) and arrays, so it
 runs from a notebook as well as from ``cotrainctl report``.
@@ -8,6 +8,7 @@ from cotrainctl.analysis.adapt import policy_result_from_eval
 from cotrainctl.analysis.alpha import AlphaCell, AlphaPoint, Pooled, alpha_cells, config_label
 from cotrainctl.analysis.behaviour import BehaviourCurve, mean_behaviour_curve
 from cotrainctl.analysis.knn import knn_target_shares, pair_distances
+from cotrainctl.analysis.offline import OfflineCell, last_checkpoint_value, offline_cells
 from cotrainctl.analysis.power_laws import PowerLawFit, fit_line_loglog, fit_power_law
 from cotrainctl.analysis.probes import ProbeFit, fit_probe
 from cotrainctl.analysis.results import (
@@ -37,6 +38,7 @@ __all__ = [
     "EquivalentData",
     "KnnResult",
     "Measure",
+    "OfflineCell",
     "PlateauCurve",
     "PlateauTest",
     "PolicyResult",
@@ -53,7 +55,9 @@ __all__ = [
     "fit_power_law",
     "fit_probe",
     "knn_target_shares",
+    "last_checkpoint_value",
     "mean_behaviour_curve",
+    "offline_cells",
     "pair_distances",
     "plateau_curves",
     "plateau_test",

@@ -186,6 +186,20 @@ class AlphaCell:
         return max(self.points, key=lambda p: (p.success, -p.alpha))
 
     @property
+    def rankable(self) -> bool:
+        """True when the α values of the cell differ in success, so that one of them is best.
+
+        A cell where every α failed every trial, where every α reached the same success rate,
+        or with a single α carries no signal to rank its mixing ratios.
+        """
+        return len({p.success for p in self.points if p.pooled.n_trials}) > 1
+
+    @property
+    def ranked_best(self) -> AlphaPoint | None:
+        """:attr:`best` when the cell is :attr:`rankable`, else None (nothing to mark ★)."""
+        return self.best if self.rankable else None
+
+    @property
     def best_cotrained(self) -> AlphaPoint | None:
         """The best α strictly between 0 and 1, None when the cell has none."""
         inner = [p for p in self.points if 0.0 < p.alpha < 1.0]

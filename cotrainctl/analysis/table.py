@@ -15,18 +15,21 @@ class Measure:
         value: The value; NaN when unknown.
         se: Its standard error; NaN when unknown.
         markers: Symbols shown after the value, e.g. ``"★"`` (best α) or ``"■"`` (natural α).
+        spec: Format spec of the value and its SE: ``".3f"`` for rates, ``"#.3g"`` (three
+            significant digits) for losses and MSEs that are far below 1.
     """
 
     value: float
     se: float = math.nan
     markers: str = ""
+    spec: str = ".3f"
 
     def __str__(self) -> str:
         if math.isnan(self.value):
             return "—"
-        text = f"{self.value:.3f}"
+        text = format(self.value, self.spec)
         if not math.isnan(self.se):
-            text += f" ± {self.se:.3f}"
+            text += f" ± {format(self.se, self.spec)}"
         return f"{text} {self.markers}" if self.markers else text
 
 

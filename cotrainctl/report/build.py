@@ -9,6 +9,7 @@ from pathlib import Path
 from rich.table import Table as RichTable
 
 from cotrainctl.analysis.alpha import AlphaCell, alpha_cells, is_plain, is_primary
+from cotrainctl.analysis.offline import offline_cells
 from cotrainctl.analysis.results import SweepResults
 from cotrainctl.analysis.scaling import METRICS, plateau_curves, power_law_summary
 from cotrainctl.analysis.stats import two_proportion_z
@@ -16,9 +17,11 @@ from cotrainctl.analysis.table import Measure, Table
 from cotrainctl.report import figures
 from cotrainctl.report.render import render_html, render_markdown, rich_table, write_csv
 from cotrainctl.report.sections import (
+    NO_SIGNAL_NOTE,
     FigureItem,
     Section,
     build_sections,
+    offline_headline_table,
     plateau_tables,
     power_laws_section,
 )
@@ -132,18 +135,18 @@ def build_report(
 def _headline_best(cells: Sequence[AlphaCell]) -> Table:
     rows = []
     for cell in cells:
-        best, natural, target = cell.best, cell.natural, cell.target_only
+        best, natural, target = cell.ranked_best, cell.natural, cell.target_only
         rows.append(
             [
                 cell.config,
                 "real" if cell.real else "sim",
                 cell.target_demos,
                 cell.sim_demos,
-                best.alpha_label,
-                Measure(best.success, best.se),
+                best.alpha_label if best else "—",
+                Measure(best.success, best.se) if best else None,
                 Measure(natural.success, natural.se) if natural else None,
                 Measure(target.success, target.se) if target and target.n_trials else None,
-                cell.improvement,
+                cell.improvement if best else None,
             ]
         )
     return Table(
@@ -161,15 +164,21 @@ def _headline_best(cells: Sequence[AlphaCell]) -> Table:
             "improvement ×",
         ],
         rows=rows,
+        notes=[] if all(cell.rankable for cell in cells) else [NO_SIGNAL_NOTE],
     )
 
 
 def headline_tables(results: SweepResults) -> list[RichTable]:
-    """The tables ``cotrainctl report`` prints: best α per cell, plateaus, power laws."""
+    """The tables ``cotrainctl report`` prints: best α per cell, target action MSE per α,
+    plateaus, power laws."""
     cells = alpha_cells(results.policies, where=is_primary)
+    offline = offline_cells(results.policies, "action_mse", where=is_primary)
     tables: list[Table] = []
     if cells:
         tables.append(_headline_best(cells))
+    if offline:
+        tables.append(offline_headline_table(offline))
+    if cells:
         plateau, _ = plateau_tables(plateau_curves(cells, results.policies))
         if plateau.rows:
             tables.append(plateau)
@@ -219,9 +228,9 @@ def _compare_best(
                 "real" if real else "sim",
                 target,
                 sim,
-                a.best.alpha_label,
+                a.best.alpha_label if a.rankable else "—",
                 Measure(a.best.success, a.best.se),
-                b.best.alpha_label,
+                b.best.alpha_label if b.rankable else "—",
                 Measure(b.best.success, b.best.se),
                 b.best.success - a.best.success,
                 p_value,

@@ -23,6 +23,7 @@ from matplotlib.patches import Circle, Rectangle
 from cotrainctl.analysis.alpha import AlphaCell
 from cotrainctl.analysis.behaviour import mean_behaviour_curve
 from cotrainctl.analysis.comparisons import Comparison, SearchComparison, SweepCurve
+from cotrainctl.analysis.offline import OfflineCell
 from cotrainctl.analysis.results import KnnResult, ProbeResult
 from cotrainctl.analysis.scaling import PlateauCurve, PowerLawSummary
 from cotrainctl.sim.geometry import get_shape
@@ -79,16 +80,17 @@ def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
                 capsize=2,
                 label=f"|D_S|={cell.sim_demos}",
             )
-            best = cell.best
-            axis.plot(
-                best.alpha,
-                best.success,
-                marker="*",
-                markersize=15,
-                color=colour,
-                markeredgecolor="black",
-                linestyle="none",
-            )
+            best = cell.ranked_best
+            if best is not None:
+                axis.plot(
+                    best.alpha,
+                    best.success,
+                    marker="*",
+                    markersize=15,
+                    color=colour,
+                    markeredgecolor="black",
+                    linestyle="none",
+                )
             natural = cell.natural
             if natural is not None:
                 axis.plot(
@@ -108,6 +110,71 @@ def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
         axis.legend(fontsize=7, loc="lower center")
     axes[0].set_ylabel("success rate")
     figure.suptitle(f"{title}   (★ best α, ■ natural α)")
+    return figure
+
+
+#: Draw the y axis on a log scale when the largest value is this many times the smallest.
+LOG_SPAN = 10.0
+
+
+def offline_alpha_figure(cells: Sequence[OfflineCell], title: str, ylabel: str) -> Figure:
+    """An offline metric vs α, one panel per |D_T|, one line per |D_S|; ★ lowest, ■ natural α.
+
+    Bars are ± SE over seeds (where a cell and α have several); the y axis is logarithmic when
+    the values span more than :data:`LOG_SPAN` times.
+    """
+    targets = sorted({c.target_demos for c in cells})
+    colours = _size_colours([c.sim_demos for c in cells])
+    figure = new_figure(columns=len(targets))
+    axes = figure.subplots(1, len(targets), squeeze=False, sharey=True)[0]
+    values = [p.mean for c in cells for p in c.points if p.mean > 0]
+    log_y = bool(values) and max(values) > LOG_SPAN * min(values)
+    for axis, target in zip(axes, targets, strict=True):
+        for cell in sorted(
+            (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
+        ):
+            colour = colours[cell.sim_demos]
+            axis.errorbar(
+                [p.alpha for p in cell.points],
+                [p.mean for p in cell.points],
+                yerr=[0.0 if math.isnan(p.se) else p.se for p in cell.points],
+                color=colour,
+                marker="o",
+                markersize=3,
+                capsize=2,
+                label=f"|D_S|={cell.sim_demos}",
+            )
+            best = cell.best
+            if best is not None:
+                axis.plot(
+                    best.alpha,
+                    best.mean,
+                    marker="*",
+                    markersize=15,
+                    color=colour,
+                    markeredgecolor="black",
+                    linestyle="none",
+                )
+            natural = cell.natural
+            if natural is not None:
+                axis.plot(
+                    natural.alpha,
+                    natural.mean,
+                    marker="s",
+                    markersize=7,
+                    color=colour,
+                    markeredgecolor="black",
+                    linestyle="none",
+                )
+        axis.set_title(f"|D_T| = {target}")
+        axis.set_xlabel("α (probability of a target sample)")
+        axis.set_xlim(-0.03, 1.03)
+        if log_y:
+            axis.set_yscale("log")
+        axis.grid(alpha=0.3, which="both")
+        axis.legend(fontsize=7)
+    axes[0].set_ylabel(f"{ylabel} (last checkpoint)")
+    figure.suptitle(f"{title}   (★ lowest, ■ natural α)")
     return figure
 
 

@@ -2,7 +2,8 @@
 
 Nothing here is a measurement: success rates are binomial draws from a planted model of
 cotraining (a target-only curve, a ceiling that grows with |D_T|, a saturating gain in |D_S|
-and a bump in α), losses follow planted power laws, and the probe and kNN numbers come from
+and a bump in α), losses follow planted power laws (at the natural α; other α values scale
+them by a planted dip around the same best α), and the probe and kNN numbers come from
 the real analysis functions run on synthetic embeddings. The report generated from it is
 titled as synthetic. Tests use it to check that every section and figure renders.
 """
@@ -32,6 +33,9 @@ SIM_SIZES = (100, 250, 500, 2000, 4000)
 ALPHAS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
 LOSS_EXPONENTS = (-0.332, -0.397)
 MSE_EXPONENTS = (-0.285, -0.587)
+CHECKPOINT_STEPS = (10000, 20000, 30000, 40000)
+#: A target-only policy's offline metrics equal a cotrained one's at this many sim demos.
+TARGET_ONLY_SIM_EQUIVALENT = 60.0
 
 
 def target_only_success(target_demos: float) -> float:
@@ -82,6 +86,8 @@ class _Builder:
 
     def __init__(self, seed: int, trials: int) -> None:
         self.rng = np.random.default_rng(seed)
+        # a generator of its own, so that the offline metrics leave every other draw as it was
+        self.offline_rng = np.random.default_rng(seed + 2)
         self.trials = trials
         self.count = 0
 
@@ -114,10 +120,35 @@ class _Builder:
         noise = np.exp(self.rng.normal(0.0, 0.03, size=2))
         loss = 0.8 * sim ** LOSS_EXPONENTS[0] * target ** LOSS_EXPONENTS[1] * noise[0]
         mse = 0.3 * sim ** MSE_EXPONENTS[0] * target ** MSE_EXPONENTS[1] * noise[1]
-        policy.test_loss, policy.action_mse = float(loss), float(mse)
-        steps = (10000, 20000, 30000, 40000)
-        policy.test_loss_curve = {s: loss * (1 + 0.4 * (4 - i) / 4) for i, s in enumerate(steps)}
-        policy.action_mse_curve = {s: mse * (1 + 0.6 * (4 - i) / 4) for i, s in enumerate(steps)}
+        self._set_metrics(policy, float(loss), float(mse))
+
+    @staticmethod
+    def _set_metrics(policy: PolicyResult, loss: float, mse: float) -> None:
+        steps = CHECKPOINT_STEPS
+        policy.test_loss, policy.action_mse = loss, mse
+        policy.test_loss_curve = {s: loss * (1 + 0.4 * (3 - i) / 4) for i, s in enumerate(steps)}
+        policy.action_mse_curve = {s: mse * (1 + 0.6 * (3 - i) / 4) for i, s in enumerate(steps)}
+
+    def add_offline_metrics(self, policy: PolicyResult) -> None:
+        """Offline metrics of a grid policy at any α (the natural one follows the power laws)."""
+        sim, target = float(policy.cell["sim_demos"]), float(policy.cell["target_demos"])
+        alpha = float(policy.cell["alpha"])
+        noise = np.exp(self.offline_rng.normal(0.0, 0.03, size=2))
+        if alpha >= 1.0:
+            sim, factor = TARGET_ONLY_SIM_EQUIVALENT, (1.0, 1.0)
+        elif alpha <= 0.0:
+            sim, factor = TARGET_ONLY_SIM_EQUIVALENT, (2.0, 4.0)
+        else:
+            best = 0.2 + 0.4 * target / 150.0
+            natural = target / (target + sim)
+            loss_width, mse_width = 0.5, 2.0
+            factor = (
+                (1 + loss_width * (alpha - best) ** 2) / (1 + loss_width * (natural - best) ** 2),
+                (1 + mse_width * (alpha - best) ** 2) / (1 + mse_width * (natural - best) ** 2),
+            )
+        loss = 0.8 * sim ** LOSS_EXPONENTS[0] * target ** LOSS_EXPONENTS[1] * factor[0]
+        mse = 0.3 * sim ** MSE_EXPONENTS[0] * target ** MSE_EXPONENTS[1] * factor[1]
+        self._set_metrics(policy, float(loss * noise[0]), float(mse * noise[1]))
 
 
 def _grid(builder: _Builder) -> list[PolicyResult]:
@@ -127,11 +158,12 @@ def _grid(builder: _Builder) -> list[PolicyResult]:
             natural = target / (target + sim)
             for alpha, label in [(a, None) for a in ALPHAS] + [(natural, "natural")]:
                 success = planted_success(alpha, target, sim)
-                policies.append(
-                    builder.policy(
-                        _cell(target, sim, alpha, label), success, metrics=label == "natural"
-                    )
+                policy = builder.policy(
+                    _cell(target, sim, alpha, label), success, metrics=label == "natural"
                 )
+                if label != "natural":
+                    builder.add_offline_metrics(policy)
+                policies.append(policy)
     for target in EXTRA_TARGET_ONLY_SIZES:
         policies.append(builder.policy(_cell(target, None, 1.0), target_only_success(target)))
     return policies

@@ -26,7 +26,19 @@ figure { margin: 1em 0; } figcaption { color: #555; font-size: 0.85em; }
 img { max-width: 100%; border: 1px solid #eee; }
 nav li { display: inline; margin-right: 1em; }
 pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
+.absent { color: #555; }
 """
+
+#: Anchor and title of the closing section that lists the sections without data.
+ABSENT_ID = "not-in-sweep"
+ABSENT_TITLE = "Not in this sweep"
+ABSENT_TEXT = "Sections this sweep has no data for, each with what it would need."
+ABSENT_MARK = "not in this sweep"
+
+
+def split_absent(sections: Sequence[Section]) -> tuple[list[Section], list[Section]]:
+    """The sections rendered in full and those listed under "Not in this sweep"."""
+    return [s for s in sections if not s.absent], [s for s in sections if s.absent]
 
 
 def _md_escape(text: str) -> str:
@@ -49,11 +61,20 @@ def markdown_table(table: Table) -> str:
 
 
 def render_markdown(title: str, sections: Sequence[Section], figure_paths: dict[str, str]) -> str:
-    """The Markdown report; figures are referenced by the relative paths given."""
+    """The Markdown report; figures are referenced by the relative paths given.
+
+    The contents list every section in order; a section with nothing but Missing notes is one
+    line under a closing "Not in this sweep" section (its anchor still works).
+    """
+    shown, absent = split_absent(sections)
     parts = [f"# {title}", ""]
-    parts.extend(f"- [{s.title}](#{s.id})" for s in sections)
+    parts.extend(
+        f"- [{s.title}](#{s.id})" + (f" — _{ABSENT_MARK}_" if s.absent else "") for s in sections
+    )
+    if absent:
+        parts.append(f"- [{ABSENT_TITLE}](#{ABSENT_ID})")
     parts.append("")
-    for section in sections:
+    for section in shown:
         parts.extend([f'<a id="{section.id}"></a>', "", f"## {section.title}", ""])
         for paragraph in section.text:
             parts.extend([paragraph, ""])
@@ -66,6 +87,13 @@ def render_markdown(title: str, sections: Sequence[Section], figure_paths: dict[
             parts.extend(["```yaml", section.code.rstrip(), "```", ""])
         for item in section.figures:
             parts.extend([f"![{item.caption}]({figure_paths[item.name]})", ""])
+    if absent:
+        parts.extend([f'<a id="{ABSENT_ID}"></a>', "", f"## {ABSENT_TITLE}", "", ABSENT_TEXT, ""])
+        parts.extend(
+            f'- <a id="{s.id}"></a>**{s.title}**: ' + "; ".join(_md_escape(m) for m in s.missing)
+            for s in absent
+        )
+        parts.append("")
     return "\n".join(parts)
 
 
@@ -102,10 +130,22 @@ def _inline_markdown(text: str) -> str:
 
 
 def render_html(title: str, sections: Sequence[Section], figure_png: dict[str, bytes]) -> str:
-    """A self-contained HTML page: CSS inline and every figure embedded as base64 PNG."""
-    nav = "".join(f'<li><a href="#{s.id}">{html.escape(s.title)}</a></li>' for s in sections)
+    """A self-contained HTML page: CSS inline and every figure embedded as base64 PNG.
+
+    Sections with nothing but Missing notes are listed under "Not in this sweep", as in
+    :func:`render_markdown`.
+    """
+    shown, absent = split_absent(sections)
+    nav = "".join(
+        f'<li><a href="#{s.id}">{html.escape(s.title)}</a>'
+        + (f' <span class="absent">({ABSENT_MARK})</span>' if s.absent else "")
+        + "</li>"
+        for s in sections
+    )
+    if absent:
+        nav += f'<li><a href="#{ABSENT_ID}">{html.escape(ABSENT_TITLE)}</a></li>'
     body = []
-    for section in sections:
+    for section in shown:
         body.append(f'<section id="{section.id}"><h2>{html.escape(section.title)}</h2>')
         body.extend(f"<p>{_inline_markdown(t)}</p>" for t in section.text)
         if section.missing:
@@ -121,6 +161,18 @@ def render_html(title: str, sections: Sequence[Section], figure_png: dict[str, b
                 f"<figcaption>{html.escape(item.caption)}</figcaption></figure>"
             )
         body.append("</section>")
+    if absent:
+        items = "".join(
+            f'<li id="{s.id}"><strong>{html.escape(s.title)}</strong>: '
+            + "; ".join(_inline_markdown(m) for m in s.missing)
+            + "</li>"
+            for s in absent
+        )
+        body.append(
+            f'<section id="{ABSENT_ID}"><h2>{html.escape(ABSENT_TITLE)}</h2>'
+            f'<p class="absent">{html.escape(ABSENT_TEXT)}</p><ul class="absent">{items}</ul>'
+            "</section>"
+        )
     return (
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         f"<title>{html.escape(title)}</title><style>{HTML_STYLE}</style></head>"

@@ -28,6 +28,7 @@ from cotrainctl.analysis.comparisons import (
     search_comparisons,
     shift_curves,
 )
+from cotrainctl.analysis.offline import OFFLINE_METRICS, OfflineCell, OfflinePoint, offline_cells
 from cotrainctl.analysis.results import SweepResults
 from cotrainctl.analysis.scaling import METRICS, PlateauCurve, plateau_curves, power_law_summary
 from cotrainctl.analysis.table import Measure, Table
@@ -37,6 +38,11 @@ MAX_GROUP_FIGURES = 6
 MAX_KNN_PANELS = 4
 MAX_BEHAVIOUR_POLICIES = 4
 SE_NOTE = "± is the standard error sqrt(p(1−p)/n) over the pooled trials of all seeds."
+NO_SIGNAL_NOTE = (
+    "— : no α succeeded in this cell, or every α reached the same success rate (no signal to rank)."
+)
+OFFLINE_NAMES = {"action_mse": "target action MSE", "test_loss": "target test loss"}
+OFFLINE_SPEC = "#.3g"
 
 
 @dataclass
@@ -60,6 +66,8 @@ class Section:
         figures: Figures shown (and written as PNG).
         missing: What the sweep lacks for this section; empty when complete.
         code: Preformatted text shown verbatim (the recipe), None for most sections.
+        always_shown: Render in full even with nothing but Missing notes (the overview);
+            other such sections become one line under "Not in this sweep".
     """
 
     id: str
@@ -69,6 +77,17 @@ class Section:
     figures: list[FigureItem] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
     code: str | None = None
+    always_shown: bool = False
+
+    @property
+    def has_content(self) -> bool:
+        """True when the section shows a table, a figure or verbatim text."""
+        return bool(self.figures or self.code or any(t.display for t in self.tables))
+
+    @property
+    def absent(self) -> bool:
+        """True when the sweep has nothing for this section: only Missing notes to show."""
+        return bool(self.missing) and not self.has_content and not self.always_shown
 
 
 def _measure(point: AlphaPoint | None, markers: str = "") -> Measure:
@@ -102,7 +121,7 @@ def overview_section(results: SweepResults) -> Section:
     """Counts of what the sweep holds and the notes on unfinished work."""
     policies = results.policies
     real = [p for p in policies if p.real]
-    section = Section(id="overview", title="Overview")
+    section = Section(id="overview", title="Overview", always_shown=True)
     section.text.append(
         f"Sweep **{results.name}**: {len({p.policy_id for p in policies})} policies, "
         f"{len({p.eval_id for p in policies})} evaluations ({len(real)} real-world), "
@@ -119,7 +138,7 @@ def overview_section(results: SweepResults) -> Section:
 
 
 # -- best α -----------------------------------------------------------------------------------
-def _alpha_columns(cells: Sequence[AlphaCell]) -> list[str]:
+def _alpha_columns(cells: Sequence[AlphaCell] | Sequence[OfflineCell]) -> list[str]:
     labels: dict[str, float] = {}
     for cell in cells:
         for point in cell.points:
@@ -134,11 +153,11 @@ def _alpha_columns(cells: Sequence[AlphaCell]) -> list[str]:
 
 def _alpha_row(cell: AlphaCell, columns: list[str]) -> list[object]:
     by_label = {point.alpha_label: point for point in cell.points}
-    best = cell.best
+    best = cell.ranked_best
     values: list[object] = []
     for label in columns:
         point = by_label.get(label)
-        markers = ("★" if point is best else "") + (
+        markers = ("★" if best is not None and point is best else "") + (
             "■" if point is not None and point.natural else ""
         )
         values.append(_measure(point, markers) if point else None)
@@ -152,10 +171,10 @@ def _alpha_row(cell: AlphaCell, columns: list[str]) -> list[object]:
         cell.sim_demos,
         natural.alpha if natural else cell.target_demos / (cell.target_demos + cell.sim_demos),
         *values,
-        best.alpha_label,
+        best.alpha_label if best else "—",
         Measure(target.success, target.se) if target and target.n_trials else None,
         Measure(sim.success, sim.se) if sim and sim.n_trials else None,
-        cell.improvement,
+        cell.improvement if best else None,
     ]
 
 
@@ -173,7 +192,7 @@ def alpha_points_table(cells: Sequence[AlphaCell]) -> Table:
             point.pooled.n_trials,
             point.success,
             point.se,
-            point is cell.best,
+            point is cell.ranked_best,
             point.natural,
         ]
         for cell in cells
@@ -204,6 +223,13 @@ def alpha_points_table(cells: Sequence[AlphaCell]) -> Table:
 def best_alpha_table(cells: Sequence[AlphaCell]) -> Table:
     """The best-α table: success ± SE per α, ★ best, ■ natural, baselines, improvement."""
     columns = _alpha_columns(cells)
+    notes = [
+        "★ best α of the cell; ■ natural α = |D_T|/(|D_T|+|D_S|). " + SE_NOTE,
+        "Improvement × = best cotrained success (0 < α < 1) / target-only success (α = 1).",
+        "Baselines come from the same configuration, else from vanilla policies.",
+    ]
+    if not all(cell.rankable for cell in cells):
+        notes.append(NO_SIGNAL_NOTE)
     return Table(
         name="best_alpha",
         title="Best α per (|D_T|, |D_S|)",
@@ -220,11 +246,7 @@ def best_alpha_table(cells: Sequence[AlphaCell]) -> Table:
             "improvement ×",
         ],
         rows=[_alpha_row(cell, columns) for cell in cells],
-        notes=[
-            "★ best α of the cell; ■ natural α = |D_T|/(|D_T|+|D_S|). " + SE_NOTE,
-            "Improvement × = best cotrained success (0 < α < 1) / target-only success (α = 1).",
-            "Baselines come from the same configuration, else from vanilla policies.",
-        ],
+        notes=notes,
     )
 
 
@@ -275,6 +297,213 @@ def best_alpha_section(
     return section
 
 
+# -- offline metrics --------------------------------------------------------------------------
+def _offline_measure(point: OfflinePoint | None, markers: str = "", se: bool = True) -> Measure:
+    if point is None or not point.values:
+        return Measure(math.nan)
+    return Measure(point.mean, point.se if se else math.nan, markers, OFFLINE_SPEC)
+
+
+def _steps_text(cell: OfflineCell) -> str:
+    steps = sorted({v.step for v in cell.values if v.step is not None})
+    return ", ".join(str(s) for s in steps) or "—"
+
+
+def _offline_row(cell: OfflineCell, columns: list[str], compact: bool = False) -> list[object]:
+    by_label = {point.alpha_label: point for point in cell.points}
+    best = cell.best
+    values: list[object] = []
+    for label in columns:
+        point = by_label.get(label)
+        markers = ("★" if best is not None and point is best else "") + (
+            "■" if point is not None and point.natural and not compact else ""
+        )
+        values.append(_offline_measure(point, markers, se=not compact) if point else None)
+    best_label = best.alpha_label if best else "—"
+    if compact:
+        return [cell.target_demos, cell.sim_demos, *values, best_label, cell.ratio]
+    natural = cell.natural
+    return [
+        cell.config,
+        cell.target_demos,
+        cell.sim_demos,
+        natural.alpha if natural else cell.target_demos / (cell.target_demos + cell.sim_demos),
+        *values,
+        best_label,
+        _offline_measure(cell.target_only),
+        cell.ratio,
+        _steps_text(cell),
+    ]
+
+
+def offline_table(cells: Sequence[OfflineCell], metric: str) -> Table:
+    """One row per cell: the metric of each α at the last checkpoint, ★ lowest, ratio."""
+    columns = _alpha_columns(cells)
+    name = OFFLINE_NAMES[metric]
+    notes = [
+        f"Each value is the policy's {name} at its last training checkpoint (the largest step "
+        "of its per-checkpoint curve), so every α is compared at the same training length "
+        "whichever checkpoint its evaluation chose; seeds of a cell and α are averaged, ± is "
+        "the standard error over seeds where there are several.",
+        "★ lowest value of the cell (lower is better; none where every α ties); ■ natural α.",
+        f"cotrained / target-only = lowest {name} among 0 < α < 1 / target-only (α = 1) "
+        f"{name}; below 1 means cotraining helped.",
+    ]
+    return Table(
+        name=f"offline_{metric}",
+        title=f"{name[0].upper()}{name[1:]} per (|D_T|, |D_S|) at the last checkpoint",
+        columns=[
+            "config",
+            "|D_T|",
+            "|D_S|",
+            "natural α",
+            *[f"α={c}" for c in columns],
+            "best α",
+            "target-only",
+            "cotrained / target-only",
+            "step",
+        ],
+        rows=[_offline_row(cell, columns) for cell in cells],
+        notes=notes,
+    )
+
+
+def offline_headline_table(cells: Sequence[OfflineCell]) -> Table:
+    """The compact action-MSE table printed in the terminal: |D_T|, |D_S|, MSE per α, ratio."""
+    columns = _alpha_columns(cells)
+    several = len({cell.config for cell in cells}) > 1
+    rows = [
+        ([cell.config] if several else []) + _offline_row(cell, columns, compact=True)
+        for cell in cells
+    ]
+    return Table(
+        name="headline_offline",
+        title="Target action MSE at the last checkpoint (lower is better)",
+        columns=[
+            *(["config"] if several else []),
+            "|D_T|",
+            "|D_S|",
+            *[f"α={c}" for c in columns],
+            "best α",
+            "cotrained / α=1",
+        ],
+        rows=rows,
+        notes=["★ lowest MSE of the cell; cotrained / α=1 below 1 means cotraining helped."],
+    )
+
+
+def offline_section(results: SweepResults) -> Section:
+    """Target action MSE and test loss of each α at the last checkpoint, per cell."""
+    section = Section(
+        id="offline",
+        title="Offline metrics",
+        text=[
+            "For every (configuration, |D_T|, |D_S|) cell: the action MSE of fully denoised "
+            "actions and the denoising (test) loss on held-out target demos, for each α, the α "
+            "with the lowest MSE, the target-only (α = 1) value and cotrained / target-only = "
+            "lowest value among 0 < α < 1 / α = 1 value (below 1 means cotraining helped). "
+            "Every policy contributes its value at its **last training checkpoint**, so all "
+            "policies are compared at the same training length regardless of which checkpoint "
+            "their evaluation chose. These numbers need no rollouts."
+        ],
+    )
+    by_metric = {m: offline_cells(results.policies, m, where=is_primary) for m in OFFLINE_METRICS}
+    if not any(by_metric.values()):
+        section.missing.append(
+            "no cotrained policy (|D_T| > 0 and |D_S| > 0) has a held-out target action MSE or "
+            "test loss recorded"
+        )
+        return section
+    rows: list[list[object]] = []
+    for metric, cells in by_metric.items():
+        if not cells:
+            section.missing.append(f"{OFFLINE_NAMES[metric]}: not recorded for any policy")
+            continue
+        section.tables.append(offline_table(cells, metric))
+        rows.extend(
+            [
+                cell.config,
+                cell.target_demos,
+                cell.sim_demos,
+                point.alpha_label,
+                point.alpha,
+                metric,
+                point.mean,
+                point.se,
+                len(point.values),
+                ", ".join("—" if step is None else str(step) for step in point.steps),
+                point is cell.best,
+                point.natural,
+            ]
+            for cell in cells
+            for point in cell.points
+        )
+    section.tables.append(
+        Table(
+            name="offline_points",
+            title="Offline metrics per (configuration, |D_T|, |D_S|, α)",
+            columns=[
+                "config",
+                "target_demos",
+                "sim_demos",
+                "alpha_label",
+                "alpha",
+                "metric",
+                "mean",
+                "se",
+                "n_policies",
+                "steps",
+                "is_best",
+                "is_natural",
+            ],
+            rows=rows,
+            display=False,
+        )
+    )
+    first = next(cells for cells in by_metric.values() if cells)
+    lacking: dict[str, list[int]] = defaultdict(list)
+    for cell in first:
+        if cell.target_only is None:
+            lacking[cell.config].append(cell.target_demos)
+    section.missing.extend(
+        f"{config}: no target-only (α = 1) policy for |D_T| ∈ {_sizes_text(sizes)}, no "
+        "cotrained / target-only ratio"
+        for config, sizes in lacking.items()
+    )
+    every = {v for cells in by_metric.values() for cell in cells for v in cell.values}
+    steps = sorted({v.step for v in every if v.from_curve and v.step is not None})
+    if len(steps) > 1:
+        section.missing.append(
+            f"the last checkpoints differ between policies (steps {', '.join(map(str, steps))}): "
+            "not every value is at the same training length"
+        )
+    fallback = sorted({v.policy_id for v in every if not v.from_curve})
+    if fallback:
+        section.missing.append(
+            f"{len(fallback)} policies have no per-checkpoint curve; their value at the "
+            "evaluated checkpoint is shown instead"
+        )
+    mse = by_metric["action_mse"]
+    groups: dict[str, list[OfflineCell]] = defaultdict(list)
+    for cell in mse:
+        groups[cell.config].append(cell)
+    drawable = {k: v for k, v in groups.items() if any(len(c.points) >= 2 for c in v)}
+    for index, (config, members) in enumerate(drawable.items()):
+        if index >= MAX_GROUP_FIGURES:
+            section.missing.append(
+                f"{len(drawable) - MAX_GROUP_FIGURES} more configurations not drawn"
+            )
+            break
+        section.figures.append(
+            FigureItem(
+                name=f"offline_action_mse_{_slug(config)}",
+                caption=f"Target action MSE vs α at the last checkpoint: {config}",
+                figure=figures.offline_alpha_figure(members, config, "target action MSE"),
+            )
+        )
+    return section
+
+
 def _grouped(cells: Sequence[AlphaCell]) -> dict[tuple[str, bool], list[AlphaCell]]:
     groups: dict[tuple[str, bool], list[AlphaCell]] = defaultdict(list)
     for cell in cells:
@@ -288,8 +517,8 @@ def alpha_curves_section(cells: list[AlphaCell]) -> Section:
         id="alpha-curves",
         title="α curves",
         text=[
-            "Success vs α per |D_S|, one panel per |D_T|; ★ marks the optimum, ■ the natural "
-            "ratio, bars are ± SE."
+            "Success vs α per |D_S|, one panel per |D_T|; ★ marks the optimum (none where every "
+            "α reached the same success, e.g. none succeeded), ■ the natural ratio, bars are ± SE."
         ],
     )
     groups = {k: v for k, v in _grouped(cells).items() if any(len(c.points) >= 2 for c in v)}
@@ -912,7 +1141,7 @@ def alpha_search_section(results: SweepResults, cells: list[AlphaCell]) -> Secti
                 len(search.trials),
                 best.alpha if best else None,
                 best.objective if best else None,
-                grid.best.alpha if grid else None,
+                grid.best.alpha if grid and grid.rankable else None,
                 _measure(grid.best) if grid else None,
                 comparison.alpha_gap,
                 comparison.success_gap,
@@ -991,12 +1220,30 @@ def failures_section(results: SweepResults) -> Section:
 
 
 def recipe_section(results: SweepResults) -> Section:
-    """The recipe the sweep ran, for reference."""
+    """The recipe the sweep ran, for reference.
+
+    The store records the recipe file as written (``{"text": ..., "path": ...}``): the text is
+    shown verbatim, comments included. A recipe given as a plain mapping is dumped as YAML in
+    its own key order.
+    """
     section = Section(id="recipe", title="Recipe")
-    if not results.recipe:
+    recipe = results.recipe or {}
+    if "text" in recipe:
+        text, path = recipe.get("text"), recipe.get("path")
+        if isinstance(text, str) and text.strip():
+            if path:
+                section.text.append(f"`{path}` as recorded with the sweep:")
+            section.code = text
+        else:
+            section.missing.append(
+                "the recipe text was not recorded with the sweep"
+                + (f" (it was read from `{path}`)" if path else "")
+            )
+        return section
+    if not recipe:
         section.missing.append("the recipe was not recorded with the sweep")
         return section
-    section.code = yaml.safe_dump(results.recipe, sort_keys=False, allow_unicode=True)
+    section.code = yaml.safe_dump(recipe, sort_keys=False, allow_unicode=True)
     return section
 
 
@@ -1043,6 +1290,7 @@ def build_sections(results: SweepResults, n_bootstrap: int = 1000) -> list[Secti
             if options["best_alpha"]
             else _turned_off("best-alpha", "Best α", "best_alpha")
         ),
+        lambda: offline_section(results),
         lambda: alpha_curves_section(cells),
         lambda: (
             plateaus_section(results, cells)

@@ -231,3 +231,13 @@ def test_onehot_plateau_uses_vanilla_target_only_curve(make_policy):
     assert curve.config == "one_hot"
     assert sorted(curve.target_only) == [10, 50, 150]
     assert curve.equivalent[-1].equivalent_target_demos == pytest.approx(np.sqrt(50 * 150))
+
+
+def test_cells_without_signal_have_no_ranked_best(make_policy):
+    (zero,) = alpha_cells([make_policy(10, 500, a, 0) for a in (0.25, 0.5, 1.0)])
+    assert not zero.rankable and zero.ranked_best is None
+    assert zero.best.alpha == 0.25  # the tie-break still picks one, for the plateau curves
+    (tied,) = alpha_cells([make_policy(10, 500, a, 40) for a in (0.25, 0.5)])
+    assert tied.ranked_best is None
+    (ranked,) = alpha_cells([make_policy(10, 500, 0.25, 0), make_policy(10, 500, 0.5, 1)])
+    assert ranked.rankable and ranked.ranked_best.alpha == 0.5

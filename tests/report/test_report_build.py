@@ -19,6 +19,7 @@ from cotrainctl.report.sections import build_sections
 SECTION_TITLES = [
     "Overview",
     "Best α",
+    "Offline metrics",
     "α curves",
     "Plateaus and equivalent target data",
     "Finetuning comparison",
@@ -39,6 +40,8 @@ def test_full_report_writes_every_format(full_report):
     markdown = full_report.markdown.read_text()
     for title in SECTION_TITLES:
         assert f"## {title}" in markdown
+    # every section of the synthetic sweep has data: none is collapsed
+    assert "Not in this sweep" not in markdown
     assert full_report.html.exists()
     assert len(full_report.figures) >= 15
     for path in full_report.figures:
@@ -121,8 +124,16 @@ def test_every_section_renders_without_data(tmp_path):
         SweepResults(name="empty", missing=["12 eval tasks not finished"]), tmp_path
     )
     markdown = files.markdown.read_text()
-    for title in SECTION_TITLES:
-        assert f"## {title}" in markdown
+    contents, _, body = markdown.partition("<a id=")
+    # the contents keep every section in order; only the overview is rendered in full, the
+    # others are one line each (title and what is missing) under "Not in this sweep"
+    positions = [contents.index(f"[{title}](#") for title in SECTION_TITLES]
+    assert positions == sorted(positions)
+    assert "## Overview" in body
+    _, _, absent = body.partition("## Not in this sweep")
+    for title in SECTION_TITLES[1:]:
+        assert f"## {title}" not in body
+        assert f"**{title}**: " in absent
     for section_id, missing in files.missing.items():
         assert missing, f"section {section_id} does not say what is missing"
     assert "12 eval tasks not finished" in markdown

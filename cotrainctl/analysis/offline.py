@@ -1,0 +1,236 @@
+"""Offline metrics per cell: held-out target action MSE and test loss of every α, no rollouts.
+
+Success rates need evaluations; the target test (denoising) loss and the action MSE of fully
+denoised actions on held-out target demos are recorded by training at every checkpoint. To
+compare mixing ratios at the same training length, whichever checkpoint an evaluation chose,
+each policy contributes its value at its *last* checkpoint (the largest step of its curve).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cotrainctl.analysis.alpha import PLAIN_CONFIG_KEY, config_key, config_label, is_natural
+from cotrainctl.analysis.results import PolicyResult
+
+#: The offline metrics, in the order the report shows them.
+OFFLINE_METRICS = ("action_mse", "test_loss")
+
+
+@dataclass(frozen=True)
+class OfflineValue:
+    """One policy's metric at its last checkpoint.
+
+    Attributes:
+        policy_id: The training (or finetuning) task.
+        step: The checkpoint's training step; None when the policy has no per-checkpoint curve
+            and no recorded best checkpoint.
+        value: The metric there.
+        from_curve: True when taken from the per-checkpoint curve, False when the curve is
+            empty and the value recorded at the evaluated checkpoint stands in.
+    """
+
+    policy_id: str
+    step: int | None
+    value: float
+    from_curve: bool
+
+
+def last_checkpoint_value(policy: PolicyResult, metric: str) -> OfflineValue | None:
+    """The metric at the policy's last training checkpoint, None when it was not recorded.
+
+    The largest step of ``<metric>_curve`` is used; without a curve, the scalar ``<metric>``
+    (recorded at the evaluated checkpoint) is the fallback. A non-finite value counts as not
+    recorded.
+
+    Args:
+        policy: The policy.
+        metric: ``"action_mse"`` or ``"test_loss"``.
+
+    Returns:
+        The value and where it comes from, or None.
+    """
+    if metric not in OFFLINE_METRICS:
+        raise ValueError(f"metric must be one of {OFFLINE_METRICS}, got {metric!r}")
+    curve: dict[int, float] = getattr(policy, f"{metric}_curve")
+    if curve:
+        step = max(curve)
+        value = float(curve[step])
+        if not math.isfinite(value):
+            return None
+        return OfflineValue(policy.policy_id, step, value, from_curve=True)
+    scalar = getattr(policy, metric)
+    if scalar is None or not math.isfinite(scalar):
+        return None
+    return OfflineValue(policy.policy_id, policy.best_checkpoint, float(scalar), from_curve=False)
+
+
+@dataclass(frozen=True)
+class OfflinePoint:
+    """The policies (seeds) of one cell at one α, with their last-checkpoint values."""
+
+    alpha: float
+    alpha_label: str
+    natural: bool
+    values: tuple[OfflineValue, ...]
+
+    @property
+    def mean(self) -> float:
+        """The mean over seeds."""
+        return float(np.mean([v.value for v in self.values])) if self.values else math.nan
+
+    @property
+    def se(self) -> float:
+        """The standard error of the mean over seeds (NaN with fewer than two)."""
+        if len(self.values) < 2:
+            return math.nan
+        data = np.array([v.value for v in self.values])
+        return float(data.std(ddof=1) / math.sqrt(len(data)))
+
+    @property
+    def steps(self) -> tuple[int | None, ...]:
+        """The distinct checkpoint steps of the values (None sorts first)."""
+        return tuple(sorted({v.step for v in self.values}, key=lambda s: -1 if s is None else s))
+
+
+@dataclass(frozen=True)
+class OfflineCell:
+    """Every α of one (configuration, |D_T|, |D_S|) cell for one offline metric.
+
+    Attributes:
+        config: Readable configuration label.
+        target_demos: |D_T|.
+        sim_demos: |D_S|.
+        metric: ``"action_mse"`` or ``"test_loss"``.
+        points: One per α, ordered by α.
+        key: The configuration key.
+        target_only: The α = 1 baseline (this cell's α = 1 policies, else target-only policies
+            with the same |D_T| of the configuration, else plain vanilla ones); None without.
+    """
+
+    config: str
+    target_demos: int
+    sim_demos: int
+    metric: str
+    points: tuple[OfflinePoint, ...]
+    key: tuple
+    target_only: OfflinePoint | None
+
+    @property
+    def natural(self) -> OfflinePoint | None:
+        return next((p for p in self.points if p.natural), None)
+
+    @property
+    def best(self) -> OfflinePoint | None:
+        """The α with the lowest value (the smaller α on ties); None when every α ties."""
+        if len({p.mean for p in self.points}) < 2:
+            return None
+        return min(self.points, key=lambda p: (p.mean, p.alpha))
+
+    @property
+    def best_cotrained(self) -> OfflinePoint | None:
+        """The lowest value strictly between α = 0 and α = 1, None when the cell has none."""
+        inner = [p for p in self.points if 0.0 < p.alpha < 1.0]
+        return min(inner, key=lambda p: (p.mean, p.alpha)) if inner else None
+
+    @property
+    def ratio(self) -> float:
+        """Lowest cotrained value / target-only value; below 1 means cotraining helped.
+
+        NaN when the cell has no cotrained α or no target-only baseline, or the baseline is 0.
+        """
+        best, base = self.best_cotrained, self.target_only
+        if best is None or base is None or base.mean == 0:
+            return math.nan
+        return best.mean / base.mean
+
+    @property
+    def values(self) -> tuple[OfflineValue, ...]:
+        """Every value of the cell, the target-only baseline included."""
+        baseline = self.target_only.values if self.target_only else ()
+        own = tuple(v for p in self.points for v in p.values)
+        return own + tuple(v for v in baseline if v not in own)
+
+
+def _label(group: Sequence[PolicyResult]) -> str:
+    return "natural" if any(p.alpha_label == "natural" for p in group) else group[0].alpha_label
+
+
+def _point(group: Sequence[PolicyResult], values: dict[str, OfflineValue]) -> OfflinePoint:
+    return OfflinePoint(
+        alpha=round(group[0].alpha, 12),
+        alpha_label=_label(group),
+        natural=any(is_natural(p) for p in group),
+        values=tuple(values[p.policy_id] for p in group),
+    )
+
+
+def offline_cells(
+    policies: Iterable[PolicyResult],
+    metric: str,
+    where: Callable[[PolicyResult], bool] | None = None,
+) -> list[OfflineCell]:
+    """Group policies with the metric into cells, one point per α, seeds averaged.
+
+    A policy evaluated more than once (in sim and in the real world) counts once; policies
+    whose evaluation has no finished trial count too, since the metric comes from training.
+
+    Args:
+        policies: The evaluated policies.
+        metric: ``"action_mse"`` or ``"test_loss"``.
+        where: Optional filter applied first.
+
+    Returns:
+        The cells with |D_T| > 0 and |D_S| > 0, ordered by configuration, |D_T|, |D_S|.
+    """
+    unique: dict[str, PolicyResult] = {}
+    for policy in policies:
+        if where is None or where(policy):
+            unique.setdefault(policy.policy_id, policy)
+    values = {
+        pid: value
+        for pid, policy in unique.items()
+        if (value := last_checkpoint_value(policy, metric)) is not None
+    }
+    chosen = [p for pid, p in unique.items() if pid in values]
+    target_only: dict[tuple, list[PolicyResult]] = defaultdict(list)
+    by_cell: dict[tuple, dict[float, list[PolicyResult]]] = defaultdict(lambda: defaultdict(list))
+    for policy in chosen:
+        key = config_key(policy)
+        if policy.is_target_only and policy.target_demos:
+            target_only[(key, policy.target_demos)].append(policy)
+        if policy.target_demos and policy.sim_demos:
+            cell = (key, policy.target_demos, policy.sim_demos)
+            by_cell[cell][round(policy.alpha, 12)].append(policy)
+
+    def baseline(key: tuple, target: int, sim: int) -> OfflinePoint | None:
+        for candidate in (key, PLAIN_CONFIG_KEY):
+            matches = target_only.get((candidate, target), [])
+            if matches:
+                same_cell = [p for p in matches if p.sim_demos == sim]
+                group = same_cell or matches
+                return OfflinePoint(1.0, "1", False, tuple(values[p.policy_id] for p in group))
+        return None
+
+    cells = []
+    for (key, target, sim), groups in by_cell.items():
+        first = next(iter(groups.values()))[0]
+        cells.append(
+            OfflineCell(
+                config=config_label(first),
+                target_demos=int(target),
+                sim_demos=int(sim),
+                metric=metric,
+                points=tuple(_point(groups[a], values) for a in sorted(groups)),
+                key=key,
+                target_only=baseline(key, target, sim),
+            )
+        )
+    return sorted(
+        cells, key=lambda c: (c.config != "vanilla", c.config, c.target_demos, c.sim_demos)
+    )
