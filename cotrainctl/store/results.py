@@ -28,6 +28,7 @@ from cotrainctl.store.models import (
     CellTaskModel,
     EdgeModel,
     MetricModel,
+    SweepModel,
     TaskModel,
     TaskState,
     TrialModel,
@@ -116,7 +117,9 @@ def load_sweep_results(session: Session, name: str) -> SweepResults:
         select(TaskModel).where(TaskModel.id.in_([e for ids in real_evals.values()
                                                    for e in ids])))}
     results = SweepResults(name=sweep.name, recipe={"text": sweep.recipe_text,
-                                                    "path": sweep.recipe_path})
+                                                    "path": sweep.recipe_path,
+                                                    "overrides": list(sweep.overrides or []),
+                                                    **_report_block(sweep)})
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
         cell_roles = roles[cell_id]
@@ -199,3 +202,19 @@ def _analysis_results(results: SweepResults, roles: dict[str, str],
                     policy_id=roles["train"], env=row["env"], k=row["k"], tau=row["tau"],
                     action_chunks=np.asarray(row["action_chunks"], dtype=float),
                     target_share=np.asarray(row["target_share"], dtype=float)))
+
+
+def _report_block(sweep: SweepModel) -> dict[str, Any]:
+    """``{"report": {...}}``: the recipe's ``report:`` options as the sweep was run (its text
+    and command-line overrides); empty when the stored text no longer loads."""
+    from cotrainctl.errors import RecipeError
+    from cotrainctl.recipe.loader import load_recipe_text
+
+    if not sweep.recipe_text:
+        return {}
+    try:
+        loaded = load_recipe_text(sweep.recipe_text, sweep.recipe_path or "<recipe>",
+                                  list(sweep.overrides or []))
+    except RecipeError:
+        return {}
+    return {"report": loaded.recipe.report.model_dump()}

@@ -106,3 +106,23 @@ def test_record_real_trials_from_csv(store_dir: Path, monkeypatch, capsys,  # ty
     assert code == 2 and f"{bad}:2" in err
     with store.session(readonly=True) as session:
         assert len([p for p in load_sweep_results(session, "fab").policies if p.real]) == 1
+
+
+def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Store) -> None:
+    from cotrainctl.report.sections import build_sections
+
+    text = RECIPE + "report: {plateaus: false}\n"
+    overrides = ["report.power_laws=[test_loss]"]
+    loaded = load_recipe_text(text, "fab.yaml", overrides)
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    record_plan(store, plan, recipe_text=text, overrides=overrides)
+    with store.session(readonly=True) as session:
+        results = load_sweep_results(session, "fab")
+    assert results.recipe["report"] == {"best_alpha": True, "plateaus": False,
+                                        "power_laws": ["test_loss"]}
+    sections = {s.id: s for s in build_sections(results, n_bootstrap=10)}
+    assert sections["plateaus"].missing == ["turned off by the recipe (`report.plateaus: false`)"]
+    assert not sections["plateaus"].tables
+    # only the metric the override kept is fitted (one |D_T| here, so it is reported missing)
+    notes = sections["power-laws"].missing
+    assert notes and all(n.startswith("test_loss") for n in notes)
