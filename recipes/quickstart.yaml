@@ -12,7 +12,7 @@
 name: quickstart
 description: Does cotraining with 50 sim demos help a policy trained on 2 or 10 target demos?
 policy: {preset: tiny, image_size: 40, down_dims: [32, 64, 128]}
-train: {steps: 1000, batch_size: 32, lr: 1.0e-3, warmup_steps: 50, checkpoints: 2, device: cpu}
+train: {steps: 800, batch_size: 32, lr: 1.0e-3, warmup_steps: 50, checkpoints: 2, device: cpu}
 datasets:
   target: {env: target, expert: planner, demos: [2, 10], shard_size: 5}
   sim: {env: sim, expert: planner, demos: 50, shard_size: 10}
