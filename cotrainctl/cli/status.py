@@ -44,7 +44,7 @@ def render_status(status, now: float) -> None:  # type: ignore[no-untyped-def]
                   f"[bold]{sum(totals.values())}[/]")
     out.print(table)
     if status.running:
-        running = Table("task", "kind", "attempt", "age", "heartbeat", "progress", "job",
+        running = Table("task", "what", "attempt", "age", "heartbeat", "progress", "job",
                         title="running", title_justify="left")
         for task in status.running:
             progress = task.progress or {}
@@ -54,7 +54,7 @@ def render_status(status, now: float) -> None:  # type: ignore[no-untyped-def]
             bar = f"{done}/{total} {info}".strip() if total else "-"
             job = f"{task.external_id} {task.external_state or ''}".strip() \
                 if task.runner != "local" else f"pid {task.external_id}"
-            running.add_row(task.id[:12], task.kind, str(task.attempt),
+            running.add_row(task.id[:12], task.label or task.kind, str(task.attempt),
                             _age(now - task.started_at),
                             _age(now - task.heartbeat_at) + " ago" if task.heartbeat_at else "-",
                             bar, job)

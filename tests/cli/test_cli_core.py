@@ -136,3 +136,35 @@ def test_exit_code_of_a_command_is_returned(monkeypatch, capsys, tmp_path: Path)
 
     monkeypatch.setattr(sys, "argv", ["x", "interrupted"])
     assert handle_errors(app) == 130
+
+
+def test_status_says_what_each_running_task_is(monkeypatch, capsys, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    import time
+
+    from cotrainctl.plan.builder import build_plan
+    from cotrainctl.recipe.grid import expand
+    from cotrainctl.recipe.loader import load_recipe_text
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
+    from cotrainctl.store.repo import record_plan
+
+    store = Store.open(tmp_path / "store")
+    loaded = load_recipe_text(RECIPE, "r.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    record_plan(store, plan, recipe_text=RECIPE)
+    train = next(t for t in plan.tasks.values() if t.kind == "train")
+    now = time.time()
+    with store.session() as session:
+        session.query(TaskModel).filter(TaskModel.id == train.id).update(
+            {"state": TaskState.RUNNING}, synchronize_session=False)
+        session.add(AttemptModel(task_id=train.id, number=1, runner="local", external_id="4242",
+                                 started_at=now - 65, heartbeat_at=now - 1,
+                                 progress={"done": 120, "total": 800, "info": {"loss": 0.05}}))
+    store.dispose()
+    code, out, _ = cli(monkeypatch, capsys, "status", "cli-test", "--store",
+                       str(tmp_path / "store"))
+    assert code == 0
+    running = out[out.index("running"):]
+    assert train.id[:9] in running and "120/800" in running and "4242" in running
+    # the task's label (kind, strategy, α, data sizes), not only its id
+    assert train.label.split()[1] in running and "α=" in running, running
