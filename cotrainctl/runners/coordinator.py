@@ -175,6 +175,33 @@ class Coordinator:
             self.order = list(dict.fromkeys(missing)) + self.order
             self._load()
 
+    def _schedule_order(self) -> list[str]:
+        """Plan order, with the tasks that head the longest chains of dependents first.
+
+        The critical-path rule of list scheduling: on a fixed pool it starts every cell's
+        training before the evaluations that can wait, so the last long chain does not run
+        alone while the rest of the pool idles. Ties keep plan order.
+        """
+        dependents: dict[str, list[str]] = {}
+        for task in self.tasks.values():
+            for dep in task.deps.values():
+                dependents.setdefault(dep, []).append(task.id)
+        height: dict[str, int] = {}
+        for root in self.order:  # iterative post-order: plans can be deep and wide
+            stack = [(root, False)]
+            while stack:
+                node, expanded = stack.pop()
+                if node in height:
+                    continue
+                below = dependents.get(node, ())
+                if expanded:
+                    height[node] = 1 + max((height[c] for c in below), default=-1)
+                else:
+                    stack.append((node, True))
+                    stack.extend((c, False) for c in below if c not in height)
+        index = {task_id: i for i, task_id in enumerate(self.order)}
+        return sorted(self.order, key=lambda t: (-height[t], index[t]))
+
     def _refresh(self) -> None:
         """Re-read states of unfinished tasks we do not run (other coordinators, cancel)."""
         ids = [t.id for t in self.tasks.values()
@@ -202,7 +229,7 @@ class Coordinator:
     # -- main loop -------------------------------------------------------------------------------
     def run(self) -> RunOutcome:
         self._load()
-        self._todo = list(self.order)
+        self._todo = self._schedule_order()
         previous = signal.getsignal(signal.SIGTERM)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         try:

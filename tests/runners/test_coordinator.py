@@ -197,3 +197,27 @@ def test_two_coordinators_share_one_store(tmp_path: Path) -> None:
         intervals.sort()
         assert all(b[0] >= a[1] for a, b in zip(intervals, intervals[1:], strict=False))
     assert len(coordinators) == 2  # both did work
+
+
+def test_tasks_heading_longer_chains_start_first(store: Store) -> None:
+    # given in the order train1, eval1, train2, eval2: on one slot both trainings go first
+    def spec(tag: str, inputs: dict[str, str]) -> TaskSpec:
+        return TaskSpec("steps", 1, {"steps": 1, "step_s": 0.0, "tag": tag}, inputs, tag)
+
+    train1, train2 = spec("train1", {}), spec("train2", {})
+    eval1, eval2 = spec("eval1", {"p": train1.id}), spec("eval2", {"p": train2.id})
+    order = [train1, eval1, train2, eval2]
+    plan = Plan("order", [Cell(0, {}, {"eval": eval1.id}), Cell(1, {}, {"eval": eval2.id})],
+                {t.id: t for t in order})
+    record_plan(store, plan)
+    runner = LocalRunner(LocalProfile(cpus=1, gpus=0))
+    try:
+        outcome = Coordinator(store, runner, [t.id for t in order], backoff_s=0.05).run()
+    finally:
+        runner.close()
+    assert outcome.exit_code == 0
+    with store.session(readonly=True) as session:
+        started = session.execute(select(TaskModel.label).join(
+            AttemptModel, AttemptModel.task_id == TaskModel.id).order_by(
+            AttemptModel.started_at)).scalars().all()
+    assert started == ["train1", "train2", "eval1", "eval2"]
