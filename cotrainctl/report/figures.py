@@ -500,10 +500,13 @@ def behaviour_figure(series: dict[str, list[np.ndarray]], hz: float | None = Non
     figure = new_figure(width=5.6, height=3.8)
     axis = figure.subplots()
     fixed = {"D_T": TARGET_COLOUR, "D_S": SIM_COLOUR}
-    others = iter(ARM_COLOURS[2:] * 4)
+    policies = [label for label in series if label not in fixed]
+    # one colour per policy (dataset curves keep the target/sim colours)
+    palette = colormaps["viridis"](np.linspace(0.0, 0.85, max(len(policies), 1)))
+    colours = {label: palette[i] for i, label in enumerate(policies)}
     for label, curves in series.items():
         summary = mean_behaviour_curve(curves)
-        colour = fixed.get(label) or (POLICY_COLOUR if label.startswith("policy") else next(others))
+        colour = fixed.get(label, colours.get(label, POLICY_COLOUR))
         steps = np.arange(len(summary.mean)) / (hz or 1.0)
         axis.plot(steps, summary.mean, color=colour, label=f"{label} (n={summary.count})")
         axis.fill_between(

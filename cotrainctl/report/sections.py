@@ -36,7 +36,7 @@ from cotrainctl.report import figures
 
 MAX_GROUP_FIGURES = 6
 MAX_KNN_PANELS = 4
-MAX_BEHAVIOUR_POLICIES = 4
+MAX_BEHAVIOUR_POLICIES = 8
 SE_NOTE = "± is the standard error sqrt(p(1−p)/n) over the pooled trials of all seeds."
 NO_SIGNAL_NOTE = (
     "— : no α succeeded in this cell, or every α reached the same success rate (no signal to rank)."
@@ -1079,6 +1079,11 @@ def behaviour_section(results: SweepResults) -> Section:
         ],
     )
     series = behaviour_series(results)
+    with_curves = sum(1 for p in results.policies if p.behaviour_curves)
+    if with_curves > MAX_BEHAVIOUR_POLICIES:
+        section.missing.append(
+            f"{with_curves - MAX_BEHAVIOUR_POLICIES} more policies with rollout curves not drawn"
+        )
     if not results.dataset_behaviour:
         section.missing.append("no dataset behaviour curves (D_T, D_S demos)")
     if not any(p.behaviour_curves for p in results.policies):

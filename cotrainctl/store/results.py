@@ -119,7 +119,9 @@ def load_sweep_results(session: Session, name: str) -> SweepResults:
     results = SweepResults(name=sweep.name, recipe={"text": sweep.recipe_text,
                                                     "path": sweep.recipe_path,
                                                     "overrides": list(sweep.overrides or []),
-                                                    **_report_block(sweep)})
+                                                    **_report_block(sweep)},
+                            # the rollouts sample their behaviour curves at the protocol's rate
+                            behaviour_hz=BEHAVIOUR_HZ)
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
         cell_roles = roles[cell_id]
@@ -202,6 +204,11 @@ def _analysis_results(results: SweepResults, roles: dict[str, str],
                     policy_id=roles["train"], env=row["env"], k=row["k"], tau=row["tau"],
                     action_chunks=np.asarray(row["action_chunks"], dtype=float),
                     target_share=np.asarray(row["target_share"], dtype=float)))
+
+
+#: rate of the rollouts' behaviour curves: the default of
+#: cotrainctl.evaluate.protocol.RolloutConfig, which the eval kind uses (tests keep them equal)
+BEHAVIOUR_HZ = 1.0
 
 
 def _report_block(sweep: SweepModel) -> dict[str, Any]:

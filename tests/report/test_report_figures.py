@@ -81,3 +81,15 @@ def test_behaviour_figure_with_single_curve_has_zero_band():
     figure = figures.behaviour_figure({"D_T": [np.array([1.0, 0.5, 0.25])]})
     (line,) = figure.axes[0].lines
     np.testing.assert_allclose(line.get_ydata(), [1.0, 0.5, 0.25])
+
+
+def test_behaviour_figure_gives_each_policy_its_own_colour_and_seconds():
+    curves = [np.array([1.0, 0.8, 0.6])]
+    series = {"D_T": curves, "policy a": curves, "policy b": curves, "policy c": curves}
+    figure = figures.behaviour_figure(series, hz=1.0)
+    axis = figure.axes[0]
+    colours = [tuple(line.get_color()) if not isinstance(line.get_color(), str)
+               else line.get_color() for line in axis.get_lines()]
+    assert colours[0] == figures.TARGET_COLOUR
+    assert len(set(map(str, colours[1:]))) == 3
+    assert axis.get_xlabel() == "time [s]"

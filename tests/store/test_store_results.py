@@ -67,6 +67,10 @@ def test_policies_carry_trials_metrics_and_coordinates(store: Store) -> None:
     assert natural.test_loss == 0.25 and natural.action_mse == 0.01
     assert natural.test_loss_curve == {100: 0.5, 200: 0.25}
     assert len(natural.behaviour_curves) == 4
+    from cotrainctl.evaluate.protocol import RolloutConfig
+
+    # the rollouts' sampling rate, so the report plots seconds
+    assert results.behaviour_hz == RolloutConfig().behaviour_hz
     # the target-only policy is one task, reported in each |D_S| cell
     assert by[(100, "1")].policy_id == by[(400, "1")].policy_id
 
