@@ -51,6 +51,42 @@ def stratified_split(
     return np.sort(np.concatenate(train)), np.sort(np.concatenate(test))
 
 
+def grouped_split(
+    labels: np.ndarray, groups: np.ndarray, test_fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`stratified_split`, but whole groups (episodes) go to one side.
+
+    Windows of one episode are strongly correlated; holding out single windows would let a
+    probe recognise an episode it has seen. Per class, groups are held out in a seeded random
+    order until at least ``test_fraction`` of the class's examples are held out (at least one
+    group held out, at least one kept).
+    """
+    if not 0.0 < test_fraction < 1.0:
+        raise ValueError(f"test_fraction must be in (0, 1), got {test_fraction}")
+    groups = np.asarray(groups)
+    if groups.shape != labels.shape:
+        raise ValueError(f"groups must have shape {labels.shape}, got {groups.shape}")
+    rng = np.random.default_rng(seed)
+    test_mask = np.zeros(len(labels), dtype=bool)
+    for value in (0, 1):
+        members = labels == value
+        names = rng.permutation(np.unique(groups[members]))
+        if len(names) < 2:
+            raise ValueError(
+                f"each class needs examples from at least 2 episodes for a held-out split, "
+                f"class {value} has {len(names)}"
+            )
+        wanted = test_fraction * members.sum()
+        held = 0
+        for name in names[:-1]:
+            chosen = members & (groups == name)
+            test_mask |= chosen
+            held += int(chosen.sum())
+            if held >= wanted:
+                break
+    return np.flatnonzero(~test_mask), np.flatnonzero(test_mask)
+
+
 def _fit_logistic(features: np.ndarray, labels: np.ndarray, l2: float) -> tuple[np.ndarray, float]:
     """L2-regularised logistic regression by L-BFGS; returns (weights, bias)."""
     n, dim = features.shape
@@ -76,11 +112,12 @@ def fit_probe(
     test_fraction: float = 0.25,
     l2: float = 1e-3,
     seed: int = 0,
+    groups: np.ndarray | None = None,
 ) -> ProbeFit:
     """Fit a logistic-regression probe of sim (0) vs target (1) and measure held-out accuracy.
 
     Features are flattened per example and standardized with the training split's mean and
-    standard deviation; the split is stratified by label.
+    standard deviation; the split is stratified by label (and by episode with ``groups``).
 
     Args:
         features: (n, ...) features, e.g. observation embeddings or final U-Net activations.
@@ -88,6 +125,8 @@ def fit_probe(
         test_fraction: Fraction of each class held out.
         l2: L2 penalty on the weights.
         seed: Seed of the split.
+        groups: (n,) episode of each example; when given, whole episodes are held out
+            (:func:`grouped_split`), so the accuracy measures generalisation to unseen episodes.
 
     Returns:
         The probe and its accuracies.
@@ -99,7 +138,10 @@ def fit_probe(
     if not np.isin(y, (0, 1)).all():
         raise ValueError(f"labels must be 0 (sim) or 1 (target), got values {np.unique(y)}")
     y = y.astype(float)
-    train, test = stratified_split(y, test_fraction, seed)
+    if groups is None:
+        train, test = stratified_split(y, test_fraction, seed)
+    else:
+        train, test = grouped_split(y, np.asarray(groups), test_fraction, seed)
     mean = x[train].mean(axis=0)
     scale = x[train].std(axis=0)
     scale[scale == 0] = 1.0

@@ -83,6 +83,12 @@ class SequenceSampler:
     def __len__(self) -> int:
         return len(self._starts)
 
+    def episode_of(self, windows: np.ndarray | Sequence[int]) -> np.ndarray:
+        """The episode index (in the dataset) of each window."""
+        windows = np.asarray(windows, dtype=np.int64)
+        firsts = np.concatenate([[0], np.asarray(self.data.episode_ends, dtype=np.int64)[:-1]])
+        return np.searchsorted(firsts, self._ep_first[windows], side="right") - 1
+
     def frame_indices(self, windows: np.ndarray, length: int | None = None) -> np.ndarray:
         """Flat frame indices ``(B, length)`` of the windows, edge-padded inside each episode."""
         length = self.horizon if length is None else length

@@ -25,7 +25,7 @@ KIND_VERSIONS: dict[str, int] = {
     "train": 1,
     "finetune": 1,
     "eval": 1,
-    "probe": 1,
+    "probe": 2,
     "knn": 1,
     "alpha_search": 1,
 }

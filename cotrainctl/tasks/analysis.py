@@ -191,7 +191,7 @@ class ProbeTask(TaskKind):
     """Logistic-regression probes of sim vs target on a policy's features (Table II)."""
 
     name = "probe"
-    version = 1
+    version = 2  # 2: held-out episodes instead of held-out windows
     Params = ProbeParams
 
     def resources(self, params: TaskParams) -> Resources:
@@ -211,6 +211,13 @@ class ProbeTask(TaskKind):
         }
         labels = np.concatenate(
             [np.full(len(chosen[role]), _label(role)) for role in DATASET_ROLES]
+        )
+        # held-out accuracy on unseen episodes: one group per (dataset, episode)
+        groups = np.concatenate(
+            [
+                i * 1_000_000_000 + windows[role].sampler.episode_of(chosen[role])
+                for i, role in enumerate(DATASET_ROLES)
+            ]
         )
         counter = ProgressCounter(ctx, len(PROBE_LOCATIONS) * len(labels))
         probes = []
@@ -235,6 +242,7 @@ class ProbeTask(TaskKind):
                 test_fraction=p.test_fraction,
                 l2=p.l2,
                 seed=p.seed,
+                groups=groups,
             )
             probes.append(
                 {

@@ -156,3 +156,40 @@ def test_behaviour_mean_holds_last_value():
 def test_behaviour_normalize_divides_by_start():
     curve = mean_behaviour_curve([np.array([2.0, 1.0]), np.array([4.0, 1.0])], normalize=True)
     np.testing.assert_allclose(curve.mean, [1.0, 0.375])
+
+
+def test_grouped_probe_holds_out_whole_episodes_and_is_not_fooled_by_episode_identity():
+    from cotrainctl.analysis.probes import grouped_split
+
+    rng = np.random.default_rng(3)
+    # 12 episodes per class, 20 windows each; the feature identifies the episode, not the class
+    episodes = np.repeat(np.arange(24), 20)
+    labels = (episodes % 2).astype(int)
+    codes = rng.normal(size=(24, 64))  # more dimensions than episodes: any labelling fits
+    features = codes[episodes] + 0.01 * rng.normal(size=(len(episodes), 64))
+    train, test = grouped_split(labels, episodes, 0.25, seed=0)
+    assert not set(episodes[train]) & set(episodes[test])
+    for value in (0, 1):
+        held = np.isin(episodes[labels == value], episodes[test]).mean()
+        assert 0.25 <= held < 0.5
+    by_window = fit_probe(features, labels, seed=0)
+    by_episode = fit_probe(features, labels, seed=0, groups=episodes)
+    # windows of seen episodes are easy to label; unseen episodes are near chance
+    assert by_window.accuracy > 0.95
+    assert by_episode.accuracy < 0.8
+
+
+def test_sequence_sampler_knows_the_episode_of_each_window():
+    from cotrainctl.data.sequence import SequenceSampler, WindowData
+
+    data = WindowData(arrays={"action": np.zeros((30, 2), np.float32)},
+                      episode_ends=np.array([10, 18, 30]))
+    sampler = SequenceSampler(data, 4, pad_before=1, pad_after=3, episodes=np.array([0, 2]))
+    episodes = sampler.episode_of(np.arange(len(sampler)))
+    assert set(episodes) == {0, 2}
+    assert (np.diff(episodes) >= 0).all()
+    frames = sampler.frame_indices(np.arange(len(sampler)))
+    ends = {0: (0, 9), 2: (18, 29)}
+    for window, episode in enumerate(episodes):
+        low, high = ends[int(episode)]
+        assert low <= frames[window].min() and frames[window].max() <= high

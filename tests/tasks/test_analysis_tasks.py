@@ -65,10 +65,12 @@ def test_probe_reports_both_locations_and_separates_a_colour_gap(tmp_path, train
     for row in summary["probes"]:
         assert set(row) == {"location", "accuracy", "n_train", "n_test"}
         assert 0.0 <= row["accuracy"] <= 1.0
-        # 3 episodes × 13 windows = 39 per domain (fewer than asked for); 10 of each held out
-        assert row["n_test"] == 20 and row["n_train"] == 58
+        # 3 episodes × 13 windows = 39 per domain (fewer than asked for); one whole episode
+        # of each domain is held out
+        assert row["n_test"] == 26 and row["n_train"] == 52
     embedding = summary["probes"][0]
-    assert embedding["accuracy"] > 0.9
+    # on an unseen episode of each domain (chance is 0.5)
+    assert embedding["accuracy"] > 0.75
     progress = json.loads((tmp_path / "work" / "pr" / "progress.json").read_text())
     assert progress["done"] == progress["total"]
 
