@@ -6,7 +6,7 @@ import hashlib
 import time
 import webbrowser
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -53,6 +53,8 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     with db.session(readonly=True) as session:
         names = [sweep] if sweep is not None else list(compare or ())
         loaded = [load_sweep_results(session, name) for name in names]
+        if sweep is not None:
+            loaded[0].dataset_behaviour = demo_behaviour(db, session, sweep)
     if compare is not None:
         folder = output or db.layout.reports / f"{compare[0]}-vs-{compare[1]}"
         files = compare_reports(loaded[0], loaded[1], folder, chosen)
@@ -163,3 +165,45 @@ def register(app: typer.Typer) -> None:
     app.command()(report)
     app.command()(record)
     app.command("import")(import_dataset)
+
+
+#: demos per dataset drawn as behaviour curves (enough for a mean and its band)
+DEMO_CURVES = 50
+
+
+def demo_behaviour(db: Any, session: Any, sweep: str) -> dict[str, list[Any]]:
+    """Behaviour curves of the demos the sweep trained on: ``D_T`` and ``D_S`` → curves.
+
+    The largest target and sim datasets of the sweep's trainings, their first
+    :data:`DEMO_CURVES` episodes, sampled like the rollouts (normalized slider error at 1 Hz).
+    Datasets without slider poses (e.g. imported real data) are skipped.
+    """
+    from cotrainctl.analysis.behaviour import demo_behaviour_curve
+    from cotrainctl.errors import CotrainError
+    from cotrainctl.sim.scenario import load_scenario
+    from cotrainctl.store.results import BEHAVIOUR_HZ, training_datasets
+    from cotrainctl.tasks.base import InputArtifact
+    from cotrainctl.tasks.dataset_view import open_dataset
+
+    curves: dict[str, list[Any]] = {}
+    for role, task_id in sorted(training_datasets(session, sweep).items()):
+        path = db.layout.artifact_dir("dataset", task_id)
+        try:
+            dataset = open_dataset(InputArtifact(role, task_id, "dataset", {}, path))
+        except (OSError, ValueError, CotrainError):
+            continue
+        if not {"slider_state", "target"} <= set(dataset.keys):
+            continue
+        try:
+            frame_hz = load_scenario(str(dataset.attrs.get("scenario", role))).task.control_hz
+        except (OSError, ValueError, CotrainError):
+            continue
+        dataset.load(["slider_state", "target"])
+        label = "D_T" if role == "target" else "D_S"
+        curves[label] = [
+            demo_behaviour_curve(episode["slider_state"], episode["target"], frame_hz,
+                                 BEHAVIOUR_HZ)
+            for episode in (dataset.episode(i)
+                            for i in range(min(DEMO_CURVES, dataset.n_episodes)))
+        ]
+    return curves

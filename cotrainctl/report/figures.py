@@ -501,8 +501,8 @@ def behaviour_figure(series: dict[str, list[np.ndarray]], hz: float | None = Non
     axis = figure.subplots()
     fixed = {"D_T": TARGET_COLOUR, "D_S": SIM_COLOUR}
     policies = [label for label in series if label not in fixed]
-    # one colour per policy (dataset curves keep the target/sim colours)
-    palette = colormaps["viridis"](np.linspace(0.0, 0.85, max(len(policies), 1)))
+    # one colour per policy, greens to yellows (the demos keep the target red and sim blue)
+    palette = colormaps["summer"](np.linspace(0.0, 0.85, max(len(policies), 1)))
     colours = {label: palette[i] for i, label in enumerate(policies)}
     for label, curves in series.items():
         summary = mean_behaviour_curve(curves)

@@ -225,3 +225,24 @@ def _report_block(sweep: SweepModel) -> dict[str, Any]:
     except RecipeError:
         return {}
     return {"report": loaded.recipe.report.model_dump()}
+
+
+def training_datasets(session: Session, name: str) -> dict[str, str]:
+    """``target``/``sim`` → the finished dataset task with the most episodes that the sweep's
+    trainings read (the D_T and D_S whose demos a report sets beside the rollouts)."""
+    sweep = find_sweep(session, name)
+    trains = select(CellTaskModel.task_id).join(
+        CellModel, CellModel.id == CellTaskModel.cell_id
+    ).where(CellModel.sweep_id == sweep.id, CellTaskModel.role == "train")
+    rows = session.execute(
+        select(EdgeModel.role, TaskModel.id, TaskModel.params)
+        .join(TaskModel, TaskModel.id == EdgeModel.input_id)
+        .where(EdgeModel.task_id.in_(trains), EdgeModel.role.in_(("target", "sim")),
+               TaskModel.kind == "dataset", TaskModel.state == TaskState.SUCCEEDED)
+    ).all()
+    best: dict[str, tuple[int, str]] = {}
+    for role, task_id, params in rows:
+        size = int((params or {}).get("n_episodes") or 0)
+        if role not in best or (size, task_id) > best[role]:
+            best[role] = (size, task_id)
+    return {role: task_id for role, (_, task_id) in best.items()}

@@ -193,3 +193,17 @@ def test_sequence_sampler_knows_the_episode_of_each_window():
     for window, episode in enumerate(episodes):
         low, high = ends[int(episode)]
         assert low <= frames[window].min() and frames[window].max() <= high
+
+
+def test_demo_behaviour_curve_samples_like_the_rollouts():
+    from cotrainctl.analysis.behaviour import demo_behaviour_curve
+
+    # 4.5 s at 10 Hz: the slider moves straight to the goal, error 0.2 m → 0
+    frames = 46
+    x = np.linspace(0.2, 0.0, frames)
+    states = np.stack([x, np.zeros(frames), np.zeros(frames)], axis=1)
+    curve = demo_behaviour_curve(states, np.zeros(3), frame_hz=10.0, sample_hz=1.0)
+    assert len(curve) == 5  # t = 0, 1, 2, 3, 4 s
+    np.testing.assert_allclose(curve, [1.0, 7 / 9, 5 / 9, 3 / 9, 1 / 9], atol=1e-9)
+    with pytest.raises(ValueError, match="shape"):
+        demo_behaviour_curve(np.zeros((3, 2)), np.zeros(3), 10.0)

@@ -130,3 +130,29 @@ def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Stor
     # only the metric the override kept is fitted (one |D_T| here, so it is reported missing)
     notes = sections["power-laws"].missing
     assert notes and all(n.startswith("test_loss") for n in notes)
+
+
+def test_report_draws_the_demos_of_the_largest_training_datasets(store: Store) -> None:
+    from cotrainctl.cli.results_cmd import demo_behaviour
+    from cotrainctl.store.results import training_datasets
+    from cotrainctl.train.synthetic import write_synthetic_dataset
+
+    fabricate(store)
+    with store.session() as session:
+        session.query(TaskModel).filter(TaskModel.kind == "dataset").update(
+            {"state": TaskState.SUCCEEDED}, synchronize_session=False)
+        views = {(t.params.get("n_episodes"), t.id) for t in session.query(TaskModel)
+                 .filter(TaskModel.kind == "dataset")}
+    with store.session(readonly=True) as session:
+        chosen = training_datasets(session, "fab")
+    by_id = {task_id: n for n, task_id in views}
+    assert set(chosen) == {"target", "sim"}
+    assert by_id[chosen["sim"]] == 400 and by_id[chosen["target"]] == 10
+    # give the chosen target view real episodes; the sim view has none on disk and is skipped
+    folder = store.layout.artifact_dir("dataset", chosen["target"])
+    folder.mkdir(parents=True)
+    write_synthetic_dataset(folder / "episodes.zarr", 3, image_size=8, length=25, seed=0)
+    with store.session(readonly=True) as session:
+        curves = demo_behaviour(store, session, "fab")
+    assert list(curves) == ["D_T"] and len(curves["D_T"]) == 3
+    assert all(c[0] == 1.0 and len(c) == 3 for c in curves["D_T"])  # 25 frames at 10 Hz
