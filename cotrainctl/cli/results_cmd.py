@@ -178,8 +178,8 @@ def demo_behaviour(db: Any, session: Any, sweep: str) -> dict[str, list[Any]]:
     :data:`DEMO_CURVES` episodes, sampled like the rollouts (normalized slider error at 1 Hz).
     Datasets without slider poses (e.g. imported real data) are skipped.
     """
-    from cotrainctl.analysis.behaviour import demo_behaviour_curve
     from cotrainctl.errors import CotrainError
+    from cotrainctl.evaluate.criteria import demo_behaviour_curve
     from cotrainctl.sim.scenario import load_scenario
     from cotrainctl.store.results import BEHAVIOUR_HZ, training_datasets
     from cotrainctl.tasks.base import InputArtifact

@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from typing import Final, Literal
 
+import numpy as np
+
 from cotrainctl.sim.success import SuccessLimits
 
 _SIM_LIMITS = SuccessLimits()
@@ -79,3 +81,32 @@ def normalized_error(position_error_m: float, angle_error_rad: float,
     counted = [value for value, started_outside in terms if started_outside]
     values = counted or [value for value, _ in terms]
     return sum(values) / len(values)
+
+
+def demo_behaviour_curve(
+    slider_states: np.ndarray, goals: np.ndarray, frame_hz: float, sample_hz: float = 1.0
+) -> np.ndarray:
+    """The behaviour curve of one demonstration, as the rollouts record theirs.
+
+    Args:
+        slider_states: (T, 3) slider poses (x, y, θ) of the episode's frames.
+        goals: (T, 3) or (3,) goal poses.
+        frame_hz: frames per second of the episode (the env's control rate).
+        sample_hz: samples per second of the curve (the rollouts' ``behaviour_hz``).
+
+    Returns:
+        The normalized slider error (1.0 at the start, 0.0 at the goal) at t = 0, 1/sample_hz, …
+        up to the episode's last frame.
+    """
+    states = np.asarray(slider_states, dtype=float)
+    goal = np.broadcast_to(np.asarray(goals, dtype=float), states.shape)
+    if states.ndim != 2 or states.shape[1] != 3 or not len(states):
+        raise ValueError(f"slider_states must have shape (T, 3), got {states.shape}")
+    if frame_hz <= 0 or sample_hz <= 0:
+        raise ValueError(f"frame_hz and sample_hz must be > 0, got {frame_hz}, {sample_hz}")
+    duration = (len(states) - 1) / frame_hz
+    times = np.arange(0.0, duration + 1e-9, 1.0 / sample_hz)
+    frames = np.minimum(np.round(times * frame_hz).astype(int), len(states) - 1)
+    errors = [slider_errors(states[f].tolist(), goal[f].tolist()) for f in frames]
+    first = errors[0]
+    return np.array([normalized_error(p, a, *first) for p, a in errors])

@@ -196,7 +196,7 @@ def test_sequence_sampler_knows_the_episode_of_each_window():
 
 
 def test_demo_behaviour_curve_samples_like_the_rollouts():
-    from cotrainctl.analysis.behaviour import demo_behaviour_curve
+    from cotrainctl.evaluate.criteria import demo_behaviour_curve
 
     # 4.5 s at 10 Hz: the slider moves straight to the goal, error 0.2 m → 0
     frames = 46
