@@ -321,6 +321,16 @@ class PlanBuilder:
                 f"probe ← {self.tasks[roles['train']].label}",
             )
         if spec.knn and len(data) == 2:
+            # roll out where each dataset came from (shifted sim data: the shifted sim scenario);
+            # named only when it is not the default, so plain recipes keep their task ids
+            scenes: dict[str, Any] = {}
+            for role, default in (("target", "target"), ("sim", "sim")):
+                source = getattr(cell.datasets, role)
+                if source is not None and source.path is None:
+                    if source.env != default:
+                        scenes[f"{role}_env"] = source.env
+                    if source.shifts:
+                        scenes[f"{role}_shifts"] = dict(source.shifts)
             roles["knn"] = self._add(
                 "knn",
                 {
@@ -329,6 +339,7 @@ class PlanBuilder:
                     "rollouts": spec.rollouts,
                     "time_limit_s": cell.eval.time_limit_s if cell.eval else 75.0,
                     "image_size": cell.policy.resolved_image_size(),
+                    **scenes,
                 },
                 {"policy": roles["train"], **data},
                 f"knn ← {self.tasks[roles['train']].label}",

@@ -73,6 +73,17 @@ class KnnParams(TaskParams):
     max_train_windows: int | None = Field(None, ge=1)
     batch_size: int = Field(64, ge=1)
     device: str = "cpu"
+    #: where the rollouts run: the scenarios the target and sim datasets were generated in
+    target_env: str = "target"
+    target_shifts: dict[str, float | str] = Field(default_factory=dict)
+    sim_env: str = "sim"
+    sim_shifts: dict[str, float | str] = Field(default_factory=dict)
+
+    def scene(self, domain: str) -> tuple[str, dict[str, float | str]]:
+        """(scenario, shifts) of the ``target`` or ``sim`` rollouts."""
+        if domain == "target":
+            return self.target_env, dict(self.target_shifts)
+        return self.sim_env, dict(self.sim_shifts)
 
 
 # -- shared: the policy and its training windows ------------------------------------------------
@@ -317,7 +328,8 @@ class RecordingPolicy:
 def rollout_chunks(
     policy: Any, env: str, params: KnnParams, on_trial: Advance | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Roll ``policy`` out ``params.rollouts`` times in ``env``; its chunks and embeddings.
+    """Roll ``policy`` out ``params.rollouts`` times in domain ``env`` (``target`` or ``sim``,
+    in the scenario and shifts its dataset was generated with); its chunks and embeddings.
 
     The trials are the first ``rollouts`` of the environment's seeded evaluation set;
     ``on_trial`` is called with 1 after each finished trial.
@@ -328,10 +340,13 @@ def rollout_chunks(
     from cotrainctl.evaluate.rollout import TrialSpec, run_trials
 
     recorder = RecordingPolicy(policy)
-    factory = SimEnvFactory(env, {}, params.image_size, params.time_limit_s)
+    scenario, shifts = params.scene(env)
+    factory = SimEnvFactory(scenario, shifts, params.image_size, params.time_limit_s)
     trials = [
         TrialSpec(i, ic)
-        for i, ic in enumerate(evaluation_initial_conditions(env, params.seed, params.rollouts))
+        for i, ic in enumerate(
+            evaluation_initial_conditions(scenario, params.seed, params.rollouts, shifts=shifts)
+        )
     ]
     config = RolloutConfig(time_limit_s=params.time_limit_s, seed=params.seed)
     run_trials(

@@ -61,3 +61,30 @@ def test_bad_down_dims_are_a_recipe_error() -> None:
     bad = RECIPE.replace("loss_weight: 0.1}", "loss_weight: 0.1, down_dims: [32, 60]}")
     with pytest.raises(RecipeError, match=r"kinds.yaml:2.*down_dims.*multiples of 8"):
         load_recipe_text(bad, "kinds.yaml")
+
+
+def _knn_params(text: str) -> list[dict]:
+    loaded = load_recipe_text(text, "kinds.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    return [t.params for t in plan.tasks.values() if t.kind == "knn"]
+
+
+def test_knn_rolls_out_in_the_scenarios_the_datasets_came_from() -> None:
+    shifted = RECIPE + "analysis: {knn: true}\n"
+    params = _knn_params(shifted)
+    assert params, "the recipe plans no knn task"
+    for p in params:
+        assert p["sim_shifts"] == {"color_mean": 0.2} and "target_shifts" not in p
+        assert "sim_env" not in p and "target_env" not in p
+        get_kind("knn").Params.model_validate(p)
+    # unshifted default scenarios: the params (and task ids) are as before
+    plain = shifted.replace(", shifts: {color_mean: 0.2}", "")
+    assert all(not {"sim_shifts", "sim_env", "target_env"} & set(p) for p in _knn_params(plain))
+
+
+def test_knn_params_name_each_domains_scene() -> None:
+    from cotrainctl.tasks.analysis import KnnParams
+
+    p = KnnParams(sim_env="sim_no_physics_gap", sim_shifts={"color_mean": 0.2})
+    assert p.scene("sim") == ("sim_no_physics_gap", {"color_mean": 0.2})
+    assert p.scene("target") == ("target", {})
