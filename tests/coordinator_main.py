@@ -9,6 +9,7 @@ runs them with the local runner. Exit code as ``cotrainctl run``.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
@@ -31,6 +32,8 @@ def make_plan(n_tasks: int, steps: int, step_s: float) -> Plan:
 
 
 def main() -> int:
+    # a process started from a background job inherits SIGINT ignored; the tests send it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     store_dir, n_tasks, steps, step_s = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(
         sys.argv[4])
     lease_s = float(sys.argv[5]) if len(sys.argv) > 5 else 60.0
