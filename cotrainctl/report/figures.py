@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
@@ -58,6 +59,32 @@ def _size_colours(sizes: Sequence[int]) -> dict[int, tuple]:
     return {size: cmap(0.85 * i / span) for i, size in enumerate(ordered)}
 
 
+def _alpha_line(
+    axis: Axes,
+    points: Sequence[tuple[float, float, float]],
+    colour: Any,
+    label: str,
+    best: tuple[float, float] | None,
+    natural: tuple[float, float] | None,
+) -> None:
+    """One |D_S| line of an α figure: (α, value, SE) points with bars, ★ at ``best`` and ■ at
+    ``natural`` (each an (α, value) pair or None)."""
+    axis.errorbar(
+        [p[0] for p in points],
+        [p[1] for p in points],
+        yerr=[0.0 if math.isnan(p[2]) else p[2] for p in points],
+        color=colour,
+        marker="o",
+        markersize=3,
+        capsize=2,
+        label=label,
+    )
+    for mark, size, at in (("*", 15, best), ("s", 7, natural)):
+        if at is not None:
+            axis.plot(*at, marker=mark, markersize=size, color=colour, markeredgecolor="black",
+                      linestyle="none")
+
+
 def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
     """Success vs α, one panel per |D_T|, one line per |D_S|; ★ optimum, ■ natural α, SE bars."""
     targets = sorted({c.target_demos for c in cells})
@@ -68,40 +95,15 @@ def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
         for cell in sorted(
             (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
         ):
-            colour = colours[cell.sim_demos]
-            alphas = [p.alpha for p in cell.points]
-            axis.errorbar(
-                alphas,
-                [p.success for p in cell.points],
-                yerr=[0.0 if math.isnan(p.se) else p.se for p in cell.points],
-                color=colour,
-                marker="o",
-                markersize=3,
-                capsize=2,
-                label=f"|D_S|={cell.sim_demos}",
+            best, natural = cell.ranked_best, cell.natural
+            _alpha_line(
+                axis,
+                [(p.alpha, p.success, p.se) for p in cell.points],
+                colours[cell.sim_demos],
+                f"|D_S|={cell.sim_demos}",
+                None if best is None else (best.alpha, best.success),
+                None if natural is None else (natural.alpha, natural.success),
             )
-            best = cell.ranked_best
-            if best is not None:
-                axis.plot(
-                    best.alpha,
-                    best.success,
-                    marker="*",
-                    markersize=15,
-                    color=colour,
-                    markeredgecolor="black",
-                    linestyle="none",
-                )
-            natural = cell.natural
-            if natural is not None:
-                axis.plot(
-                    natural.alpha,
-                    natural.success,
-                    marker="s",
-                    markersize=7,
-                    color=colour,
-                    markeredgecolor="black",
-                    linestyle="none",
-                )
         axis.set_title(f"|D_T| = {target}")
         axis.set_xlabel("α (probability of a target sample)")
         axis.set_ylim(-0.02, 1.02)
@@ -133,39 +135,15 @@ def offline_alpha_figure(cells: Sequence[OfflineCell], title: str, ylabel: str) 
         for cell in sorted(
             (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
         ):
-            colour = colours[cell.sim_demos]
-            axis.errorbar(
-                [p.alpha for p in cell.points],
-                [p.mean for p in cell.points],
-                yerr=[0.0 if math.isnan(p.se) else p.se for p in cell.points],
-                color=colour,
-                marker="o",
-                markersize=3,
-                capsize=2,
-                label=f"|D_S|={cell.sim_demos}",
+            best, natural = cell.best, cell.natural
+            _alpha_line(
+                axis,
+                [(p.alpha, p.mean, p.se) for p in cell.points],
+                colours[cell.sim_demos],
+                f"|D_S|={cell.sim_demos}",
+                None if best is None else (best.alpha, best.mean),
+                None if natural is None else (natural.alpha, natural.mean),
             )
-            best = cell.best
-            if best is not None:
-                axis.plot(
-                    best.alpha,
-                    best.mean,
-                    marker="*",
-                    markersize=15,
-                    color=colour,
-                    markeredgecolor="black",
-                    linestyle="none",
-                )
-            natural = cell.natural
-            if natural is not None:
-                axis.plot(
-                    natural.alpha,
-                    natural.mean,
-                    marker="s",
-                    markersize=7,
-                    color=colour,
-                    markeredgecolor="black",
-                    linestyle="none",
-                )
         axis.set_title(f"|D_T| = {target}")
         axis.set_xlabel("α (probability of a target sample)")
         axis.set_xlim(-0.03, 1.03)
