@@ -59,6 +59,22 @@ def _size_colours(sizes: Sequence[int]) -> dict[int, tuple]:
     return {size: cmap(0.85 * i / span) for i, size in enumerate(ordered)}
 
 
+def _alpha_panels(cells: Sequence[Any]) -> tuple[Figure, list[tuple[Axes, list[tuple[Any, Any]]]]]:
+    """The layout of an α figure: one panel per |D_T| (titled, α on x), each with its cells in
+    |D_S| order and the colour of their |D_S|. Cells need ``target_demos`` and ``sim_demos``."""
+    targets = sorted({c.target_demos for c in cells})
+    colours = _size_colours([c.sim_demos for c in cells])
+    figure = new_figure(columns=len(targets))
+    axes = figure.subplots(1, len(targets), squeeze=False, sharey=True)[0]
+    panels = []
+    for axis, target in zip(axes, targets, strict=True):
+        axis.set_title(f"|D_T| = {target}")
+        axis.set_xlabel("α (probability of a target sample)")
+        chosen = sorted((c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos)
+        panels.append((axis, [(c, colours[c.sim_demos]) for c in chosen]))
+    return figure, panels
+
+
 def _alpha_line(
     axis: Axes,
     points: Sequence[tuple[float, float, float]],
@@ -81,36 +97,35 @@ def _alpha_line(
     )
     for mark, size, at in (("*", 15, best), ("s", 7, natural)):
         if at is not None:
-            axis.plot(*at, marker=mark, markersize=size, color=colour, markeredgecolor="black",
-                      linestyle="none")
+            axis.plot(
+                *at,
+                marker=mark,
+                markersize=size,
+                color=colour,
+                markeredgecolor="black",
+                linestyle="none",
+            )
 
 
 def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
     """Success vs α, one panel per |D_T|, one line per |D_S|; ★ optimum, ■ natural α, SE bars."""
-    targets = sorted({c.target_demos for c in cells})
-    colours = _size_colours([c.sim_demos for c in cells])
-    figure = new_figure(columns=len(targets))
-    axes = figure.subplots(1, len(targets), squeeze=False, sharey=True)[0]
-    for axis, target in zip(axes, targets, strict=True):
-        for cell in sorted(
-            (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
-        ):
+    figure, panels = _alpha_panels(cells)
+    for axis, target_cells in panels:
+        for cell, colour in target_cells:
             best, natural = cell.ranked_best, cell.natural
             _alpha_line(
                 axis,
                 [(p.alpha, p.success, p.se) for p in cell.points],
-                colours[cell.sim_demos],
+                colour,
                 f"|D_S|={cell.sim_demos}",
                 None if best is None else (best.alpha, best.success),
                 None if natural is None else (natural.alpha, natural.success),
             )
-        axis.set_title(f"|D_T| = {target}")
-        axis.set_xlabel("α (probability of a target sample)")
         axis.set_ylim(-0.02, 1.02)
         axis.set_xlim(-0.03, 1.03)
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7, loc="lower center")
-    axes[0].set_ylabel("success rate")
+    panels[0][0].set_ylabel("success rate")
     figure.suptitle(f"{title}   (★ best α, ■ natural α)")
     return figure
 
@@ -125,33 +140,26 @@ def offline_alpha_figure(cells: Sequence[OfflineCell], title: str, ylabel: str) 
     Bars are ± SE over seeds (where a cell and α have several); the y axis is logarithmic when
     the values span more than :data:`LOG_SPAN` times.
     """
-    targets = sorted({c.target_demos for c in cells})
-    colours = _size_colours([c.sim_demos for c in cells])
-    figure = new_figure(columns=len(targets))
-    axes = figure.subplots(1, len(targets), squeeze=False, sharey=True)[0]
+    figure, panels = _alpha_panels(cells)
     values = [p.mean for c in cells for p in c.points if p.mean > 0]
     log_y = bool(values) and max(values) > LOG_SPAN * min(values)
-    for axis, target in zip(axes, targets, strict=True):
-        for cell in sorted(
-            (c for c in cells if c.target_demos == target), key=lambda c: c.sim_demos
-        ):
+    for axis, target_cells in panels:
+        for cell, colour in target_cells:
             best, natural = cell.best, cell.natural
             _alpha_line(
                 axis,
                 [(p.alpha, p.mean, p.se) for p in cell.points],
-                colours[cell.sim_demos],
+                colour,
                 f"|D_S|={cell.sim_demos}",
                 None if best is None else (best.alpha, best.mean),
                 None if natural is None else (natural.alpha, natural.mean),
             )
-        axis.set_title(f"|D_T| = {target}")
-        axis.set_xlabel("α (probability of a target sample)")
         axis.set_xlim(-0.03, 1.03)
         if log_y:
             axis.set_yscale("log")
         axis.grid(alpha=0.3, which="both")
         axis.legend(fontsize=7)
-    axes[0].set_ylabel(f"{ylabel} (last checkpoint)")
+    panels[0][0].set_ylabel(f"{ylabel} (last checkpoint)")
     figure.suptitle(f"{title}   (★ lowest, ■ natural α)")
     return figure
 
