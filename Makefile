@@ -31,6 +31,7 @@ lint: install
 
 bench: install
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	$(PY) bench/table.py
 
 docs: install
 	.venv/bin/cotrainctl schema -o docs/recipe.schema.json --docs docs/recipe-reference.md
