@@ -27,7 +27,9 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import Row, emit  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 from rich.table import Table  # noqa: E402
@@ -217,6 +219,12 @@ def main() -> None:
                         f"{seconds / count_s:.1f}", f"{seconds / status_s:.2f}",
                         "yes" if seconds < 1.0 else "[red]NO[/]")
         console.print(out)
+        emit("dashboard", [Row(f"render {page}", "cotrainctl status query", status_s * 1e3,
+                               seconds * 1e3, "ms", higher_is_better=False)
+                           for page, _, _, seconds in results],
+             notes=f"Synthetic store: {args.policies} policies, {n_tasks} tasks, "
+                   f"{rows['attempts']} attempts; median of {args.repeats} requests. Every page "
+                   "must render in under 1 s; the ratio says how many status queries it costs.")
         reader.dispose()
         db.dispose()
     finally:

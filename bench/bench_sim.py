@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
+from _common import Row, emit  # noqa: E402
 
 from cotrainctl.experts.generate import episode_initial_condition, make_expert, run_expert  # noqa: E402
 from cotrainctl.sim.env import PushTEnv  # noqa: E402
@@ -101,15 +104,12 @@ def main() -> None:
     teleop = demos("target", "teleop", n_teleop, size)
     env_fps, raw_fps = render_rates(size)
 
-    rows = [
+    figures = [
         ("planner success, seeded ICs", f"{success:.0%} of {n_plan}", "target ≥ 95%"),
         ("planner planning time per IC", f"{plan_s:.2f} s", "no rendering"),
         (f"planner demos per minute ({size}px)", f"{planner['per_min']:.1f}", "sim physics"),
         (f"teleop demos per minute ({size}px)", f"{teleop['per_min']:.1f}", "target physics"),
         ("teleop model success", f"{teleop['success']:.0%}", "failures rejected"),
-        (f"env API frames/s ({size}px)", f"{env_fps:.0f}", "2 cameras per step"),
-        (f"raw Drake frames/s ({size}px)", f"{raw_fps:.0f}", "same diagram"),
-        ("env / raw", f"{env_fps / raw_fps:.0%}", "target ≥ 80%"),
         ("planner mean episode length", f"{planner['length']:.0f} steps "
          f"({planner['length'] / 10:.1f} s)", ""),
         ("teleop mean episode length", f"{teleop['length']:.0f} steps "
@@ -117,11 +117,16 @@ def main() -> None:
         ("planner mean pusher path", f"{planner['path']:.2f} m", ""),
         ("teleop mean pusher path", f"{teleop['path']:.2f} m", ""),
     ]
-    width = max(len(r[0]) for r in rows)
+    width = max(len(r[0]) for r in figures)
+    notes = "\n".join(f"- {name}: {value}" + (f" ({note})" if note else "")
+                      for name, value, note in figures)
+    rows = [Row(f"frames/s through the env API ({size}px, 2 cameras per step)",
+                "raw Drake rendering of the same diagram", raw_fps, env_fps, "frames/s")]
     print(f"{'figure':<{width}}  {'value':>18}  note")
-    for name, value, note in rows:
+    for name, value, note in figures:
         print(f"{name:<{width}}  {value:>18}  {note}")
-
+    emit("sim", rows, notes=f"Simulation figures of the same run ({n_plan} planner ICs, "
+         f"{n_demo} planner and {n_teleop} teleop demos; target env/raw ≥ 0.80):\n" + notes)
 
 if __name__ == "__main__":
     main()
