@@ -1,4 +1,4 @@
-"""Running a recorded plan from the command line, with progress bars."""
+"""Running a sweep from the command line: progress bars over :func:`cotrainctl.api.run_sweep`."""
 
 from __future__ import annotations
 
@@ -10,21 +10,21 @@ from typing import Any
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from cotrainctl.api import SweepOutcome, SweepProgress, SweepStart, run_sweep
 from cotrainctl.cli.common import err
-from cotrainctl.plan.builder import Plan
 from cotrainctl.recipe.loader import LoadedRecipe
 from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.store.models import TaskState
 
 
-class RunDisplay:
+class RunDisplay(SweepProgress):
     """Live view: tasks done / total, and one bar per running task fed by its progress file.
 
     On a terminal it redraws twice a second; elsewhere (CI, logs) it prints one line per
     transition instead.
     """
 
-    def __init__(self, total: int, *, live: bool | None = None) -> None:
+    def __init__(self, total: int = 0, *, live: bool | None = None) -> None:
         self.live_enabled = sys.stderr.isatty() if live is None else live
         self.progress = Progress(TextColumn("{task.description}"), BarColumn(),
                                  MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -43,7 +43,21 @@ class RunDisplay:
 
     def __exit__(self, *exc: Any) -> None:
         if self.live is not None:
-            self.live.__exit__(*exc)
+            live, self.live = self.live, None
+            live.__exit__(*exc)
+
+    def started(self, start: SweepStart) -> None:
+        """Print what runs and start drawing."""
+        err.print(f"sweep [bold]{start.name}[/]: {start.cells} cells, {start.tasks} tasks "
+                  f"({start.new_tasks} new) in {start.store_url}")
+        self.progress.update(self.overall, total=start.tasks)
+        self.__enter__()
+
+    def changed(self, coordinator: Coordinator, *, final: bool = False) -> None:
+        self(coordinator, final=final)
+
+    def finished(self) -> None:
+        self.__exit__(None, None, None)
 
     def __call__(self, coordinator: Coordinator, *, final: bool = False) -> None:
         for line in coordinator.events[self.printed:]:
@@ -77,42 +91,22 @@ def _fmt(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
-def execute_plan(plan: Plan, loaded: LoadedRecipe, *, recipe_path: str, overrides: list[str],
+def execute_plan(recipe: Path | LoadedRecipe, *, overrides: list[str],
                  runner_path: Path | None, store_location: str | None) -> int:
-    """Record the plan, run it to completion on the runner, print the outcome. Exit code."""
-    from cotrainctl.runners.profile import load_runner
-    from cotrainctl.store.db import Store, resolve_store
-    from cotrainctl.store.repo import record_plan
+    """Run a sweep (:func:`run_sweep`) with the live display, print the outcome. Exit code."""
+    outcome = run_sweep(recipe, store=store_location, profile=runner_path, overrides=overrides,
+                        progress=RunDisplay())
+    print_outcome(outcome)
+    return outcome.exit_code
 
-    # the runner profile is checked before the store is opened: bad input changes nothing
-    runner, lease_s = load_runner(runner_path, resolve_store(store_location)[1].root)
-    store = Store.open(store_location)
-    recipe = loaded.recipe
-    _, new = record_plan(store, plan, recipe_path=recipe_path, recipe_text=loaded.text,
-                                overrides=overrides, retries=recipe.retries,
-                                retry_backoff_s=recipe.retry_backoff_s)
-    # plan order is cell by cell, inputs first: a cell's evaluation runs soon after its
-    # training instead of after every training of the sweep
-    task_ids = list(plan.tasks)
-    err.print(f"sweep [bold]{plan.name}[/]: {len(plan.cells)} cells, {len(task_ids)} tasks "
-              f"({new} new) in {store.url}")
-    overrides_by_kind = getattr(getattr(runner, "profile", None), "overrides", {}) or {}
-    display = RunDisplay(len(task_ids))
-    coordinator = Coordinator(store, runner, task_ids, retries=recipe.retries,
-                              backoff_s=recipe.retry_backoff_s, lease_s=lease_s,
-                              overrides=overrides_by_kind, on_change=display)
-    try:
-        with display:
-            outcome = coordinator.run()
-            display(coordinator, final=True)
-    finally:
-        runner.close()
-    counts = outcome.counts
-    summary = ", ".join(f"{n} {state}" for state, n in sorted(counts.items()))
+
+def print_outcome(outcome: SweepOutcome) -> None:
+    """One line: how the sweep ended, and what to do next."""
+    summary = ", ".join(f"{n} {state}" for state, n in sorted(outcome.counts.items()))
     if outcome.store_error is not None:
         from cotrainctl.runners.coordinator import store_fault_advice
 
-        err.print(f"error: the store stayed unwritable for {coordinator.store_patience_s:g} s "
+        err.print(f"error: the store stayed unwritable for {outcome.store_patience_s:g} s "
                   f"({outcome.store_error}); running work was stopped: {summary}.\n"
                   f"fix: {store_fault_advice(outcome.store_error)}; finished work is kept and "
                   "the rest resumes from its checkpoints.", markup=False, highlight=False)
@@ -120,7 +114,6 @@ def execute_plan(plan: Plan, loaded: LoadedRecipe, *, recipe_path: str, override
         err.print(f"[yellow]interrupted[/]: {summary}. Run the same command again to resume.")
     elif outcome.exit_code:
         err.print(f"[red]finished with failures[/]: {summary}. See: cotrainctl status "
-                  f"{plan.name} --state failed")
+                  f"{outcome.name} --state failed")
     else:
-        err.print(f"[green]done[/]: {summary}. Next: cotrainctl report {plan.name}")
-    return outcome.exit_code
+        err.print(f"[green]done[/]: {summary}. Next: cotrainctl report {outcome.name}")

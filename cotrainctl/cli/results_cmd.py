@@ -42,6 +42,7 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     Writes Markdown, a self-contained HTML page, PNG figures and CSVs of every table, and prints
     the headline tables. A section the sweep lacks data for says what is missing.
     """
+    from cotrainctl.api import demo_behaviour
     from cotrainctl.report.build import build_report, headline_tables
     from cotrainctl.report.build import compare as compare_reports
     from cotrainctl.store.db import Store
@@ -85,15 +86,12 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
            ] = "real20",
            store: StoreOpt = None) -> None:
     """Record operator-judged real-world trials of a policy; reports show them marked real."""
-    from sqlalchemy import insert
-
     from cotrainctl.evaluate.real import prompt_results, read_results_csv, summarize, trial_records
     from cotrainctl.plan.spec import task_id as make_task_id
     from cotrainctl.store.db import Store
-    from cotrainctl.store.events import upsert_trials
-    from cotrainctl.store.models import EdgeModel, TaskModel, TaskState, table
-    from cotrainctl.store.repo import find_task
+    from cotrainctl.store.queries import find_task
     from cotrainctl.store.results import REAL_EVAL_KIND
+    from cotrainctl.store.writes import record_real_trials
 
     if (trials is None) == (not prompt):
         raise UsageError("give --trials results.csv or --prompt (one of them)")
@@ -113,18 +111,12 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
     rows = trial_records(results, set_name=set_name)
     params = {"set": rows[0]["initial_condition_set"] if rows else set_name, "source": source}
     real_id = make_task_id(REAL_EVAL_KIND, 1, params, {"policy": policy_id})
-    now = time.time()
     summary = summarize(results)
     with db.session() as session:
-        if session.get(TaskModel, real_id) is None:
-            session.execute(insert(table(TaskModel)), [{
-                "id": real_id, "kind": REAL_EVAL_KIND, "version": 1, "params": params,
-                "label": f"real-world trials ({set_name})", "state": TaskState.SUCCEEDED,
-                "attempts": 0, "retry_after": 0.0, "lease_expires": 0.0, "events_offset": 0,
-                "summary": summary, "created_at": now, "updated_at": now, "finished_at": now}])
-            session.execute(insert(table(EdgeModel)), [{"task_id": real_id, "role": "policy",
-                                                           "input_id": policy_id}])
-        upsert_trials(session, real_id, [{**row, "checkpoint": "real"} for row in rows])
+        record_real_trials(session, real_id=real_id, kind=REAL_EVAL_KIND, policy_id=policy_id,
+                           params=params, label=f"real-world trials ({set_name})",
+                           summary=summary,
+                           trials=[{**row, "checkpoint": "real"} for row in rows])
     out.print(f"recorded {summary['n_trials']} real trials for policy {policy_id[:12]}: "
               f"{summary['successes']} successes ({summary['success_rate']:.0%} ± "
               f"{summary['se']:.0%}) as {real_id[:12]}")
@@ -221,8 +213,8 @@ def _run_import(db: Any, path: Path, params: dict[str, Any], summary: dict[str, 
     from cotrainctl.plan.spec import TaskSpec
     from cotrainctl.runners.coordinator import Coordinator
     from cotrainctl.runners.local import LocalProfile, LocalRunner
-    from cotrainctl.store.models import TaskModel
-    from cotrainctl.store.repo import record_plan
+    from cotrainctl.store.queries import task_summary
+    from cotrainctl.store.writes import record_plan
 
     spec = TaskSpec("import", version, params, {}, f"import {path}")
     record_plan(db, Plan(f"import-{spec.short_id}", [], {spec.id: spec}))
@@ -234,8 +226,7 @@ def _run_import(db: Any, path: Path, params: dict[str, Any], summary: dict[str, 
     if outcome.exit_code:
         raise UsageError(f"import of {path} failed; see cotrainctl logs {spec.short_id}")
     with db.session(readonly=True) as session:
-        task = session.get(TaskModel, spec.id)
-        recorded = dict(task.summary or {}) if task is not None else {}
+        recorded = task_summary(session, spec.id)
     return spec.id, {**summary, **recorded}
 
 
@@ -243,45 +234,3 @@ def register(app: typer.Typer) -> None:
     app.command()(report)
     app.command()(record)
     app.command("import")(import_dataset)
-
-
-#: demos per dataset drawn as behaviour curves (enough for a mean and its band)
-DEMO_CURVES = 50
-
-
-def demo_behaviour(db: Any, session: Any, sweep: str) -> dict[str, list[Any]]:
-    """Behaviour curves of the demos the sweep trained on: ``D_T`` and ``D_S`` → curves.
-
-    The largest target and sim datasets of the sweep's trainings, their first
-    :data:`DEMO_CURVES` episodes, sampled like the rollouts (normalized slider error at 1 Hz).
-    Datasets without slider poses (e.g. imported real data) are skipped.
-    """
-    from cotrainctl.errors import CotrainError
-    from cotrainctl.evaluate.criteria import demo_behaviour_curve
-    from cotrainctl.sim.scenario import load_scenario
-    from cotrainctl.store.results import BEHAVIOUR_HZ, training_datasets
-    from cotrainctl.tasks.base import InputArtifact
-    from cotrainctl.tasks.dataset_view import open_dataset
-
-    curves: dict[str, list[Any]] = {}
-    for role, task_id in sorted(training_datasets(session, sweep).items()):
-        path = db.layout.artifact_dir("dataset", task_id)
-        try:
-            dataset = open_dataset(InputArtifact(role, task_id, "dataset", {}, path))
-        except (OSError, ValueError, CotrainError):
-            continue
-        if not {"slider_state", "target"} <= set(dataset.keys):
-            continue
-        try:
-            frame_hz = load_scenario(str(dataset.attrs.get("scenario", role))).task.control_hz
-        except (OSError, ValueError, CotrainError):
-            continue
-        dataset.load(["slider_state", "target"])
-        label = "D_T" if role == "target" else "D_S"
-        curves[label] = [
-            demo_behaviour_curve(episode["slider_state"], episode["target"], frame_hz,
-                                 BEHAVIOUR_HZ)
-            for episode in (dataset.episode(i)
-                            for i in range(min(DEMO_CURVES, dataset.n_episodes)))
-        ]
-    return curves

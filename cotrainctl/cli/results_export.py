@@ -11,8 +11,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -21,6 +19,7 @@ import typer
 from cotrainctl.cli.common import err
 from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
+from cotrainctl.fsutil import atomic_path
 
 FORMATS = ("csv", "parquet", "json")
 PARQUET_HINT = "pip install pyarrow (or pip install 'cotrainctl[parquet]')"
@@ -87,17 +86,8 @@ def uniform_columns(rows: list[dict[str, Any]], columns: list[str]) -> list[dict
 
 def _write_atomically(output: Path, write: Any) -> None:
     """Write through a temporary file in the same folder and rename it over ``output``."""
-    handle, temp = tempfile.mkstemp(prefix=f".{output.name}.", dir=output.parent)
-    os.close(handle)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(temp, 0o666 & ~umask)
-    try:
-        write(Path(temp))
-        os.replace(temp, output)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    with atomic_path(output) as temp:
+        write(temp)
 
 
 def export_rows(rows: list[dict[str, Any]], columns: list[str], fmt: str,

@@ -12,10 +12,8 @@ from rich.table import Table
 
 from cotrainctl.cli.common import EXIT_USAGE, err, out
 from cotrainctl.errors import RecipeError, UsageError
-from cotrainctl.plan.builder import PLANNER_SECONDS_PER_DEMO, Plan, build_plan, shared_by_kind
-from cotrainctl.recipe.grid import expand
+from cotrainctl.plan.builder import PLANNER_SECONDS_PER_DEMO, Plan, shared_by_kind
 from cotrainctl.recipe.loader import LoadedRecipe, load_recipe, load_recipe_text
-from cotrainctl.recipe.references import check_references, missing_datasets
 
 RecipeArg = Annotated[Path, typer.Argument(help="Recipe YAML file.", show_default=False)]
 OverridesArg = Annotated[list[str] | None, typer.Argument(
@@ -31,14 +29,16 @@ def plan_recipe(loaded: LoadedRecipe, *, require_data: bool = False) -> Plan:
     """Expand and plan a recipe; every scenario and shift it names must exist. Imported dataset
     folders must exist too when ``require_data`` (``run``); otherwise a missing one is a warning
     (``validate``, ``--dry-run``)."""
-    cells = expand(loaded.recipe, loaded.source)
-    check_references(cells, loaded.source)
-    missing = missing_datasets(cells, loaded.source)
-    if missing and require_data:
-        raise RecipeError(missing)
-    for line in missing:
+    from cotrainctl.api import plan_loaded
+
+    plan, warnings = plan_loaded(loaded, require_data=require_data)
+    print_warnings(warnings)
+    return plan
+
+
+def print_warnings(lines: list[str]) -> None:
+    for line in lines:
         err.print(f"warning: {line}", markup=False, highlight=False)
-    return build_plan(loaded.recipe, cells)
 
 
 def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
@@ -145,31 +145,36 @@ def register(app: typer.Typer) -> None:
         is written), 4 the store stayed locked or its disk full (work stopped; run again to
         resume), 130 interrupted (Ctrl-C).
         """
+        from cotrainctl.api import run_sweep
         from cotrainctl.cli.execution import execute_plan
         from cotrainctl.store.db import Store
 
         if (recipe is None) == (resume is None):
             raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
+        source: Path | LoadedRecipe
+        settings = list(overrides or [])
         if recipe is not None:
-            loaded = load_recipe(recipe, overrides or [])
-            recipe_path = str(recipe)
+            source = recipe
         else:
-            from cotrainctl.store.repo import find_sweep
+            from cotrainctl.store.queries import find_sweep
 
             db = Store.open(store)
             with db.session(readonly=True) as session:
                 sweep = find_sweep(session, str(resume))
                 text, recipe_path, saved = sweep.recipe_text, sweep.recipe_path, sweep.overrides
-            loaded = load_recipe_text(text, recipe_path or str(resume), saved + (overrides or []))
-        plan = plan_recipe(loaded, require_data=not dry_run)
+            # the recorded text again, with the recorded overrides and then the new ones
+            source = load_recipe_text(text, recipe_path or str(resume))
+            settings = [*saved, *settings]
         if dry_run:
             from cotrainctl.cli.cost import plan_forecast, print_forecast
 
-            print_plan(plan)
-            print_forecast(*plan_forecast(plan, store, runner))
+            outcome = run_sweep(source, overrides=settings, dry_run=True)
+            print_warnings(outcome.warnings)
+            print_plan(outcome.plan)
+            print_forecast(*plan_forecast(outcome.plan, store, runner))
             raise typer.Exit(0)
-        code = execute_plan(plan, loaded, recipe_path=recipe_path, overrides=overrides or [],
-                            runner_path=runner, store_location=store)
+        code = execute_plan(source, overrides=settings, runner_path=runner,
+                            store_location=store)
         raise typer.Exit(code)
 
     @app.command()

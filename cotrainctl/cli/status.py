@@ -106,17 +106,9 @@ class SweepEnd:
 
 def sweep_end(session, sweep) -> SweepEnd:  # type: ignore[no-untyped-def]
     """Count a sweep's tasks that may still run (not finished, not blocked by a failed input)."""
-    from sqlalchemy import select
+    from cotrainctl.store.queries import sweep_graph
 
-    from cotrainctl.store.models import EdgeModel, SweepTaskModel, TaskModel
-
-    in_sweep = select(SweepTaskModel.task_id).where(SweepTaskModel.sweep_id == sweep.id)
-    states = dict(session.execute(select(TaskModel.id, TaskModel.state)
-                                  .where(TaskModel.id.in_(in_sweep))).all())
-    inputs: dict[str, list[str]] = {}
-    for task_id, input_id in session.execute(select(EdgeModel.task_id, EdgeModel.input_id)
-                                             .where(EdgeModel.task_id.in_(in_sweep))):
-        inputs.setdefault(task_id, []).append(input_id)
+    states, inputs = sweep_graph(session, sweep.id)
     dead = (TaskState.FAILED, TaskState.CANCELLED)
     blocked: set[str] = set()
     changed = True
@@ -147,8 +139,7 @@ def watch_status(db, sweep: str | None, interval: float) -> None:  # type: ignor
     from rich.console import Group
     from rich.live import Live
 
-    from cotrainctl.store.queries import all_sweeps, sweep_status
-    from cotrainctl.store.repo import find_sweep
+    from cotrainctl.store.queries import all_sweeps, find_sweep, sweep_status
 
     def snapshot() -> tuple[list, list[SweepEnd]]:
         with db.session(readonly=True) as session:
@@ -177,17 +168,6 @@ def watch_status(db, sweep: str | None, interval: float) -> None:  # type: ignor
 
 
 # -- logs --follow ----------------------------------------------------------------------------
-def _latest_attempt(session, task_id: str, number: int | None):  # type: ignore[no-untyped-def]
-    from sqlalchemy import select
-
-    from cotrainctl.store.models import AttemptModel
-
-    query = select(AttemptModel).where(AttemptModel.task_id == task_id)
-    if number is not None:
-        query = query.where(AttemptModel.number == number)
-    return session.scalar(query.order_by(AttemptModel.number.desc()).limit(1))
-
-
 def _emit(data: bytes) -> None:
     typer.echo(data.decode("utf-8", errors="replace"), nl=False)
 
@@ -205,13 +185,16 @@ def follow_log(db, task_id: str, attempt: int | None, tail: int | None,  # type:
 
 def _follow(db, task_id: str, attempt: int | None, tail: int | None,  # type: ignore[no-untyped-def]
             interval: float) -> None:
-    from cotrainctl.store.models import TaskModel
+    from cotrainctl.store.queries import latest_attempt, task_state
 
     number, offset, path, waiting = None, 0, None, False
     while True:
         with db.session(readonly=True) as session:
-            state = session.get(TaskModel, task_id).state
-            row = _latest_attempt(session, task_id, attempt)
+            state = task_state(session, task_id)
+            row = latest_attempt(session, task_id, attempt)
+        if state is None:
+            raise UsageError(f"task {task_id[:12]} is no longer in the store (its sweep was "
+                             "deleted)")
         finished = state in TaskState.DONE
         if row is None and finished:
             raise UsageError(f"task {task_id[:12]} has no attempt"
@@ -242,16 +225,10 @@ def _follow(db, task_id: str, attempt: int | None, tail: int | None,  # type: ig
 
 def _attempt_logs(db, task_id: str, first: int, last: int) -> list[tuple[int, Path]]:  # type: ignore[no-untyped-def]
     """(number, log path) of the task's attempts ``first`` to ``last``."""
-    if first > last:
-        return []
-    from sqlalchemy import select
-
-    from cotrainctl.store.models import AttemptModel
+    from cotrainctl.store.queries import attempt_logs
 
     with db.session(readonly=True) as session:
-        rows = session.execute(select(AttemptModel.number, AttemptModel.log_path).where(
-            AttemptModel.task_id == task_id, AttemptModel.number.between(first, last))
-            .order_by(AttemptModel.number)).all()
+        rows = attempt_logs(session, task_id, first, last)
     return [(number, Path(log)) for number, log in rows]
 
 
@@ -290,8 +267,7 @@ def register(app: typer.Typer) -> None:
         with the last lines of their log. With --watch: a live view of the same, with each
         running task's progress, until every task is finished or blocked by a failed input."""
         from cotrainctl.store.db import Store
-        from cotrainctl.store.queries import all_sweeps, sweep_status
-        from cotrainctl.store.repo import find_sweep
+        from cotrainctl.store.queries import all_sweeps, find_sweep, sweep_status
 
         if state is not None and state not in TaskState.ALL:
             raise UsageError(f"--state must be one of {', '.join(TaskState.ALL)}, got '{state}'")
@@ -330,11 +306,8 @@ def register(app: typer.Typer) -> None:
                                         "finished (Ctrl-C stops).")] = False,
              store: StoreOpt = None) -> None:
         """Print a task's log; with --follow, tail it until the task is finished."""
-        from sqlalchemy import select
-
         from cotrainctl.store.db import Store
-        from cotrainctl.store.models import AttemptModel
-        from cotrainctl.store.repo import find_task
+        from cotrainctl.store.queries import find_task, latest_attempt
 
         if tail is not None and tail < 1:
             raise UsageError(f"<command line>: --tail must be a number of lines >= 1, got {tail}")
@@ -346,10 +319,7 @@ def register(app: typer.Typer) -> None:
             return
         with db.session(readonly=True) as session:
             found = find_task(session, task)
-            query = select(AttemptModel).where(AttemptModel.task_id == found.id)
-            if attempt is not None:
-                query = query.where(AttemptModel.number == attempt)
-            row = session.scalar(query.order_by(AttemptModel.number.desc()).limit(1))
+            row = latest_attempt(session, found.id, attempt)
         if row is None:
             raise UsageError(f"task {found.id[:12]} ({found.kind}) has no attempt"
                              + (f" {attempt}" if attempt else " yet"))
@@ -374,12 +344,9 @@ def register(app: typer.Typer) -> None:
         With --force, TASK and all its dependents are reset and their outputs discarded, so
         they are made again (refused while one of them runs).
         """
-        from sqlalchemy import select
-
         from cotrainctl.store.db import Store
-        from cotrainctl.store.models import TaskModel
-        from cotrainctl.store.queries import force_retry, reset_for_retry
-        from cotrainctl.store.repo import find_sweep, find_task, sweep_task_ids
+        from cotrainctl.store.queries import failed_task_ids, find_sweep, find_task
+        from cotrainctl.store.writes import force_retry, reset_for_retry
 
         if (task is None) == (not failed):
             raise UsageError("give a TASK id or --failed (one of them)")
@@ -401,11 +368,7 @@ def register(app: typer.Typer) -> None:
                                      f"{found.id[:12]}")
                 ids = [found.id]
             else:
-                query = select(TaskModel.id).where(TaskModel.state == TaskState.FAILED)
-                if sweep:
-                    query = query.where(TaskModel.id.in_(
-                        sweep_task_ids(session, find_sweep(session, sweep).id)))
-                ids = list(session.scalars(query))
+                ids = failed_task_ids(session, find_sweep(session, sweep).id if sweep else None)
             n = reset_for_retry(session, ids)
         out.print(f"{n} task(s) ready to retry; run the recipe again (or cotrainctl run "
                   "--resume SWEEP) to execute them")
@@ -421,7 +384,7 @@ def register(app: typer.Typer) -> None:
         """
         from cotrainctl.store.db import Store
         from cotrainctl.store.integrity import verify_tasks
-        from cotrainctl.store.repo import find_sweep, sweep_task_ids
+        from cotrainctl.store.queries import find_sweep, sweep_task_ids
 
         db = Store.open(store)
         with db.session(readonly=True) as session:
@@ -451,30 +414,17 @@ def register(app: typer.Typer) -> None:
         """Cancel a sweep's unfinished tasks (a running coordinator stops their work, Slurm jobs
         are cancelled). Tasks shared with other sweeps are cancelled too."""
         from cotrainctl.store.db import Store
-        from cotrainctl.store.queries import cancel_tasks
-        from cotrainctl.store.repo import find_sweep, sweep_task_ids
+        from cotrainctl.store.queries import find_sweep, running_jobs, sweep_task_ids
+        from cotrainctl.store.writes import cancel_tasks
 
         db = Store.open(store)
         with db.session() as session:
             ids = sweep_task_ids(session, find_sweep(session, sweep).id)
-            jobs = _external_jobs(session, ids)
+            jobs = [(r, job) for r, job in running_jobs(session, ids) if r == "slurm"]
             n = cancel_tasks(session, ids)
         cancelled_jobs = _cancel_jobs(jobs)
         out.print(f"cancelled {n} task(s) of sweep {sweep}"
                   + (f" and {cancelled_jobs} Slurm job(s)" if cancelled_jobs else ""))
-
-
-def _external_jobs(session, task_ids: list[str]) -> list[tuple[str, str]]:  # type: ignore[no-untyped-def]
-    from sqlalchemy import select
-
-    from cotrainctl.store.models import AttemptModel, TaskModel
-
-    rows = session.execute(
-        select(AttemptModel.runner, AttemptModel.external_id)
-        .join(TaskModel, TaskModel.id == AttemptModel.task_id)
-        .where(AttemptModel.ended_at.is_(None), TaskModel.state == TaskState.RUNNING,
-               AttemptModel.task_id.in_(task_ids), AttemptModel.external_id.is_not(None)))
-    return [(runner, external) for runner, external in rows if runner == "slurm"]
 
 
 def _cancel_jobs(jobs: list[tuple[str, str]]) -> int:

@@ -35,7 +35,7 @@ def tag(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
         store: StoreOpt = None) -> None:
     """Label a sweep with short tags and a note; status and reports show them."""
     from cotrainctl.store.db import Store
-    from cotrainctl.store.queries import update_sweep_labels
+    from cotrainctl.store.writes import update_sweep_labels
 
     db = Store.open(store)
     with db.session() as session:

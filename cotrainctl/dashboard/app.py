@@ -382,7 +382,7 @@ class Dashboard:
 
     def _build_report(self, name: str, folder: Path) -> Path:
         """``cotrainctl report``'s sections and figures for one sweep, as one HTML file."""
-        from cotrainctl.cli.results_cmd import demo_behaviour
+        from cotrainctl.api import demo_behaviour
         from cotrainctl.report.build import build_report
         from cotrainctl.store.results import load_sweep_results
 

@@ -627,7 +627,7 @@ def task_kind(session: Session, task_id: str) -> str | None:
 
 def manifest_files(layout: StoreLayout, kind: str, task_id: str) -> dict[str, dict[str, Any]]:
     """path → {sha256, bytes} of a published task's ``MANIFEST.json`` ({} when unpublished)."""
-    from cotrainctl.runners.execute import read_manifest
+    from cotrainctl.tasks.execute import read_manifest
 
     manifest = read_manifest(layout.artifact_dir(kind, task_id))
     return dict(manifest["files"]) if manifest is not None else {}

@@ -12,22 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN
-
-
-def natural_alpha(n_target: int, n_sim: int) -> float:
-    """The "natural" mixing ratio |D_T| / (|D_T| + |D_S|) (each demo equally likely).
-
-    Raises:
-        ValueError: when a count is negative or both are zero.
-    """
-    if n_target < 0 or n_sim < 0:
-        raise ValueError(f"natural_alpha: demo counts must be >= 0; got n_target={n_target}, "
-                         f"n_sim={n_sim}")
-    if n_target + n_sim == 0:
-        raise ValueError("natural_alpha: n_target and n_sim are both 0; at least one dataset "
-                         "must have demos")
-    return n_target / (n_target + n_sim)
+from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha, natural_alpha  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -49,8 +34,7 @@ class MixtureSampler:
     """
 
     def __init__(self, n_target: int, n_sim: int, alpha: float, seed: int = 0) -> None:
-        if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"alpha must be in [0, 1]; got {alpha}")
+        check_alpha(alpha)
         if alpha > 0 and n_target <= 0:
             raise ValueError(f"alpha={alpha} draws target samples but the target dataset has "
                              f"{n_target} windows")

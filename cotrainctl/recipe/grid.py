@@ -22,8 +22,8 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
+from cotrainctl.domains import natural_alpha
 from cotrainctl.errors import RecipeError
-from cotrainctl.recipe.loader import SourceMap, format_validation_error, model_in
 from cotrainctl.recipe.models import (
     AlphaSearch,
     AnalysisSection,
@@ -35,6 +35,7 @@ from cotrainctl.recipe.models import (
     Recipe,
     TrainSection,
 )
+from cotrainctl.recipe.source import SourceMap, format_validation_error, model_in
 
 ALIASES: dict[str, str] = {
     "alpha": "train.alpha",
@@ -44,6 +45,9 @@ ALIASES: dict[str, str] = {
     "strategy": "policy.strategy",
     "cfg_weight": "eval.cfg_weight",
     "loss_weight": "policy.loss_weight",
+    # recipes write the policy class as ``class`` (a Python keyword: the field is policy_class)
+    "policy.class": "policy.policy_class",
+    "policy_class": "policy.policy_class",
 }
 SECTIONS: dict[str, type[BaseModel]] = {
     "datasets": Datasets,
@@ -206,11 +210,6 @@ def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
             node[part] = {}
         node = node[part]
     node[parts[-1]] = value
-
-
-def natural_alpha(n_target: int, n_sim: int) -> float:
-    """|D_T| / (|D_T| + |D_S|): the share of target data in the pooled dataset."""
-    return n_target / (n_target + n_sim)
 
 
 def alpha_label(value: Any) -> str:

@@ -1,11 +1,11 @@
 """The runner contract: ``submit(work) → handle``, ``poll(handles) → states``, ``cancel(handle)``.
 
 A runner executes :class:`WorkItem` s somewhere (local worker processes, Slurm jobs) by calling
-:func:`cotrainctl.runners.execute.execute` on them, and reports how each one ended. It never
+:func:`cotrainctl.tasks.execute.execute` on them, and reports how each one ended. It never
 writes the store: the coordinator does, from the :class:`WorkState` s that ``poll`` returns and
 from the task's ``events.jsonl``.
 
-Every runner must pass the conformance suite in ``tests/runners/conformance.py``.
+Every runner must pass the conformance suite in ``cotrainctl/testing/conformance/runner.py``.
 """
 
 from __future__ import annotations
@@ -17,23 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from pydantic import BaseModel
-
 from cotrainctl.tasks.base import Resources
-
-
-class WorkItem(BaseModel):
-    """Everything a worker needs to run one attempt of one task. JSON-serialisable."""
-
-    task_id: str
-    kind: str
-    params: dict[str, Any]
-    inputs: dict[str, dict[str, Any]]  # role → {task_id, kind, params, path}
-    workdir: str
-    artifact_dir: str
-    log_path: str
-    resources: Resources
-    attempt: int = 1
+from cotrainctl.tasks.execute import WorkItem  # noqa: F401  (re-exported)
 
 
 class Phase(str, enum.Enum):

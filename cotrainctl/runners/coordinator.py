@@ -12,7 +12,7 @@ progress, end) is conditional on (owner, epoch) and checks its rowcount. A coord
 write matches nothing has lost the lease: it stops its worker (unless the new holder adopted
 the same job), closes its own attempt row (addressed by id) and never touches the task row
 again. The holder also names its attempt in the workdir's fence file, so a superseded worker
-stops itself and never publishes (``runners.execute``).
+stops itself and never publishes (``tasks.execute``).
 
 Retry budget: ``tasks.failures`` counts attempts that failed on their own (the task raised, its
 worker died); interruptions, lost leases and corrupt inputs do not count. A task whose input
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import errno
-import json
 import os
 import signal
 import socket
@@ -34,18 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import (
-    JSON,
-    and_,
-    bindparam,
-    delete,
-    exists,
-    insert,
-    or_,
-    select,
-    tuple_,
-    update,
-)
 from sqlalchemy.exc import OperationalError
 
 from cotrainctl.errors import (
@@ -55,69 +42,31 @@ from cotrainctl.errors import (
     StoreError,
 )
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
-from cotrainctl.runners.execute import corrupt_inputs, read_finished, write_fence
 from cotrainctl.runners.profile import resources_for
-from cotrainctl.store.db import Store
+from cotrainctl.store.db import Store, StoreLayout
 from cotrainctl.store.events import ingest_events
-from cotrainctl.store.models import ArtifactModel, AttemptModel, TaskModel, TaskState, table
-from cotrainctl.store.queries import invalidate_tasks
-from cotrainctl.store.repo import chunks, dependencies
-from cotrainctl.tasks.base import PROGRESS_FILE, Resources
+from cotrainctl.store.models import TaskState
+from cotrainctl.store.queries import (
+    OpenAttempt,
+    attempt_coordinator,
+    dependencies,
+    held_leases,
+    lease_rows,
+    open_attempt,
+    task_rows,
+    task_state,
+)
+from cotrainctl.store.writes import TaskLeases, invalidate_tasks, record_artifacts
+from cotrainctl.tasks.base import Resources
+from cotrainctl.tasks.execute import corrupt_inputs
 from cotrainctl.tasks.registry import get_kind
+from cotrainctl.workdir import heartbeat as _heartbeat
+from cotrainctl.workdir import log_name, read_finished, read_progress, write_fence
 
 LOG_TAIL_LINES = 30
 #: a task that finds a corrupt input this often in one run fails instead (a file system
 #: that keeps losing files would otherwise re-make the input forever)
 MAX_REMAKES = 3
-
-# Core tables and prebuilt statements: the scheduler's hot path skips the ORM's bookkeeping
-TASKS = table(TaskModel)
-ATTEMPTS = table(AttemptModel)
-#: the fence: the task row still names this coordinator and the claim generation it won
-_HOLDS = and_(TASKS.c.id == bindparam("b_id"), TASKS.c.lease_owner == bindparam("b_owner"),
-              TASKS.c.lease_epoch == bindparam("b_epoch"))
-_END_TASK = (update(TASKS).where(_HOLDS)
-             .values(state=bindparam("b_state"), lease_owner=None, lease_expires=0.0,
-                     updated_at=bindparam("b_now"), summary=bindparam("b_summary", type_=JSON),
-                     finished_at=bindparam("b_finished"), error=bindparam("b_error"),
-                     retry_after=bindparam("b_retry"),
-                     failures=TASKS.c.failures + bindparam("b_failed")))
-_CLAIM_VALUES = {"state": TaskState.RUNNING, "lease_owner": bindparam("b_owner"),
-                 "lease_expires": bindparam("b_expires"), "updated_at": bindparam("b_now"),
-                 "attempts": TASKS.c.attempts + 1, "lease_epoch": TASKS.c.lease_epoch + 1}
-_RUNNABLE = and_(TASKS.c.state.in_(TaskState.RUNNABLE), TASKS.c.retry_after <= bindparam("b_now"))
-_SAME_EPOCH = TASKS.c.lease_epoch == bindparam("b_epoch")
-_CLAIM = (update(TASKS).where(TASKS.c.id == bindparam("b_id"), _SAME_EPOCH, _RUNNABLE)
-          .values(_CLAIM_VALUES))
-_CLAIM_STALE = (update(TASKS).where(TASKS.c.id == bindparam("b_id"), _SAME_EPOCH, or_(
-    _RUNNABLE, and_(TASKS.c.state == TaskState.RUNNING,
-                    or_(TASKS.c.lease_expires < bindparam("b_now"),
-                        TASKS.c.lease_owner == bindparam("b_old_owner")))))
-                .values(_CLAIM_VALUES))
-_NEW_ATTEMPT = insert(ATTEMPTS).values(
-    task_id=bindparam("b_id"), number=bindparam("b_number"), epoch=bindparam("b_epoch"),
-    coordinator=bindparam("b_owner"), host=bindparam("b_host"), runner=bindparam("b_runner"),
-    state=TaskState.RUNNING, started_at=bindparam("b_now"), log_path=bindparam("b_log"))
-_ATTEMPT_STARTED = (update(ATTEMPTS).where(ATTEMPTS.c.id == bindparam("b_attempt"))
-                    .values(pid=bindparam("b_pid"), external_id=bindparam("b_external"),
-                            runner_data=bindparam("b_data", type_=JSON)))
-#: an attempt is addressed by its own id, and only while this coordinator still follows it
-_END_ATTEMPT = (update(ATTEMPTS)
-                .where(ATTEMPTS.c.id == bindparam("b_attempt"),
-                       ATTEMPTS.c.coordinator == bindparam("b_owner"),
-                       ATTEMPTS.c.ended_at.is_(None))
-                .values(state=bindparam("b_state"), ended_at=bindparam("b_now"),
-                        exit_code=bindparam("b_exit"), log_tail=bindparam("b_tail"),
-                        external_state=bindparam("b_external"),
-                        heartbeat_at=bindparam("b_heartbeat")))
-#: a progress write: only while the lease (owner, epoch) still holds
-_PROGRESS = (update(ATTEMPTS)
-             .where(ATTEMPTS.c.id == bindparam("b_attempt"), ATTEMPTS.c.ended_at.is_(None),
-                    exists().where(_HOLDS))
-             .values(progress=bindparam("b_progress", type_=JSON),
-                     heartbeat_at=bindparam("b_heartbeat"),
-                     external_state=bindparam("b_external")))
-
 
 @dataclass
 class _Task:
@@ -275,6 +224,29 @@ def log_tail(path: str, lines: int = LOG_TAIL_LINES) -> str:
     return "\n".join(text.splitlines()[-lines:])
 
 
+@dataclass(frozen=True)
+class _ResolvedLayout:
+    """The store's artifact, work and log folders, resolved once: a path per task is then a
+    join, not a ``realpath`` (four per task were a third of the scheduler's own time)."""
+
+    artifacts: Path
+    work: Path
+    logs: Path
+
+    @classmethod
+    def of(cls, layout: StoreLayout) -> _ResolvedLayout:
+        return cls(layout.artifacts.resolve(), layout.work.resolve(), layout.logs.resolve())
+
+    def artifact_dir(self, kind: str, task_id: str) -> Path:
+        return self.artifacts / kind / task_id
+
+    def workdir(self, task_id: str) -> Path:
+        return self.work / task_id
+
+    def log_path(self, task_id: str, attempt: int) -> Path:
+        return self.logs / log_name(task_id, attempt)
+
+
 class Coordinator:
     """Runs the tasks of one or more sweeps to completion on a runner."""
 
@@ -292,6 +264,10 @@ class Coordinator:
         self.on_change = on_change
         self.poll_s = poll_s
         self.owner = coordinator_id()
+        #: every write this coordinator makes to its tasks goes through the fenced lease API
+        self.leases = TaskLeases(self.owner, runner.name)
+        #: the store's folders with symbolic links resolved once (workers get absolute paths)
+        self._paths = _ResolvedLayout.of(store.layout)
         self.tasks: dict[str, _Task] = {}
         self.order: list[str] = list(dict.fromkeys(task_ids))
         self.active: dict[str, _Active] = {}
@@ -310,17 +286,11 @@ class Coordinator:
     def _load(self) -> None:
         with self.store.session(readonly=True) as session:
             deps = dependencies(session, self.order)
-            for part in chunks(self.order):
-                for row in session.execute(select(
-                        TaskModel.id, TaskModel.kind, TaskModel.label, TaskModel.params,
-                        TaskModel.state, TaskModel.attempts, TaskModel.retry_after,
-                        TaskModel.lease_owner, TaskModel.lease_expires, TaskModel.lease_epoch,
-                        TaskModel.failures)
-                        .where(TaskModel.id.in_(part))):
-                    self.tasks[row.id] = _Task(row.id, row.kind, row.label, row.params, row.state,
-                                               row.attempts, row.retry_after, row.lease_owner,
-                                               row.lease_expires, row.lease_epoch, row.failures,
-                                               deps.get(row.id, {}))
+            for row in task_rows(session, self.order):
+                self.tasks[row.id] = _Task(row.id, row.kind, row.label, row.params, row.state,
+                                           row.attempts, row.retry_after, row.lease_owner,
+                                           row.lease_expires, row.lease_epoch, row.failures,
+                                           deps.get(row.id, {}))
         missing = [d for t in self.tasks.values() for d in t.deps.values() if d not in self.tasks]
         if missing:  # inputs recorded by another sweep: follow their state too
             self.order = list(dict.fromkeys(missing)) + self.order
@@ -361,22 +331,17 @@ class Coordinator:
             return
         lost: list[str] = []
         with self.store.session(readonly=True) as session:
-            for part in chunks(ids):
-                for row in session.execute(select(
-                        TaskModel.id, TaskModel.state, TaskModel.attempts, TaskModel.retry_after,
-                        TaskModel.lease_owner, TaskModel.lease_expires, TaskModel.lease_epoch,
-                        TaskModel.failures)
-                        .where(TaskModel.id.in_(part))):
-                    task = self.tasks[row.id]
-                    active = self.active.get(row.id)
-                    if active is not None and (row.lease_owner != self.owner
-                                               or row.lease_epoch != active.epoch):
-                        lost.append(row.id)
-                    task.state, task.attempts, task.retry_after = row.state, row.attempts, row.retry_after
-                    task.lease_owner, task.lease_expires = row.lease_owner, row.lease_expires
-                    task.failures = row.failures
-                    if active is None:
-                        task.epoch = row.lease_epoch
+            for row in lease_rows(session, ids):
+                task = self.tasks[row.id]
+                active = self.active.get(row.id)
+                if active is not None and (row.lease_owner != self.owner
+                                           or row.lease_epoch != active.epoch):
+                    lost.append(row.id)
+                task.state, task.attempts, task.retry_after = row.state, row.attempts, row.retry_after
+                task.lease_owner, task.lease_expires = row.lease_owner, row.lease_expires
+                task.failures = row.failures
+                if active is None:
+                    task.epoch = row.lease_epoch
         if lost:
             self._lost(lost)
         cancelled = [t for t in self.active if self.tasks[t].state == TaskState.CANCELLED]
@@ -577,24 +542,22 @@ class Coordinator:
                     self._note(f"cannot tell whether {task.kind} {task.id[:12]} still runs "
                                f"(runner unavailable: {exc}); will ask again")
                     continue
-            statement = _CLAIM_STALE if task.state == TaskState.RUNNING else _CLAIM
             # a live owner's lease is taken only once it expired in the store, never because
             # our copy of its expiry is old; a dead owner's (same host) is taken at once
             dead_owner = None if owner_alive(task.lease_owner) else task.lease_owner
-            result = session.execute(statement, {
-                "b_id": task.id, "b_now": now, "b_owner": self.owner, "b_expires": expires,
-                "b_old_owner": dead_owner, "b_epoch": task.epoch})
-            if result.rowcount != 1:
+            if not self.leases.claim(session, task.id, task.epoch, now, expires,
+                                     stale=task.state == TaskState.RUNNING,
+                                     dead_owner=dead_owner):
                 continue
             task.epoch += 1
-            followed = self._reattach(task, previous) if previous is not None else None
+            followed = self._reattach(session, task, previous) if previous is not None \
+                else None
             if followed is None:
                 task.attempts += 1
                 attempt_id = self._open_attempt(session, task)
             else:  # following the same attempt: it is not a new one
                 handle, attempt_id = followed
-                session.execute(update(TASKS).where(TASKS.c.id == task.id)
-                                .values(attempts=task.attempts))
+                self.leases.keep_attempt_number(session, task.id, task.attempts)
             task.state, task.lease_owner, task.lease_expires = (TaskState.RUNNING,
                                                                 self.owner, expires)
             claimed.append(_Claim(task, resources, attempt_id,
@@ -603,30 +566,26 @@ class Coordinator:
 
     def _open_attempt(self, session: Any, task: _Task) -> int:
         """The new attempt's row; it starts after the previous one was closed."""
-        result = session.execute(_NEW_ATTEMPT, {
-            "b_id": task.id, "b_number": task.attempts, "b_epoch": task.epoch,
-            "b_owner": self.owner, "b_host": socket.gethostname(), "b_runner": self.runner.name,
-            "b_now": time.time(),
-            "b_log": str(self.store.layout.log_path(task.id, task.attempts).resolve())})
-        return int(result.inserted_primary_key[0])
+        return self.leases.open_attempt(
+            session, task.id, task.attempts, task.epoch,
+            str(self._paths.log_path(task.id, task.attempts)))
 
-    def _previous_attempt(self, session: Any, task: _Task) -> tuple[Any, bool] | None:
+    def _previous_attempt(self, session: Any, task: _Task) -> tuple[OpenAttempt, bool] | None:
         """The previous owner's open attempt of ``task`` and whether the runner can follow it.
 
         Raises:
             RunnerUnavailable: the scheduler cannot be asked now (claim the task later).
         """
-        attempt = session.scalar(select(AttemptModel).where(AttemptModel.task_id == task.id)
-                                 .order_by(AttemptModel.number.desc()).limit(1))
-        if attempt is None or attempt.ended_at is not None:
+        attempt = open_attempt(session, task.id)
+        if attempt is None:
             return None
-        handle = Handle(task.id, attempt.number, attempt.external_id or "",
-                        dict(attempt.runner_data or {}))
+        handle = Handle(task.id, attempt.number, attempt.external_id, dict(attempt.runner_data))
         followable = bool(attempt.runner == self.runner.name and attempt.external_id
                           and self.runner.reattach(handle))
         return attempt, followable
 
-    def _reattach(self, task: _Task, previous: tuple[Any, bool]) -> tuple[Handle, int] | None:
+    def _reattach(self, session: Any, task: _Task, previous: tuple[OpenAttempt, bool],
+                  ) -> tuple[Handle, int] | None:
         """Follow the previous coordinator's attempt if the runner still can; else close it.
 
         A followed attempt is adopted (its row names this coordinator and the new epoch), so
@@ -634,13 +593,12 @@ class Coordinator:
         """
         attempt, followable = previous
         if followable:
-            handle = Handle(task.id, attempt.number, attempt.external_id or "",
-                            dict(attempt.runner_data or {}))
-            attempt.coordinator, attempt.epoch = self.owner, task.epoch
+            handle = Handle(task.id, attempt.number, attempt.external_id,
+                            dict(attempt.runner_data))
+            self.leases.adopt_attempt(session, attempt.id, task.epoch)
             self._note(f"re-attached {task.kind} {task.id[:12]} ({attempt.external_id})")
             return handle, attempt.id
-        attempt.state, attempt.ended_at = TaskState.INTERRUPTED, time.time()
-        attempt.log_tail = log_tail(attempt.log_path)
+        self.leases.close_previous_attempt(session, attempt.id, log_tail(attempt.log_path))
         return None
 
     def _submit(self, claimed: list[_Claim], now: float) -> None:
@@ -669,14 +627,13 @@ class Coordinator:
         rows = []
         for claim, item, handle in zip(fresh, items, handles, strict=True):
             task = claim.task
-            rows.append({"b_attempt": claim.attempt_id, "b_pid": handle.data.get("pid"),
-                         "b_external": handle.external_id or None,
-                         "b_data": handle.data or None})
+            rows.append({"attempt": claim.attempt_id, "pid": handle.data.get("pid"),
+                         "external": handle.external_id or None, "data": handle.data or None})
             self.active[task.id] = _Active(handle, claim.resources, now, item.log_path,
                                            claim.attempt_id, task.epoch)
             self._note(f"started {task.kind} {task.id[:12]} {task.label}")
         with self.store.session() as session:
-            session.execute(_ATTEMPT_STARTED, rows)
+            self.leases.attempts_started(session, rows)
 
     def _reject(self, claims: list[_Claim], why: str) -> None:
         """Fail claimed tasks the runner refused outright (unknown partition, too big)."""
@@ -685,14 +642,7 @@ class Coordinator:
             for claim in claims:
                 task = claim.task
                 task.state = TaskState.FAILED
-                session.execute(update(TASKS).where(_HOLDS).values(
-                    state=TaskState.FAILED, lease_owner=None, lease_expires=0.0,
-                    error=f"the runner refused the task: {why}", finished_at=now,
-                    updated_at=now), {"b_id": task.id, "b_owner": self.owner,
-                                      "b_epoch": task.epoch})
-                session.execute(update(ATTEMPTS).where(ATTEMPTS.c.id == claim.attempt_id)
-                                .values(state=TaskState.FAILED, ended_at=now,
-                                        log_tail=f"the runner refused the task: {why}"))
+                self.leases.reject(session, task.id, task.epoch, claim.attempt_id, why, now)
                 self._note(f"FAILED {task.kind} {task.id[:12]} {task.label} (runner: {why})")
 
     def _release(self, claims: list[_Claim], why: str) -> None:
@@ -702,24 +652,21 @@ class Coordinator:
                 task = claim.task
                 task.attempts -= 1
                 task.state = TaskState.READY
-                session.execute(delete(ATTEMPTS).where(ATTEMPTS.c.id == claim.attempt_id))
-                session.execute(update(TASKS).where(_HOLDS).values(
-                    state=TaskState.READY, attempts=task.attempts, lease_owner=None,
-                    lease_expires=0.0, retry_after=time.time() + self.backoff_s),
-                    {"b_id": task.id, "b_owner": self.owner, "b_epoch": task.epoch})
+                self.leases.release(session, task.id, task.epoch, claim.attempt_id,
+                                    task.attempts, time.time() + self.backoff_s)
         self._note(f"runner unavailable, will retry: {why}")
 
     def _work_item(self, task: _Task, resources: Resources) -> WorkItem:
-        layout = self.store.layout
+        paths = self._paths
         inputs = {}
         for role, dep in task.deps.items():
             dep_task = self.tasks[dep]
             inputs[role] = {"task_id": dep, "kind": dep_task.kind, "params": dep_task.params,
-                            "path": str(layout.artifact_dir(dep_task.kind, dep).resolve())}
+                            "path": str(paths.artifact_dir(dep_task.kind, dep))}
         return WorkItem(task_id=task.id, kind=task.kind, params=task.params, inputs=inputs,
-                        workdir=str(layout.workdir(task.id).resolve()),
-                        artifact_dir=str(layout.artifact_dir(task.kind, task.id).resolve()),
-                        log_path=str(layout.log_path(task.id, task.attempts).resolve()),
+                        workdir=str(paths.workdir(task.id)),
+                        artifact_dir=str(paths.artifact_dir(task.kind, task.id)),
+                        log_path=str(paths.log_path(task.id, task.attempts)),
                         resources=resources, attempt=task.attempts)
 
     # -- following -------------------------------------------------------------------------------
@@ -746,8 +693,7 @@ class Coordinator:
             self._end_attempt(session, task_id, state, TaskState.CANCELLED)
             return
         # `cotrainctl cancel` may have cancelled it while we were not looking: keep that
-        if session.scalar(select(TASKS.c.state).where(TASKS.c.id == task_id)) == \
-                TaskState.CANCELLED:
+        if task_state(session, task_id) == TaskState.CANCELLED:
             task.state = TaskState.CANCELLED
             self._end_attempt(session, task_id, state, TaskState.CANCELLED)
             return
@@ -773,12 +719,10 @@ class Coordinator:
         remade = invalidate_tasks(session, self.store.layout, task_ids)
         for task_id in task_ids:  # those not remade here are being re-made by someone else
             task = self.tasks[task_id]
-            row = session.execute(select(TASKS.c.state, TASKS.c.retry_after, TASKS.c.failures,
-                                         TASKS.c.lease_owner, TASKS.c.lease_expires,
-                                         TASKS.c.lease_epoch)
-                                  .where(TASKS.c.id == task_id)).one()
+            row = lease_rows(session, [task_id])[0]
             (task.state, task.retry_after, task.failures, task.lease_owner, task.lease_expires,
-             task.epoch) = row
+             task.epoch) = (row.state, row.retry_after, row.failures, row.lease_owner,
+                            row.lease_expires, row.lease_epoch)
             if task_id in remade:
                 self._note(f"corrupt output of {task.kind} {task_id[:12]} {task.label}: "
                            "re-making it")
@@ -796,33 +740,34 @@ class Coordinator:
         now = time.time()
         tail = log_tail(active.log_path) if active and new_state != TaskState.SUCCEEDED else None
         artifact_dir = self.store.layout.artifact_dir(task.kind, task_id)
-        values: dict[str, Any] = {"b_id": task_id, "b_owner": self.owner, "b_state": new_state,
-                                  "b_epoch": active.epoch if active else task.epoch,
-                                  "b_now": now, "b_summary": None, "b_finished": None,
-                                  "b_error": None, "b_retry": 0.0, "b_failed": int(failed)}
+        epoch = active.epoch if active else task.epoch
+        summary: dict[str, Any] | None = None
+        finished_at: float | None = None
+        error: str | None = None
+        retry_after = 0.0
         if new_state == TaskState.SUCCEEDED:
-            values.update(b_summary=state.summary or read_finished(artifact_dir) or {},
-                          b_finished=now)
+            summary, finished_at = state.summary or read_finished(artifact_dir) or {}, now
         elif new_state == TaskState.READY:
             task.retry_after = now + self.backoff_s * 2 ** task.failures
-            values["b_retry"] = task.retry_after
+            retry_after = task.retry_after
         elif new_state == TaskState.FAILED:
-            values.update(b_error=(state.message + "\n" + (tail or "")).strip(), b_finished=now)
+            error, finished_at = (state.message + "\n" + (tail or "")).strip(), now
         attempt_state = {TaskState.READY: TaskState.FAILED,
                          TaskState.PENDING: TaskState.FAILED}.get(new_state, new_state)
-        if session.execute(_END_TASK, values).rowcount != 1:
+        if not self.leases.end(session, task_id, epoch, new_state, now, summary=summary,
+                               finished_at=finished_at, error=error, retry_after=retry_after,
+                               failed=failed):
             if active is not None:
                 self._close_lost(session, task_id, active, now)
             return False
         ingest_events(session, task_id, self.store.layout.workdir(task_id))
         if new_state == TaskState.SUCCEEDED:
-            _record_artifacts(session, task_id, artifact_dir)
+            record_artifacts(session, task_id, artifact_dir)
         if active is not None:
-            session.execute(_END_ATTEMPT, {
-                "b_attempt": active.attempt_id, "b_owner": self.owner, "b_state": attempt_state,
-                "b_now": now, "b_exit": state.exit_code, "b_tail": tail,
-                "b_external": state.external_state or None,
-                "b_heartbeat": _heartbeat(self.store.layout.workdir(task_id))})
+            self.leases.end_attempt(session, active.attempt_id, attempt_state, now,
+                                    exit_code=state.exit_code, log_tail=tail,
+                                    external_state=state.external_state or None,
+                                    heartbeat=_heartbeat(self.store.layout.workdir(task_id)))
         task.state, task.lease_owner = new_state, None
         task.failures += int(failed)
         verb = {TaskState.SUCCEEDED: "succeeded", TaskState.READY: "will retry",
@@ -846,22 +791,19 @@ class Coordinator:
     def _close_lost(self, session: Any, task_id: str, active: _Active, now: float) -> None:
         """Stop the worker of a lease we lost, unless its new holder follows the same job."""
         task = self.tasks[task_id]
-        still_ours = session.execute(_END_ATTEMPT, {
-            "b_attempt": active.attempt_id, "b_owner": self.owner,
-            "b_state": TaskState.INTERRUPTED, "b_now": now, "b_exit": None,
-            "b_tail": "lease lost to another coordinator", "b_external": None,
-            "b_heartbeat": _heartbeat(self.store.layout.workdir(task_id))}).rowcount == 1
-        adopted = session.scalar(select(ATTEMPTS.c.coordinator).where(
-            ATTEMPTS.c.id == active.attempt_id)) not in (None, self.owner)
+        still_ours = self.leases.end_attempt(
+            session, active.attempt_id, TaskState.INTERRUPTED, now,
+            log_tail="lease lost to another coordinator",
+            heartbeat=_heartbeat(self.store.layout.workdir(task_id)))
+        adopted = attempt_coordinator(session, active.attempt_id) not in (None, self.owner)
         if not adopted:
             try:
                 self.runner.cancel(active.handle)
             except Exception as exc:  # keep going: the fence stops the worker anyway
                 self._note(f"could not stop {task_id[:12]}: {exc}")
-        row = session.execute(select(TASKS.c.state, TASKS.c.lease_owner, TASKS.c.lease_epoch,
-                                     TASKS.c.lease_expires)
-                              .where(TASKS.c.id == task_id)).one()
-        task.state, task.lease_owner, task.epoch, task.lease_expires = row
+        row = lease_rows(session, [task_id])[0]
+        task.state, task.lease_owner, task.epoch, task.lease_expires = (
+            row.state, row.lease_owner, row.lease_epoch, row.lease_expires)
         what = "left its job to it" if adopted else "stopped its worker"
         self._note(f"lost the lease of {task.kind} {task_id[:12]} {task.label} to "
                    f"{row.lease_owner or 'nobody'}: {what}"
@@ -875,12 +817,10 @@ class Coordinator:
             for task_id, active in self.active.items():
                 workdir = self.store.layout.workdir(task_id)
                 progress = read_progress(workdir)
-                result = session.execute(_PROGRESS, {
-                    "b_attempt": active.attempt_id, "b_id": task_id, "b_owner": self.owner,
-                    "b_epoch": active.epoch, "b_progress": progress,
-                    "b_heartbeat": progress.get("time") if progress else None,
-                    "b_external": active.external_state or None})
-                if _rowcount(result) != 1:
+                if not self.leases.progress(
+                        session, task_id, active.epoch, active.attempt_id, progress,
+                        progress.get("time") if progress else None,
+                        active.external_state or None):
                     lost.append(task_id)
                     continue
                 ingest_events(session, task_id, workdir)
@@ -893,20 +833,10 @@ class Coordinator:
         if not self.active:
             return
         held = [(task_id, active.epoch) for task_id, active in self.active.items()]
-        renewed = 0
         with self.store.session() as session:
-            for part in chunks(held, 400):
-                renewed += _rowcount(session.execute(update(TASKS).where(
-                    TASKS.c.lease_owner == self.owner,
-                    tuple_(TASKS.c.id, TASKS.c.lease_epoch).in_(list(part)))
-                    .values(lease_expires=now + self.lease_s)))
-            if renewed == len(held):
+            if self.leases.renew(session, held, now + self.lease_s) == len(held):
                 return
-            ours: set[str] = set()
-            for part in chunks(held, 400):
-                ours.update(session.scalars(select(TASKS.c.id).where(
-                    TASKS.c.lease_owner == self.owner,
-                    tuple_(TASKS.c.id, TASKS.c.lease_epoch).in_(list(part)))))
+            ours = held_leases(session, self.owner, held)
         self._lost([task_id for task_id, _ in held if task_id not in ours])
 
     def _interrupt(self) -> None:
@@ -933,38 +863,6 @@ class Coordinator:
             if progress is not None:
                 result[task_id] = progress
         return result
-
-
-def read_progress(workdir: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((workdir / PROGRESS_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def _heartbeat(workdir: Path) -> float | None:
-    try:
-        return (workdir / PROGRESS_FILE).stat().st_mtime
-    except OSError:
-        return None
-
-
-def _record_artifacts(session: Any, task_id: str, artifact_dir: Path) -> None:
-    manifest_path = artifact_dir / "MANIFEST.json"
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except (OSError, ValueError):
-        return
-    session.execute(table(ArtifactModel).delete().where(ArtifactModel.task_id == task_id))
-    rows = [{"task_id": task_id, "path": path, "sha256": info["sha256"], "bytes": info["bytes"]}
-            for path, info in manifest.get("files", {}).items()]
-    for part in chunks(rows, 500):
-        session.execute(table(ArtifactModel).insert(), list(part))
-
-
-def _rowcount(result: Any) -> int:
-    """Rows an UPDATE matched (the fence's answer)."""
-    return int(getattr(result, "rowcount", 0) or 0)
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

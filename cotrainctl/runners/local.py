@@ -29,7 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from cotrainctl.runners.base import Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.worker import PARENT_PID_ENV
-from cotrainctl.tasks.base import PROGRESS_FILE, Resources
+from cotrainctl.tasks.base import Resources
+from cotrainctl.workdir import PROGRESS_FILE
 
 #: how often the watchdogs (time limit, heartbeat) look at the busy tasks
 WATCH_INTERVAL_S = 1.0

@@ -2,7 +2,7 @@
 
 * Items of one kind with the same resource request, submitted together, go out as one job array
   (``--array=0-N%P``, P = ``array_parallelism``).
-* A job runs :func:`cotrainctl.runners.execute.execute` and writes its outcome as JSON
+* A job runs :func:`cotrainctl.tasks.execute.execute` and writes its outcome as JSON
   (``slurm-result.<attempt>.json`` in the task's workdir: the summary, or the error and its
   traceback); only the coordinator writes the store, from :meth:`SlurmRunner.poll`. The
   coordinator never unpickles what a job wrote (submitit's own result pickle is left unread):
@@ -33,6 +33,7 @@ import cloudpickle
 import submitit
 
 from cotrainctl.errors import RunnerError, RunnerUnavailable
+from cotrainctl.fsutil import atomic_write_text
 from cotrainctl.runners._slurm_commands import (
     FAILED_STATES,
     QUEUED_STATES,
@@ -53,9 +54,10 @@ from cotrainctl.runners._slurm_profile import (
     resolve_request,
 )
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
-from cotrainctl.runners.execute import execute
 from cotrainctl.tasks.base import Resources
+from cotrainctl.tasks.execute import execute
 from cotrainctl.tasks.registry import SHIPPED_KINDS, get_kind, register
+from cotrainctl.workdir import SLURM_RESULT_FILE
 
 __all__ = ["SlurmProfile", "SlurmRunner", "SlurmWork", "load_profile", "scancel_jobs"]
 
@@ -95,7 +97,7 @@ class SlurmWork(submitit.helpers.Checkpointable):
             _restore_output(saved)
 
 
-RESULT_FILE = "slurm-result.{attempt}.json"
+RESULT_FILE = SLURM_RESULT_FILE
 
 
 def result_path(workdir: str | Path, attempt: int) -> Path:
@@ -106,9 +108,7 @@ def result_path(workdir: str | Path, attempt: int) -> Path:
 def write_result(path: Path, outcome: dict[str, Any]) -> None:
     """Write an attempt's outcome atomically (a reader never sees half a file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(path.name + ".tmp")
-    staging.write_text(json.dumps(outcome, default=str))
-    os.replace(staging, path)
+    atomic_write_text(path, json.dumps(outcome, default=str))
 
 
 def read_result(path: Path) -> dict[str, Any] | None:

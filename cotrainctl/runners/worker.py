@@ -65,8 +65,7 @@ def serve() -> None:
     answers = os.fdopen(os.dup(1), "w", buffering=1)
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
-    from cotrainctl.runners.base import WorkItem
-    from cotrainctl.runners.execute import execute
+    from cotrainctl.tasks.execute import WorkItem, execute
     from cotrainctl.tasks.registry import load_plugins
 
     load_plugins()

@@ -31,6 +31,7 @@ from sqlalchemy.exc import ArgumentError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from cotrainctl.errors import StoreError, UsageError
+from cotrainctl.workdir import log_name
 
 DEFAULT_STORE = Path("store")
 DB_FILE = "cotrain.db"
@@ -73,7 +74,7 @@ class StoreLayout:
         return self.work / task_id
 
     def log_path(self, task_id: str, attempt: int) -> Path:
-        return self.logs / task_id[:2] / f"{task_id}.{attempt}.log"
+        return self.logs / log_name(task_id, attempt)
 
 
 def _sqlite_pragmas(engine: Engine, begin: str) -> None:

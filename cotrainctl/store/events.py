@@ -18,7 +18,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from cotrainctl.store.models import MetricModel, RecordModel, TaskModel, TrialModel, table
-from cotrainctl.tasks.base import EVENTS_FILE
+from cotrainctl.workdir import EVENTS_FILE
 
 TRIAL_COLUMNS = ("success", "failure_reason", "position_error_m", "angle_error_rad",
                  "duration_s", "real", "note")

@@ -15,10 +15,10 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from cotrainctl.runners.execute import verify_manifest
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import ArtifactModel, TaskModel, TaskState
-from cotrainctl.store.repo import chunks
+from cotrainctl.store.queries import chunks
+from cotrainctl.workdir import verify_manifest
 
 
 @dataclass

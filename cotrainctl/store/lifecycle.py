@@ -14,6 +14,11 @@
   tasks another sweep uses (``sweep_tasks``) and every input of a task that stays;
   :func:`write_archive` writes the sweep's rows (JSON) and published files to a tarball that
   :func:`restore_archive` loads into another store.
+
+This module decides and moves files; the rows it changes are written by
+:mod:`cotrainctl.store.writes` (:func:`~cotrainctl.store.writes.delete_sweep_rows`,
+:func:`~cotrainctl.store.writes.insert_archive_rows`,
+:func:`~cotrainctl.store.writes.forget_artifacts`).
 """
 
 from __future__ import annotations
@@ -30,48 +35,48 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import delete, insert, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from cotrainctl.errors import UsageError
-from cotrainctl.runners.execute import (
-    EXEC_LOCK,
-    MANIFEST_FILE,
-    TMP_SUFFIX,
-    fsync_path,
-    read_manifest,
-    verify_manifest,
-)
+from cotrainctl.fsutil import atomic_write_text
 from cotrainctl.store.db import Store, StoreLayout
 from cotrainctl.store.models import (
     ArtifactModel,
-    AttemptModel,
     CellModel,
     CellTaskModel,
     EdgeModel,
-    MetricModel,
-    RecordModel,
     SweepModel,
     SweepTaskModel,
     TaskModel,
     TaskState,
-    TrialModel,
     table,
 )
-from cotrainctl.store.repo import chunks, find_sweep
+from cotrainctl.store.queries import chunks, find_sweep
+from cotrainctl.store.writes import (
+    TASK_TABLES,
+    delete_sweep_rows,
+    forget_artifacts,
+    insert_archive_rows,
+)
+from cotrainctl.workdir import (
+    CHECKPOINTS_DIR,
+    EXEC_LOCK,
+    MANIFEST_FILE,
+    fsync_path,
+    read_manifest,
+    verify_manifest,
+)
 
 Progress = Callable[[int, int], None]
 #: kinds whose outputs hold checkpoints/<step>/ folders that evaluations choose from
 POLICY_KINDS = ("train", "finetune")
-CHECKPOINTS_DIR = "checkpoints"
 #: checkpoint folders that are always kept (finetunes, analyses and exports read them)
 ALWAYS_KEPT = ("latest",)
 ARCHIVE_FORMAT = "cotrainctl-sweep-archive"
 ARCHIVE_VERSION = 1
 ARCHIVE_ROWS = "sweep.json"
 #: tables archived per task (besides the task rows themselves)
-TASK_TABLES: tuple[type, ...] = (EdgeModel, AttemptModel, MetricModel, TrialModel, RecordModel,
-                                 ArtifactModel)
 CATEGORIES = ("artifacts", "work", "logs", "reports")
 #: the staging folder of a ``sweep restore`` in progress (under the artifacts root)
 RESTORE_PREFIX = ".restore."
@@ -555,20 +560,13 @@ def _prune_checkpoints(store: Store, layout: StoreLayout, prune: CheckpointPrune
             result.skipped.append(f"checkpoints of {prune.task_id[:12]}: the task or its "
                                   "evaluations changed since the plan")
             return
-        for part in chunks(prune.files):
-            session.execute(delete(ArtifactModel).where(ArtifactModel.task_id == prune.task_id,
-                                                        ArtifactModel.path.in_(part)))
+        forget_artifacts(session, prune.task_id, prune.files)
     manifest = read_manifest(prune.folder)
     assert manifest is not None
     for name in prune.files:
         manifest["files"].pop(name, None)
     manifest.setdefault("pruned", []).append({"at": time.time(), "checkpoints": prune.checkpoints})
-    tmp = prune.folder / (MANIFEST_FILE + TMP_SUFFIX)
-    with open(tmp, "w") as fh:
-        fh.write(json.dumps(manifest, indent=1))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, prune.folder / MANIFEST_FILE)
+    atomic_write_text(prune.folder / MANIFEST_FILE, json.dumps(manifest, indent=1), fsync=True)
     fsync_path(prune.folder)
     for name in prune.checkpoints:
         _remove_folder(prune.folder / CHECKPOINTS_DIR / name)
@@ -672,17 +670,7 @@ def apply_sweep_delete(store: Store, plan: SweepPlan, progress: Progress | None 
         if remove != plan.remove:
             raise UsageError(f"sweep '{plan.name}' changed since the dry run; run the command "
                              "again to see what it removes now")
-        ids = list(plan.remove)
-        cells = select(CellModel.id).where(CellModel.sweep_id == plan.sweep_id)
-        session.execute(delete(CellTaskModel).where(CellTaskModel.cell_id.in_(cells)))
-        session.execute(delete(CellModel).where(CellModel.sweep_id == plan.sweep_id))
-        session.execute(delete(SweepTaskModel).where(SweepTaskModel.sweep_id == plan.sweep_id))
-        for part in chunks(ids):
-            for model in TASK_TABLES:
-                session.execute(delete(model).where(model.task_id.in_(part)))  # type: ignore[attr-defined]
-        for part in chunks(ids):
-            session.execute(delete(TaskModel).where(TaskModel.id.in_(part)))
-        session.execute(delete(SweepModel).where(SweepModel.id == plan.sweep_id))
+        delete_sweep_rows(session, plan.sweep_id, list(plan.remove))
     layout = store.layout
     for done, (task_id, kind) in enumerate(plan.remove.items(), start=1):
         _remove_folder(layout.artifact_dir(kind, task_id))
@@ -846,7 +834,7 @@ def restore_archive(store: Store, path: Path) -> RestoreSummary:
                     raise UsageError(f"{path}: task {task['id'][:12]} does not match its "
                                      f"checksums: {problems[0]}")
         with store.session() as session:
-            _insert_rows(session, rows, new_ids)
+            insert_archive_rows(session, rows, new_ids)
             for task in new:
                 source = staging / "artifacts" / task["kind"] / task["id"]
                 if source.exists():
@@ -892,33 +880,3 @@ def _unpack_new(path: Path, staging: Path, new_ids: set[str]) -> int:
             tar.extract(member, staging, filter="data")
             count += 1
     return count
-
-
-def _insert_rows(session: Session, rows: dict[str, Any], new_ids: set[str]) -> None:
-    sweep = {k: v for k, v in rows["sweep"].items() if k != "id"}
-    sweep_id = session.execute(insert(table(SweepModel)).values(**sweep)
-                               .returning(table(SweepModel).c.id)).scalar_one()
-    new_tasks = [{**t, "lease_owner": None, "lease_expires": 0.0,
-                  "state": TaskState.INTERRUPTED if t["state"] == TaskState.RUNNING
-                  else t["state"]} for t in rows["tasks"] if t["id"] in new_ids]
-    if new_tasks:
-        session.execute(insert(table(TaskModel)), new_tasks)
-    for model in TASK_TABLES:
-        wanted = [{k: v for k, v in r.items() if not (k == "id" and model in
-                                                      (AttemptModel, MetricModel))}
-                  for r in rows[model.__tablename__] if r["task_id"] in new_ids]  # type: ignore[attr-defined]
-        if wanted:
-            session.execute(insert(table(model)), wanted)
-    if rows["sweep_tasks"]:
-        session.execute(insert(table(SweepTaskModel)),
-                        [{"sweep_id": sweep_id, "task_id": t} for t in rows["sweep_tasks"]])
-    cell_ids: dict[int, int] = {}
-    for cell in rows["cells"]:
-        cell_ids[cell["id"]] = session.execute(
-            insert(table(CellModel)).values(sweep_id=sweep_id, index=cell["index"],
-                                            coords=cell["coords"])
-            .returning(table(CellModel).c.id)).scalar_one()
-    links = [{"cell_id": cell_ids[r["cell_id"]], "role": r["role"], "task_id": r["task_id"]}
-             for r in rows["cell_tasks"]]
-    if links:
-        session.execute(insert(table(CellTaskModel)), links)

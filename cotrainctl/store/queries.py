@@ -1,21 +1,26 @@
-"""Read-only views of the store for ``status``, ``logs`` and reports."""
+"""Reads of the store: finders and views. Nothing here writes.
+
+Every function takes an open session (``Store.session(readonly=True)`` is enough) and only
+SELECTs; finders raise project errors (:class:`UsageError` naming what was asked for and what
+exists). Every write — task state, leases, plans, sweeps, real-world results, imports — is in
+:mod:`cotrainctl.store.writes`; what tasks report (metrics, trials, records) is upserted by
+:mod:`cotrainctl.store.events`.
+
+The coordinator's reads (its task rows, the previous attempt it may re-attach to) are here
+too, as plain snapshots, so that the ORM never carries a write out of this module by accident.
+"""
 
 from __future__ import annotations
 
-import os
-import shutil
-import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import func, select, tuple_
 from sqlalchemy.orm import Session
 
 from cotrainctl.errors import UsageError
-from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
-    ArtifactModel,
     AttemptModel,
     EdgeModel,
     SweepModel,
@@ -24,6 +29,34 @@ from cotrainctl.store.models import (
     TaskState,
     table,
 )
+
+#: names that moved to :mod:`cotrainctl.store.writes`, still importable from here
+_MOVED_WRITES = ("reset_for_retry", "invalidate_tasks", "force_retry", "cancel_tasks",
+                 "update_sweep_labels", "check_tag", "TAG_PATTERN", "NOTE_MAX_CHARS")
+
+
+def __getattr__(name: str) -> Any:
+    """Old callers imported a few writes from here; they live in ``store.writes`` now."""
+    if name in _MOVED_WRITES:
+        from cotrainctl.store import writes
+
+        return getattr(writes, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+CHUNK = 900  # stays under SQLite's bound-parameter limit
+
+
+def chunks(items: Sequence[Any], size: int = CHUNK) -> Iterable[Sequence[Any]]:
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def existing_task_ids(session: Session, ids: Sequence[str]) -> set[str]:
+    found: set[str] = set()
+    for part in chunks(list(ids)):
+        found.update(session.scalars(select(TaskModel.id).where(TaskModel.id.in_(part))))
+    return found
 
 
 @dataclass
@@ -107,28 +140,6 @@ def all_sweeps(session: Session) -> list[SweepModel]:
     return list(session.scalars(select(SweepModel).order_by(SweepModel.updated_at.desc())))
 
 
-def latest_attempt(session: Session, task_id: str) -> AttemptModel | None:
-    return session.scalar(select(AttemptModel).where(AttemptModel.task_id == task_id)
-                          .order_by(AttemptModel.number.desc()).limit(1))
-
-
-def reset_for_retry(session: Session, task_ids: list[str]) -> int:
-    """Make failed/cancelled/interrupted tasks runnable again with a fresh retry budget.
-
-    The budget (``failures``) starts again from 0; attempt numbers go on from the last one,
-    so the next attempt never collides with a recorded one.
-    """
-    if not task_ids:
-        return 0
-    result = session.execute(
-        update(TaskModel).where(TaskModel.id.in_(task_ids),
-                                TaskModel.state.in_((TaskState.FAILED, TaskState.CANCELLED,
-                                                     TaskState.INTERRUPTED)))
-        .values(state=TaskState.READY, failures=0, retry_after=0.0, error=None,
-                updated_at=time.time()))
-    return int(getattr(result, "rowcount", 0) or 0)
-
-
 def dependents_of(session: Session, task_ids: Iterable[str]) -> list[str]:
     """Every task that consumes the given ones, directly or through others (inputs first)."""
     seen: dict[str, None] = {}
@@ -143,117 +154,213 @@ def dependents_of(session: Session, task_ids: Iterable[str]) -> list[str]:
     return list(seen)
 
 
-def _discard_outputs(layout: StoreLayout, kind: str, task_id: str) -> None:
-    """Remove a task's published folder (renamed away first, so it vanishes at once)."""
-    folder = layout.artifact_dir(kind, task_id)
-    if not folder.exists():
-        return
-    trash = folder.with_name(f"{folder.name}.discarded.{os.getpid()}.{time.time_ns()}")
-    os.replace(folder, trash)
-    shutil.rmtree(trash, ignore_errors=True)
-
-
-def invalidate_tasks(session: Session, layout: StoreLayout, task_ids: list[str], *,
-                     state: str = TaskState.READY) -> list[str]:
-    """Make succeeded tasks run again: their outputs are discarded, their state is ``state``.
-
-    Only tasks that are succeeded change (a conditional update: a task another coordinator
-    is re-making already is left alone). Returns the ids that changed.
-    """
-    changed: list[str] = []
-    now = time.time()
-    for task_id in task_ids:
-        result = session.execute(
-            update(TaskModel).where(TaskModel.id == task_id,
-                                    TaskModel.state == TaskState.SUCCEEDED)
-            .values(state=state, failures=0, retry_after=0.0, summary=None, error=None,
-                    finished_at=None, updated_at=now))
-        if int(getattr(result, "rowcount", 0) or 0) == 1:
-            changed.append(task_id)
-    if not changed:
-        return changed
-    session.execute(delete(ArtifactModel).where(ArtifactModel.task_id.in_(changed)))
-    for task_id, kind in session.execute(select(TaskModel.id, TaskModel.kind)
-                                         .where(TaskModel.id.in_(changed))):
-        _discard_outputs(layout, kind, task_id)
-    return changed
-
-
-def force_retry(session: Session, layout: StoreLayout, task_id: str) -> list[str]:
-    """Re-make a task whatever its state, with every task downstream of it.
-
-    The task becomes ready, its dependents pending; published outputs of all of them are
-    discarded; their retry budgets start again. Refused (UsageError) while any of them runs.
-    Returns the ids reset, the task first.
-    """
-    ids = [task_id, *dependents_of(session, [task_id])]
-    running = [t for t in ids if session.scalar(
-        select(TaskModel.state).where(TaskModel.id == t)) == TaskState.RUNNING]
-    if running:
-        raise UsageError(f"task {running[0][:12]} is running; wait for it or cancel its sweep "
-                         "before retry --force")
-    now = time.time()
-    for index, (kind, reset_id) in enumerate(_kinds(session, ids)):
-        session.execute(update(TaskModel).where(TaskModel.id == reset_id).values(
-            state=TaskState.READY if index == 0 else TaskState.PENDING, failures=0,
-            retry_after=0.0, summary=None, error=None, finished_at=None, updated_at=now))
-        _discard_outputs(layout, kind, reset_id)
-    session.execute(delete(ArtifactModel).where(ArtifactModel.task_id.in_(ids)))
-    return ids
-
-
-def _kinds(session: Session, ids: list[str]) -> list[tuple[str, str]]:
+def kinds_of(session: Session, ids: list[str]) -> list[tuple[str, str]]:
     """(kind, id) of each task, in the order given."""
     kinds = dict(session.execute(select(TaskModel.id, TaskModel.kind)
                                  .where(TaskModel.id.in_(ids))).all())
     return [(kinds[t], t) for t in ids if t in kinds]
 
 
-def cancel_tasks(session: Session, task_ids: list[str]) -> int:
-    """Mark unfinished tasks cancelled; a running coordinator stops their work."""
-    result = session.execute(
-        update(TaskModel).where(TaskModel.id.in_(task_ids),
-                                TaskModel.state.notin_(TaskState.DONE))
-        .values(state=TaskState.CANCELLED, updated_at=time.time(), finished_at=time.time()))
-    return int(getattr(result, "rowcount", 0) or 0)
+def find_sweep(session: Session, name: str) -> SweepModel:
+    sweep = session.scalar(select(SweepModel).where(SweepModel.name == name))
+    if sweep is None:
+        names = list(session.scalars(select(SweepModel.name).order_by(SweepModel.name)))
+        raise UsageError(
+            f"no sweep named '{name}' in the store; sweeps: "
+            f"{', '.join(names) or 'none (run a recipe first)'}"
+        )
+    return sweep
 
 
-#: a sweep tag: short, no spaces or markup (``cotrainctl tag``)
-TAG_PATTERN = r"[A-Za-z0-9_.:-]{1,40}"
-#: the longest note a sweep keeps
-NOTE_MAX_CHARS = 10_000
+def find_task(session: Session, ref: str) -> TaskModel:
+    """A task by full id or a unique prefix (≥ 6 characters)."""
+    if len(ref) < 6:
+        raise UsageError(f"task id '{ref}' is too short; give at least 6 characters")
+    # `_` and `%` are LIKE wildcards: matched literally here
+    matches = list(session.scalars(select(TaskModel).where(
+        TaskModel.id.startswith(ref, autoescape=True)).limit(2)))
+    if not matches:
+        raise UsageError(f"no task with id starting '{ref}'")
+    if len(matches) > 1:
+        raise UsageError(f"task id prefix '{ref}' is ambiguous; give more characters")
+    return matches[0]
 
 
-def check_tag(tag: str, where: str = "<command line>") -> str:
-    """A valid tag as given, or a UsageError naming it and what is allowed."""
-    import re
-
-    if not re.fullmatch(TAG_PATTERN, tag):
-        raise UsageError(f"{where}: tag '{tag}' is not allowed; a tag is 1–40 characters of "
-                         "letters, digits and _ . : -")
-    return tag
+def sweep_task_ids(session: Session, sweep_id: int) -> list[str]:
+    return list(
+        session.scalars(select(SweepTaskModel.task_id).where(SweepTaskModel.sweep_id == sweep_id))
+    )
 
 
-def update_sweep_labels(session: Session, name: str, *, add: Iterable[str] = (),
-                        remove: Iterable[str] = (), note: str | None = None) -> SweepModel:
-    """Add and remove tags (each checked first) and set the note of the sweep ``name``.
+def dependencies(session: Session, task_ids: Sequence[str]) -> dict[str, dict[str, str]]:
+    """task id → {role: input task id} for the given tasks."""
+    result: dict[str, dict[str, str]] = {t: {} for t in task_ids}
+    for part in chunks(list(task_ids)):
+        for task, role, dep in session.execute(
+            select(EdgeModel.task_id, EdgeModel.role, EdgeModel.input_id).where(
+                EdgeModel.task_id.in_(part)
+            )
+        ):
+            result[task][role] = dep
+    return result
 
-    Tags keep the order they were added in; adding one the sweep has, or removing one it
-    lacks, changes nothing. The note is stored as given (plain text; shown escaped).
-    """
-    from cotrainctl.store.repo import find_sweep
 
-    adding = [check_tag(t, "<command line>: --add") for t in add]
-    removing = [check_tag(t, "<command line>: --remove") for t in remove]
-    if note is not None and len(note) > NOTE_MAX_CHARS:
-        raise UsageError(f"<command line>: --note is {len(note)} characters; at most "
-                         f"{NOTE_MAX_CHARS} are kept")
-    sweep = find_sweep(session, name)
-    tags = [t for t in list(sweep.tags or []) if t not in removing]
-    tags.extend(t for t in dict.fromkeys(adding) if t not in tags)
-    values: dict[str, Any] = {"tags": tags}
-    if note is not None:
-        values["note"] = note
-    session.execute(update(SweepModel).where(SweepModel.id == sweep.id).values(**values))
-    session.expire(sweep)
-    return session.get(SweepModel, sweep.id)  # type: ignore[return-value]
+# -- tasks and attempts -------------------------------------------------------------------------
+def task_states(session: Session, task_ids: Sequence[str]) -> dict[str, str]:
+    """task id → state, for the given ids (unknown ids are left out)."""
+    states: dict[str, str] = {}
+    for part in chunks(list(task_ids)):
+        states.update(session.execute(select(TaskModel.id, TaskModel.state)
+                                      .where(TaskModel.id.in_(part))).all())
+    return states
+
+
+def task_state(session: Session, task_id: str) -> str | None:
+    """The state of one task (None: no such task)."""
+    return session.scalar(select(TaskModel.state).where(TaskModel.id == task_id))
+
+
+def task_summary(session: Session, task_id: str) -> dict[str, Any]:
+    """The summary a finished task recorded ({} when none or no such task)."""
+    summary = session.scalar(select(TaskModel.summary).where(TaskModel.id == task_id))
+    return dict(summary or {})
+
+
+def failed_task_ids(session: Session, sweep_id: int | None = None) -> list[str]:
+    """Every failed task (of one sweep when ``sweep_id``)."""
+    query = select(TaskModel.id).where(TaskModel.state == TaskState.FAILED)
+    if sweep_id is not None:
+        query = query.where(TaskModel.id.in_(
+            select(SweepTaskModel.task_id).where(SweepTaskModel.sweep_id == sweep_id)))
+    return list(session.scalars(query))
+
+
+def sweep_graph(session: Session, sweep_id: int) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """(task id → state, task id → input ids) of one sweep's tasks."""
+    in_sweep = select(SweepTaskModel.task_id).where(SweepTaskModel.sweep_id == sweep_id)
+    states = dict(session.execute(select(TaskModel.id, TaskModel.state)
+                                  .where(TaskModel.id.in_(in_sweep))).all())
+    inputs: dict[str, list[str]] = {}
+    for task_id, input_id in session.execute(select(EdgeModel.task_id, EdgeModel.input_id)
+                                             .where(EdgeModel.task_id.in_(in_sweep))):
+        inputs.setdefault(task_id, []).append(input_id)
+    return states, inputs
+
+
+def latest_attempt(session: Session, task_id: str, number: int | None = None,
+                   ) -> AttemptModel | None:
+    """The task's last attempt row, or attempt ``number`` when given (None: none yet)."""
+    query = select(AttemptModel).where(AttemptModel.task_id == task_id)
+    if number is not None:
+        query = query.where(AttemptModel.number == number)
+    return session.scalar(query.order_by(AttemptModel.number.desc()).limit(1))
+
+
+def attempt_logs(session: Session, task_id: str, first: int, last: int) -> list[tuple[int, str]]:
+    """(number, log path) of the task's attempts ``first`` to ``last``."""
+    if first > last:
+        return []
+    rows = session.execute(select(AttemptModel.number, AttemptModel.log_path).where(
+        AttemptModel.task_id == task_id, AttemptModel.number.between(first, last))
+        .order_by(AttemptModel.number)).all()
+    return [(number, log) for number, log in rows]
+
+
+def running_jobs(session: Session, task_ids: Sequence[str]) -> list[tuple[str, str]]:
+    """(runner, external id) of the open attempts of the given running tasks."""
+    rows: list[tuple[str, str]] = []
+    for part in chunks(list(task_ids)):
+        rows.extend(session.execute(
+            select(AttemptModel.runner, AttemptModel.external_id)
+            .join(TaskModel, TaskModel.id == AttemptModel.task_id)
+            .where(AttemptModel.ended_at.is_(None), TaskModel.state == TaskState.RUNNING,
+                   AttemptModel.task_id.in_(part), AttemptModel.external_id.is_not(None)))
+            .tuples())
+    return rows
+
+
+# -- the coordinator's reads ---------------------------------------------------------------------
+@dataclass
+class TaskRow:
+    """What the coordinator follows of a task row (the lease included)."""
+
+    id: str
+    kind: str
+    label: str
+    params: dict[str, Any]
+    state: str
+    attempts: int
+    retry_after: float
+    lease_owner: str | None
+    lease_expires: float
+    lease_epoch: int
+    failures: int
+
+
+_LEASE_COLUMNS = (TaskModel.id, TaskModel.state, TaskModel.attempts, TaskModel.retry_after,
+                  TaskModel.lease_owner, TaskModel.lease_expires, TaskModel.lease_epoch,
+                  TaskModel.failures)
+
+
+def task_rows(session: Session, task_ids: Sequence[str]) -> list[TaskRow]:
+    """The full rows of the given tasks (unknown ids are left out)."""
+    rows: list[TaskRow] = []
+    for part in chunks(list(task_ids)):
+        rows.extend(TaskRow(*row) for row in session.execute(select(
+            TaskModel.id, TaskModel.kind, TaskModel.label, TaskModel.params, TaskModel.state,
+            TaskModel.attempts, TaskModel.retry_after, TaskModel.lease_owner,
+            TaskModel.lease_expires, TaskModel.lease_epoch, TaskModel.failures)
+            .where(TaskModel.id.in_(part))))
+    return rows
+
+
+def lease_rows(session: Session, task_ids: Sequence[str]) -> list[Any]:
+    """(id, state, attempts, retry_after, lease_owner, lease_expires, lease_epoch, failures)
+    rows of the given tasks: what changes while a sweep runs."""
+    rows: list[Any] = []
+    for part in chunks(list(task_ids)):
+        rows.extend(session.execute(select(*_LEASE_COLUMNS).where(TaskModel.id.in_(part))))
+    return rows
+
+
+def held_leases(session: Session, owner: str, held: Sequence[tuple[str, int]]) -> set[str]:
+    """The ids among ``held`` ((task id, epoch) pairs) whose lease ``owner`` still holds."""
+    tasks = table(TaskModel)
+    ours: set[str] = set()
+    for part in chunks(list(held), 400):
+        ours.update(session.scalars(select(tasks.c.id).where(
+            tasks.c.lease_owner == owner,
+            tuple_(tasks.c.id, tasks.c.lease_epoch).in_(list(part)))))
+    return ours
+
+
+def attempt_coordinator(session: Session, attempt_id: int) -> str | None:
+    """The coordinator an attempt row names now (None: no such row)."""
+    attempts = table(AttemptModel)
+    return session.scalar(select(attempts.c.coordinator).where(attempts.c.id == attempt_id))
+
+
+@dataclass(frozen=True)
+class OpenAttempt:
+    """A task's last attempt while it is still open (``ended_at`` unset): re-attach material."""
+
+    id: int
+    number: int
+    runner: str
+    external_id: str
+    runner_data: dict[str, Any]
+    log_path: str
+
+
+def open_attempt(session: Session, task_id: str) -> OpenAttempt | None:
+    """The task's last attempt if it has not ended, else None."""
+    attempts = table(AttemptModel)
+    row = session.execute(select(attempts.c.id, attempts.c.number, attempts.c.runner,
+                                 attempts.c.external_id, attempts.c.runner_data,
+                                 attempts.c.log_path, attempts.c.ended_at)
+                          .where(attempts.c.task_id == task_id)
+                          .order_by(attempts.c.number.desc()).limit(1)).first()
+    if row is None or row.ended_at is not None:
+        return None
+    return OpenAttempt(row.id, row.number, row.runner or "", row.external_id or "",
+                       dict(row.runner_data or {}), row.log_path or "")

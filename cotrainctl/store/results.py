@@ -36,7 +36,7 @@ from cotrainctl.store.models import (
     TaskState,
     TrialModel,
 )
-from cotrainctl.store.repo import chunks, find_sweep
+from cotrainctl.store.queries import chunks, find_sweep
 
 REAL_EVAL_KIND = "real_eval"
 POLICY_ROLES = (("train", "eval", None), ("finetune", "eval_finetune", "finetune"))
@@ -198,6 +198,8 @@ def load_sweep_results(session: Session, name: str, *,
             policy_task = tasks.get(policy_id)
             training = policy_task.summary if policy_task is not None else None
             train_params = dict(policy_task.params or {}) if policy_task is not None else {}
+            if (eval_task.summary or {}).get("pruned"):
+                continue  # an α an adaptive sweep stopped training: never evaluated
             if eval_task.state != TaskState.SUCCEEDED and not trials.get(eval_id):
                 unfinished[eval_task.state] += 1
             else:
@@ -217,10 +219,34 @@ def load_sweep_results(session: Session, name: str, *,
                 results.policies.append(policy)
         _analysis_results(results, cell_roles, tasks)
         _alpha_search_result(results, cell.coords, tasks.get(cell_roles.get("alpha_search", "")))
+    results.compute = task_compute(session, sweep.id)
     if unfinished:
         results.missing.append("evaluations not finished: " + ", ".join(
             f"{n} {state}" for state, n in sorted(unfinished.items())))
     return results
+
+
+def task_compute(session: Session, sweep_id: int) -> list[dict[str, Any]]:
+    """Every task of a sweep with the seconds its attempts ran (the Compute section's input,
+    :func:`cotrainctl.analysis.adaptive.compute_summary`)."""
+    from sqlalchemy import func
+
+    from cotrainctl.store.models import AttemptModel
+    from cotrainctl.store.queries import sweep_task_ids
+
+    rows = []
+    for part in chunks(sweep_task_ids(session, sweep_id)):
+        seconds = dict(session.execute(
+            select(AttemptModel.task_id,
+                   func.sum(AttemptModel.ended_at - AttemptModel.started_at))
+            .where(AttemptModel.task_id.in_(part), AttemptModel.ended_at.is_not(None))
+            .group_by(AttemptModel.task_id)).all())
+        for task in session.scalars(select(TaskModel).where(TaskModel.id.in_(part))):
+            rows.append({"id": task.id, "kind": task.kind, "state": task.state,
+                         "label": task.label, "params": dict(task.params or {}),
+                         "summary": dict(task.summary or {}),
+                         "seconds": float(seconds.get(task.id) or 0.0)})
+    return rows
 
 
 def _alpha_search_result(results: SweepResults, coords: dict[str, Any],

@@ -9,7 +9,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from cotrainctl.store.models import AttemptModel, EdgeModel, TaskModel, TaskState
-from cotrainctl.store.repo import chunks
+from cotrainctl.store.queries import chunks
 
 
 @dataclass(frozen=True)

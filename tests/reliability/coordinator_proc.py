@@ -12,7 +12,7 @@ import os
 import signal
 import sys
 
-from tests.reliability.kinds import PLUGINS
+from cotrainctl.testing.kinds import PLUGINS
 
 os.environ["COTRAINCTL_PLUGINS"] = PLUGINS
 

@@ -18,7 +18,7 @@ from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
 from cotrainctl.store.repo import record_plan, sweep_task_ids
-from tests.reliability.kinds import PLUGINS
+from cotrainctl.testing.kinds import PLUGINS
 
 REPO = Path(__file__).resolve().parents[2]
 

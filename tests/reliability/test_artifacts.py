@@ -20,8 +20,8 @@ from sqlalchemy import select
 from cotrainctl.cli import app as app_module
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
-from cotrainctl.runners import execute as execute_module
-from cotrainctl.runners.execute import (
+from cotrainctl.tasks import execute as execute_module
+from cotrainctl.tasks.execute import (
     CorruptInputError,
     corrupt_inputs,
     read_finished,
@@ -103,7 +103,7 @@ def test_verify_finds_tampering_and_retry_force_remakes_with_dependents(
     assert f"corrupt steps {a.id[:12]} a" in out and "out.json: sha256 differs" in out
     assert f"cotrainctl retry --force {a.id[:12]}" in out and b.id[:12] not in out
     # a manifest rewritten to match the tampered file is caught by the store's checksums
-    from cotrainctl.runners.execute import write_manifest
+    from cotrainctl.tasks.execute import write_manifest
 
     write_manifest(_out(store, a).parent, {"total": 7})
     code, out, _ = cli(monkeypatch, capsys, "verify", *where)
@@ -159,7 +159,10 @@ def test_leftover_tmp_is_never_listed_and_publication_is_fsynced(
     assert list(manifest["files"]) == ["out.json"]
     assert sorted(p.name for p in folder.iterdir()) == ["MANIFEST.json", "out.json"]
     assert str(staging / "out.json") in synced  # the data, before the manifest names it
-    assert str(staging / "MANIFEST.json.tmp") in synced  # the manifest, before its rename
+    # the manifest, written to a temporary file next to it and synced before its rename
+    manifest_tmp = [p for p in synced if Path(p).parent == staging
+                    and Path(p).name.startswith(".MANIFEST.json.") and p.endswith(".tmp")]
+    assert len(manifest_tmp) == 1
     assert str(folder.parent) in synced  # the rename itself
     assert synced.index(str(staging / "out.json")) < synced.index(
-        str(staging / "MANIFEST.json.tmp"))
+        manifest_tmp[0])

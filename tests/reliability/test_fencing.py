@@ -21,12 +21,13 @@ from sqlalchemy import func, insert, select, update
 from cotrainctl.plan.builder import Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.runners.coordinator import Coordinator
-from cotrainctl.runners.execute import SupersededError, execute, write_fence
+from cotrainctl.tasks.execute import SupersededError, execute, write_fence
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.runners.worker import parent_gone
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
 from cotrainctl.store.repo import record_plan
+from cotrainctl.testing.conformance.runner import make_item
 from tests.reliability.helpers import (
     assert_done_once,
     assert_never_twice_at_once,
@@ -34,7 +35,6 @@ from tests.reliability.helpers import (
     traces,
     wait_for,
 )
-from tests.runners.conformance import make_item
 
 OTHER = "elsewhere:4242:othernonce"
 

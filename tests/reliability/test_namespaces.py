@@ -30,7 +30,7 @@ def _can_unshare() -> bool:
 
 def _coordinator(store_dir: Path, *, namespace: bool, n: int, steps: int, step_s: float
                  ) -> subprocess.Popen[str]:
-    env = {**os.environ, "COTRAINCTL_PLUGINS": "tests.kinds", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "COTRAINCTL_PLUGINS": "cotrainctl.testing.kinds", "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "tests.coordinator_main", str(store_dir), str(n),
                str(steps), str(step_s), "60"]
     if namespace:

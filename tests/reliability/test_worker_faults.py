@@ -16,8 +16,8 @@ from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel
 from cotrainctl.tasks.base import Resources
+from cotrainctl.testing.conformance.runner import make_item, wait_all
 from tests.reliability.helpers import run_plan
-from tests.runners.conformance import make_item, wait_all
 
 
 def _kill_idle_workers(runner: LocalRunner) -> list[int]:

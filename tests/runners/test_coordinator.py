@@ -97,7 +97,7 @@ def test_worker_killed_mid_task_is_retried(store: Store) -> None:
 
 def _coordinator(store_dir: Path, n: int, steps: int, step_s: float,
                  lease_s: float = 60.0) -> subprocess.Popen[str]:
-    env = {**os.environ, "COTRAINCTL_PLUGINS": "tests.kinds", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "COTRAINCTL_PLUGINS": "cotrainctl.testing.kinds", "PYTHONPATH": str(REPO)}
     return subprocess.Popen([sys.executable, "-m", "tests.coordinator_main", str(store_dir),
                              str(n), str(steps), str(step_s), str(lease_s)], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -9,7 +9,7 @@ import pytest
 from cotrainctl.runners.base import Phase
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.tasks.base import Resources
-from tests.runners.conformance import CHECKS, make_item, wait_all
+from cotrainctl.testing.conformance.runner import CHECKS, make_item, wait_all
 
 
 @pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)

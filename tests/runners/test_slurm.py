@@ -22,7 +22,7 @@ from cotrainctl.runners.slurm import SlurmRunner, scancel_jobs
 from cotrainctl.tasks.base import MANIFEST_FILE, Resources, TaskContext, TaskKind, TaskParams
 from cotrainctl.tasks.base import TaskResult as Result
 from cotrainctl.tasks.registry import register
-from tests.runners.conformance import CHECKS
+from cotrainctl.testing.conformance.runner import CHECKS
 
 pytestmark = pytest.mark.slurm
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
-os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
+os.environ.setdefault("COTRAINCTL_PLUGINS", "cotrainctl.testing.kinds")
 
 from cotrainctl.runners.coordinator import Coordinator  # noqa: E402
 from cotrainctl.runners.profile import load_runner  # noqa: E402

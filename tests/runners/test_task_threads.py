@@ -6,7 +6,7 @@ import os
 
 import torch
 
-from cotrainctl.runners.execute import _limit_threads
+from cotrainctl.tasks.execute import _limit_threads
 
 
 def test_each_task_sets_its_own_thread_count(monkeypatch) -> None:

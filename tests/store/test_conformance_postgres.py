@@ -17,7 +17,7 @@ import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from tests.store.conformance import CHECKS, StoreFactory, StoreTarget
+from cotrainctl.testing.conformance.store import CHECKS, StoreFactory, StoreTarget
 
 pytestmark = pytest.mark.postgres
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.store.conformance import CHECKS, StoreFactory, StoreTarget
+from cotrainctl.testing.conformance.store import CHECKS, StoreFactory, StoreTarget
 
 
 @pytest.fixture(params=["folder", "url"])

@@ -156,9 +156,9 @@ def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Stor
 
 
 def test_report_draws_the_demos_of_the_largest_training_datasets(store: Store) -> None:
-    from cotrainctl.cli.results_cmd import demo_behaviour
+    from cotrainctl.api import demo_behaviour
     from cotrainctl.store.results import training_datasets
-    from cotrainctl.train.synthetic import write_synthetic_dataset
+    from cotrainctl.testing.datasets import write_synthetic_dataset
 
     fabricate(store)
     with store.session() as session:

@@ -10,13 +10,14 @@ Fencing: the coordinator holding a task's lease writes ``FENCE.json`` into the w
 the one attempt that may run. An execution of any other attempt refuses to start, stops itself
 when the fence changes under it, and never publishes; a new execution waits until the previous
 one in the same workdir has ended (``flock``), so two never overlap.
+
+A :class:`WorkItem` is what a runner hands a worker (JSON). This module belongs to the task
+layer: runners import it, it never imports a runner. File names, manifests and the fence file
+live in :mod:`cotrainctl.workdir` (re-exported here for existing callers).
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
-import hashlib
 import json
 import os
 import re
@@ -29,24 +30,49 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from cotrainctl.runners.base import WorkItem
-from cotrainctl.tasks.base import MANIFEST_FILE, InputArtifact, TaskContext
-from cotrainctl.tasks.registry import get_kind
+from pydantic import BaseModel
 
-STAGING = "output.staging"
-RESULT_FILE = "result.json"
-#: written by the lease holder into the workdir: the one attempt that may run and publish
-FENCE_FILE = "FENCE.json"
-FENCE_LOCK = ".fence.lock"
-#: held (flock) by the execution running in a workdir; the next one waits for it to die
-EXEC_LOCK = ".exec.lock"
+from cotrainctl.tasks.base import InputArtifact, Resources, TaskContext
+from cotrainctl.tasks.registry import get_kind
+from cotrainctl.workdir import (  # noqa: F401  (re-exported: the execution's file contract)
+    EXEC_LOCK,
+    FENCE_FILE,
+    FENCE_LOCK,
+    FSYNC_ENV,
+    MANIFEST_FILE,
+    RESULT_FILE,
+    STAGING,
+    TMP_SUFFIX,
+    flock,
+    fsync_enabled,
+    fsync_path,
+    read_fence,
+    read_finished,
+    read_manifest,
+    verify_manifest,
+    write_fence,
+    write_manifest,
+)
+
 #: exit status of a worker that stops itself because a newer attempt took its task over
 EXIT_SUPERSEDED = 75
 FENCE_POLL_S = 0.5
 EXEC_LOCK_WAIT_S = 120.0
-TMP_SUFFIX = ".tmp"
-FSYNC_ENV = "COTRAINCTL_FSYNC"
 _CORRUPT_RE = re.compile(r"\(task ([0-9A-Za-z_.-]+)\) is corrupt")
+
+
+class WorkItem(BaseModel):
+    """Everything a worker needs to run one attempt of one task. JSON-serialisable."""
+
+    task_id: str
+    kind: str
+    params: dict[str, Any]
+    inputs: dict[str, dict[str, Any]]  # role → {task_id, kind, params, path}
+    workdir: str
+    artifact_dir: str
+    log_path: str
+    resources: Resources
+    attempt: int = 1
 
 
 class CorruptInputError(RuntimeError):
@@ -71,122 +97,6 @@ def corrupt_inputs(message: str) -> list[str]:
     return list(dict.fromkeys(_CORRUPT_RE.findall(message or "")))
 
 
-def _checksum(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def fsync_enabled() -> bool:
-    """Publication is fsynced unless ``COTRAINCTL_FSYNC=0`` (scratch stores, benchmarks)."""
-    return os.environ.get(FSYNC_ENV, "1") != "0"
-
-
-def fsync_path(path: Path) -> None:
-    """Flush a file's or a directory's data and metadata to disk (best effort on odd FSes)."""
-    if not fsync_enabled():
-        return
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # e.g. a file system without fsync on directories
-    finally:
-        os.close(fd)
-
-
-def write_manifest(folder: Path, summary: dict[str, Any]) -> dict[str, Any]:
-    """Checksum every file under ``folder`` and write ``MANIFEST.json`` last, durably.
-
-    Leftover ``*.tmp`` files (a writer killed before its rename) are removed first and never
-    listed. Every file and sub-folder is fsynced before the manifest is written, and the
-    manifest before it is renamed into place, so a manifest on disk describes complete files.
-    The caller fsyncs ``folder`` itself once it is in its final place.
-    """
-    for leftover in [p for p in folder.rglob("*" + TMP_SUFFIX) if p.is_file()]:
-        leftover.unlink()
-    files = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_dir():
-            fsync_path(path)
-        elif path.is_file() and path.name != MANIFEST_FILE:
-            files[str(path.relative_to(folder))] = {"sha256": _checksum(path),
-                                                    "bytes": path.stat().st_size}
-            fsync_path(path)
-    manifest = {"files": files, "summary": summary, "written_at": time.time()}
-    tmp = folder / (MANIFEST_FILE + TMP_SUFFIX)
-    with open(tmp, "w") as fh:
-        fh.write(json.dumps(manifest, indent=1))
-        fh.flush()
-        if fsync_enabled():
-            os.fsync(fh.fileno())
-    os.replace(tmp, folder / MANIFEST_FILE)
-    return manifest
-
-
-def read_manifest(artifact_dir: Path) -> dict[str, Any] | None:
-    """The parsed manifest of a folder; None when it is missing, torn or not a manifest."""
-    try:
-        manifest = json.loads((artifact_dir / MANIFEST_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
-        return None
-    return manifest
-
-
-def read_finished(artifact_dir: Path) -> dict[str, Any] | None:
-    """The summary of a published task, or None if it has not been (completely) published.
-
-    A torn or unreadable ``MANIFEST.json`` counts as not published: never raises.
-    """
-    manifest = read_manifest(artifact_dir)
-    if manifest is None:
-        return None
-    summary = manifest.get("summary", {})
-    return summary if isinstance(summary, dict) else {}
-
-
-def verify_manifest(artifact_dir: Path, expected: dict[str, tuple[str, int]] | None = None,
-                    ) -> list[str]:
-    """Problems found checking a published folder against its manifest; [] when intact.
-
-    Every listed file must exist with its size and sha256. ``expected`` (path → (sha256,
-    bytes), e.g. the checksums the store recorded at publication) is checked as well, so a
-    manifest rewritten to match tampered files is caught too.
-    """
-    if not (artifact_dir / MANIFEST_FILE).exists():
-        return [f"{artifact_dir}: no {MANIFEST_FILE} (missing or unpublished)"]
-    manifest = read_manifest(artifact_dir)
-    if manifest is None:
-        return [f"{artifact_dir / MANIFEST_FILE}: torn or unreadable"]
-    problems = []
-    files: dict[str, Any] = manifest["files"]
-    for name, info in sorted(files.items()):
-        path = artifact_dir / name
-        try:
-            size = path.stat().st_size
-        except OSError:
-            problems.append(f"{name}: missing")
-            continue
-        if size != info.get("bytes"):
-            problems.append(f"{name}: {size} bytes, manifest says {info.get('bytes')}")
-        elif _checksum(path) != info.get("sha256"):
-            problems.append(f"{name}: sha256 differs from the manifest")
-    for name, (sha, size) in sorted((expected or {}).items()):
-        info = files.get(name)
-        if info is None:
-            problems.append(f"{name}: recorded in the store, not in the manifest")
-        elif info.get("sha256") != sha or info.get("bytes") != size:
-            problems.append(f"{name}: manifest differs from the checksum recorded in the store")
-    return problems
-
-
 def verify_inputs(inputs: dict[str, InputArtifact], *, require_manifests: bool = True) -> None:
     """Raise :class:`CorruptInputError` for the first input that fails its manifest.
 
@@ -199,54 +109,6 @@ def verify_inputs(inputs: dict[str, InputArtifact], *, require_manifests: bool =
         problems = verify_manifest(artifact.path)
         if problems:
             raise CorruptInputError(role, artifact.task_id, problems)
-
-
-# -- fencing -------------------------------------------------------------------------------------
-@contextmanager
-def _flock(path: Path, *, wait_s: float | None = None) -> Iterator[None]:
-    """An exclusive ``flock`` on ``path`` (created); waits ``wait_s`` (None: forever)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        deadline = None if wait_s is None else time.monotonic() + wait_s
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | (0 if deadline is None else fcntl.LOCK_NB))
-                break
-            except BlockingIOError:
-                if deadline is not None and time.monotonic() > deadline:
-                    raise TimeoutError(f"another process still holds {path} after {wait_s:.0f} s "
-                                       "(an earlier execution of this task?)") from None
-                time.sleep(0.1)
-            except OSError as exc:  # a file system without locks: go on unlocked
-                if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
-                    raise
-                break
-        yield
-    finally:
-        os.close(fd)
-
-
-def write_fence(workdir: Path, attempt: int, epoch: int, owner: str) -> None:
-    """Name the one attempt of a task that may run and publish (the lease holder calls this).
-
-    An execution of another attempt in this workdir stops itself within ``FENCE_POLL_S`` and
-    never publishes.
-    """
-    workdir.mkdir(parents=True, exist_ok=True)
-    with _flock(workdir / FENCE_LOCK):
-        tmp = workdir / (FENCE_FILE + TMP_SUFFIX)
-        tmp.write_text(json.dumps({"attempt": attempt, "epoch": epoch, "owner": owner}))
-        os.replace(tmp, workdir / FENCE_FILE)
-
-
-def read_fence(workdir: Path) -> dict[str, Any] | None:
-    """The workdir's fence, or None where no coordinator wrote one (``run_inline``)."""
-    try:
-        fence = json.loads((workdir / FENCE_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-    return fence if isinstance(fence, dict) else None
 
 
 def _check_fence(item: WorkItem) -> None:
@@ -305,7 +167,7 @@ def _publish(item: WorkItem, staging: Path, summary: dict[str, Any]) -> None:
     artifact_dir = Path(item.artifact_dir)
     write_manifest(staging, summary)
     artifact_dir.parent.mkdir(parents=True, exist_ok=True)
-    with _flock(Path(item.workdir) / FENCE_LOCK):
+    with flock(Path(item.workdir) / FENCE_LOCK):
         _check_fence(item)
         if artifact_dir.exists():  # a torn publication: the manifest is checked below
             shutil.rmtree(artifact_dir)
@@ -350,7 +212,7 @@ def execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]
     if done is not None and not verify_manifest(artifact_dir):
         return done
     workdir = Path(item.workdir)
-    with _flock(workdir / EXEC_LOCK, wait_s=EXEC_LOCK_WAIT_S):
+    with flock(workdir / EXEC_LOCK, wait_s=EXEC_LOCK_WAIT_S):
         _check_fence(item)
         done = read_finished(artifact_dir)  # the previous execution may have published
         if done is not None and not verify_manifest(artifact_dir):
@@ -395,8 +257,6 @@ def run_inline(kind: str, params: dict[str, Any], root: Path | str, *, task_id: 
     folder made by hand (no manifest) is used as it is, a published one is verified.
     """
     root = Path(root)
-    from cotrainctl.tasks.base import Resources
-
     item = WorkItem(task_id=task_id, kind=kind, params=params, inputs=inputs or {},
                     workdir=str(root / "work" / task_id),
                     artifact_dir=str(root / "artifacts" / kind / task_id),
