@@ -1,23 +1,31 @@
 """Time the report: analyses alone and the full build, on synthetic sweeps of growing size.
 
-    python bench/bench_report.py
+    python bench/bench_report.py [--copies 4,16]
 
-Prints one row per sweep size: policies, analyses (sections with figures built but not
-rendered), PNG rendering, and the whole build_report into a temporary folder.
+The synthetic sweep (:func:`cotrainctl.testing.sweeps.synthetic_sweep`) is repeated ``copies``
+times as extra seeds; each size is compared with the sweep itself, measured in the same run:
+seconds per policy of the analyses (sections with figures built but not rendered) and of the
+whole ``build_report`` into a temporary folder, and seconds per figure of PNG rendering. A ratio
+near 1 means the report's cost grows linearly with the sweep.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from cotrainctl.analysis.results import SweepResults
-from cotrainctl.report import build_report
-from cotrainctl.report.figures import png_bytes
-from cotrainctl.report.preview import synthetic_sweep
-from cotrainctl.report.sections import build_sections
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import Row, emit  # noqa: E402
+
+from cotrainctl.analysis.results import SweepResults  # noqa: E402
+from cotrainctl.report import build_report  # noqa: E402
+from cotrainctl.report.figures import png_bytes  # noqa: E402
+from cotrainctl.report.sections import build_sections  # noqa: E402
+from cotrainctl.testing.sweeps import synthetic_sweep  # noqa: E402
 
 
 def replicate(results: SweepResults, copies: int) -> SweepResults:
@@ -54,17 +62,43 @@ def measure(results: SweepResults) -> tuple[int, float, float, float]:
     return len(items), analyses, render, total
 
 
-def main() -> None:
+def _copies(text: str) -> list[int]:
+    try:
+        values = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        values = []
+    if not values or min(values) < 2:
+        raise argparse.ArgumentTypeError(
+            f"expected sizes of 2 or more, comma-separated (e.g. 4,16), got {text!r}")
+    return values
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--copies", type=_copies, default=[4, 16],
+                        help="sizes to compare with the sweep itself, as copies of it (4,16)")
+    args = parser.parse_args(argv)
     base = synthetic_sweep(seed=0)
-    print(
-        f"{'policies':>9} {'figures':>8} {'analyses s':>11} {'render s':>9} {'build_report s':>15}"
-    )
-    for copies in (1, 4, 16):
+    n_base = len(base.policies)
+    figures, analyses, render, total = measure(base)
+    rows = []
+    for copies in args.copies:
         results = replicate(base, copies)
-        figures, analyses, render, total = measure(results)
-        print(
-            f"{len(results.policies):>9} {figures:>8} {analyses:>11.2f} {render:>9.2f} {total:>15.2f}"
-        )
+        n = len(results.policies)
+        figs, a, r, t = measure(results)
+        print(f"{n} policies: {figs} figures, analyses {a:.2f} s, render {r:.2f} s, "
+              f"build_report {t:.2f} s", flush=True)
+        rows += [
+            Row(f"analyses, {n} policies", f"analyses, {n_base} policies", analyses / n_base,
+                a / n, "s/policy", higher_is_better=False),
+            Row(f"build_report, {n} policies", f"build_report, {n_base} policies",
+                total / n_base, t / n, "s/policy", higher_is_better=False),
+            Row(f"PNG rendering, {n} policies", f"PNG rendering, {n_base} policies",
+                render / figures, r / figs, "s/figure", higher_is_better=False),
+        ]
+    emit("report", rows, notes=f"{n_base}-policy synthetic sweep: {figures} figures, analyses "
+                               f"{analyses:.2f} s, render {render:.2f} s, build_report "
+                               f"{total:.2f} s.")
 
 
 if __name__ == "__main__":

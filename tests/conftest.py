@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
-import tests.kinds  # noqa: E402,F401  (registers noop/steps in this process too)
+os.environ.setdefault("COTRAINCTL_PLUGINS", "cotrainctl.testing.kinds")
+# kernel choices of the trainers' start-up tuning: one cache per test run, not the user's
+os.environ.setdefault("COTRAINCTL_TUNING_CACHE",
+                      os.path.join(tempfile.mkdtemp(prefix="cotrainctl-tuning-"), "tuning.json"))
+import cotrainctl.testing.kinds  # noqa: E402,F401  (registers noop/steps/fsteps in this process too)
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ import os
 import signal
 import sys
 
-os.environ.setdefault("COTRAINCTL_PLUGINS", "tests.kinds")
+os.environ.setdefault("COTRAINCTL_PLUGINS", "cotrainctl.testing.kinds")
 
 from cotrainctl.plan.builder import Cell, Plan  # noqa: E402
 from cotrainctl.plan.spec import TaskSpec  # noqa: E402

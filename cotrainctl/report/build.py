@@ -16,19 +16,19 @@ from cotrainctl.analysis.scaling import METRICS, plateau_curves, power_law_summa
 from cotrainctl.analysis.stats import two_proportion_z
 from cotrainctl.analysis.table import Table
 from cotrainctl.report import figures
-from cotrainctl.report.claims_section import claims_headline_table
 from cotrainctl.report.render import render_html, render_markdown, rich_table, write_csv
 from cotrainctl.report.section import FigureItem, Section
-from cotrainctl.report.sections import (
+from cotrainctl.report.sections import build_sections
+from cotrainctl.report.sections.claims import claims_headline_table
+from cotrainctl.report.sections.common import (
     NO_SIGNAL_NOTE,
     TIE_NOTE,
     best_alpha_text,
-    build_sections,
-    offline_headline_table,
-    plateau_tables,
     pooled_measure,
-    power_laws_section,
 )
+from cotrainctl.report.sections.offline import offline_headline_table
+from cotrainctl.report.sections.power_laws import power_laws_section
+from cotrainctl.report.sections.scaling import plateau_tables
 from cotrainctl.report.videos import write_videos
 
 FORMATS = ("md", "html", "csv")

@@ -12,7 +12,7 @@ from pathlib import Path
 from rich.table import Table as RichTable
 
 from cotrainctl.analysis.table import Table, format_cell
-from cotrainctl.report.sections import Section
+from cotrainctl.report.section import Section
 
 HTML_STYLE = """
 body { font-family: -apple-system, 'DejaVu Sans', Helvetica, Arial, sans-serif; margin: 2em auto;

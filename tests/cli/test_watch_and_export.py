@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _coordinator(store_dir: Path, n: int, steps: int, step_s: float) -> subprocess.Popen[str]:
     """``tests.coordinator_main``: plans the ``interrupt`` sweep of test-only tasks and runs it."""
-    env = {**os.environ, "COTRAINCTL_PLUGINS": "tests.kinds", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "COTRAINCTL_PLUGINS": "cotrainctl.testing.kinds", "PYTHONPATH": str(REPO)}
     return subprocess.Popen([sys.executable, "-m", "tests.coordinator_main", str(store_dir),
                              str(n), str(steps), str(step_s)], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -140,7 +140,7 @@ def test_follow_tails_every_attempt_until_the_task_is_finished(store: Store, sto
                                                                monkeypatch, capsys) -> None:
     task = TaskSpec("steps", 1, {"steps": 3, "step_s": 1.0, "fail_attempts": 1}, {}, "flaky")
     record_plan(store, Plan("flaky", [], {task.id: task}))
-    env = {**os.environ, "COTRAINCTL_PLUGINS": "tests.kinds", "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "COTRAINCTL_PLUGINS": "cotrainctl.testing.kinds", "PYTHONPATH": str(REPO)}
     process = subprocess.Popen([sys.executable, "-c", FLAKY, str(store_dir)], cwd=REPO, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

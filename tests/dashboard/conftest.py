@@ -1,6 +1,6 @@
 """A small sweep of test-kind tasks laid out like a real one, and helpers to make it progress.
 
-Every cell has a ``train`` and an ``eval`` task of the ``steps`` kind (``tests/kinds.py``);
+Every cell has a ``train`` and an ``eval`` task of the ``steps`` kind (``cotrainctl/testing/kinds.py``);
 the eval reads the train task through the ``policy`` input as real evaluations do, and records
 one successful trial. The sweep progresses by running some of its tasks with the real
 coordinator on a local runner.

@@ -16,7 +16,7 @@ from starlette.testclient import TestClient
 from cotrainctl.dashboard import create_app
 from cotrainctl.dashboard.queries import combined_state, estimate_eta
 from cotrainctl.errors import StoreError
-from cotrainctl.runners.execute import write_manifest
+from cotrainctl.tasks.execute import write_manifest
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_metrics, upsert_trials
 from tests.dashboard.conftest import (

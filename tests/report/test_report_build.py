@@ -35,6 +35,7 @@ SECTION_TITLES = [
     "Rollout videos",
     "α search",
     "Failure reasons",
+    "Compute",
     "Reproducibility",
     "Recipe",
 ]
@@ -43,10 +44,12 @@ SECTION_TITLES = [
 def test_full_report_writes_every_format(full_report):
     markdown = full_report.markdown.read_text()
     for title in SECTION_TITLES:
-        if title != "Rollout videos":
+        if title not in ("Rollout videos", "Compute"):
             assert f"## {title}" in markdown
-    # every section of the synthetic sweep has data but the videos (it has no files): only they
-    # are collapsed, with what they would need
+    # every section of the synthetic sweep has data but the videos (it has no files) and the
+    # compute (no attempts, it was read from no store): only they are collapsed, with what they
+    # would need
+    assert '<a id="compute"></a>**Compute**: no tasks recorded for this sweep' in markdown
     assert ('<a id="rollout-videos"></a>**Rollout videos**: no evaluation recorded videos '
             "(set eval.video_trials") in markdown
     assert markdown.count('<a id="') == len(SECTION_TITLES) + 1  # and "Not in this sweep"
@@ -61,7 +64,8 @@ def test_full_report_writes_every_format(full_report):
 def test_full_report_sections_complete_except_declared_notes(full_report):
     incomplete = {k: v for k, v in full_report.missing.items() if v}
     # the synthetic sweep lacks only what it says it lacks
-    assert set(incomplete) <= {"overview", "plateaus", "claims", "training", "rollout-videos"}
+    assert set(incomplete) <= {"overview", "plateaus", "claims", "training", "rollout-videos",
+                               "compute"}
     # its real-world and baseline policies come without training curves, and the report says so
     assert [m.split(": ")[-1] for m in incomplete["training"]] == ["no train_loss recorded"]
     assert incomplete["overview"] == ["synthetic results: no store was read"]
@@ -216,7 +220,7 @@ def test_headline_tables_without_data():
 
 
 def test_compare_two_sweeps(tmp_path, synthetic):
-    from cotrainctl.report.preview import synthetic_sweep
+    from cotrainctl.testing.sweeps import synthetic_sweep
 
     other = synthetic_sweep(seed=1)
     other.name = "synthetic-seed-1"

@@ -12,8 +12,9 @@ from cotrainctl.analysis.alpha import alpha_cells
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.table import Measure, Table
 from cotrainctl.report import build_report, figures, headline_tables
-from cotrainctl.report.reproducibility import collect_environment
-from cotrainctl.report.sections import TIE_TEXT, build_sections
+from cotrainctl.report.sections import build_sections
+from cotrainctl.report.sections.common import TIE_TEXT
+from cotrainctl.report.sections.reproducibility import collect_environment
 
 ENVIRONMENT = {"cotrainctl": "9.9.9", "torch threads": "7", "CPU count": "64"}
 

@@ -14,7 +14,8 @@ from cotrainctl.analysis.offline import offline_cells
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.table import Measure, Table
 from cotrainctl.report import build_report, figures, headline_tables
-from cotrainctl.report.sections import NO_SIGNAL_NOTE, build_sections
+from cotrainctl.report.sections import build_sections
+from cotrainctl.report.sections.common import NO_SIGNAL_NOTE
 
 NATURAL = 10 / 510
 

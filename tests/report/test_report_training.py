@@ -206,7 +206,7 @@ def test_a_real_drake_evaluation_reaches_the_report_with_its_criteria_track(
     import shutil
     import sys
 
-    from cotrainctl.runners.execute import input_ref, run_inline
+    from cotrainctl.tasks.execute import input_ref, run_inline
     from cotrainctl.store.events import ingest_events
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate"))

@@ -9,7 +9,7 @@ import pytest
 
 from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.errors import TaskError
-from cotrainctl.runners.execute import input_ref, run_inline
+from cotrainctl.tasks.execute import input_ref, run_inline
 
 GEN = {"env": "sim", "expert": "planner", "seed": 3, "image_size": 24, "shard": 0,
        "shard_size": 2}

@@ -8,10 +8,10 @@ import shutil
 import numpy as np
 import pytest
 
-from cotrainctl.runners.execute import input_ref, run_inline
+from cotrainctl.tasks.execute import input_ref, run_inline
 from cotrainctl.tasks.analysis import KnnParams, ProbeParams, evenly_spaced
 from cotrainctl.tasks.registry import get_kind
-from cotrainctl.train.synthetic import write_synthetic_dataset
+from cotrainctl.testing.datasets import write_synthetic_dataset
 
 IMAGE = 40  # the smallest size whose crop leaves a 2x2 ResNet feature map
 TRAIN = {

@@ -7,7 +7,7 @@ import pytest
 from cotrainctl.data.episodes import EpisodeDataset, EpisodeWriter
 from cotrainctl.errors import DatasetError
 from cotrainctl.runners.base import WorkItem
-from cotrainctl.runners.execute import build_context, run_inline
+from cotrainctl.tasks.execute import build_context, run_inline
 from cotrainctl.tasks.base import InputArtifact, Resources
 from cotrainctl.tasks.datagen import DatagenParams, DatagenTask
 from cotrainctl.tasks.dataset_view import store_path

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate"))
 
 from eval_checkpoints import write_tiny_train_output  # noqa: E402
 
-from cotrainctl.runners.execute import input_ref, run_inline  # noqa: E402
+from cotrainctl.tasks.execute import input_ref, run_inline  # noqa: E402
 
 
 @pytest.mark.parametrize("n_envs", [1, pytest.param(2, marks=pytest.mark.slow)])

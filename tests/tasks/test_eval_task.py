@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate"))
 from eval_toy_env import HOME, ToyEnvFactory, push_to_goal_waypoints  # noqa: E402
 
 from cotrainctl.evaluate.scripted import HoldPolicy, WaypointPolicy  # noqa: E402
-from cotrainctl.runners.execute import input_ref, run_inline  # noqa: E402
+from cotrainctl.tasks.execute import input_ref, run_inline  # noqa: E402
 from cotrainctl.tasks.eval import EvalParams, EvalTask  # noqa: E402
 from cotrainctl.tasks.registry import register  # noqa: E402
 

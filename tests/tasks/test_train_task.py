@@ -6,11 +6,11 @@ import pytest
 import torch
 
 from cotrainctl.errors import TaskError
-from cotrainctl.runners.execute import input_ref, run_inline
+from cotrainctl.tasks.execute import input_ref, run_inline
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.tasks.train import TrainParams
+from cotrainctl.testing.datasets import write_synthetic_dataset
 from cotrainctl.train.checkpoint import load_policy, read_checkpoint
-from cotrainctl.train.synthetic import write_synthetic_dataset
 
 IMAGE = 40
 #: a tiny policy shrunk to test size is not a preset, so the task runs the tiny preset itself

@@ -4,7 +4,7 @@ import torch
 from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.data.sequence import WindowData
 from cotrainctl.policy.config import PolicyConfig, StrategyConfig
-from cotrainctl.train.synthetic import write_synthetic_dataset
+from cotrainctl.testing.datasets import write_synthetic_dataset
 from cotrainctl.train.trainer import TrainData, data_keys
 
 IMAGE = 40

@@ -1,4 +1,4 @@
-"""A synthetic sweep for previewing the report's layout (``python -m cotrainctl.report.preview``).
+"""A synthetic sweep for previewing the report's layout (``python -m cotrainctl.testing.sweeps``).
 
 Nothing here is a measurement: success rates are binomial draws from a planted model of
 cotraining (a target-only curve, a ceiling that grows with |D_T|, a saturating gain in |D_S|
