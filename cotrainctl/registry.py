@@ -59,6 +59,11 @@ class Registry(Generic[T]):
         self._sources[name] = entry
         self._loaded.pop(name, None)
 
+    def source(self, name: str) -> str | T | None:
+        """What ``name`` was registered as (an object or a ``"module:attribute"`` path); None
+        for an entry point or an unknown name."""
+        return self._sources.get(name)
+
     def unregister(self, name: str) -> None:
         self._sources.pop(name, None)
         self._loaded.pop(name, None)

@@ -19,6 +19,7 @@ import typer
 
 from cotrainctl.cli.common import err, out
 from cotrainctl.errors import UsageError
+from cotrainctl.fsutil import atomic_path
 
 _ARROWS = {"\x1b[A": "up", "\x1b[B": "down", "\x1b[C": "right", "\x1b[D": "left"}
 
@@ -134,9 +135,8 @@ def _write_view(session, path: Path) -> None:  # noqa: ANN001
     from PIL import Image
 
     frame = np.concatenate([session.obs["overhead_camera"], session.obs["wrist_camera"]], 1)
-    tmp = path.with_suffix(".tmp.png")
-    Image.fromarray(frame).resize((frame.shape[1] * 4, frame.shape[0] * 4)).save(tmp)
-    tmp.replace(path)
+    with atomic_path(path, keep_suffix=True) as tmp:  # PIL picks the format by the suffix
+        Image.fromarray(frame).resize((frame.shape[1] * 4, frame.shape[0] * 4)).save(tmp)
 
 
 def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001

@@ -11,23 +11,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from cotrainctl.experts.operator import OperatorExpert
-from cotrainctl.experts.planner import PlannerExpert
-from cotrainctl.experts.teleop import TeleopExpert
+from cotrainctl.experts import new_expert
 from cotrainctl.sim.env import PushTEnv
 from cotrainctl.sim.geometry import OTHER_SHAPES
 from cotrainctl.sim.initial_conditions import InitialCondition, sample_initial_condition
 from cotrainctl.sim.quasi_static import QuasiStaticModel
 from cotrainctl.sim.scenario import Scenario, load_scenario
 
-ExpertName = Literal["planner", "teleop", "operator"]
 #: steps a demo may take after its first success to bring the pusher all the way home
 MAX_FINISH_STEPS = 50
-EXPERTS: tuple[str, ...] = ("planner", "teleop", "operator")
 
 
 class Expert(Protocol):
@@ -43,14 +39,10 @@ class Expert(Protocol):
 
 
 def make_expert(name: str) -> Expert:
-    """The expert called ``name`` (``planner``, ``teleop`` or ``operator``)."""
-    if name == "planner":
-        return PlannerExpert()
-    if name == "teleop":
-        return TeleopExpert()
-    if name == "operator":
-        return OperatorExpert()
-    raise ValueError(f"expert: unknown expert {name!r}; known: {', '.join(EXPERTS)}")
+    """A fresh expert called ``name``, from the registry :data:`cotrainctl.experts.EXPERTS`
+    (``ValueError`` listing the known names otherwise)."""
+    expert: Expert = new_expert(name)
+    return expert
 
 
 @dataclass(frozen=True)

@@ -17,25 +17,53 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
+from cotrainctl.errors import UsageError
 from cotrainctl.plan.spec import TaskSpec, canonical_json
+from cotrainctl.policy.config import LOSS_WEIGHT_FIELDS, STRATEGIES
 from cotrainctl.recipe.grid import alpha_label
-from cotrainctl.recipe.models import CellConfig, DatasetSpec, Recipe
+from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
 from cotrainctl.sim.scenario import canonical_shifts, split_visual
+from cotrainctl.tasks.base import TaskKind
+from cotrainctl.tasks.registry import kind_class
 
 
 def kind_version(kind: str) -> int:
     """The version of a task kind, part of every task id: the kind class's own ``version``
-    (the one place it is written; bump it when the kind's outputs for the same params change).
-    Importing the shipped kinds is cheap: their modules import torch and Drake only to run."""
+    in the task-kind registry (the one place it is written; bump it when the kind's outputs
+    for the same params change). Importing the shipped kinds is cheap: their modules import
+    torch and Drake only to run."""
     version = _KIND_VERSIONS.get(kind)
     if version is None:
-        from cotrainctl.tasks.registry import kind_version as registered_version
-
-        version = _KIND_VERSIONS[kind] = registered_version(kind)
+        version = _KIND_VERSIONS[kind] = int(kind_class(kind).version)
     return version
 
 
 _KIND_VERSIONS: dict[str, int] = {}  # a cache of the kinds' own versions
+
+
+def kind_params(kind: str, values: dict[str, Any], *, when_set: tuple[str, ...] = (),
+                what: str = "") -> dict[str, Any]:
+    """The params of a ``kind`` task built from its params model: ``values`` validated by the
+    kind's ``Params`` (defaults and types live there only) as JSON-ready data. A field in
+    ``when_set`` is named only when it differs from the model's default, so that plans made
+    before the field existed keep their task ids.
+
+    Raises:
+        UsageError: ``values`` that the params model refuses (``what`` says which task).
+    """
+    cls: type[TaskKind] = kind_class(kind)
+    fields = cls.Params.model_fields
+    named = {k: v for k, v in values.items()
+             if k not in when_set or k not in fields or v != fields[k].default}
+    try:
+        return cls.plan_params(named)
+    except ValidationError as exc:
+        problems = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']} (got {e.get('input')!r})"
+                    for e in exc.errors()]
+        raise UsageError(f"{what or kind + ' task'}: params refused by '{kind}': "
+                         + "; ".join(problems)) from None
 #: planner seconds per demonstration, to estimate what a re-rendered dataset saves: the
 #: "planner planning time per IC" of ``bench/bench_sim.py`` (2.39 s, one core of the 2-core
 #: development machine under load, no rendering; docs/simulation.md#figures)
@@ -247,16 +275,21 @@ class PlanBuilder:
         return params, text
 
     def train_params(self, cell: CellConfig) -> dict[str, Any]:
+        """The ``train`` params of a cell, from the train kind's params model. Every train task
+        names the strategy knobs (``cfg_drop_prob`` and the λ fields); those its strategy does
+        not use (:data:`~cotrainctl.policy.config.STRATEGIES`) keep the model's defaults."""
         policy, train = cell.policy, cell.train
-        strategy, weight = policy.strategy, policy.loss_weight
-        return {
+        strategy = STRATEGIES.get(policy.strategy)
+        defaults = kind_class("train").Params.model_fields
+        knobs = {name: defaults[name].default for name in ("cfg_drop_prob", *LOSS_WEIGHT_FIELDS)}
+        if strategy.guidance:
+            knobs["cfg_drop_prob"] = policy.cfg_drop_prob
+        if strategy.loss_weight is not None and policy.loss_weight is not None:
+            knobs[strategy.loss_weight] = policy.loss_weight
+        return kind_params("train", {
             "preset": policy.preset,
-            "strategy": strategy,
-            "cfg_drop_prob": policy.cfg_drop_prob if strategy == "cfg" else 0.1,
-            "mmd_lambda": weight if strategy == "mmd" and weight is not None else 0.01,
-            "adversarial_lambda": (
-                weight if strategy == "adversarial" and weight is not None else 0.01
-            ),
+            "strategy": policy.strategy,
+            **knobs,
             "alpha": cell.alpha_value,
             "steps": train.steps,
             "batch_size": train.batch_size,
@@ -272,12 +305,15 @@ class PlanBuilder:
             **({"image_size": policy.resolved_image_size()} if policy.observations == "pixels"
                else {"observations": policy.observations}),
             **({"down_dims": list(policy.down_dims)} if policy.down_dims else {}),
-        }
+            "policy_class": policy.policy_class,  # named only when not the default, diffusion
+        }, when_set=("policy_class",), what=f"cell {cell.index}: train")
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
+        """The ``eval`` params of a cell, from the eval kind's params model."""
         ev = cell.eval
         assert ev is not None
-        return {
+        guidance = STRATEGIES.get(cell.policy.strategy).guidance
+        return kind_params("eval", {
             "env": ev.env,
             "shifts": self.shifts(ev.env, dict(ev.shifts)),
             "trials": ev.trials,
@@ -287,13 +323,13 @@ class PlanBuilder:
             "checkpoints": ev.checkpoints,
             "prune": ev.prune,
             "rounds": list(ev.rounds),
-            "cfg_weight": ev.cfg_weight if cell.policy.strategy == "cfg" else None,
+            "cfg_weight": ev.cfg_weight if guidance else None,
             "n_envs": ev.n_envs,
             "video_trials": ev.video_trials,
             "device": ev.device,
             # state policies need no camera images: the rollouts render nothing
             **({} if cell.policy.observations == "pixels" else {"render": False}),
-        }
+        }, what=f"cell {cell.index}: eval")
 
     def cell(self, cell: CellConfig) -> Cell:
         image_size = cell.policy.resolved_image_size()
@@ -312,7 +348,9 @@ class PlanBuilder:
                 sim_spec, n_sim, sim_spec.image_size or image_size, "sim", images
             )
         if cell.alpha_search is not None:
-            return self._alpha_search(cell, roles, inputs, n_target, n_sim, image_size)
+            searched = self._alpha_search(cell, roles, inputs, n_target, n_sim, image_size)
+            self._extra_tasks(cell, searched.tasks, inputs)
+            return searched
         label = f"α={cell.alpha_label}" + (
             f"({cell.alpha_value:.3g})" if cell.alpha_label == "natural" else ""
         )
@@ -345,14 +383,17 @@ class PlanBuilder:
                 # the paper finetunes from the checkpoint the evaluation chose
                 **({"selection": roles["eval"]} if "eval" in roles else {}),
             }
-            ft_params = {
+            ft_params = kind_params("finetune", {
                 "steps": finetune.steps,
                 "lr": cell.train.lr * finetune.lr_scale,
                 "batch_size": cell.train.batch_size,
                 "checkpoints": finetune.checkpoints,
                 "seed": cell.train.seed,
                 "device": cell.train.device,
-            }
+                # the parent's model (its resources); named when not the default paper/pixels
+                "preset": cell.policy.preset,
+                "observations": cell.policy.observations,
+            }, when_set=("preset", "observations"), what=f"cell {cell.index}: finetune")
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )
@@ -364,7 +405,24 @@ class PlanBuilder:
                     f"eval {eval_params['env']} ← finetune {train_label}",
                 )
         self._analysis(cell, roles, inputs)
+        self._extra_tasks(cell, roles, inputs)
         return Cell(cell.index, self.coordinates(cell, n_target, n_sim, variant), roles)
+
+    def _extra_tasks(self, cell: CellConfig, roles: dict[str, str],
+                     inputs: dict[str, str]) -> None:
+        """The recipe's ``tasks:`` in this cell: each one whose input roles the cell has (its
+        datasets, its own tasks, earlier extra tasks), with params from its kind's model."""
+        for index, extra in enumerate(self.recipe.tasks):
+            available = {**inputs, **roles}
+            if not all(source in available for source in extra.inputs.values()):
+                continue  # e.g. a finetune's evaluator in a cell that finetunes nothing
+            params, params_json = self._cached(
+                ("extra", index), extra, lambda extra=extra, index=index: kind_params(
+                    extra.kind, extra.params, what=f"tasks[{index}] ({extra.kind})"))
+            task_inputs = {role: available[source] for role, source in extra.inputs.items()}
+            roles[extra.role] = self._add(extra.kind, params, task_inputs,
+                                          _extra_label(extra, self.tasks, task_inputs),
+                                          params_json)
 
     def coordinates(self, cell: CellConfig, n_target: int | None, n_sim: int | None,
                     finetune_variant: str | None) -> dict[str, Any]:
@@ -380,15 +438,59 @@ class PlanBuilder:
 
     def _alpha_search(self, cell: CellConfig, roles: dict[str, str], inputs: dict[str, str],
                       n_target: int | None, n_sim: int | None, image_size: int) -> Cell:
-        """One Optuna study per cell: it trains and evaluates its own policies."""
+        """An Optuna α search as tasks (``tasks/alpha_search.py``): the cell's α = 0 and α = 1
+        ``train`` → ``eval`` (the tasks an α grid plans), then per batch an ``alpha_ask`` and
+        one ``train`` (``alpha_from: ask:<j>``) → ``eval`` per asked α, then ``alpha_search``
+        (role ``alpha_search``), which picks the best trial."""
+        import hashlib
+        from dataclasses import replace
+
         search = cell.alpha_search
         assert search is not None and cell.eval is not None
-        train = {k: v for k, v in self.train_params(cell).items() if k != "alpha"}
-        params = {"trials": search.trials, "seed": search.seed, "train": train,
-                  "eval": self.eval_params(cell, image_size)}
+        eval_params = self.eval_params(cell, image_size)
+        cells = f"|D_T|={n_target} |D_S|={n_sim}"
+        trial_inputs: dict[str, str] = {}  # eval_<slot> / policy_<slot> of the last batch
+        for slot, alpha in (("alpha0", 0.0), ("alpha1", 1.0)):
+            grid = replace(cell, alpha_label=alpha_label(alpha), alpha_value=alpha,
+                           alpha_search=None)
+            label = (f"train {cell.policy.strategy} α={grid.alpha_label} {cells} "
+                     f"seed {cell.train.seed}")
+            roles[f"{slot}_train"] = trial_inputs[f"policy_{slot}"] = self._add(
+                "train", self.train_params(grid), inputs, label)
+            roles[f"{slot}_eval"] = trial_inputs[f"eval_{slot}"] = self._add(
+                "eval", eval_params, {"policy": roles[f"{slot}_train"]},
+                f"eval {eval_params['env']} ← {label}")
+        base = {k: v for k, v in self.train_params(cell).items() if k != "alpha"}
+        identity = canonical_json({"train": base, "eval": eval_params, "inputs": inputs,
+                                   "seed": search.seed, "trials": search.trials,
+                                   "parallel": search.parallel})
+        study = "alpha-" + hashlib.sha256(identity.encode()).hexdigest()[:16]
+        common = {"study": study, "seed": search.seed, "trials": search.trials}
+        for batch, (first, size) in enumerate(search.batches()):
+            ask_params = kind_params("alpha_ask", {**common, "batch": batch, "first": first,
+                                                   "size": size},
+                                     what=f"cell {cell.index}: alpha_ask")
+            ask = self._add("alpha_ask", ask_params, trial_inputs,
+                            f"α search ask batch {batch + 1} ({size} α) {cells}")
+            roles[f"alpha_ask_{batch}"] = ask
+            trial_inputs = {"prev": ask}
+            for j in range(size):
+                slot = first + j
+                train = self._add(
+                    "train", kind_params("train", {**base, "alpha_from": f"ask:{j}"},
+                                         what=f"cell {cell.index}: train"),
+                    {**inputs, "ask": ask},
+                    f"train {cell.policy.strategy} α search trial {slot + 1} {cells} "
+                    f"seed {cell.train.seed}")
+                evaluation = self._add("eval", eval_params, {"policy": train},
+                                       f"eval {eval_params['env']} ← α search trial {slot + 1} "
+                                       f"{cells}")
+                roles[f"trial{slot}_train"] = trial_inputs[f"policy_{slot}"] = train
+                roles[f"trial{slot}_eval"] = trial_inputs[f"eval_{slot}"] = evaluation
         roles["alpha_search"] = self._add(
-            "alpha_search", params, inputs,
-            f"α search ({search.trials} trials) |D_T|={n_target} |D_S|={n_sim}")
+            "alpha_search", kind_params("alpha_search", common,
+                                        what=f"cell {cell.index}: alpha_search"),
+            trial_inputs, f"α search ({search.trials} trials) {cells}")
         return Cell(cell.index, self.coordinates(cell, n_target, n_sim, None), roles)
 
     def _analysis(self, cell: CellConfig, roles: dict[str, str], inputs: dict[str, str]) -> None:
@@ -430,6 +532,14 @@ class PlanBuilder:
             )
 
 
+def _extra_label(extra: ExtraTask, tasks: dict[str, TaskSpec], inputs: dict[str, str]) -> str:
+    """``<kind> ← <the label of its first input that is no dataset>`` (of its first input
+    when all are datasets; the kind alone when it takes none)."""
+    found = [tasks[task] for task in inputs.values()]
+    work = [spec for spec in found if spec.kind not in ("dataset", "import")] or found
+    return f"{extra.kind} ← {work[0].label}" if work else extra.kind
+
+
 def _render_params(generator: dict[str, Any]) -> dict[str, Any]:
     """A generator's params as the ``render`` kind takes them (it always renders images)."""
     return {k: v for k, v in generator.items() if k != "images"}
@@ -469,7 +579,12 @@ def coordinates(
 
 def build_plan(recipe: Recipe, cells: list[CellConfig]) -> Plan:
     builder = PlanBuilder(recipe)
-    planned = [builder.cell(cell) for cell in cells]
+    if recipe.sweep.adaptive is None:
+        planned = [builder.cell(cell) for cell in cells]
+    else:  # successive halving over α and stopping per cell (it imports this module)
+        from cotrainctl.plan.adaptive import plan_adaptive
+
+        planned = plan_adaptive(builder, cells, recipe.sweep.adaptive)
     generators = {}
     for key, entry in builder.generators.items():
         generators[key] = {**entry, "views": sorted(entry["views"])}

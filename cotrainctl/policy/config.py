@@ -26,19 +26,76 @@ the strategies and the checkpoints; their presets set the U-Net only:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
-StrategyName = Literal["vanilla", "one_hot", "cfg", "mmd", "adversarial"]
-STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot", "cfg", "mmd", "adversarial")
+# domain labels used throughout training and evaluation (defined in cotrainctl.domains)
+from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha  # noqa: F401
+from cotrainctl.registry import Registry
+
 ObservationMode = Literal["pixels", "state"]
 OBSERVATION_MODES: tuple[str, ...] = ("pixels", "state")
-PRESETS: tuple[str, ...] = ("paper", "small", "tiny")
 CAMERAS: tuple[str, ...] = ("overhead_camera", "wrist_camera")
 #: fraction of the stored image side kept by the crop (the paper: 112 of 128)
 CROP_FRACTION = 0.875
-#: domain labels used throughout training and evaluation
-TARGET_DOMAIN = 0
-SIM_DOMAIN = 1
+
+
+#: the :class:`StrategyConfig` fields a strategy's λ (the recipe's ``policy.loss_weight``) may set
+LOSS_WEIGHT_FIELDS: tuple[str, ...] = ("mmd_lambda", "adversarial_lambda")
+
+
+@dataclass(frozen=True)
+class StrategyInfo:
+    """A cotraining strategy as recipes, the planner and the trainer see it.
+
+    Attributes:
+        implementation: ``"module:Class"`` of its :class:`cotrainctl.train.strategies.Strategy`
+            subclass (imported only to train, so listing strategies never imports torch).
+        domain_code: the domain code is part of the denoiser's conditioning.
+        guidance: classifier-free guidance: trains with ``cfg_drop_prob`` and is evaluated
+            at the recipe's ``eval.cfg_weight``.
+        loss_weight: the :class:`StrategyConfig` field (one of :data:`LOSS_WEIGHT_FIELDS`) the
+            recipe's ``policy.loss_weight`` sets; a recipe must give it then.
+        description: one line for the recipe reference.
+    """
+
+    implementation: str
+    domain_code: bool = False
+    guidance: bool = False
+    loss_weight: str | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.loss_weight is not None and self.loss_weight not in LOSS_WEIGHT_FIELDS:
+            raise ValueError(f"StrategyInfo.loss_weight must be one of "
+                             f"{', '.join(LOSS_WEIGHT_FIELDS)} or None; got {self.loss_weight!r}")
+
+
+def _strategy_info(entry: object) -> StrategyInfo:
+    if not isinstance(entry, StrategyInfo):
+        raise TypeError(f"a cotraining strategy entry must be a StrategyInfo, got "
+                        f"{type(entry).__name__}")
+    return entry
+
+
+#: the cotraining strategies by name; entry-point group ``cotrainctl.strategies`` (an entry
+#: names a :class:`StrategyInfo`)
+STRATEGIES: Registry[StrategyInfo] = Registry(
+    "cotraining strategy", "cotrainctl.strategies", adapt=_strategy_info, builtins={
+        "vanilla": StrategyInfo("cotrainctl.train.strategies:Strategy",
+                                description="plain α-mixing"),
+        "one_hot": StrategyInfo("cotrainctl.train.strategies:OneHotStrategy", domain_code=True,
+                                description="condition the denoiser on the domain"),
+        "cfg": StrategyInfo("cotrainctl.train.strategies:CfgStrategy", domain_code=True,
+                            guidance=True, description="one-hot code dropped at random; "
+                                                       "classifier-free guidance at inference"),
+        "mmd": StrategyInfo("cotrainctl.train.strategies:MmdStrategy", loss_weight="mmd_lambda",
+                            description="λ·MMD² between target and sim embeddings"),
+        "adversarial": StrategyInfo("cotrainctl.train.strategies:AdversarialStrategy",
+                                    loss_weight="adversarial_lambda",
+                                    description="−λ·BCE of a domain discriminator"),
+    })
+
+
 
 
 @dataclass(frozen=True)
@@ -46,7 +103,8 @@ class StrategyConfig:
     """How sim and target data are combined beyond mixing.
 
     Attributes:
-        name: ``vanilla`` | ``one_hot`` | ``cfg`` | ``mmd`` | ``adversarial``.
+        name: a name in :data:`STRATEGIES` (``vanilla``, ``one_hot``, ``cfg``, ``mmd``,
+            ``adversarial`` and the registered ones).
         cfg_drop_prob: probability of dropping the domain code in training (``cfg``).
         cfg_weight: guidance weight w used at inference when the caller gives none (``cfg``):
             ε = (1 + w)·ε(c) − w·ε(∅).
@@ -57,7 +115,7 @@ class StrategyConfig:
         discriminator_lr: learning rate of the discriminator's AdamW (``adversarial``).
     """
 
-    name: StrategyName = "vanilla"
+    name: str = "vanilla"
     cfg_drop_prob: float = 0.1
     cfg_weight: float = 0.0
     mmd_lambda: float = 0.01
@@ -69,7 +127,7 @@ class StrategyConfig:
     @property
     def uses_domain_code(self) -> bool:
         """True when the domain code is part of the denoiser's conditioning."""
-        return self.name in ("one_hot", "cfg")
+        return STRATEGIES.get(self.name).domain_code
 
     def validate(self) -> StrategyConfig:
         """Check every field; raise ValueError naming the first bad one. Returns self."""
@@ -126,6 +184,9 @@ class PolicyConfig:
         strategy: the cotraining strategy (decides the domain-code conditioning).
     """
 
+    #: the policy registry's name of the class this config builds
+    policy_class: ClassVar[str] = "diffusion"
+
     preset: str = "tiny"
     observations: ObservationMode = "pixels"
     image_size: int = 48
@@ -157,7 +218,7 @@ class PolicyConfig:
                     **overrides: Any) -> PolicyConfig:
         """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
         if preset not in _PRESET_FIELDS:
-            raise ValueError(f"policy.preset must be one of {', '.join(PRESETS)}; got {preset!r}")
+            raise ValueError(f"policy.preset must be one of {', '.join(sorted(PRESETS))}; got {preset!r}")
         if observations not in OBSERVATION_MODES:
             raise ValueError(f"policy.observations must be one of "
                              f"{', '.join(OBSERVATION_MODES)}; got {observations!r}")
@@ -320,9 +381,252 @@ _PRESET_FIELDS: dict[str, dict[str, Any]] = {
              "down_dims": (64, 128, 256), "diffusion_step_embed_dim": 64},
 }
 
+#: the model-size presets (smallest first), and the image side each renders at when a recipe
+#: does not say
+PRESETS: tuple[str, ...] = tuple(sorted(_PRESET_FIELDS,
+                                        key=lambda name: _PRESET_FIELDS[name]["image_size"]))
+PRESET_IMAGE_SIZE: dict[str, int] = {name: int(values["image_size"])
+                                     for name, values in _PRESET_FIELDS.items()}
+Preset = Literal[PRESETS]  # type: ignore[valid-type]
+
 #: state-observation presets: the U-Net only (no vision fields)
 _STATE_PRESET_FIELDS: dict[str, dict[str, Any]] = {
     "paper": {"down_dims": (256, 512, 1024), "diffusion_step_embed_dim": 128},
     "small": {"down_dims": (128, 256, 512), "diffusion_step_embed_dim": 128},
     "tiny": {"down_dims": (64, 128, 256), "diffusion_step_embed_dim": 64},
+}
+
+
+#: strategies an ACT policy trains with (the others act on a denoiser's conditioning or on a
+#: fixed-width embedding that ACT's token sequence is not)
+ACT_STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot")
+
+
+@dataclass(frozen=True)
+class ActConfig:
+    """Architecture and horizons of one ACT policy (action chunking transformer with a CVAE).
+
+    ACT (Zhao et al. 2023, as LeRobot implements it) encodes the observation as tokens — one
+    per camera feature-map cell of a ResNet18, one for the pusher pose and goal, one for the
+    slider pose (``state`` observations), one for the CVAE latent and, with ``one_hot``, one
+    for the domain code — runs a transformer encoder over them and a transformer decoder with
+    ``horizon`` learned queries that regress the action chunk. In training a transformer
+    encoder over [CLS, pusher pose and goal, the action chunk] gives the latent's posterior;
+    at inference the latent is the prior's mean (zero). Loss: L1 on the normalized chunk plus
+    ``kl_weight`` × KL(posterior ‖ N(0, I)).
+
+    Attributes:
+        preset: the preset the sizes came from.
+        observations: ``pixels`` or ``state`` (as :class:`PolicyConfig`).
+        image_size: side of the stored camera images.
+        crop_size: side of the random (training) / centre (evaluation) crop.
+        cameras: camera keys (one shared ResNet18, as in LeRobot; none with ``state``).
+        resnet_width: channels of the first ResNet18 stage.
+        dim_model: width of every transformer token.
+        n_heads: attention heads.
+        dim_feedforward: hidden width of the transformer MLPs.
+        n_encoder_layers: layers of the observation encoder.
+        n_decoder_layers: layers of the action decoder.
+        n_vae_encoder_layers: layers of the CVAE's encoder over the action chunk.
+        latent_dim: size of the CVAE latent.
+        dropout: dropout in the transformers.
+        kl_weight: weight β of the KL term (10 in the ACT paper and LeRobot).
+        use_vae: train with the CVAE (else the latent is always zero: plain L1 regression).
+        n_obs_steps: observation horizon (1 in ACT).
+        horizon: predicted actions per chunk (ACT's chunk size).
+        n_action_steps: executed actions per chunk.
+        state_dim, target_dim, slider_dim, action_dim: as in :class:`PolicyConfig`.
+        strategy: the cotraining strategy (``vanilla`` or ``one_hot``).
+    """
+
+    policy_class: ClassVar[str] = "act"
+
+    preset: str = "tiny"
+    observations: ObservationMode = "pixels"
+    image_size: int = 48
+    crop_size: int = 42
+    cameras: tuple[str, ...] = CAMERAS
+    resnet_width: int = 16
+    dim_model: int = 64
+    n_heads: int = 4
+    dim_feedforward: int = 256
+    n_encoder_layers: int = 2
+    n_decoder_layers: int = 1
+    n_vae_encoder_layers: int = 2
+    latent_dim: int = 16
+    dropout: float = 0.1
+    kl_weight: float = 10.0
+    use_vae: bool = True
+    n_obs_steps: int = 1
+    horizon: int = 16
+    n_action_steps: int = 8
+    state_dim: int = 3
+    target_dim: int = 3
+    slider_dim: int = 3
+    action_dim: int = 2
+    strategy: StrategyConfig = field(default_factory=StrategyConfig)
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_preset(cls, preset: str, *, image_size: int | None = None,
+                    strategy: StrategyConfig | None = None, observations: str = "pixels",
+                    **overrides: Any) -> ActConfig:
+        """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
+        if preset not in _ACT_PRESET_FIELDS:
+            raise ValueError(f"policy.preset must be one of {', '.join(sorted(PRESETS))}; got {preset!r}")
+        if observations not in OBSERVATION_MODES:
+            raise ValueError(f"policy.observations must be one of "
+                             f"{', '.join(OBSERVATION_MODES)}; got {observations!r}")
+        values: dict[str, Any] = {"preset": preset, "observations": observations,
+                                  **_ACT_PRESET_FIELDS[preset]}
+        if observations == "state":
+            for name in ("image_size", "crop_size", "resnet_width"):
+                values.pop(name)
+            values["cameras"] = ()
+        elif image_size is not None:
+            values["image_size"] = image_size
+            values["crop_size"] = crop_for(image_size)
+        values.update(overrides)
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown ACT config field(s): {', '.join(unknown)}")
+        return cls(strategy=strategy or StrategyConfig(), **values).validate()
+
+    def with_strategy(self, strategy: StrategyConfig) -> ActConfig:
+        """A copy with another strategy."""
+        return replace(self, strategy=strategy).validate()
+
+    # -- derived sizes ---------------------------------------------------------------------
+    @property
+    def domain_code_dim(self) -> int:
+        """Width of the domain code (0 when the strategy uses none)."""
+        return 2 if self.strategy.uses_domain_code else 0
+
+    @property
+    def uses_state(self) -> bool:
+        """True when the policy observes the slider pose instead of camera images."""
+        return self.observations == "state"
+
+    @property
+    def lowdim_obs_keys(self) -> tuple[str, ...]:
+        """Low-dimensional observation fields."""
+        return ("state", "target", "slider_state") if self.uses_state else ("state", "target")
+
+    @property
+    def feature_side(self) -> int:
+        """Side of the ResNet18 feature map: tokens per camera = side²."""
+        return feature_map_side(self.crop_size) if self.cameras else 0
+
+    @property
+    def tokens_per_step(self) -> int:
+        """Observation tokens per observation step: camera cells, pusher pose, slider pose."""
+        return len(self.cameras) * self.feature_side ** 2 + 1 + int(self.uses_state)
+
+    @property
+    def embedding_dim(self) -> int:
+        """Width of the flattened observation tokens (what ``embed`` returns)."""
+        return self.n_obs_steps * self.tokens_per_step * self.dim_model
+
+    @property
+    def global_cond_dim(self) -> int:
+        """The embedding plus the domain code."""
+        return self.embedding_dim + self.domain_code_dim
+
+    # -- checks and JSON ---------------------------------------------------------------------
+    def validate(self) -> ActConfig:
+        """Check every field and the cross-field rules; raise ValueError. Returns self."""
+        positive = ("image_size", "crop_size", "resnet_width", "dim_model", "n_heads",
+                    "dim_feedforward", "n_encoder_layers", "n_decoder_layers",
+                    "n_vae_encoder_layers", "latent_dim", "n_obs_steps", "horizon",
+                    "n_action_steps")
+        for name in positive:
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"policy.{name} must be > 0; got {getattr(self, name)}")
+        if self.observations not in OBSERVATION_MODES:
+            raise ValueError(f"policy.observations must be one of "
+                             f"{', '.join(OBSERVATION_MODES)}; got {self.observations!r}")
+        if self.uses_state and self.cameras:
+            raise ValueError("policy.cameras must be empty with observations 'state'; got "
+                             f"{list(self.cameras)}")
+        if not self.uses_state:
+            _validate_vision_fields(self.crop_size, self.image_size, self.cameras,
+                                    self.resnet_width)
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"policy.dim_model ({self.dim_model}) must be a multiple of "
+                             f"policy.n_heads ({self.n_heads})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"policy.dropout must be in [0, 1); got {self.dropout}")
+        if self.kl_weight < 0:
+            raise ValueError(f"policy.kl_weight must be >= 0; got {self.kl_weight}")
+        if self.n_action_steps + self.n_obs_steps - 1 > self.horizon:
+            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) + n_obs_steps - 1 "
+                             f"must be <= horizon ({self.horizon})")
+        self.strategy.validate()
+        if self.strategy.name not in ACT_STRATEGIES:
+            raise ValueError(f"strategy '{self.strategy.name}' is not available for policy "
+                             f"class 'act'; use one of {', '.join(ACT_STRATEGIES)}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ActConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        data = dict(data)
+        strategy = _strategy_from_dict(dict(data.pop("strategy", {})))
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown ACT config field(s): {', '.join(unknown)}")
+        if "cameras" in data:
+            data["cameras"] = tuple(data["cameras"])
+        return cls(strategy=strategy, **data).validate()
+
+
+def _validate_vision_fields(crop_size: int, image_size: int, cameras: tuple[str, ...],
+                            resnet_width: int) -> None:
+    if crop_size > image_size:
+        raise ValueError(f"policy.crop_size ({crop_size}) must be <= policy.image_size "
+                         f"({image_size})")
+    if feature_map_side(crop_size) < 1:
+        raise ValueError(f"policy.crop_size {crop_size} is too small for a ResNet18")
+    if not cameras:
+        raise ValueError("policy.cameras must name at least one camera")
+    if resnet_width % 16:
+        raise ValueError(f"policy.resnet_width must be a multiple of 16 (GroupNorm uses "
+                         f"channels/16 groups); got {resnet_width}")
+
+
+def _strategy_from_dict(data: dict[str, Any]) -> StrategyConfig:
+    bad = sorted(set(data) - {f.name for f in fields(StrategyConfig)})
+    if bad:
+        raise ValueError(f"unknown strategy field(s): {', '.join(bad)}")
+    for name in ("mmd_bandwidths", "discriminator_hidden"):
+        if name in data:
+            data[name] = tuple(data[name])
+    return StrategyConfig(**data)
+
+
+#: ACT presets. ``paper`` is LeRobot's ACTConfig (dim 512, 8 heads, MLP 3200, 4 encoder
+#: layers, 1 decoder layer, 4 CVAE-encoder layers, latent 32, dropout 0.1, KL weight 10) on
+#: the diffusion paper preset's images; its chunk is ACT's 2 s (100 steps at ALOHA's 50 Hz)
+#: at this platform's 10 Hz, all of it executed, as LeRobot executes its whole chunk.
+#: ``small`` and ``tiny`` shrink the transformer by 2× and 8× in width (and tiny to 2 + 2
+#: layers; ResNet18 widths and images as the diffusion presets') and keep the diffusion
+#: presets' horizons (16 predicted, 8 executed), so that both classes replan at the same rate
+#: in a comparison.
+_ACT_PRESET_FIELDS: dict[str, dict[str, Any]] = {
+    "paper": {"image_size": 128, "crop_size": 112, "resnet_width": 64, "dim_model": 512,
+              "n_heads": 8, "dim_feedforward": 3200, "n_encoder_layers": 4,
+              "n_decoder_layers": 1, "n_vae_encoder_layers": 4, "latent_dim": 32,
+              "horizon": 20, "n_action_steps": 20},
+    "small": {"image_size": 64, "crop_size": 56, "resnet_width": 32, "dim_model": 256,
+              "n_heads": 8, "dim_feedforward": 1024, "n_encoder_layers": 4,
+              "n_decoder_layers": 1, "n_vae_encoder_layers": 4, "latent_dim": 32,
+              "horizon": 16, "n_action_steps": 8},
+    "tiny": {"image_size": 48, "crop_size": 42, "resnet_width": 16, "dim_model": 64,
+             "n_heads": 4, "dim_feedforward": 256, "n_encoder_layers": 2,
+             "n_decoder_layers": 1, "n_vae_encoder_layers": 2, "latent_dim": 16,
+             "horizon": 16, "n_action_steps": 8},
 }

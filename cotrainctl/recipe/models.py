@@ -10,16 +10,57 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-PRESETS = ("tiny", "small", "paper")
-STRATEGIES = ("vanilla", "one_hot", "cfg", "mmd", "adversarial")
-EXPERTS = ("planner", "teleop", "operator")
-#: image size (pixels, square) each preset renders at when the recipe does not say
-PRESET_IMAGE_SIZE = {"tiny": 48, "small": 64, "paper": 128}
+from cotrainctl.errors import UsageError
+from cotrainctl.experts import EXPERTS
+from cotrainctl.policy.config import PRESET_IMAGE_SIZE, STRATEGIES, Preset, check_alpha
+from cotrainctl.policy.registry import (
+    DEFAULT_POLICY_CLASS,
+    POLICIES,
+    check_policy_class,
+    policy_class,
+)
+from cotrainctl.registry import Registry
+from cotrainctl.train.config import Device
 
 Alpha = float | Literal["natural"]
 ShiftValue = float | int | str
+
+
+def choices(registry: Registry[Any] | str, extra: dict[str, Any] | None = None) -> Any:
+    """``json_schema_extra`` listing a registry's names as the field's ``enum`` (``registry``
+    may be a ``"module:attribute"`` path to a registry or to a function returning the names,
+    read when the schema is made, so that loading a recipe imports no simulator); with
+    ``extra`` (schema keys for other accepted values) the names are ``examples`` instead."""
+
+    def add(schema: dict[str, Any]) -> None:
+        from cotrainctl.registry import load_path
+
+        found = load_path(registry) if isinstance(registry, str) else registry
+        names = list(found() if callable(found) else found.names())  # type: ignore[union-attr]
+        if extra is not None:
+            schema.update(extra)
+            schema.setdefault("examples", names)
+        else:
+            schema["enum"] = names
+    return add
+
+
+def known(registry: Registry[Any], value: str) -> str:
+    """``value`` if ``registry`` knows it, else ``ValueError`` listing the names (the message
+    of a recipe field with fixed choices: ``must be one of 'a', 'b', got 'x'``)."""
+    if value not in registry:
+        names = ", ".join(repr(name) for name in registry.names())
+        raise ValueError(f"must be one of {names} (registered {registry.what} names), "
+                         f"got {value!r}")
+    return value
+
+
+def _alpha(value: Alpha | None, name: str, open_interval: bool = False) -> Alpha | None:
+    if isinstance(value, float):
+        check_alpha(value, name, open_interval=open_interval, alternative="'natural'")
+    return value
 
 
 class Strict(BaseModel):
@@ -29,11 +70,15 @@ class Strict(BaseModel):
 class DatasetSpec(Strict):
     """A dataset: generated in simulation (``env`` + ``expert``) or imported (``path``)."""
 
-    env: str = Field("target", description="Scenario preset (sim, target) or scenario YAML path.")
-    expert: Literal["planner", "teleop", "operator"] | None = Field(
+    env: str = Field("target", description="Environment (sim, target, a registered one) or "
+                                           "scenario YAML path.",
+                     json_schema_extra=choices("cotrainctl.sim.scenario:ENVIRONMENTS",
+                                               {"anyOf": [{"pattern": r"\.ya?ml$"}]}))
+    expert: str | None = Field(
         None, description="Demonstrator: planner (sim), teleop (target; the planner's strategy "
-                          "with human timing and noise) or operator (a person's translate-turn-"
-                          "tap strategy). Default by env.")
+                          "with human timing and noise), operator (a person's translate-turn-"
+                          "tap strategy) or a registered one. Default by env.",
+        json_schema_extra=choices(EXPERTS))
     demos: Annotated[int, Field(gt=0)] | list[Annotated[int, Field(gt=0)]] | None = Field(
         None, description="Number of demonstrations; a list makes it a sweep axis.")
     seed: int = Field(0, description="Generator seed; episode i is drawn from the random "
@@ -51,6 +96,11 @@ class DatasetSpec(Strict):
     path: str | None = Field(None, description="Import an existing zarr dataset from this path.")
     copy_data: bool = Field(False, description="Copy an imported dataset into the store.")
     image_size: int | None = Field(None, gt=0, description="Rendered image size (pixels).")
+
+    @field_validator("expert")
+    @classmethod
+    def _expert(cls, value: str | None) -> str | None:
+        return value if value is None else known(EXPERTS, value)
 
     @model_validator(mode="after")
     def _source(self) -> DatasetSpec:
@@ -82,16 +132,25 @@ class Datasets(Strict):
 
 
 class PolicySection(Strict):
-    preset: Literal["tiny", "small", "paper"] = Field("paper", description="Model size preset.")
+    # ``class`` is a Python keyword: the field is ``policy_class``, written ``class``
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    policy_class: str = Field(
+        DEFAULT_POLICY_CLASS, alias="class",
+        description="Policy class: diffusion (Diffusion Policy, the paper), act (action "
+                    "chunking transformer with a CVAE) or one registered by a package under "
+                    "the entry-point group cotrainctl.policies.",
+        json_schema_extra=choices(POLICIES))
+    preset: Preset = Field("paper", description="Model size preset.")
     observations: Literal["pixels", "state"] = Field(
         "pixels", description="What the policy observes: pixels (both cameras + pusher pose, "
                               "the paper) or state (pusher pose, slider pose and goal; no "
                               "cameras, no rendering: fast studies on a CPU).")
-    strategy: Literal["vanilla", "one_hot", "cfg", "mmd", "adversarial"] = Field(
-        "vanilla", description="Cotraining strategy.")
+    strategy: str = Field("vanilla", description="Cotraining strategy.",
+                          json_schema_extra=choices(STRATEGIES))
     loss_weight: float | None = Field(
         None, ge=0, description="λ of the MMD or adversarial term.")
-    cfg_drop_prob: float = Field(0.1, ge=0, le=1, description="CFG: domain-code dropout.")
+    cfg_drop_prob: float = Field(0.1, ge=0, lt=1, description="CFG: domain-code dropout.")
     image_size: int | None = Field(None, gt=0, description="Image size; default by preset.")
     down_dims: list[int] | None = Field(
         None, min_length=1, max_length=5,
@@ -105,9 +164,33 @@ class PolicySection(Strict):
             raise ValueError(f"down_dims must be positive multiples of 8, got {value}")
         return value
 
+    @field_validator("strategy")
+    @classmethod
+    def _strategy(cls, value: str) -> str:
+        return known(STRATEGIES, value)
+
+    @field_validator("policy_class")
+    @classmethod
+    def _policy_class(cls, value: str) -> str:
+        return check_policy_class(value)
+
+    @model_validator(mode="after")
+    def _class_supports(self) -> PolicySection:
+        if self.policy_class == DEFAULT_POLICY_CLASS:
+            return self
+        try:
+            entry = policy_class(self.policy_class)
+        except UsageError as error:
+            raise ValueError(str(error)) from None
+        entry.check(self.strategy, self.observations)
+        if self.down_dims is not None:
+            raise ValueError(f"down_dims sets the diffusion U-Net; policy class "
+                             f"'{self.policy_class}' has none")
+        return self
+
     @model_validator(mode="after")
     def _weights(self) -> PolicySection:
-        if self.strategy in ("mmd", "adversarial") and self.loss_weight is None:
+        if STRATEGIES.get(self.strategy).loss_weight and self.loss_weight is None:
             raise ValueError(f"strategy '{self.strategy}' needs 'loss_weight' (λ)")
         return self
 
@@ -124,15 +207,14 @@ class TrainSection(Strict):
     checkpoints: int = Field(4, gt=0, description="Evenly spaced checkpoints saved.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
     seed: int = 0
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: Device = "auto"
     bf16: bool = False
     compile: bool = False
 
     @field_validator("alpha")
     @classmethod
     def _alpha_range(cls, value: Alpha) -> Alpha:
-        if isinstance(value, float) and not 0.0 <= value <= 1.0:
-            raise ValueError(f"alpha must be in [0, 1] or 'natural', got {value}")
+        _alpha(value, "alpha")
         return value
 
 
@@ -152,13 +234,13 @@ class FinetuneSection(Strict):
     @field_validator("cotrain_alpha")
     @classmethod
     def _cotrain_alpha_range(cls, value: Alpha | None) -> Alpha | None:
-        if isinstance(value, float) and not 0.0 < value < 1.0:
-            raise ValueError(f"cotrain_alpha must be in (0, 1) or 'natural', got {value}")
-        return value
+        return _alpha(value, "cotrain_alpha", open_interval=True)
 
 
 class EvalSection(Strict):
-    env: str = Field("target", description="Scenario to roll policies out in.")
+    env: str = Field("target", description="Environment to roll policies out in.",
+                     json_schema_extra=choices("cotrainctl.sim.scenario:ENVIRONMENTS",
+                                               {"anyOf": [{"pattern": r"\.ya?ml$"}]}))
     shifts: dict[str, ShiftValue] = Field(default_factory=dict)
     trials: int = Field(200, gt=0)
     seed: int = Field(0, description="Initial-condition set seed (same trials for every policy).")
@@ -169,7 +251,7 @@ class EvalSection(Strict):
     cfg_weight: float | None = Field(None, ge=0, description="CFG guidance weight w.")
     n_envs: int = Field(1, gt=0, description="Environments stepped in parallel.")
     video_trials: int = Field(0, ge=0)
-    device: Literal["auto", "cpu", "cuda"] = "cpu"
+    device: Device = "cpu"
 
 
 class AnalysisSection(Strict):
@@ -191,8 +273,17 @@ class AlphaSearch(Strict):
     """``sweep: {alpha: {search: optuna, trials: 6}}``: search α per cell instead of a grid."""
 
     search: Literal["optuna"]
-    trials: int = Field(gt=0, description="Policies trained per cell by the search.")
+    trials: int = Field(gt=0, description="Policies trained per cell by the search (beside "
+                                          "the α = 0 and α = 1 baselines it reuses).")
+    parallel: int = Field(1, gt=0, description="Trials asked per batch, trained and evaluated "
+                                               "as parallel tasks; the search runs "
+                                               "ceil(trials / parallel) batches.")
     seed: int = Field(0, description="Seed of the TPE sampler.")
+
+    def batches(self) -> list[tuple[int, int]]:
+        """(first slot, size) of each batch."""
+        return [(first, min(self.parallel, self.trials - first))
+                for first in range(0, self.trials, self.parallel)]
 
 
 class AlphaCondition(Strict):
@@ -201,6 +292,57 @@ class AlphaCondition(Strict):
     axis: str
     value: Any
     when: dict[str, list[Any]]
+
+
+class AdaptiveStop(Strict):
+    """``sweep.adaptive.stop``: evaluate in rounds and stop the α that cannot be a cell's best."""
+
+    threshold: float = Field(
+        0.02, gt=0, lt=0.5,
+        description="An α whose posterior probability of beating the cell's best, P(p_α > "
+                    "p_best), falls below this after a round runs no more trials; a cell whose "
+                    "best is alone is decided.")
+    rounds: list[Annotated[int, Field(gt=0)]] = Field(
+        default_factory=lambda: [25, 25, 50],
+        description="Trials per round, scaled to eval.trials (the cap), as eval.rounds are.")
+    best_to_cap: bool = Field(
+        True, description="A decided cell's best α runs on to the cap (its rate keeps the "
+                          "full grid's precision for plateau verdicts); false stops it too.")
+
+
+class AdaptiveSection(Strict):
+    """``sweep.adaptive``: successive halving over α per family and Bayesian stopping per cell
+    (docs/adaptive.md)."""
+
+    rungs: list[Annotated[float, Field(gt=0)]] = Field(
+        min_length=1,
+        description="Where training is judged: fractions of train.steps (< 1) or step counts "
+                    "(whole numbers >= 1), increasing; the last rung is train.steps itself.")
+    keep: Literal["eta", "can_be_best"] = Field(
+        "eta", description="eta: keep the best 1/eta of the α at each rung; can_be_best: keep "
+                           "every α within `margin` standard errors of the best signal.")
+    eta: float = Field(2.0, gt=1, description="Reduction factor of the eta rule.")
+    margin: float = Field(2.0, gt=0, description="Standard errors of the can_be_best rule.")
+    signal: Literal["action_mse", "test_loss"] = Field(
+        "action_mse", description="Rank signal (lower is better) on the cell's shared "
+                                  "normalizer and test windows; α = 0 and 1 are always kept.")
+    stop: AdaptiveStop | None = Field(
+        default_factory=AdaptiveStop, description="Bayesian stopping of evaluations per cell; "
+                                                  "null evaluates every α with every trial.")
+
+    @field_validator("rungs")
+    @classmethod
+    def _increasing(cls, rungs: list[float]) -> list[float]:
+        for value in rungs:
+            if value >= 1 and value != int(value):
+                raise ValueError(f"a rung is a fraction of train.steps (< 1) or a whole step "
+                                 f"count, got {value}")
+        return rungs
+
+    def rung_steps(self, steps: int) -> list[int]:
+        """The rungs as step counts below ``steps``, increasing, then ``steps`` itself."""
+        found = sorted({max(1, round(r * steps)) if r < 1 else int(r) for r in self.rungs})
+        return [s for s in found if s < steps] + [steps]
 
 
 class SweepSection(BaseModel):
@@ -214,9 +356,63 @@ class SweepSection(BaseModel):
                     "or [{axis: value, …}, …] (rows; axes a row omits keep the recipe value).")
     only_if: list[AlphaCondition] = Field(
         default_factory=list, description="Per-axis conditionals.")
+    adaptive: AdaptiveSection | None = Field(
+        None, description="Successive halving over α and Bayesian stopping (docs/adaptive.md).")
 
     def axes(self) -> dict[str, list[Any]]:
         return dict(self.model_extra or {})
+
+
+#: the roles a cell's own tasks and datasets play, which an extra task may take as inputs
+CELL_ROLES: tuple[str, ...] = ("target", "sim", "test", "train", "eval", "finetune",
+                               "eval_finetune", "probe", "knn", "alpha_search")
+
+
+class ExtraTask(Strict):
+    """``tasks: [{kind, params, inputs}]``: one more task per cell, of any registered kind.
+
+    Planned in every cell that has all the roles its inputs name, after the cell's own tasks;
+    its params are validated by the kind's params model, and the cell lists it under ``as``.
+    """
+
+    kind: str = Field(description="Task kind (a shipped one, an entry point of group "
+                                  "cotrainctl.task_kinds or a $COTRAINCTL_PLUGINS kind).",
+                      json_schema_extra=choices("cotrainctl.tasks.registry:installed_kinds",
+                                                {}))
+    params: dict[str, Any] = Field(default_factory=dict,
+                                   description="The kind's params (its params model checks them).")
+    inputs: dict[str, str] = Field(
+        default_factory=dict,
+        description="Input role of this task → the cell role that provides it: "
+                    + ", ".join(CELL_ROLES) + " or the `as` of an earlier extra task.")
+    as_: str | None = Field(None, alias="as", pattern=r"^[A-Za-z][A-Za-z0-9_]*$",
+                            description="The role this task plays in its cell (default: the kind).")
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    @field_validator("kind")
+    @classmethod
+    def _kind(cls, value: str) -> str:
+        from cotrainctl.tasks.registry import KINDS, load_plugins
+
+        load_plugins()
+        return known(KINDS, value)
+
+    @field_validator("params")
+    @classmethod
+    def _params(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        kind = info.data.get("kind")
+        if kind is None:  # the kind was refused already
+            return value
+        from cotrainctl.tasks.registry import get_kind
+
+        get_kind(kind).Params.model_validate(value)  # errors are located under params.<field>
+        return value
+
+    @property
+    def role(self) -> str:
+        """The role this task plays in its cell."""
+        return self.as_ or self.kind
 
 
 class Recipe(Strict):
@@ -235,6 +431,38 @@ class Recipe(Strict):
     sweep: SweepSection = Field(default_factory=SweepSection)
     retries: int = Field(2, ge=0, description="Retries of a failed task before it is failed.")
     retry_backoff_s: float = Field(5.0, ge=0)
+    tasks: list[ExtraTask] = Field(
+        default_factory=list, description="Extra tasks planned in each cell (any registered "
+                                          "kind, e.g. a plugin's), by role.")
+
+    @field_validator("tasks")
+    @classmethod
+    def _task_roles(cls, tasks: list[ExtraTask]) -> list[ExtraTask]:
+        known = set(CELL_ROLES)
+        for i, task in enumerate(tasks):
+            for role, source in task.inputs.items():
+                if source not in known:
+                    raise ValueError(f"tasks[{i}].inputs.{role}: unknown role {source!r}; "
+                                     f"known: {', '.join(sorted(known))}")
+            if task.role in known:
+                raise ValueError(f"tasks[{i}]: role {task.role!r} is taken; give it another "
+                                 "name with 'as'")
+            known.add(task.role)
+        return tasks
+
+    @model_validator(mode="after")
+    def _adaptive_needs(self) -> Recipe:
+        if self.sweep.adaptive is None:
+            return self
+        clashes = [name for name, present in (
+            ("eval: null", self.eval is None), ("finetune", self.finetune is not None),
+            ("analysis.probes", self.analysis.probes), ("analysis.knn", self.analysis.knn))
+            if present]
+        if clashes:
+            raise ValueError(f"sweep.adaptive needs a simulated evaluation and plans no "
+                             f"finetuning or probes; remove {', '.join(clashes)} (or "
+                             "sweep.adaptive)")
+        return self
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,6 +13,7 @@ from cotrainctl.recipe.models import (
     Datasets,
     DatasetSpec,
     EvalSection,
+    ExtraTask,
     FinetuneSection,
     PolicySection,
     Recipe,
@@ -26,7 +27,7 @@ SECTIONS: list[tuple[str, type[BaseModel]]] = [
     ("(top level)", Recipe), ("datasets", Datasets), ("datasets.target / datasets.sim", DatasetSpec),
     ("datasets.test", TestSetSpec), ("policy", PolicySection), ("train", TrainSection),
     ("finetune", FinetuneSection), ("eval", EvalSection), ("analysis", AnalysisSection),
-    ("report", ReportSection),
+    ("report", ReportSection), ("tasks[]", ExtraTask),
 ]
 
 
@@ -38,7 +39,26 @@ def recipe_json_schema() -> dict[str, Any]:
     return schema
 
 
+def _choices(info: FieldInfo) -> str:
+    """`` (one of: a, b)`` for a field whose schema lists a registry's names, else ``""``."""
+    extra = info.json_schema_extra
+    if not callable(extra):
+        return ""
+    schema: dict[str, Any] = {}
+    extra(schema)  # type: ignore[call-arg]
+    names = schema.get("enum") or schema.get("examples")
+    if not names:
+        return ""
+    if "examples" in schema:
+        return f" (known: {', '.join(names)}; see the description)"
+    return f" (one of: {', '.join(names)})"
+
+
 def _type_name(info: FieldInfo) -> str:
+    return _annotation_name(info) + _choices(info)
+
+
+def _annotation_name(info: FieldInfo) -> str:
     text = str(info.annotation).replace("typing.", "").replace("cotrainctl.recipe.models.", "")
     text = text.replace("<class '", "").replace("'>", "")
     return text.replace("Annotated[int, FieldInfo(annotation=NoneType, required=True, "
@@ -70,7 +90,8 @@ def recipe_reference_markdown() -> str:
         for name, info in model.model_fields.items():
             description = (info.description or "").replace("|", "\\|")
             type_name = _type_name(info).replace("|", "\\|")
-            lines.append(f"| `{name}` | `{type_name}` | {_default(info)} | {description} |")
+            key = info.alias or name
+            lines.append(f"| `{key}` | `{type_name}` | {_default(info)} | {description} |")
         lines.append("")
     lines += ["## `sweep`", "",
               "Axes of the grid. Each key is a dotted recipe path or an alias with a list of",
@@ -84,6 +105,9 @@ def recipe_reference_markdown() -> str:
               "| `zip` | list of groups `{axis: [values], …}` whose lists vary together |",
               "| `only_if` | list of `{axis, value, when: {axis: [allowed values]}}`: keep that "
               "value only in matching cells (on any axis: `{axis: target_demos, value: 600, "
-              "when: {alpha: [1], sim_demos: [2000]}}` adds one target-only arm) |", "",
+              "when: {alpha: [1], sim_demos: [2000]}}` adds one target-only arm) |",
+              "| `adaptive` | `{rungs, keep, eta, margin, signal, stop: {threshold, rounds, "
+              "best_to_cap}}`: successive halving over α and Bayesian stopping per cell "
+              "([adaptive.md](adaptive.md)) |", "",
               "`alpha: natural` resolves per cell to |D_T| / (|D_T| + |D_S|).", ""]
     return "\n".join(lines)

@@ -4,6 +4,11 @@ A scenario is pure data (frozen pydantic models, ``extra="forbid"``). The preset
 ``target`` in ``cotrainctl/sim/scenarios/`` carry the paper's sim2target gap; a preset file may
 ``extends:`` another and apply ``shifts:``. Shifts are named scenario parameters (see
 :data:`SHIFTS`); :func:`apply_shifts` returns a new scenario and never mutates its input.
+
+:data:`ENVIRONMENTS` is the one list of environment names (entry-point group
+``cotrainctl.environments``): the preset files, plus entries that name a scenario YAML file (a
+``Path`` or a path string) or a :class:`Scenario`. :data:`PHYSICS_MODELS` lists the physics
+models a scenario may name.
 """
 
 from __future__ import annotations
@@ -17,8 +22,13 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cotrainctl.errors import UsageError
+from cotrainctl.registry import Registry
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
+#: the physics models (``physics.model``): Drake's quasi-static pushing model (sim) and a
+#: MultibodyPlant with hydroelastic contact (target)
+PHYSICS_MODELS: tuple[str, ...] = ("quasi_static", "multibody")
+PhysicsModel = Literal[PHYSICS_MODELS]  # type: ignore[valid-type]
 
 Vec3 = tuple[float, float, float]
 Vec2 = tuple[float, float]
@@ -73,7 +83,7 @@ class Visual(_Frozen):
 class Physics(_Frozen):
     """Everything that changes dynamics and nothing else."""
 
-    model: Literal["quasi_static", "multibody"]
+    model: PhysicsModel
     slider_mass_kg: float = 0.1
     friction_table_slider: float = 0.5
     friction_pusher_slider: float = 0.1
@@ -151,9 +161,33 @@ def split_visual(shifts: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
             {k: v for k, v in shifts.items() if k not in VISUAL_SHIFTS})
 
 
+def _environment(entry: object) -> Path | Scenario:
+    """An environment entry as loaded: a scenario, or the path of a scenario YAML file."""
+    if isinstance(entry, Scenario):
+        return entry
+    if isinstance(entry, (str, Path)) and Path(entry).suffix in (".yaml", ".yml"):
+        return Path(entry)
+    raise TypeError(f"an environment entry must be a Scenario or the path of a .yaml file, "
+                    f"got {entry!r}")
+
+
+#: environment name → scenario (the shipped presets, then the entry points)
+ENVIRONMENTS: Registry[Path | Scenario] = Registry(
+    "environment", "cotrainctl.environments", adapt=_environment,
+    builtins={p.stem: p for p in sorted(SCENARIO_DIR.glob("*.yaml"))})
+
+
 def preset_names() -> list[str]:
-    """Names of the scenario presets shipped with the package."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    """Names of the environments (the shipped scenario presets and the registered ones)."""
+    return ENVIRONMENTS.names()
+
+
+def check_environment(value: str) -> str:
+    """``value`` if it names an environment or a scenario YAML file (``.yaml``/``.yml``; read
+    when planned), else ``ValueError`` listing the known names (for recipe validators)."""
+    if value in ENVIRONMENTS or Path(value).suffix in (".yaml", ".yml"):
+        return value
+    raise ValueError(f"{ENVIRONMENTS.unknown(value)}, or a path to a .yaml file")
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -166,17 +200,21 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return raw
 
 
-def _resolve(name_or_path: str | Path) -> Path:
+def _resolve(name_or_path: str | Path) -> Path | Scenario:
     path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    if path.suffix in (".yaml", ".yml") or (path.exists() and str(name_or_path)
+                                            not in ENVIRONMENTS):
         if not path.exists():
             raise UsageError(f"scenario file {path} does not exist")
         return path
-    preset = SCENARIO_DIR / f"{name_or_path}.yaml"
-    if not preset.exists():
+    if str(name_or_path) not in ENVIRONMENTS:
         raise UsageError(f"unknown scenario {str(name_or_path)!r}; presets: "
                          f"{', '.join(preset_names())}, or a path to a .yaml file")
-    return preset
+    entry = ENVIRONMENTS.get(str(name_or_path))
+    if isinstance(entry, Path) and not entry.exists():
+        raise UsageError(f"environment {str(name_or_path)!r}: scenario file {entry} does not "
+                         "exist")
+    return entry
 
 
 def load_scenario(name_or_path: str | Path,
@@ -191,6 +229,8 @@ def load_scenario(name_or_path: str | Path,
         UsageError: unknown preset, unreadable file, invalid field or unknown shift.
     """
     path = _resolve(name_or_path)
+    if isinstance(path, Scenario):
+        return apply_shifts(path, shifts or {})
     raw = _read_yaml(path)
     base_name = raw.pop("extends", None)
     file_shifts = raw.pop("shifts", {}) or {}

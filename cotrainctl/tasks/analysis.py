@@ -206,13 +206,13 @@ class ProbeTask(TaskKind):
     Params = ProbeParams
 
     def resources(self, params: TaskParams) -> Resources:
-        p = _as(params, ProbeParams)
+        p = self.params_of(params, ProbeParams)
         return _analysis_resources(p.device, time_min=30)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         from cotrainctl.analysis.probes import fit_probe
 
-        p = _as(params, ProbeParams)
+        p = self.params_of(params, ProbeParams)
         policy = load_latest_policy(ctx, p.device)
         ctx.progress(0, 1, stage="loading datasets")
         windows = {role: domain_windows(ctx, role, policy) for role in DATASET_ROLES}
@@ -432,14 +432,14 @@ class KnnTask(TaskKind):
     Params = KnnParams
 
     def resources(self, params: TaskParams) -> Resources:
-        p = _as(params, KnnParams)
+        p = self.params_of(params, KnnParams)
         rollout_min = len(ROLLOUT_ENVS) * p.rollouts * p.time_limit_s / 60.0
         return _analysis_resources(p.device, time_min=max(30, int(rollout_min * 3) + 15))
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         from cotrainctl.analysis.knn import knn_target_shares
 
-        p = _as(params, KnnParams)
+        p = self.params_of(params, KnnParams)
         policy = load_latest_policy(ctx, p.device)
         if policy.config.image_size != p.image_size:
             raise ValueError(
@@ -498,12 +498,6 @@ class KnnTask(TaskKind):
         (ctx.output_dir / KNN_FILE).write_text(json.dumps(summary))
         ctx.progress(counter.total, counter.total)
         return TaskResult(summary)
-
-
-def _as(params: TaskParams, cls: type[TaskParams]) -> Any:
-    if not isinstance(params, cls):
-        raise TypeError(f"expected {cls.__name__}, got {type(params).__name__}")
-    return params
 
 
 __all__ = [

@@ -16,19 +16,19 @@ never touches the store, and talks to the coordinator only through its :class:`T
 from __future__ import annotations
 
 import json
-import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, ConfigDict
 
-EVENTS_FILE = "events.jsonl"
-PROGRESS_FILE = "progress.json"
-MANIFEST_FILE = "MANIFEST.json"
+from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.workdir import EVENTS_FILE, MANIFEST_FILE, PROGRESS_FILE  # noqa: F401
+
+P = TypeVar("P", bound="TaskParams")
 
 
 class Resources(BaseModel):
@@ -113,9 +113,7 @@ class TaskContext:
             return
         self._last_progress = now
         payload = {"done": done, "total": total, "time": now, "info": info}
-        tmp = self.workdir / (PROGRESS_FILE + ".tmp")
-        tmp.write_text(json.dumps(payload))
-        os.replace(tmp, self.workdir / PROGRESS_FILE)
+        atomic_write_json(self.workdir / PROGRESS_FILE, payload)
 
     def input(self, role: str) -> InputArtifact:
         """The input with this role; a clear error if the plan gave none."""
@@ -151,6 +149,24 @@ class TaskKind(ABC):
     name: ClassVar[str]
     version: ClassVar[int] = 1
     Params: ClassVar[type[TaskParams]]
+
+    @classmethod
+    def params_of(cls, params: TaskParams, expected: type[P] | None = None) -> P:
+        """``params`` as this kind's ``Params`` (or ``expected``, a subclass of it): the one
+        downcast every kind uses; a ``TypeError`` names both classes when it is another."""
+        wanted = expected or cls.Params
+        if not isinstance(params, wanted):
+            raise TypeError(f"task kind '{cls.name}' expects {wanted.__name__}, "
+                            f"got {type(params).__name__}")
+        return params  # type: ignore[return-value]
+
+    @classmethod
+    def plan_params(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """The params a planner stores for ``values``: validated by ``Params`` (a
+        ``pydantic.ValidationError`` otherwise) and returned as JSON-ready data, with only the
+        fields ``values`` names, so a field the planner leaves out keeps the task ids of plans
+        made before the field existed."""
+        return cls.Params.model_validate(dict(values)).model_dump(mode="json", exclude_unset=True)
 
     def resources(self, params: TaskParams) -> Resources:
         """Resources one task of this kind needs. Runner profiles may override per kind."""

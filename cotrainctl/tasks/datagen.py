@@ -21,12 +21,14 @@ import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from cotrainctl.errors import TaskError
+from cotrainctl.experts import EXPERTS
+from cotrainctl.fsutil import atomic_write_json
 from cotrainctl.tasks.base import (
     Resources,
     TaskContext,
@@ -49,13 +51,19 @@ class GeneratorParams(TaskParams):
 
     env: str
     shifts: dict[str, float | str] = Field(default_factory=dict)
-    expert: Literal["planner", "teleop", "operator"]
+    #: a name in :data:`cotrainctl.experts.EXPERTS`
+    expert: str
     seed: int
     shard: int = Field(ge=0)
     shard_size: int = Field(ge=1)
     image_size: int = Field(default=96, ge=8)
     #: name of the random stream (default: the env name); equal streams and seeds share episodes
     stream: str | None = None
+
+    @field_validator("expert")
+    @classmethod
+    def _expert(cls, value: str) -> str:
+        return EXPERTS.check(value)
 
 
 class DatagenParams(GeneratorParams):
@@ -76,16 +84,16 @@ class DatagenTask(TaskKind):
         """Demonstrations of the shard. Priors per demo: 0.35 s without images (510 planner
         demos in 159 s of datagen tasks on the 2-core development machine), 3 s with both
         cameras rendered."""
-        assert isinstance(params, DatagenParams)
+        params = self.params_of(params, DatagenParams)
         return WorkEstimate(units=params.shard_size,
                             group=(params.expert, params.images, params.image_size),
                             prior_s=3.0 if params.images else 0.35)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        if not isinstance(params, DatagenParams):
-            raise TypeError(f"datagen expects DatagenParams, got {type(params).__name__}")
+        params = self.params_of(params, DatagenParams)
         from cotrainctl.data.episodes import EpisodeWriter
-        from cotrainctl.experts.generate import episode_initial_condition, make_expert, run_expert
+        from cotrainctl.experts import new_expert
+        from cotrainctl.experts.generate import episode_initial_condition, run_expert
         from cotrainctl.sim.env import PushTEnv
         from cotrainctl.sim.scenario import load_scenario
 
@@ -108,7 +116,7 @@ class DatagenTask(TaskKind):
                     rng = np.random.default_rng(episode_stream(params.seed, stream, episode,
                                                                attempt))
                     ic = episode_initial_condition(scenario, rng)
-                    arrays, outcome = run_expert(env, make_expert(params.expert), ic, rng)
+                    arrays, outcome = run_expert(env, new_expert(params.expert), ic, rng)
                     state["planned"] += 1
                     if arrays is not None:
                         break
@@ -212,6 +220,4 @@ def _refill_from_store(state: dict[str, Any], store: Path) -> None:
 
 
 def _save_state(workdir: Path, state: dict[str, Any]) -> None:
-    tmp = workdir / (STATE_FILE + ".tmp")
-    tmp.write_text(json.dumps(state))
-    os.replace(tmp, workdir / STATE_FILE)
+    atomic_write_json(workdir / STATE_FILE, state)

@@ -50,7 +50,7 @@ class DatasetViewTask(TaskKind):
         return WorkEstimate(prior_s=1.0)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        assert isinstance(params, DatasetViewParams)
+        params = self.params_of(params, DatasetViewParams)
         shards = [ctx.input(shard_role(k)) for k in range(params.n_shards)]
         dataset = EpisodeDataset.open([store_path(a) for a in shards], params.n_episodes)
         view = {"stores": [_view_entry(a) for a in shards], "n_episodes": params.n_episodes,

@@ -61,8 +61,7 @@ class ImportTask(TaskKind):
         return Resources(cpus=1, memory_gb=2.0, time_min=60)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        if not isinstance(params, ImportParams):
-            raise TypeError(f"import expects ImportParams, got {type(params).__name__}")
+        params = self.params_of(params, ImportParams)
         source = Path(params.path).expanduser().resolve()
         target = ctx.output_dir / STORE_DIR
         if params.format == "lerobot":

@@ -1,16 +1,22 @@
-"""One explicit registry of task kinds, by name.
+"""The task kinds, by name: one :class:`~cotrainctl.registry.Registry` (group
+``cotrainctl.task_kinds``).
 
-Shipped kinds are listed here as ``module:Class`` strings and imported on first use, so that
-``cotrainctl validate`` and ``--help`` never import torch or Drake. Tests register their own
-test-only kinds with :func:`register`.
+Shipped kinds are listed as ``module:Class`` strings and imported on first use, so that
+``cotrainctl validate`` and ``--help`` never import torch or Drake. Extra kinds come from
+installed packages (the entry-point group, e.g. ``my_kind = "my_package.kind:MyTask"``) or
+from the modules named in ``$COTRAINCTL_PLUGINS``, which call :func:`register` when imported
+(tests register their own kinds so). An entry is a :class:`TaskKind` subclass; the registry
+holds one instance per name.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+from importlib import metadata
 
 from cotrainctl.errors import UsageError
+from cotrainctl.registry import Registry, load_path
 from cotrainctl.tasks.base import TaskKind
 
 SHIPPED_KINDS: dict[str, str] = {
@@ -23,14 +29,27 @@ SHIPPED_KINDS: dict[str, str] = {
     "eval": "cotrainctl.tasks.eval:EvalTask",
     "probe": "cotrainctl.tasks.analysis:ProbeTask",
     "knn": "cotrainctl.tasks.analysis:KnnTask",
+    "alpha_ask": "cotrainctl.tasks.alpha_search:AlphaAskTask",
     "alpha_search": "cotrainctl.tasks.alpha_search:AlphaSearchTask",
+    "select": "cotrainctl.tasks.select:SelectTask",
+    "stop": "cotrainctl.tasks.select:StopTask",
 }
-
-_loaded: dict[str, TaskKind] = {}
-_extra: dict[str, str | type[TaskKind]] = {}
-_plugins_loaded = False
 #: comma-separated modules imported before kinds are looked up; they call :func:`register`
 PLUGINS_ENV = "COTRAINCTL_PLUGINS"
+
+
+def _instance(entry: object) -> TaskKind:
+    """A registered entry (a kind class, or already an instance) as the kind instance."""
+    if isinstance(entry, TaskKind):
+        return entry
+    if isinstance(entry, type) and issubclass(entry, TaskKind):
+        return entry()
+    raise TypeError(f"a task kind entry must be a TaskKind subclass, got {entry!r}")
+
+
+KINDS: Registry[TaskKind] = Registry("task kind", "cotrainctl.task_kinds",
+                                     builtins=dict(SHIPPED_KINDS), adapt=_instance)
+_plugins_loaded = False
 
 
 def load_plugins() -> None:
@@ -47,47 +66,47 @@ def load_plugins() -> None:
 
 
 def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
-    """Register a kind class (or a ``module:Class`` path) under its name."""
+    """Register a kind class (or a ``module:Class`` path, with ``name=``) under its name; a
+    name registered again (a test re-importing its kinds) is replaced."""
     if isinstance(kind, str):
         if name is None:
             raise ValueError("register('module:Class') needs name=")
         key = name
     else:
         key = name or kind.name
-    _extra[key] = kind
-    _loaded.pop(key, None)
+    KINDS.register(key, kind, replace=True)
+
+
+def installed_kinds() -> list[str]:
+    """The kinds this installation provides (shipped and entry points; no
+    ``$COTRAINCTL_PLUGINS``): what the recipe schema lists as examples."""
+    return sorted({*SHIPPED_KINDS, *(ep.name for ep in metadata.entry_points(group=KINDS.group))})
 
 
 def known_kinds() -> list[str]:
+    """Every kind name: shipped, entry points and ``$COTRAINCTL_PLUGINS``."""
     load_plugins()
-    return sorted({*SHIPPED_KINDS, *_extra})
+    return KINDS.names()
 
 
 def get_kind(name: str) -> TaskKind:
-    """The kind instance for ``name``; lists the choices when the name is unknown."""
-    if name in _loaded:
-        return _loaded[name]
-    load_plugins()
-    target = _extra.get(name) or SHIPPED_KINDS.get(name)
-    if target is None:
-        raise UsageError(f"unknown task kind '{name}'; known kinds: {', '.join(known_kinds())}")
-    if isinstance(target, str):
-        module_name, _, class_name = target.partition(":")
-        cls = getattr(importlib.import_module(module_name), class_name)
-    else:
-        cls = target
-    instance = cls()
-    _loaded[name] = instance
-    return instance
+    """The kind instance for ``name``; a :class:`UsageError` listing the known kinds when the
+    name is unknown."""
+    if name not in KINDS:
+        load_plugins()
+    return KINDS.get(name)
+
+
+def kind_class(name: str) -> type[TaskKind]:
+    """The class of kind ``name``. A shipped kind's is read without importing
+    ``$COTRAINCTL_PLUGINS``: planning a shipped recipe never needs them."""
+    if name in SHIPPED_KINDS and KINDS.source(name) == SHIPPED_KINDS[name]:
+        cls = load_path(SHIPPED_KINDS[name])
+        assert isinstance(cls, type) and issubclass(cls, TaskKind)
+        return cls
+    return type(get_kind(name))
 
 
 def kind_version(name: str) -> int:
-    """The version of kind ``name`` (part of every task id), from its class. A shipped kind's
-    is read without importing ``$COTRAINCTL_PLUGINS``: planning a recipe never needs them."""
-    if name in _loaded:
-        return _loaded[name].version
-    if name in _extra or name not in SHIPPED_KINDS:
-        return get_kind(name).version
-    module_name, _, class_name = SHIPPED_KINDS[name].partition(":")
-    return int(getattr(importlib.import_module(module_name), class_name).version)
-
+    """The version of kind ``name`` (part of every task id), from its class."""
+    return int(kind_class(name).version)

@@ -69,12 +69,11 @@ class RenderTask(TaskKind):
                  ) -> WorkEstimate:
         """Demonstrations rendered. Prior per demo: the rendering part of ``datagen``'s priors
         (3 s with both cameras, 0.35 s without)."""
-        assert isinstance(params, RenderParams)
+        params = self.params_of(params, RenderParams)
         return WorkEstimate(units=params.shard_size, group=(params.image_size,), prior_s=2.65)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        if not isinstance(params, RenderParams):
-            raise TypeError(f"render expects RenderParams, got {type(params).__name__}")
+        params = self.params_of(params, RenderParams)
         from cotrainctl.data.episodes import EpisodeDataset, EpisodeWriter
         from cotrainctl.sim.env import PushTEnv
         from cotrainctl.sim.scenario import load_scenario, split_visual

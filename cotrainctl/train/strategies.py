@@ -9,6 +9,10 @@ A strategy decides three things, and nothing else:
 ``vanilla`` does none of them, ``one_hot`` conditions on the domain, ``cfg`` does so with the
 code dropped at random, ``mmd`` adds λ·MMD²(target, sim) of the embeddings, ``adversarial``
 trains a discriminator on the embeddings and adds −λ·BCE to the policy's loss.
+
+Each is registered once, with its recipe-facing facts (domain code, guidance, which λ it
+takes), in :data:`cotrainctl.policy.config.STRATEGIES`; a new strategy is a subclass of
+:class:`Strategy` plus one :class:`~cotrainctl.policy.config.StrategyInfo` entry.
 """
 
 from __future__ import annotations
@@ -19,15 +23,16 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN, StrategyConfig
-from cotrainctl.policy.model import DiffusionPolicy
+from cotrainctl.policy.base import Policy
+from cotrainctl.policy.config import SIM_DOMAIN, STRATEGIES, TARGET_DOMAIN, StrategyConfig
+from cotrainctl.registry import load_path
 from cotrainctl.train.state import load_optimizer_state, optimizer_state
 
 
 class Strategy:
     """Vanilla cotraining: plain mixing, no domain code, no extra loss."""
 
-    def __init__(self, config: StrategyConfig, policy: DiffusionPolicy) -> None:
+    def __init__(self, config: StrategyConfig, policy: Policy) -> None:
         self.config = config
         self.policy = policy
 
@@ -103,7 +108,7 @@ class AdversarialStrategy(Strategy):
     discriminator takes one step on the (detached) embeddings of the same batch.
     """
 
-    def __init__(self, config: StrategyConfig, policy: DiffusionPolicy) -> None:
+    def __init__(self, config: StrategyConfig, policy: Policy) -> None:
         super().__init__(config, policy)
         layers: list[nn.Module] = []
         width = policy.config.embedding_dim
@@ -158,16 +163,15 @@ def _with_prefix(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, tor
     return {k.removeprefix(prefix): v for k, v in tensors.items() if k.startswith(prefix)}
 
 
-_STRATEGIES: dict[str, type[Strategy]] = {
-    "vanilla": Strategy, "one_hot": OneHotStrategy, "cfg": CfgStrategy, "mmd": MmdStrategy,
-    "adversarial": AdversarialStrategy,
-}
-
-
-def make_strategy(policy: DiffusionPolicy) -> Strategy:
-    """The strategy the policy's config names."""
+def make_strategy(policy: Policy) -> Strategy:
+    """The strategy the policy's config names, from the registry
+    (:data:`cotrainctl.policy.config.STRATEGIES`, whose entries name these classes)."""
     config = policy.config.strategy
-    if config.name not in _STRATEGIES:
-        raise ValueError(f"strategy.name must be one of {', '.join(_STRATEGIES)}; "
+    if config.name not in STRATEGIES:
+        raise ValueError(f"strategy.name must be one of {', '.join(STRATEGIES)}; "
                          f"got {config.name!r}")
-    return _STRATEGIES[config.name](config, policy)
+    cls = load_path(STRATEGIES.get(config.name).implementation)
+    if not (isinstance(cls, type) and issubclass(cls, Strategy)):
+        raise TypeError(f"cotraining strategy '{config.name}': "
+                        f"{STRATEGIES.get(config.name).implementation} is not a Strategy subclass")
+    return cls(config, policy)

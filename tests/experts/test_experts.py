@@ -44,7 +44,7 @@ def test_generate_episode_gives_dataset_arrays_and_is_reproducible(sim_env) -> N
 
 
 def test_unknown_expert_lists_the_choices() -> None:
-    with pytest.raises(ValueError, match="expert: unknown expert 'gamepad'; known: planner"):
+    with pytest.raises(ValueError, match="unknown expert 'gamepad'; known: operator, planner, teleop"):
         make_expert("gamepad")
 
 

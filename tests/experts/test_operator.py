@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from cotrainctl.analysis.action_gap import action_gap
+from cotrainctl.experts import EXPERTS
 from cotrainctl.experts.action_gap import demos
-from cotrainctl.experts.generate import EXPERTS, episode_initial_condition, make_expert, run_expert
+from cotrainctl.experts.generate import episode_initial_condition, make_expert, run_expert
 from cotrainctl.sim.env import PushTEnv
 from cotrainctl.sim.scenario import load_scenario
 
@@ -47,7 +48,7 @@ def test_datagen_runs_the_operator_and_reports_its_rejections(tmp_path) -> None:
     import json
 
     from cotrainctl.data.episodes import EpisodeDataset
-    from cotrainctl.runners.execute import run_inline
+    from cotrainctl.tasks.execute import run_inline
 
     params = {"env": "sim", "expert": "operator", "seed": 2, "image_size": 16, "shard": 0,
               "shard_size": 2, "images": False}

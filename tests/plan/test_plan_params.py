@@ -33,6 +33,30 @@ def test_planned_params_validate(kind: str) -> None:
         model.model_validate(spec.params)
 
 
+def test_every_task_of_every_shipped_recipe_validates() -> None:
+    """Whatever kinds a recipe plans (a new kind needs no entry here), the params validate
+    and round-trip: the planner builds them from the kind's own params model."""
+    from pathlib import Path
+
+    from cotrainctl.recipe.loader import load_recipe
+
+    seen: set[str] = set()
+    for path in sorted((Path(__file__).resolve().parents[2] / "recipes").rglob("*.yaml")):
+        loaded = load_recipe(path)
+        plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+        checked: set[str] = set()
+        for spec in plan.tasks.values():
+            if spec.params_json in checked:
+                continue
+            checked.add(spec.params_json)
+            model = get_kind(spec.kind).Params
+            assert model.model_validate(spec.params).model_dump(
+                mode="json", include=set(spec.params)) == spec.params, (path.name, spec.label)
+            seen.add(spec.kind)
+    assert {"datagen", "render", "import", "dataset", "train", "finetune", "eval", "probe",
+            "knn"} <= seen
+
+
 def test_alpha_search_params_validate() -> None:
     text = RECIPE.replace("  alpha: [0, natural, 1]", "  alpha: {search: optuna, trials: 3}")
     loaded = load_recipe_text(text, "kinds.yaml")

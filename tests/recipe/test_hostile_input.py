@@ -57,7 +57,7 @@ def test_moderate_aliases_still_load_quickly() -> None:
     assert time.perf_counter() - started < 0.5
     assert info.value.problems == ["r.yaml:1: defaults: unknown field; allowed: analysis, "
                                    "datasets, description, eval, finetune, name, policy, "
-                                   "report, retries, retry_backoff_s, sweep, train"]
+                                   "report, retries, retry_backoff_s, sweep, tasks, train"]
 
 
 def test_deep_nesting_is_refused_with_its_line() -> None:
@@ -224,7 +224,7 @@ def test_status_prints_markup_in_labels_and_logs_as_plain_text(tmp_path) -> None
     assert code == 1
     import os
 
-    env = {**os.environ, "COTRAINCTL_PLUGINS": "tests.kinds", "PYTHONPATH": str(ROOT),
+    env = {**os.environ, "COTRAINCTL_PLUGINS": "cotrainctl.testing.kinds", "PYTHONPATH": str(ROOT),
            "COLUMNS": "200"}
     result = subprocess.run([sys.executable, "-m", "cotrainctl.cli.app", "status", "--store",
                              str(tmp_path / "store")], capture_output=True, text=True,

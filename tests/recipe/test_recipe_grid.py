@@ -80,7 +80,10 @@ sweep:
     assert [c.alpha_label for c in cells] == ["optuna", "optuna"]
     plan = build_plan(loaded.recipe, cells)
     searches = [t for t in plan.tasks.values() if t.kind == "alpha_search"]
-    assert len(searches) == 2 and not [t for t in plan.tasks.values() if t.kind == "train"]
+    assert len(searches) == 2
     assert {t.params["trials"] for t in searches} == {6}
-    assert all("alpha" not in t.params["train"] and set(t.inputs) == {"target", "sim", "test"}
-               for t in searches)
+    # the search's trials are train tasks of the plan, with α read from an ask task
+    assert all(set(t.inputs) >= {"prev"} for t in searches)
+    trains = [t for t in plan.tasks.values() if t.kind == "train"]
+    assert trains and all("alpha_from" in t.params or t.params["alpha"] in (0.0, 1.0)
+                          for t in trains)
