@@ -12,6 +12,7 @@ from cotrainctl.analysis.stats import Difference, rate_difference, standard_erro
 
 #: Cell settings that make two policies different experiments (besides sizes, α and seed).
 CONFIG_FIELDS = (
+    "policy_class",
     "strategy",
     "finetune",
     "cfg_weight",
@@ -38,6 +39,7 @@ def _freeze(value: object) -> object:
 def config_key(policy: PolicyResult, exclude: Sequence[str] = ()) -> tuple:
     """A hashable key of the policy's configuration (fields of :data:`CONFIG_FIELDS`)."""
     values = {
+        "policy_class": policy.policy_class,
         "strategy": policy.strategy,
         "finetune": policy.finetune,
         "cfg_weight": policy.cfg_weight,
@@ -52,6 +54,8 @@ def config_key(policy: PolicyResult, exclude: Sequence[str] = ()) -> tuple:
 def config_label(policy: PolicyResult, exclude: Sequence[str] = ()) -> str:
     """A short readable name of the configuration, e.g. ``"cfg w=0.5"`` or ``"vanilla"``."""
     parts: list[str] = []
+    if "policy_class" not in exclude and policy.policy_class != "diffusion":
+        parts.append(policy.policy_class)
     if "strategy" not in exclude:
         parts.append(policy.strategy)
     if "cfg_weight" not in exclude and policy.cfg_weight is not None:
@@ -325,12 +329,21 @@ def _build_cell(members: list[PolicyResult], baselines: Baselines) -> AlphaCell:
     )
 
 
+def plain_key(key: tuple) -> tuple:
+    """The plain vanilla configuration of the policy class of ``key`` (baselines stand in
+    across strategies, never across policy classes)."""
+    policy_class = dict(key).get("policy_class", "diffusion")
+    return tuple((name, policy_class if name == "policy_class" else value)
+                 for name, value in PLAIN_CONFIG_KEY)
+
+
 def _label_of(group: list[PolicyResult]) -> str:
     return "natural" if any(p.alpha_label == "natural" for p in group) else group[0].alpha_label
 
 
-#: The configuration key of plain vanilla cotraining.
+#: The configuration key of plain vanilla cotraining (of the default policy class).
 PLAIN_CONFIG_KEY: tuple = (
+    ("policy_class", "diffusion"),
     ("strategy", "vanilla"),
     ("finetune", None),
     ("cfg_weight", None),
@@ -371,7 +384,7 @@ class Baselines:
 
     def target_only_curve(self, key: tuple, real: bool) -> dict[int, Pooled]:
         """|D_T| → pooled target-only success for one configuration (else plain vanilla)."""
-        for candidate in (key, PLAIN_CONFIG_KEY):
+        for candidate in (key, plain_key(key)):
             curve = {
                 int(size): pool(group)
                 for (k, r, size), group in self._target.items()
@@ -388,7 +401,8 @@ class Baselines:
         size: int | None,
         same: Callable[[PolicyResult], int | None],
     ) -> Pooled | None:
-        for key in (config_key(policy), PLAIN_CONFIG_KEY):
+        own = config_key(policy)
+        for key in (own, plain_key(own)):
             matches = index.get((key, policy.real, size), [])
             if matches:
                 same_cell = [p for p in matches if same(p) == same(policy)]

@@ -23,13 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from cotrainctl.analysis.alpha import (
-    PLAIN_CONFIG_KEY,
     VERDICT_BEST,
     VERDICT_NO_SIGNAL,
     VERDICT_TIE,
     config_key,
     config_label,
     is_natural,
+    plain_key,
 )
 from cotrainctl.analysis.results import PolicyResult
 from cotrainctl.analysis.stats import Difference, difference_se
@@ -435,7 +435,7 @@ def offline_cells(
             by_cell[cell][round(policy.alpha, 12)].append(policy)
 
     def baseline(key: tuple, target: int, sim: int) -> OfflinePoint | None:
-        for candidate in (key, PLAIN_CONFIG_KEY):
+        for candidate in (key, plain_key(key)):
             matches = target_only.get((candidate, target), [])
             if matches:
                 same_cell = [p for p in matches if p.sim_demos == sim]

@@ -231,6 +231,11 @@ class PolicyResult:
         return normalize_strategy(self.cell.get("strategy"))
 
     @property
+    def policy_class(self) -> str:
+        """The policy class trained (``diffusion`` unless the train params name another)."""
+        return str(self.train_params.get("policy_class") or "diffusion")
+
+    @property
     def finetune(self) -> str | None:
         return self.cell.get("finetune")
 
@@ -494,6 +499,7 @@ class SweepResults:
         behaviour_hz: Samples per second of simulated time of every behaviour curve (dataset
             and rollout curves must share it); None draws the x axis in samples.
         missing: Human-readable notes on unfinished work (``"3 eval tasks not finished"``).
+        compute: The sweep's tasks with their attempt seconds (the Compute section).
         tags: The sweep's labels (``cotrainctl tag``).
         note: The sweep's free-text note (plain text, shown escaped).
     """
@@ -509,6 +515,8 @@ class SweepResults:
     missing: list[str] = field(default_factory=list)
     tags: list[str] = field(default_factory=list)
     note: str = ""
+    #: every task of the sweep: id, kind, state, label, params, summary, attempt seconds
+    compute: list[dict[str, Any]] = field(default_factory=list)
 
     def policy(self, policy_id: str) -> PolicyResult | None:
         """The first evaluated policy with this id, or None."""

@@ -211,6 +211,7 @@ def export_program(checkpoint: Path, path: Path) -> dict[str, Any]:
     The program maps (initial noise ``(1, horizon, action_dim)``, observations ``{key: (1, To,
     ...)}``) to the action chunk in world units ``(1, horizon, action_dim)``, exactly as
     :meth:`DiffusionPolicy.predict_action` computes it from the same noise.
+    A policy that draws no noise (ACT decodes its chunk in one pass) leaves that input unused.
     """
     import torch
 
@@ -293,7 +294,10 @@ def _fixed_schedule(policy: Any) -> Iterator[None]:
     The model sets the DDIM timesteps on every call; traced, they would be data the graph
     depends on. Set once here, outside the trace, they become constants of the program.
     """
-    scheduler = policy.sample_scheduler
+    scheduler = getattr(policy, "sample_scheduler", None)
+    if scheduler is None:  # a policy without a sampling schedule (ACT decodes in one pass)
+        yield
+        return
     scheduler.set_timesteps(policy.config.num_inference_steps)
     timesteps = scheduler.timesteps
     scheduler.timesteps = [int(t) for t in timesteps]

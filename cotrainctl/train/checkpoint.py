@@ -2,7 +2,7 @@
 
 A checkpoint is a folder::
 
-    config.json          policy config + normalizer (enough to rebuild the policy)
+    config.json          policy class, policy config + normalizer (enough to rebuild it)
     policy.safetensors   EMA weights (the weights that are evaluated)
     checkpoint.json      step, code version, data ids, offline metrics
     model.safetensors    raw (non-EMA) weights            ┐ resumable checkpoints only
@@ -11,6 +11,10 @@ A checkpoint is a folder::
 
 A folder is written under a temporary name and renamed into place, so a reader never sees a
 half-written checkpoint. Nothing is unpickled when loading.
+
+``config.json`` names the policy class (``"class"``, a name of
+:mod:`cotrainctl.policy.registry`) unless it is ``diffusion``, so that diffusion checkpoints
+keep the format they always had; loading builds the class the file names.
 """
 
 from __future__ import annotations
@@ -29,8 +33,13 @@ from safetensors.torch import load_file, save_file
 
 import cotrainctl
 from cotrainctl.data.normalizer import Normalizer
-from cotrainctl.policy.config import PolicyConfig
-from cotrainctl.policy.model import DiffusionPolicy
+from cotrainctl.policy.base import Policy, PolicyConfigLike
+from cotrainctl.policy.registry import (
+    DEFAULT_POLICY_CLASS,
+    build_policy,
+    class_name_of,
+    config_from_dict,
+)
 
 CONFIG_FILE = "config.json"
 POLICY_WEIGHTS = "policy.safetensors"
@@ -62,7 +71,7 @@ def code_version() -> str:
 class CheckpointContents:
     """Everything one checkpoint folder holds, in memory."""
 
-    config: PolicyConfig
+    config: PolicyConfigLike
     normalizer: Normalizer
     ema_weights: dict[str, torch.Tensor]
     info: dict[str, Any]
@@ -83,7 +92,11 @@ def write_checkpoint(folder: Path, contents: CheckpointContents) -> Path:
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
-    config = {"policy": contents.config.to_dict(), "normalizer": contents.normalizer.to_dict()}
+    config: dict[str, Any] = {"policy": contents.config.to_dict(),
+                              "normalizer": contents.normalizer.to_dict()}
+    name = class_name_of(contents.config)
+    if name != DEFAULT_POLICY_CLASS:
+        config = {"class": name, **config}
     (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=1))
     save_file(_cpu(contents.ema_weights), str(tmp / POLICY_WEIGHTS))
     (tmp / INFO_FILE).write_text(json.dumps(contents.info, indent=1))
@@ -128,7 +141,7 @@ def read_checkpoint(folder: Path, *, with_state: bool = False) -> CheckpointCont
         raise FileNotFoundError(f"checkpoint {folder} lacks {', '.join(missing)}")
     config = json.loads((folder / CONFIG_FILE).read_text())
     contents = CheckpointContents(
-        config=PolicyConfig.from_dict(config["policy"]),
+        config=config_from_dict(config["policy"], config.get("class", DEFAULT_POLICY_CLASS)),
         normalizer=Normalizer.from_dict(config["normalizer"]),
         ema_weights=load_file(str(folder / POLICY_WEIGHTS)),
         info=json.loads((folder / INFO_FILE).read_text()))
@@ -139,10 +152,11 @@ def read_checkpoint(folder: Path, *, with_state: bool = False) -> CheckpointCont
     return contents
 
 
-def load_policy(checkpoint_dir: Path, device: str = "cpu") -> DiffusionPolicy:
-    """The EMA policy of a checkpoint folder, in evaluation mode on ``device``."""
+def load_policy(checkpoint_dir: Path, device: str = "cpu") -> Policy:
+    """The EMA policy of a checkpoint folder (of the class it names), in evaluation mode on
+    ``device``."""
     contents = read_checkpoint(Path(checkpoint_dir))
-    policy = DiffusionPolicy(contents.config, contents.normalizer)
+    policy = build_policy(contents.config, contents.normalizer)
     policy.load_state_dict(contents.ema_weights)
     return policy.to(device).eval()
 

@@ -248,3 +248,16 @@ def test_cells_without_signal_have_no_ranked_best(make_policy):
     assert noise.rankable and noise.verdict == "tie" and noise.ranked_best is None
     (ranked,) = alpha_cells([make_policy(10, 500, 0.25, 0), make_policy(10, 500, 0.5, 30)])
     assert ranked.verdict == "best" and ranked.ranked_best.alpha == 0.5
+
+
+def test_policy_classes_of_one_cell_are_two_configurations_not_two_seeds(make_policy):
+    from dataclasses import replace
+
+    from cotrainctl.analysis.alpha import PLAIN_CONFIG_KEY, config_key, config_label
+
+    diffusion = make_policy(10, 500, 0.5, 10)
+    act = replace(make_policy(10, 500, 0.5, 30), train_params={"policy_class": "act"})
+    assert config_key(diffusion) == PLAIN_CONFIG_KEY != config_key(act)
+    assert config_label(diffusion) == "vanilla" and config_label(act) == "act vanilla"
+    assert config_key(act, exclude=("policy_class",)) == config_key(
+        diffusion, exclude=("policy_class",))
