@@ -1,122 +1,181 @@
-"""Training throughput per preset: real zarr loader vs in-memory synthetic tensors.
+"""Training and inference speed of cotrainctl's policy against a plain-torch replica, in one run.
 
-For each preset a synthetic episode store is written at the preset's image size, opened with
-the real loader (zarr → memory → window sampler → mixture), and timed three ways:
+Each configuration builds cotrainctl's :class:`~cotrainctl.train.trainer.Trainer` (its start-up
+tuning included) on synthetic episodes and the replica of ``bench/_replica.py`` (the same
+architecture written the textbook way), then alternates A/B ``--rounds`` times:
 
-* loader: drawing and gathering one mixed batch (what the data side costs per step);
-* step (loader): a full optimizer step including the loader;
-* step (tensors): the same step on one pre-made batch (no data loading at all).
+* training samples/s — cotrainctl's ``Trainer.optimizer_step`` *including* its in-memory
+  loader and crops, the replica's step on one pre-made batch (no loading at all);
+* DDIM-10 latency of one observation — cotrainctl's EMA policy (``predict_action``, what the
+  offline metrics and rollouts call) and, separately, a copy tuned for inference at batch 1.
 
-Usage: python bench/bench_train.py [--presets tiny,small] [--batch-size 64] [--steps 5]
-       [--device cpu|cuda|auto] [--bf16] [--compile] [--threads 2]
+Configurations: ``paper96`` (2 cameras 96² cropped to 84², ResNet18-GN width 64, U-Net 256/512/
+1024, batch 64), ``paper64`` (the same at 64² / crop 56), ``state-check`` (the state policy of
+``recipes/checks/state_learning.yaml``: U-Net 32/64/128, batch 128) and ``state-paper`` (state
+policy, U-Net 256/512/1024, batch 64).
+
+Usage: python bench/bench_train.py [--configs paper96,paper64,state-check,state-paper]
+       [--rounds 3] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import statistics
+import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-import torch
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cotrainctl.data.episodes import EpisodeDataset
-from cotrainctl.data.sequence import WindowData
-from cotrainctl.policy.config import PolicyConfig
-from cotrainctl.train.config import TrainerConfig
-from cotrainctl.train.synthetic import write_synthetic_dataset
-from cotrainctl.train.trainer import TrainData, Trainer, data_keys
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from _common import Row, emit  # noqa: E402
+from _replica import ReplicaPolicy, ReplicaTrainer  # noqa: E402
 
-
-def build_trainer(preset: str, args: argparse.Namespace, root: Path) -> Trainer:
-    config = PolicyConfig.from_preset(preset)
-    keys = data_keys(config)
-    data = {}
-    for role, seed, shift in (("target", 0, 0.0), ("sim", 1, 0.2)):
-        store = write_synthetic_dataset(root / f"{preset}-{role}.zarr", 8, length=60,
-                                        image_size=config.image_size, seed=seed,
-                                        domain_shift=shift)
-        data[role] = WindowData.from_dataset(EpisodeDataset.open(store), keys)
-    train = TrainerConfig(steps=10**6, batch_size=args.batch_size, lr=1e-4, alpha=0.5,
-                          device=args.device, bf16=args.bf16, compile=args.compile)
-    return Trainer(config, train, TrainData(test=data["target"], target=data["target"],
-                                            sim=data["sim"]), root / f"{preset}-work")
+from cotrainctl.data.episodes import EpisodeDataset  # noqa: E402
+from cotrainctl.data.sequence import WindowData  # noqa: E402
+from cotrainctl.policy.config import PolicyConfig  # noqa: E402
+from cotrainctl.testing.datasets import write_synthetic_dataset  # noqa: E402
+from cotrainctl.train.config import TrainerConfig  # noqa: E402
+from cotrainctl.train.trainer import TrainData, Trainer, data_keys  # noqa: E402
 
 
-def _sync(trainer: Trainer) -> None:
-    if trainer.device.type == "cuda":
-        torch.cuda.synchronize()
+@dataclass(frozen=True)
+class Setup:
+    """One benchmarked configuration."""
+
+    label: str
+    policy: PolicyConfig
+    batch_size: int
 
 
-def time_loader(trainer: Trainer, repeats: int) -> float:
+def setups() -> dict[str, Setup]:
+    return {
+        "paper96": Setup("2 cams 96² crop 84, width 64, U-Net 256/512/1024, batch 64",
+                         PolicyConfig.from_preset("paper", image_size=96), 64),
+        "paper64": Setup("2 cams 64² crop 56, width 64, U-Net 256/512/1024, batch 64",
+                         PolicyConfig.from_preset("paper", image_size=64), 64),
+        "state-check": Setup("state policy, U-Net 32/64/128, batch 128",
+                             PolicyConfig.from_preset("tiny", observations="state",
+                                                      down_dims=(32, 64, 128)), 128),
+        "state-paper": Setup("state policy, U-Net 256/512/1024, batch 64",
+                             PolicyConfig.from_preset("paper", observations="state"), 64),
+    }
+
+
+def build_trainer(setup: Setup, root: Path) -> tuple[Trainer, float]:
+    """cotrainctl's trainer on synthetic episodes, and its construction time (tuning included)."""
+    config = setup.policy
+    size = config.image_size if config.cameras else 8
+    store = write_synthetic_dataset(root / "episodes.zarr", 6, length=60, image_size=size)
+    windows = WindowData.from_dataset(EpisodeDataset.open(store), data_keys(config))
+    train = TrainerConfig(steps=10**6, batch_size=setup.batch_size, lr=1e-4, device="cpu")
     start = time.perf_counter()
-    for _ in range(repeats):
-        trainer.next_batch()
-    _sync(trainer)
-    return (time.perf_counter() - start) / repeats
+    trainer = Trainer(config, train, TrainData(test=windows, target=windows), root / "work")
+    return trainer, time.perf_counter() - start
 
 
-def time_steps_with_loader(trainer: Trainer, steps: int) -> tuple[float, float]:
-    """Wall and process-CPU seconds per step (CPU time shows the cost on a busy machine)."""
-    trainer.train_step()  # warm-up (allocations, compilation)
-    _sync(trainer)
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        trainer.train_step()
-    _sync(trainer)
-    return (time.perf_counter() - start) / steps, (time.process_time() - cpu_start) / steps
+def build_replica(config: PolicyConfig) -> ReplicaPolicy:
+    lowdim = {"state": 3, "target": 3, **({"slider": 4} if config.uses_state else {})}
+    return ReplicaPolicy(cameras=config.cameras, width=config.resnet_width,
+                         keypoints=config.keypoints, crop=config.crop_size, lowdim=lowdim,
+                         n_obs_steps=config.n_obs_steps, horizon=config.horizon,
+                         action_dim=config.action_dim, down_dims=config.down_dims,
+                         step_embed=config.diffusion_step_embed_dim,
+                         kernel=config.kernel_size, groups=config.n_groups)
 
 
-def time_steps_on_tensors(trainer: Trainer, steps: int) -> float:
-    batch, domains = trainer.next_batch()
+def replica_batch(batch: dict[str, torch.Tensor], config: PolicyConfig
+                  ) -> dict[str, torch.Tensor]:
+    """The replica's inputs from one of cotrainctl's batches (slider θ as cos, sin)."""
+    out = {k: batch[k] for k in ("state", "target", "action", *config.cameras)}
+    if config.uses_state:
+        slider = batch["slider_state"].float()
+        out["slider"] = torch.cat([slider[..., :2], slider[..., 2:].cos(), slider[..., 2:].sin()],
+                                  dim=-1)
+    return out
 
-    def step() -> None:
-        loss, _, _ = trainer._loss_fn(batch, domains)
-        trainer.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        trainer.optimizer.step()
-        trainer.ema.update(trainer.policy)
 
-    step()
-    _sync(trainer)
-    start = time.perf_counter()
-    for _ in range(steps):
-        step()
-    _sync(trainer)
-    return (time.perf_counter() - start) / steps
+def alternate(a: Callable[[], object], b: Callable[[], object], rounds: int
+              ) -> tuple[list[float], list[float]]:
+    """Seconds per call of ``a`` and ``b``, alternating (one warm-up call each first)."""
+    a()
+    b()
+    times_a, times_b = [], []
+    for _ in range(rounds):
+        for fn, times in ((a, times_a), (b, times_b)):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    return times_a, times_b
+
+
+def bench_setup(name: str, setup: Setup, rounds: int) -> tuple[list[Row], str]:
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer, startup_s = build_trainer(setup, Path(tmp))
+        config = trainer.policy_config
+        torch.manual_seed(0)
+        replica = ReplicaTrainer(build_replica(config))
+        batch, _ = trainer.next_batch()
+        plain_batch = replica_batch(batch, config)
+        ours, theirs = alternate(trainer.optimizer_step, lambda: replica.step(plain_batch),
+                                 rounds)
+        b = setup.batch_size
+        rows = [Row(f"training samples/s, {setup.label}", "plain-torch replica",
+                    b / statistics.median(theirs), b / statistics.median(ours), "samples/s",
+                    extra={"config": name, "ours_s": ours, "replica_s": theirs})]
+        keys = data_keys(config)
+        one = trainer.test_windows.sample(np.array([0]), keys)
+        one_plain = replica_batch({k: torch.from_numpy(v) for k, v in one.items()}, config)
+        ema = trainer.ema.averaged.eval()
+        generator = torch.Generator()
+        ours, theirs = alternate(lambda: ema.predict_action(one, generator=generator),
+                                 lambda: replica.ema.predict(one_plain), rounds + 2)
+        rows.append(Row(f"DDIM-10 latency, 1 observation, {setup.label}", "plain-torch replica",
+                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
+                        higher_is_better=False, extra={"config": name}))
+        tuned = copy.deepcopy(ema)
+        tuned.tune(1, training=False)
+        ours, theirs = alternate(lambda: tuned.predict_action(one, generator=generator),
+                                 lambda: replica.ema.predict(one_plain), rounds + 2)
+        rows.append(Row(f"DDIM-10 latency, tuned for batch 1, {setup.label}",
+                        "plain-torch replica", 1e3 * statistics.median(theirs),
+                        1e3 * statistics.median(ours), "ms", higher_is_better=False,
+                        extra={"config": name}))
+        chosen = trainer.tuning
+        summary = {option: sum(1 for c in chosen.values() if c == option)
+                   for option in sorted(set(chosen.values()))}
+        note = (f"{name}: trainer start-up {startup_s:.1f} s (tuning included; "
+                f"{startup_s / statistics.median(rows[0].extra['ours_s']):.1f} steps); "
+                f"layer choices {summary}")
+        return rows, note
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--presets", default="tiny,small,paper")
-    parser.add_argument("--batch-size", type=int, default=64)
-    parser.add_argument("--steps", type=int, default=5)
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--bf16", action="store_true")
-    parser.add_argument("--compile", action="store_true")
+    parser.add_argument("--configs", default="paper96,paper64,state-check,state-paper")
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for preset in args.presets.split(","):
-            trainer = build_trainer(preset, args, Path(tmp))
-            loader_s = time_loader(trainer, 20)
-            with_loader, cpu_s = time_steps_with_loader(trainer, args.steps)
-            on_tensors = time_steps_on_tensors(trainer, args.steps)
-            rows.append((preset, trainer.policy_config.image_size, args.batch_size,
-                         with_loader, args.batch_size / with_loader, on_tensors,
-                         args.batch_size / on_tensors, loader_s * 1e3,
-                         100 * loader_s / with_loader, cpu_s))
-            device = trainer.device.type
-    header = ("preset", "image", "batch", "step s (zarr)", "samples/s (zarr)", "step s (tensors)",
-              "samples/s (tensors)", "loader ms", "loader %", "cpu s/step")
-    print(f"device={device} bf16={args.bf16} compile={args.compile} threads={args.threads}")
-    print(" | ".join(header))
-    for row in rows:
-        print(" | ".join([row[0], str(row[1]), str(row[2]), f"{row[3]:.3f}", f"{row[4]:.1f}",
-                          f"{row[5]:.3f}", f"{row[6]:.1f}", f"{row[7]:.2f}", f"{row[8]:.2f}",
-                          f"{row[9]:.3f}"]))
+    known = setups()
+    rows, notes = [], []
+    for name in args.configs.split(","):
+        if name not in known:
+            parser.error(f"--configs: unknown configuration {name!r}; known: "
+                         f"{', '.join(known)}")
+        print(f"… {name}", file=sys.stderr, flush=True)
+        setup_rows, note = bench_setup(name, known[name], args.rounds)
+        rows += setup_rows
+        notes.append(note)
+    emit("train", rows, "\n".join(notes + [
+        "cotrainctl's training step includes drawing and cropping its batch from memory; the "
+        "replica's reuses one pre-made batch. Values are medians of alternating rounds."]))
 
 
 if __name__ == "__main__":

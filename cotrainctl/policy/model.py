@@ -24,9 +24,10 @@ from torch import nn
 from torch.nn import functional as F
 
 from cotrainctl.data.normalizer import Normalizer
+from cotrainctl.policy import tuning
 from cotrainctl.policy.config import TARGET_DOMAIN, PolicyConfig
 from cotrainctl.policy.unet import ConditionalUnet1D
-from cotrainctl.policy.vision import CameraEncoder, center_crop, random_crop
+from cotrainctl.policy.vision import CameraEncoder, center_crop_hwc, random_crop_hwc
 
 LOWDIM_OBS: tuple[str, ...] = ("state", "target")
 NORMALIZED_FIELDS: tuple[str, ...] = ("state", "target", "action")
@@ -74,12 +75,9 @@ class DiffusionPolicy(nn.Module):
         self.n_action_steps = config.n_action_steps
         self.horizon = config.horizon
         self.norm = TensorNormalizer(normalizer, normalized_fields(config))
+        # each trunk stage runs NHWC until :meth:`tune` measures which format is faster
         self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
                                       for name in config.cameras})
-        # NHWC convolutions are ~20 % faster on CPU (oneDNN) and suit tensor cores on GPU
-        for param in self.cameras.parameters():
-            if param.ndim == 4:
-                param.data = param.data.contiguous(memory_format=torch.channels_last)
         self.unet = ConditionalUnet1D(config.action_dim, config.global_cond_dim,
                                       config.diffusion_step_embed_dim, config.down_dims,
                                       config.kernel_size, config.n_groups)
@@ -95,11 +93,15 @@ class DiffusionPolicy(nn.Module):
         return next(self.parameters()).device
 
     def _images(self, images: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1]."""
-        x = images.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+        """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1] (NHWC in memory).
+
+        The whole batch is cropped in one gather while still uint8 (a quarter of the bytes),
+        then scaled: the same numbers as scaling first.
+        """
         size = self.config.crop_size
-        x = random_crop(x, size, generator) if self.training else center_crop(x, size)
-        return x.contiguous(memory_format=torch.channels_last)
+        crops = (random_crop_hwc(images, size, generator) if self.training
+                 else center_crop_hwc(images, size))
+        return crops.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
 
     def embed(self, obs: Batch, generator: torch.Generator | None = None) -> torch.Tensor:
         """Observation embedding ``(B, embedding_dim)`` from tensors with an obs-horizon axis."""
@@ -140,6 +142,43 @@ class DiffusionPolicy(nn.Module):
             raise ValueError(f"strategy {self.config.strategy.name!r} conditions on a domain "
                              "code but none was given")
         return torch.cat([embedding, code.to(embedding.dtype)], dim=-1)
+
+    # -- speed -----------------------------------------------------------------------------
+    def sample_batch(self, batch_size: int) -> dict[str, torch.Tensor]:
+        """Zero observations and actions of ``batch_size`` samples (shapes only; for tuning)."""
+        config, device, steps = self.config, self.device, self.n_obs_steps
+        dims = {"state": config.state_dim, "target": config.target_dim,
+                "slider_state": config.slider_dim}
+        batch = {key: torch.zeros(batch_size, steps, dims[key], device=device)
+                 for key in config.lowdim_obs_keys}
+        for name in config.cameras:
+            batch[name] = torch.zeros(batch_size, steps, config.image_size, config.image_size, 3,
+                                      dtype=torch.uint8, device=device)
+        batch["action"] = torch.zeros(batch_size, self.horizon, config.action_dim, device=device)
+        return batch
+
+    def tune(self, batch_size: int, *, training: bool = True) -> dict[str, str]:
+        """Pick the fastest memory format / kernel of every tunable layer for this batch size.
+
+        Times forward + backward (``training``) or forward only (inference) per layer shape
+        (:func:`cotrainctl.policy.tuning.tune`); the weights and the numbers the model computes
+        are unchanged beyond float rounding. Returns the choices by layer name.
+        """
+        batch = self.sample_batch(batch_size)
+        code_dim = self.config.domain_code_dim
+
+        def forward() -> None:
+            was_training = self.training
+            self.train(training)
+            try:
+                embedding = self.embed(batch, torch.Generator().manual_seed(0))
+                code = torch.zeros(batch_size, code_dim, device=embedding.device)
+                cond = self.conditioning(embedding, code if code_dim else None)
+                self.denoising_loss(batch, cond, torch.Generator().manual_seed(0))
+            finally:
+                self.train(was_training)
+
+        return tuning.tune(self, forward, device=self.device, backward=training)
 
     # -- training --------------------------------------------------------------------------
     def denoising_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None

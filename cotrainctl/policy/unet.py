@@ -3,6 +3,8 @@
 The U-Net runs over the action chunk's time axis. Every residual block is modulated by FiLM
 (per-channel scale and bias) computed from the diffusion-step embedding concatenated with the
 global conditioning (observation features, plus a domain code for one-hot/CFG cotraining).
+Its convolutions are :class:`~cotrainctl.policy.tuning.TunedConv1d` (PyTorch's kernel until
+:func:`cotrainctl.policy.tuning.tune` measures an im2col matrix product faster for a shape).
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from typing import cast
 
 import torch
 from torch import nn
+
+from cotrainctl.policy.tuning import TunedConv1d
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -34,8 +38,8 @@ class Conv1dBlock(nn.Sequential):
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int
                  ) -> None:
-        super().__init__(nn.Conv1d(in_channels, out_channels, kernel_size,
-                                   padding=kernel_size // 2),
+        super().__init__(TunedConv1d(in_channels, out_channels, kernel_size,
+                                     padding=kernel_size // 2),
                          nn.GroupNorm(n_groups, out_channels), nn.Mish())
 
 
@@ -48,7 +52,7 @@ class ConditionalResidualBlock1D(nn.Module):
         self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size, n_groups)
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
-        self.residual: nn.Module = (nn.Conv1d(in_channels, out_channels, 1)
+        self.residual: nn.Module = (TunedConv1d(in_channels, out_channels, 1)
                                     if in_channels != out_channels else nn.Identity())
         self.out_channels = out_channels
 
@@ -80,7 +84,7 @@ class ConditionalUnet1D(nn.Module):
             last = index == len(in_out) - 1
             self.down.append(nn.ModuleList([
                 block(c_in, c_out), block(c_out, c_out),
-                nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity()]))
+                TunedConv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity()]))
         mid = dims[-1]
         self.mid = nn.ModuleList([block(mid, mid), block(mid, mid)])
         self.up = nn.ModuleList()
@@ -90,7 +94,7 @@ class ConditionalUnet1D(nn.Module):
                 nn.ConvTranspose1d(c_in, c_in, 4, 2, 1)]))
         start = down_dims[0]
         self.final_block = Conv1dBlock(start, start, kernel_size, n_groups)
-        self.final_conv = nn.Conv1d(start, input_dim, 1)
+        self.final_conv = TunedConv1d(start, input_dim, 1)
 
     def forward(self, sample: torch.Tensor, steps: torch.Tensor, global_cond: torch.Tensor,
                 return_final_activation: bool = False,

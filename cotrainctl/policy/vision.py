@@ -4,6 +4,10 @@ The ResNet18 is the standard one (7×7 stem, four stages of two basic blocks) wi
 BatchNorm replaced by GroupNorm(channels / 16), as in the paper's configs: batch statistics
 would mix the sim and target domains of a cotraining batch. The global average pool is
 replaced by a spatial softmax that returns the expected (x, y) of learned keypoints.
+
+The stem and each stage are :class:`~cotrainctl.policy.tuning.MemoryFormatted`: each runs in
+the memory format (NHWC or NCHW) that :func:`cotrainctl.policy.tuning.tune` measured fastest
+for its shape (NHWC until tuned). Crops index the whole batch at once.
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from cotrainctl.policy.tuning import MemoryFormatted
 
 
 def group_norm(channels: int) -> nn.GroupNorm:
@@ -44,15 +50,15 @@ class ResNet18Trunk(nn.Module):
 
     def __init__(self, width: int = 64) -> None:
         super().__init__()
-        self.stem = nn.Sequential(
+        self.stem = MemoryFormatted(
             nn.Conv2d(3, width, 7, 2, 3, bias=False), group_norm(width), nn.ReLU(inplace=True),
             nn.MaxPool2d(3, 2, 1))
         stages = []
         channels = width
         for index, out_channels in enumerate((width, 2 * width, 4 * width, 8 * width)):
             stride = 1 if index == 0 else 2
-            stages.append(nn.Sequential(BasicBlock(channels, out_channels, stride),
-                                        BasicBlock(out_channels, out_channels, 1)))
+            stages.append(MemoryFormatted(BasicBlock(channels, out_channels, stride),
+                                          BasicBlock(out_channels, out_channels, 1)))
             channels = out_channels
         self.stages = nn.Sequential(*stages)
         self.out_channels = channels
@@ -93,15 +99,45 @@ class CameraEncoder(nn.Module):
         return self.pool(self.trunk(images))
 
 
+def crop_offsets(n: int, height: int, width: int, size: int,
+                 generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random top and left offsets ``(n,)`` of ``size × size`` crops (tops drawn first)."""
+    tops = torch.randint(0, height - size + 1, (n,), generator=generator)
+    lefts = torch.randint(0, width - size + 1, (n,), generator=generator)
+    return tops, lefts
+
+
+def _crop_index(tops: torch.Tensor, lefts: torch.Tensor, size: int, device: torch.device
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    span = torch.arange(size)
+    rows = (tops[:, None] + span)[:, :, None]
+    cols = (lefts[:, None] + span)[:, None, :]
+    batch = torch.arange(len(tops))[:, None, None]
+    return batch.to(device), rows.to(device), cols.to(device)
+
+
 def random_crop(images: torch.Tensor, size: int, generator: torch.Generator | None) -> torch.Tensor:
-    """An independent random ``size × size`` crop per image of ``(N, C, H, W)``."""
+    """An independent random ``size × size`` crop per image of ``(N, C, H, W)``.
+
+    One gather over the whole batch; the result is NHWC in memory (``channels_last``).
+    """
     n, _, height, width = images.shape
     if size == height and size == width:
         return images
-    tops = torch.randint(0, height - size + 1, (n,), generator=generator).tolist()
-    lefts = torch.randint(0, width - size + 1, (n,), generator=generator).tolist()
-    return torch.stack([images[i, :, t:t + size, left:left + size]
-                        for i, (t, left) in enumerate(zip(tops, lefts, strict=True))])
+    batch, rows, cols = _crop_index(*crop_offsets(n, height, width, size, generator), size,
+                                    images.device)
+    return images[batch, :, rows, cols].permute(0, 3, 1, 2)  # indexing gives (N, c, c, C)
+
+
+def random_crop_hwc(images: torch.Tensor, size: int, generator: torch.Generator | None
+                    ) -> torch.Tensor:
+    """:func:`random_crop` of channel-last ``(N, H, W, C)`` images (the same offsets)."""
+    n, height, width, _ = images.shape
+    if size == height and size == width:
+        return images
+    batch, rows, cols = _crop_index(*crop_offsets(n, height, width, size, generator), size,
+                                    images.device)
+    return images[batch, rows, cols]
 
 
 def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
@@ -110,3 +146,11 @@ def center_crop(images: torch.Tensor, size: int) -> torch.Tensor:
     top = (height - size) // 2
     left = (width - size) // 2
     return images[..., top:top + size, left:left + size]
+
+
+def center_crop_hwc(images: torch.Tensor, size: int) -> torch.Tensor:
+    """The centre ``size × size`` crop of ``(N, H, W, C)``."""
+    height, width = images.shape[1:3]
+    top = (height - size) // 2
+    left = (width - size) // 2
+    return images[:, top:top + size, left:left + size]

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
+
+from cotrainctl.domains import check_alpha
 
 Device = Literal["auto", "cpu", "cuda"]
 
@@ -25,6 +27,9 @@ class TrainerConfig:
         device: ``auto`` (CUDA if available), ``cpu`` or ``cuda``.
         bf16: bfloat16 autocast of the forward pass.
         compile: ``torch.compile`` the loss computation.
+        tune: measure, at start-up, the fastest memory format / convolution kernel per layer
+            shape of the policy (:mod:`cotrainctl.policy.tuning`; a few seconds, cached per
+            process); off, every layer keeps its default (NHWC vision stages, PyTorch's conv1d).
         ema_power: EMA warm-up power.
         ema_max_decay: EMA maximum decay.
         log_every: steps between ``train_loss`` metrics (mean over those steps).
@@ -45,6 +50,7 @@ class TrainerConfig:
     device: Device = "auto"
     bf16: bool = False
     compile: bool = False
+    tune: bool = True
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     log_every: int = 50
@@ -63,13 +69,13 @@ class TrainerConfig:
                              f"({self.steps})")
         if self.lr <= 0:
             raise ValueError(f"train.lr must be > 0; got {self.lr}")
-        if not 0.0 <= self.alpha <= 1.0:
-            raise ValueError(f"train.alpha must be in [0, 1]; got {self.alpha}")
+        check_alpha(self.alpha, "train.alpha")
         if self.weight_decay < 0 or self.warmup_steps < 0:
             raise ValueError("train.weight_decay and train.warmup_steps must be >= 0; got "
                              f"{self.weight_decay} and {self.warmup_steps}")
-        if self.device not in ("auto", "cpu", "cuda"):
-            raise ValueError(f"train.device must be one of auto, cpu, cuda; got {self.device!r}")
+        if self.device not in get_args(Device):
+            raise ValueError(f"train.device must be one of {', '.join(get_args(Device))}; "
+                             f"got {self.device!r}")
         if not all(0 <= b < 1 for b in self.betas):
             raise ValueError(f"train.betas must be in [0, 1); got {list(self.betas)}")
         return self

@@ -3,6 +3,10 @@
 The decay warms up as ``1 − (1 + step)^−power``, clipped to ``max_decay`` (the schedule of
 Diffusion Policy's EMAModel, power 0.75, max 0.9999): early averages forget the random
 initialisation quickly, late ones average over thousands of steps.
+
+One update is two multi-tensor kernels: a ``lerp`` over all parameters (avg ← avg + (1 − d)·
+(p − avg), one pass over the weights instead of a multiply and an add) and a copy of all
+buffers. The decay is a Python number, so an update never waits on the device.
 """
 
 from __future__ import annotations
@@ -42,12 +46,18 @@ class EMA:
     def update(self, model: nn.Module) -> None:
         """Blend the model's current weights into the average."""
         decay = self.decay()
-        averaged = list(self.averaged.parameters())
+        averaged: list[torch.Tensor] = list(self.averaged.parameters())
         current = [p.detach() for p in model.parameters()]
         if len(averaged) != len(current):
             raise ValueError("EMA: the model's parameters differ from the averaged copy's")
-        torch._foreach_mul_(averaged, decay)
-        torch._foreach_add_(averaged, current, alpha=1.0 - decay)
-        for averaged_buffer, buffer in zip(self.averaged.buffers(), model.buffers(), strict=True):
-            averaged_buffer.copy_(buffer)
+        if decay == 0.0:
+            torch._foreach_copy_(averaged, current)
+        else:
+            torch._foreach_lerp_(averaged, current, 1.0 - decay)
+        averaged_buffers = list(self.averaged.buffers())
+        buffers = list(model.buffers())
+        if len(averaged_buffers) != len(buffers):
+            raise ValueError("EMA: the model's buffers differ from the averaged copy's")
+        if buffers:
+            torch._foreach_copy_(averaged_buffers, buffers)
         self.step_count += 1

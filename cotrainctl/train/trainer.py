@@ -31,8 +31,11 @@ import torch
 from cotrainctl.data.mixture import MixtureSampler
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.data.sequence import LOWDIM_TRAIN_KEYS, SequenceSampler, WindowData
-from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN, PolicyConfig
-from cotrainctl.policy.model import DiffusionPolicy, normalized_fields
+from cotrainctl.policy import tuning
+from cotrainctl.policy.base import Policy, PolicyConfigLike
+from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN
+from cotrainctl.policy.model import normalized_fields
+from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import (
     CheckpointContents,
     code_version,
@@ -54,11 +57,19 @@ from cotrainctl.train.strategies import make_strategy
 
 #: seed of the fixed noise used by the offline metrics (same for every checkpoint)
 EVAL_SEED = 1234
+#: AdamW's fused kernel: one pass over each tensor for the whole update (on a 2-core CPU the
+#: update of the paper policy's 89 M parameters takes ~0.07 s fused, ~0.2 s looped per tensor
+#: and ~0.4 s with the multi-tensor ``foreach`` ops, which allocate intermediates)
+OPTIMIZER_KERNEL: dict[str, Any] = {"fused": True, "foreach": False}
 
 
 @dataclass(frozen=True)
 class Progress:
-    """One progress report."""
+    """One progress report (after every step).
+
+    ``loss`` is the newest denoising loss read from the device: the first step's, then that of
+    the last step of each ``log_every`` interval (the step never waits to read its loss).
+    """
 
     step: int
     steps: int
@@ -95,7 +106,7 @@ class TrainResult:
     final_loss: float = float("nan")
 
 
-def data_keys(config: PolicyConfig) -> list[str]:
+def data_keys(config: PolicyConfigLike) -> list[str]:
     """Dataset fields a policy trains on."""
     slider = ["slider_state"] if config.uses_state else []
     return [*LOWDIM_TRAIN_KEYS, *slider, *config.cameras]
@@ -140,7 +151,7 @@ class Trainer:
             (finetuning); its policy config is used instead of ``policy_config``.
     """
 
-    def __init__(self, policy_config: PolicyConfig, config: TrainerConfig, data: TrainData,
+    def __init__(self, policy_config: PolicyConfigLike, config: TrainerConfig, data: TrainData,
                  workdir: Path, *, data_ids: dict[str, str] | None = None,
                  on_progress: ProgressCallback | None = None,
                  on_metric: MetricCallback | None = None, init_from: Path | None = None) -> None:
@@ -157,29 +168,35 @@ class Trainer:
         self.normalizer = init.normalizer if init else self._fit_normalizer()
         self._build_samplers()
         torch.manual_seed(config.seed)
-        self.policy = DiffusionPolicy(self.policy_config, self.normalizer)
+        self.policy = build_policy(self.policy_config, self.normalizer)  # its registered class
         if init is not None:
             self.policy.load_state_dict(init.ema_weights)
         self.policy.to(self.device).train()
         self.ema = EMA(self.policy, config.ema_power, config.ema_max_decay)
+        #: memory format / kernel per tunable layer of the trained policy. The EMA copy, the
+        #: evaluated one, keeps the defaults, so that a loaded checkpoint computes its numbers.
+        self.tuning: dict[str, str] = {}
+        if config.tune and hasattr(self.policy, "tune"):
+            self.tuning = self.policy.tune(config.batch_size)
         self.strategy = make_strategy(self.policy).to(self.device)
-        # foreach: one kernel per op over all tensors (the per-tensor loop costs ~10 % of a
-        # tiny-preset CPU step)
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.lr,
                                            betas=config.betas, weight_decay=config.weight_decay,
-                                           foreach=True)
+                                           **OPTIMIZER_KERNEL)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, cosine_with_warmup(config.warmup_steps, config.steps))
         self.generator = torch.Generator().manual_seed(config.seed + 1)
         self.step = 0
         self.loss_window: list[float] = []
+        #: losses of the steps since the last read, still on the device (read when logging)
+        self._pending_losses: list[torch.Tensor] = []
+        self._shown_loss = float("nan")
         self.metrics: dict[int, dict[str, float]] = {}
         self._loss_fn = self._compute_loss
         if config.compile:
             self._loss_fn = torch.compile(self._compute_loss)
 
     # -- setup -----------------------------------------------------------------------------
-    def _check_images(self, config: PolicyConfig) -> None:
+    def _check_images(self, config: PolicyConfigLike) -> None:
         for role, data in self._named_data():
             for camera in config.cameras:
                 if camera not in data.arrays:
@@ -250,8 +267,11 @@ class Trainer:
             regularizer = self.strategy.regularizer(embedding.float(), domains)
         return denoising + regularizer, denoising, embedding
 
-    def train_step(self) -> float:
-        """One optimizer step; returns the denoising loss of the batch."""
+    def optimizer_step(self) -> torch.Tensor:
+        """One optimizer step; returns the batch's denoising loss as a tensor on the device.
+
+        Nothing in it waits for the device (no ``.item()``): the loss is read when logged.
+        """
         batch, domains = self.next_batch()
         loss, denoising, embedding = self._loss_fn(batch, domains)
         self.optimizer.zero_grad(set_to_none=True)
@@ -261,23 +281,41 @@ class Trainer:
         self.ema.update(self.policy)
         self.strategy.after_step(embedding.float(), domains)
         self.step += 1
-        return float(denoising.detach())
+        return denoising.detach()
+
+    def train_step(self) -> float:
+        """One optimizer step; returns the denoising loss of the batch (read from the device)."""
+        return float(self.optimizer_step())
+
+    def _read_losses(self) -> None:
+        """Move the pending device losses into ``loss_window`` (one read for all of them)."""
+        if self._pending_losses:
+            self.loss_window.extend(torch.stack(self._pending_losses).float().tolist())
+            self._pending_losses = []
+            self._shown_loss = self.loss_window[-1]
 
     # -- the loop --------------------------------------------------------------------------
-    def run(self) -> TrainResult:
-        """Train to ``steps`` (resuming if possible); returns the checkpoints written."""
+    def run(self, until: int | None = None) -> TrainResult:
+        """Train to ``steps`` (resuming if possible); returns the checkpoints written.
+
+        ``until`` stops earlier, after everything of step ``until`` (logging, a milestone) is
+        done, on the full run's schedule: a later ``run()`` continues exactly as the
+        uninterrupted run would (adaptive sweeps train in rungs this way).
+        """
         self.resume()
         milestones = set(self.config.checkpoint_steps())
         started, first_step = time.perf_counter(), self.step
-        loss = float("nan")
-        while self.step < self.config.steps:
-            loss = self.train_step()
-            self.loss_window.append(loss)
+        end = self.config.steps if until is None else min(until, self.config.steps)
+        while self.step < end:
+            self._pending_losses.append(self.optimizer_step())
+            if self.step == first_step + 1:
+                self._read_losses()  # the progress shows a loss from the first step on
             rate = (self.step - first_step) * self.config.batch_size / max(
                 1e-9, time.perf_counter() - started)
-            if self.on_progress is not None:
-                self.on_progress(Progress(self.step, self.config.steps, loss, rate))
+            if self.on_progress is not None:  # the loss shown is the newest one read
+                self.on_progress(Progress(self.step, self.config.steps, self._shown_loss, rate))
             if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+                self._read_losses()
                 self._emit("train_loss", float(np.mean(self.loss_window)), self.step)
                 self.loss_window = []
             if self.step in milestones:
@@ -287,7 +325,8 @@ class Trainer:
                 self.save(milestone=True)
             elif self.step % self.config.save_every == 0:
                 self.save(milestone=False)
-        return TrainResult(self.root, sorted(milestones), dict(self.metrics), loss)
+        self._read_losses()
+        return TrainResult(self.root, sorted(milestones), dict(self.metrics), self._shown_loss)
 
     def _emit(self, name: str, value: float, step: int) -> None:
         if self.on_metric is not None:
@@ -303,7 +342,7 @@ class Trainer:
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
         """Offline metrics of the EMA policy on the target test windows (:func:`offline_metrics`)."""
-        policy = cast(DiffusionPolicy, self.ema.averaged).eval()
+        policy = cast(Policy, self.ema.averaged).eval()
         generator = torch.Generator().manual_seed(EVAL_SEED)
         windows = self.evaluation_windows()
         losses, errors, still = [], [], []
@@ -332,10 +371,12 @@ class Trainer:
     def _info(self) -> dict[str, Any]:
         return {"step": self.step, "steps": self.config.steps, "code_version": code_version(),
                 "data": self.data_ids, "metrics": self.metrics.get(self.step, {}),
-                "trainer": self.config.to_dict(), "written_at": time.time()}
+                "trainer": self.config.to_dict(), "tuning": self.tuning,
+                "written_at": time.time()}
 
     def save(self, *, milestone: bool) -> Path:
         """Write the resumable state at the current step and point LATEST at it."""
+        self._read_losses()
         optimizer_tensors, groups = optimizer_state(self.optimizer)
         strategy_tensors, strategy_data = self.strategy.state()
         tensors = {f"optimizer.{k}": v for k, v in optimizer_tensors.items()}
@@ -347,7 +388,8 @@ class Trainer:
                  "sampler": self.mixture.state_dict(), "ema_step": self.ema.step_count,
                  "strategy": strategy_data, "loss_window": self.loss_window,
                  "metrics": {str(k): v for k, v in self.metrics.items()},
-                 "milestones": sorted(int(m) for m in self._kept_milestones(milestone))}
+                 "milestones": sorted(int(m) for m in self._kept_milestones(milestone)),
+                 "tuning": self.tuning}
         folder = write_checkpoint(self.root / str(self.step), CheckpointContents(
             config=self.policy_config, normalizer=self.normalizer,
             ema_weights=self.ema.averaged.state_dict(), info=self._info(),
@@ -373,17 +415,24 @@ class Trainer:
         contents = read_checkpoint(folder, with_state=True)
         state = contents.state or {}
         tensors = contents.state_tensors or {}
+        if state.get("tuning") and hasattr(self.policy, "tune"):
+            self.tuning = dict(state["tuning"])  # compute with the kernels the run started with
+            tuning.apply(self.policy, self.tuning)
         self.policy.load_state_dict(contents.model_weights or {})
         self.ema.averaged.load_state_dict(contents.ema_weights)
         self.ema.step_count = int(state["ema_step"])
         load_optimizer_state(self.optimizer, _strip(tensors, "optimizer."),
                              state["optimizer_groups"])
+        for group in self.optimizer.param_groups:  # states saved by other versions name theirs
+            group.update(OPTIMIZER_KERNEL)
+        match_state_layouts(self.optimizer)
         load_scheduler_state(self.scheduler, state["scheduler"])
         self.mixture.load_state_dict(state["sampler"])
         self.strategy.load_state(_strip(tensors, "strategy."), state["strategy"])
         self.generator.set_state(tensors["rng.generator"])
         torch.set_rng_state(tensors["rng.torch"])
         self.loss_window = list(state["loss_window"])
+        self._pending_losses = []
         self.metrics = {int(k): v for k, v in state["metrics"].items()}
         self.step = int(state["step"])
         return True
@@ -391,6 +440,22 @@ class Trainer:
     def checkpoint_dir(self, step: int) -> Path:
         """The workdir folder of a checkpoint step."""
         return self.root / str(step)
+
+
+def match_state_layouts(optimizer: torch.optim.Optimizer) -> None:
+    """Lay every per-parameter state tensor out in memory like its parameter.
+
+    Saved states are contiguous (NCHW) while NHWC-stage weights are not, and the fused AdamW
+    kernel walks a parameter, its gradient and its moments as flat memory alike: a moment in
+    another layout would be updated with the wrong elements.
+    """
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            state = optimizer.state.get(param, {})
+            for name, value in state.items():
+                if (torch.is_tensor(value) and value.shape == param.shape
+                        and value.stride() != param.stride()):
+                    state[name] = torch.empty_like(param, dtype=value.dtype).copy_(value)
 
 
 def stand_still_actions(batch: dict[str, torch.Tensor], horizon: int) -> torch.Tensor:
