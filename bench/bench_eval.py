@@ -1,28 +1,41 @@
-"""Evaluation throughput: trials per hour with K = 1, 2 envs, batched inference, pruning savings.
+"""Evaluation throughput: rollouts per second with K environments, against K = 1 of the same run.
 
-    python bench/bench_eval.py                       # tiny policy, 96 px, target env
-    python bench/bench_eval.py --preset paper --trials 4 --time-limit 5
+    python bench/bench_eval.py                    # K = 1, 2, 4; tiny policy, 96 px, target env
+    python bench/bench_eval.py --k 1,2,4,8        # on a machine with the cores for it
+    python bench/bench_eval.py --preset paper --trials 8 --time-limit 3
 
-The policy is a randomly initialised diffusion policy of the chosen preset (the cost of a
-rollout does not depend on the weights); it never succeeds, so every trial runs to the time
-limit, the worst case of an evaluation. The pruning section replays the Bayesian rounds on
-synthetic checkpoints with known success rates.
+The policy is a randomly initialised diffusion policy of the chosen preset, written as a
+checkpoint (normalizer fitted on a small synthetic dataset) and loaded back the way the ``eval``
+task loads one: the cost of a rollout does not depend on the weights. It never succeeds, so
+every trial runs to the time limit, the worst case of an evaluation. The same trials run with a
+hold policy (no inference) to show what the environments alone scale to. Every K runs the same
+trials after a warm-up, the K taking turns; each figure is the best of ``--repeats`` runs.
+Further sections: the cost of batched inference per sample, and the Bayesian pruning replay on
+synthetic checkpoints. About 1–2 minutes on 2 idle cores with the defaults.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np  # noqa: E402
+from _common import Row, emit  # noqa: E402
 
 
-def make_policy(preset: str, image_size: int):  # noqa: ANN201 (torch module)
+def make_policy(preset: str, image_size: int, folder: Path):  # noqa: ANN201 (torch module)
+    """A random policy of ``preset``, written as a checkpoint in ``folder`` and loaded back."""
     import torch
 
     from cotrainctl.data.normalizer import Normalizer
     from cotrainctl.policy.config import PolicyConfig
     from cotrainctl.policy.model import DiffusionPolicy
+    from cotrainctl.train.checkpoint import CheckpointContents, load_policy, write_checkpoint
 
     rng = np.random.default_rng(0)
     normalizer = Normalizer.fit([{"state": rng.uniform(0.2, 0.9, (100, 3)),
@@ -31,11 +44,22 @@ def make_policy(preset: str, image_size: int):  # noqa: ANN201 (torch module)
                                 ("state", "target", "action"))
     torch.manual_seed(0)
     config = PolicyConfig.from_preset(preset, image_size=image_size)
-    return DiffusionPolicy(config, normalizer).eval()
+    policy = DiffusionPolicy(config, normalizer)
+    write_checkpoint(folder, CheckpointContents(config=config, normalizer=normalizer,
+                                                ema_weights=policy.state_dict(),
+                                                info={"step": 0}))
+    return load_policy(folder)
 
 
 def bench_rollouts(policy, env: str, image_size: int, trials: int, time_limit_s: float,
-                   n_envs: int) -> dict[str, float]:
+                   ks: list[int], repeats: int) -> dict[int, dict[str, float]]:
+    """Best-of-``repeats`` wall time of ``trials`` rollouts for every K in ``ks``.
+
+    The engines of all K are built (and warmed up) first; the runs then take turns — K = 1, 2,
+    4, K = 1, 2, 4, … — so that a change of the machine's load hits every K alike.
+    """
+    from contextlib import ExitStack
+
     from cotrainctl.evaluate import (
         RolloutConfig,
         RolloutEngine,
@@ -47,19 +71,44 @@ def bench_rollouts(policy, env: str, image_size: int, trials: int, time_limit_s:
     factory = SimEnvFactory(env, image_size=image_size, time_limit_s=time_limit_s)
     specs = [TrialSpec(i, ic) for i, ic in
              enumerate(evaluation_initial_conditions(env, 0, trials))]
-    with RolloutEngine(factory, RolloutConfig(time_limit_s=time_limit_s), n_envs=n_envs,
-                       n_obs_steps=policy.n_obs_steps) as engine:
-        engine.run(policy, specs[:n_envs])  # warm-up: diagrams built, first renders done
-        start = time.perf_counter()
-        results = engine.run(policy, specs)
-        wall = time.perf_counter() - start
-    simulated = sum(r.duration_s for r in results)
-    return {"wall_s": wall, "trials_per_hour": 3600 * len(results) / wall,
-            "sim_s_per_wall_s": simulated / wall,
-            "paper_trials_per_hour": 3600 * simulated / wall / 75.0}
+    config = RolloutConfig(time_limit_s=time_limit_s)
+    walls: dict[int, list[float]] = {k: [] for k in ks}
+    cpus: dict[int, list[float]] = {k: [] for k in ks}
+    loads: dict[int, list[float]] = {k: [] for k in ks}
+    simulated: dict[int, float] = {}
+    with ExitStack() as stack:
+        engines = {k: stack.enter_context(RolloutEngine(factory, config, n_envs=k,
+                                                        n_obs_steps=policy.n_obs_steps))
+                   for k in ks}
+        for k, engine in engines.items():
+            engine.run(policy, specs[:k])  # warm-up: diagrams built, first renders done
+        for _ in range(repeats):
+            for k, engine in engines.items():
+                start, cpu = time.perf_counter(), cpu_seconds(engine.worker_pids)
+                results = engine.run(policy, specs)
+                walls[k].append(time.perf_counter() - start)
+                cpus[k].append(cpu_seconds(engine.worker_pids) - cpu)
+                loads[k].append(os.getloadavg()[0])
+                simulated[k] = sum(r.duration_s for r in results)
+    return {k: {"wall_s": min(walls[k]), "rollouts_per_s": trials / min(walls[k]),
+                "sim_s_per_wall_s": simulated[k] / min(walls[k]),
+                "cpu_s_per_rollout": min(cpus[k]) / trials,
+                "load": float(np.mean(loads[k]))} for k in ks}
+
+
+def cpu_seconds(pids: list[int]) -> float:
+    """CPU time (user + system) used so far by this process and the processes ``pids``."""
+    times = os.times()
+    total = times.user + times.system
+    ticks = os.sysconf("SC_CLK_TCK")
+    for pid in pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    return total
 
 
 def bench_inference(policy, batch_sizes: list[int], repeats: int) -> dict[int, float]:
+    """Milliseconds per ``predict_action`` call for each batch size."""
     import torch
 
     side = policy.config.image_size
@@ -80,6 +129,7 @@ def bench_inference(policy, batch_sizes: list[int], repeats: int) -> dict[int, f
 
 
 def bench_pruning(sweeps: int) -> list[tuple[str, float, float, float]]:
+    """Trials used, true best kept and picked, for simulated sweeps with known rates."""
     from cotrainctl.evaluate.pruning import simulate_sweep
 
     rng = np.random.default_rng(0)
@@ -95,59 +145,85 @@ def bench_pruning(sweeps: int) -> list[tuple[str, float, float, float]]:
     return rows
 
 
+def _k_list(text: str) -> list[int]:
+    try:
+        values = sorted({int(v) for v in text.split(",") if v.strip()})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--k takes comma-separated positive integers, got "
+                                         f"{text!r}") from None
+    if not values or values[0] < 1:
+        raise argparse.ArgumentTypeError(f"--k takes comma-separated positive integers, got "
+                                         f"{text!r}")
+    return values if values[0] == 1 else [1, *values]  # K = 1 is the reference
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="target")
     parser.add_argument("--preset", default="tiny")
     parser.add_argument("--image-size", type=int, default=96)
-    parser.add_argument("--trials", type=int, default=4)
-    parser.add_argument("--time-limit", type=float, default=5.0)
-    parser.add_argument("--envs", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--k", type=_k_list, default=[1, 2, 4],
+                        help="environment counts, comma-separated (K = 1 is always measured)")
+    parser.add_argument("--trials", type=int, default=8,
+                        help="trials per run (a multiple of every K keeps the envs busy)")
+    parser.add_argument("--time-limit", type=float, default=3.0)
+    parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--sweeps", type=int, default=300)
-    parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads for inference (1 is robust on a busy machine: "
-                             "OpenMP barriers stall badly when cores are oversubscribed)")
+                        help="torch threads of the K = 1 run (1 is robust on a busy machine: "
+                             "OpenMP barriers stall badly when cores are oversubscribed); "
+                             "with K > 1 the engine uses the cores the workers leave")
+    parser.add_argument("--skip-extras", action="store_true",
+                        help="only the rollout table (no inference or pruning sections)")
     args = parser.parse_args()
-
-    import os
 
     import torch
 
-    torch.set_num_threads(args.threads)
-    policy = make_policy(args.preset, args.image_size).to(args.device)
-    print(f"# rollouts: env {args.env}, preset {args.preset}, {args.image_size} px, "
-          f"{args.trials} trials of {args.time_limit:g} s, {os.cpu_count()} cores, "
-          f"{args.device}, {args.threads} torch thread(s), load average "
-          f"{os.getloadavg()[0]:.1f}")
-    print(f"{'K':>3} {'wall s':>8} {'trials/h':>10} {'sim s/wall s':>13} {'75 s trials/h':>14} "
-          f"{'speed-up':>9}")
     from cotrainctl.evaluate.scripted import HoldPolicy
 
-    for label, controller in (("diffusion policy", policy), ("no inference (hold)", HoldPolicy())):
-        print(f"## {label}")
-        base = None
-        for n_envs in args.envs:
-            row = bench_rollouts(controller, args.env, args.image_size, args.trials,
-                                 args.time_limit, n_envs)
-            base = base or row["trials_per_hour"]
-            print(f"{n_envs:>3} {row['wall_s']:>8.1f} {row['trials_per_hour']:>10.0f} "
-                  f"{row['sim_s_per_wall_s']:>13.2f} {row['paper_trials_per_hour']:>14.1f} "
-                  f"{row['trials_per_hour'] / base:>9.2f}")
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        policy = make_policy(args.preset, args.image_size, Path(tmp) / "checkpoint")
+    print(f"# rollouts: env {args.env}, preset {args.preset}, {args.image_size} px, "
+          f"{args.trials} trials of {args.time_limit:g} s, K = {args.k}, "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}", flush=True)
+    rows: list[Row] = []
+    loads: list[float] = []
+    for label, controller in (("diffusion policy", policy), ("hold policy", HoldPolicy())):
+        runs = bench_rollouts(controller, args.env, args.image_size, args.trials,
+                              args.time_limit, args.k, args.repeats)
+        reference = runs[1]["rollouts_per_s"]
+        for n_envs, run in runs.items():
+            loads.append(run["load"])
+            print(f"  {label}, K = {n_envs}: {run['rollouts_per_s']:.3f} rollouts/s "
+                  f"(× {run['rollouts_per_s'] / reference:.2f}), "
+                  f"{run['sim_s_per_wall_s']:.2f} sim s per wall s, "
+                  f"{run['cpu_s_per_rollout']:.2f} CPU s per rollout, load {run['load']:.2f}",
+                  flush=True)
+            rows.append(Row(f"rollouts/s, {label}, K = {n_envs}", "K = 1, same run", reference,
+                            run["rollouts_per_s"], "rollouts/s",
+                            extra={"k": n_envs, "wall_s": run["wall_s"], "load": run["load"],
+                                   "sim_s_per_wall_s": run["sim_s_per_wall_s"],
+                                   "cpu_s_per_rollout": run["cpu_s_per_rollout"]}))
 
-    batches = sorted({1, *args.envs, 4, 8})
-    ms = bench_inference(policy, batches, repeats=5)
-    print(f"\n# batched inference (DDIM {policy.config.num_inference_steps} steps)")
-    print(f"{'batch':>5} {'ms/call':>9} {'ms/sample':>10} {'speed-up vs batch 1':>20}")
-    for batch in batches:
-        print(f"{batch:>5} {ms[batch]:>9.1f} {ms[batch] / batch:>10.1f} "
-              f"{ms[1] * batch / ms[batch]:>20.2f}")
-
-    print(f"\n# Bayesian pruning, rounds 50/50/100 of 200 trials, {args.sweeps} simulated sweeps")
-    print(f"{'true success rates':<32} {'trials used':>12} {'kept true best':>15} "
-          f"{'picked true best':>17}")
-    for rates, fraction, kept, picked in bench_pruning(args.sweeps):
-        print(f"{rates:<32} {fraction:>11.0%} {kept:>15.1%} {picked:>17.1%}")
+    extras = ""
+    if not args.skip_extras:
+        batches = sorted({1, *args.k})
+        ms = bench_inference(policy, batches, repeats=5)
+        for batch in batches[1:]:
+            rows.append(Row(f"ms per sample, batched inference, batch {batch}", "batch 1",
+                            ms[1], ms[batch] / batch, "ms/sample", higher_is_better=False))
+        lines = [f"Bayesian pruning, rounds 50/50/100 of 200 trials, {args.sweeps} simulated "
+                 f"sweeps", f"{'true success rates':<32} {'trials used':>12} "
+                 f"{'kept true best':>15} {'picked true best':>17}"]
+        for rates, fraction, kept, picked in bench_pruning(args.sweeps):
+            lines.append(f"{rates:<32} {fraction:>11.0%} {kept:>15.1%} {picked:>17.1%}")
+        extras = "\n" + "\n".join(lines)
+    notes = (f"env {args.env}, preset {args.preset} (random weights, never succeeds), "
+             f"{args.image_size} px, {args.trials} trials of {args.time_limit:g} s per run, best "
+             f"of {args.repeats}; K = 1 with {args.threads} torch thread(s); load average during "
+             f"the runs {min(loads):.2f}–{max(loads):.2f}" + extras)
+    emit("eval", rows, notes)
 
 
 if __name__ == "__main__":

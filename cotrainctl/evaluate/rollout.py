@@ -6,20 +6,24 @@ action aligned with the newest observation, as in diffusion_policy), then the po
 again. A trial ends at success, at an environment failure (e.g. the slider left the table) or at
 the time limit.
 
-With ``n_envs = K > 1`` the environments live in K worker processes (spawned, so Drake and
-rendering state never cross a fork) that step in parallel, and the policy runs one batched
-inference per chunk for all running trials. Sequential and vectorized runs share the per-trial
-logic (:class:`TrialRunner`), so deterministic controllers give the same outcomes with any K;
-stochastic policies get sampling noise seeded per trial (see :meth:`RolloutEngine._generator_for`).
+With ``n_envs = K > 1`` the environments live in K worker processes
+(:mod:`cotrainctl.evaluate.vector`: spawned, single-threaded, images through shared memory)
+that step while this process runs the policy for the trials whose observation is already back:
+simulation and inference overlap. Sequential and vectorized runs share the per-trial logic
+(:class:`TrialRunner`) and each trial draws its sampling noise from its own generator (seeded
+by the evaluation seed and the trial), so the outcomes do not depend on K or on timing. An
+environment whose ``step`` takes ``render=`` (``PushTEnv``) renders only the steps whose
+observation the policy will see (the last ``n_obs_steps`` of a chunk; every step of a video
+trial).
 """
 
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
-import traceback
+import sys
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,10 +40,16 @@ from cotrainctl.evaluate.protocol import (
     TrialResult,
     VideoFrame,
 )
+from cotrainctl.evaluate.vector import (
+    EnvWorker,
+    RolloutWorkerError,
+    available_cores,
+    start_workers,
+    wait_any,
+)
 
-
-class RolloutWorkerError(RuntimeError):
-    """An environment worker process failed; the message carries its traceback."""
+__all__ = ["RolloutEngine", "RolloutWorkerError", "TrialRunner", "TrialSpec",
+           "initial_condition_values", "run_trials", "trials_per_hour"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +70,9 @@ class TrialRunner:
         self.config = config
         self.n_obs_steps = n_obs_steps
         self._spec: TrialSpec | None = None
+        #: the env can leave a step's images out (``step(action, render=False)``): only the
+        #: observations the policy will see next are rendered
+        self._render_on_demand = _accepts_render_flag(env)
 
     def start(self, spec: TrialSpec) -> dict[str, np.ndarray]:
         """Reset the environment to the trial's initial condition; the stacked first observation."""
@@ -101,8 +114,14 @@ class TrialRunner:
         """Execute a chunk of actions; the result if the trial ended, else the new stacked obs."""
         if self._spec is None:
             raise RuntimeError("execute() called before start()")
-        for action in np.asarray(actions, dtype=np.float64).reshape(-1, 2):
-            obs, info = self.env.step(action)
+        actions = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+        observed_from = len(actions) - self.n_obs_steps  # these steps end up in the history
+        for index, action in enumerate(actions):
+            if self._render_on_demand:
+                obs, info = self.env.step(action,
+                                          render=self._record_video or index >= observed_from)
+            else:
+                obs, info = self.env.step(action)
             self._steps += 1
             self._history.append(obs)
             self._sample_behaviour(info)
@@ -144,6 +163,16 @@ class TrialRunner:
             goal_overhead=self._goal_overhead)
         self._spec = None
         return result
+
+
+def _accepts_render_flag(env: Any) -> bool:
+    """Whether ``env.step`` takes ``render=`` (``cotrainctl.sim.PushTEnv`` does)."""
+    import inspect
+
+    try:
+        return "render" in inspect.signature(env.step).parameters
+    except (TypeError, ValueError):  # a builtin or an object without a signature
+        return False
 
 
 def initial_condition_values(initial_condition: Any) -> Any:
@@ -198,99 +227,49 @@ class _LocalSlot:
         self.runner.env.close()
 
 
-def _worker_main(conn: Any, env_factory: EnvFactory, config: RolloutConfig,
-                 n_obs_steps: int) -> None:
-    """Entry point of an environment worker: serve start/execute commands until 'close'."""
-    env = None
-    try:
-        env = env_factory()
-        runner = TrialRunner(env, config, n_obs_steps)
-        conn.send(("ready", None))
-        while True:
-            command, payload = conn.recv()
-            if command == "close":
-                break
-            conn.send(("ok", getattr(runner, command)(payload)))
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except Exception:  # noqa: BLE001 - the parent re-raises it with the traceback
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        if env is not None:
-            env.close()
-        conn.close()
-
-
-class _RemoteSlot:
-    """A TrialRunner in a spawned worker process."""
-
-    def __init__(self, context: Any, env_factory: EnvFactory, config: RolloutConfig,
-                 n_obs_steps: int) -> None:
-        self._conn, child = context.Pipe()
-        self._process = context.Process(target=_worker_main,
-                                        args=(child, env_factory, config, n_obs_steps),
-                                        daemon=True)
-        self._process.start()
-        child.close()
-
-    def wait_ready(self) -> None:
-        self.receive()
-
-    def send(self, command: str, payload: Any) -> None:
-        self._conn.send((command, payload))
-
-    def receive(self) -> Any:
-        try:
-            status, reply = self._conn.recv()
-        except EOFError:
-            raise RolloutWorkerError(
-                f"environment worker (pid {self._process.pid}) exited unexpectedly "
-                f"with code {self._process.exitcode}") from None
-        if status == "error":
-            raise RolloutWorkerError(f"environment worker failed:\n{reply}")
-        return reply
-
-    def close(self) -> None:
-        try:
-            self._conn.send(("close", None))
-        except (BrokenPipeError, OSError):
-            pass
-        self._process.join(timeout=10)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join()
-        self._conn.close()
-
-
 # -- the rollout loop -----------------------------------------------------------------------------
 
 class RolloutEngine:
-    """Runs trials of one policy in ``n_envs`` environments with batched inference.
+    """Runs trials of one policy in ``n_envs`` environments, overlapping simulation and inference.
+
+    With ``n_envs = 1`` the environment lives in this process. With more, each lives in a worker
+    process (:mod:`cotrainctl.evaluate.vector`); the loop here infers for whichever trials have a
+    new observation while the other workers are still stepping, so the policy's denoiser and the
+    simulation run at the same time. A policy that sets ``accepts_generator_list`` gets every
+    waiting trial in one batched call (one noise generator per row); any other policy is called
+    once per trial with that trial's generator, which is exactly what a sequential run does.
+    Either way a trial's outcome does not depend on ``n_envs`` or on timing.
 
     The environments are created once and reused for every :meth:`run`; close the engine (or use
     it as a context manager) to stop the worker processes.
+
+    Args:
+        env_factory: builds one environment (picklable: it is sent to the workers).
+        config: how trials are run.
+        n_envs: environments stepping in parallel.
+        n_obs_steps: the observation horizon of the policies to be run.
+        inference_threads: torch threads of this process during :meth:`run` when ``n_envs`` >
+            1 (default: the cores left over by the workers, at least 1); with one environment
+            torch's setting is left alone.
     """
 
     def __init__(self, env_factory: EnvFactory, config: RolloutConfig, *, n_envs: int = 1,
-                 n_obs_steps: int = 2) -> None:
+                 n_obs_steps: int = 2, inference_threads: int | None = None) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        if inference_threads is not None and inference_threads < 1:
+            raise ValueError(f"inference_threads must be >= 1, got {inference_threads}")
+        if n_obs_steps < 1:
+            raise ValueError(f"n_obs_steps must be >= 1, got {n_obs_steps}")
         self.config = config
         self.n_obs_steps = n_obs_steps
-        self._slots: list[_LocalSlot | _RemoteSlot] = []
+        self.inference_threads = (None if n_envs == 1 else inference_threads
+                                  or max(1, available_cores() - n_envs))
+        self._slots: list[_LocalSlot | EnvWorker] = []
         if n_envs == 1:
             self._slots.append(_LocalSlot(TrialRunner(env_factory(), config, n_obs_steps)))
         else:
-            context = mp.get_context("spawn")
-            remote = [_RemoteSlot(context, env_factory, config, n_obs_steps)
-                      for _ in range(n_envs)]
-            self._slots.extend(remote)
-            try:
-                for slot in remote:
-                    slot.wait_ready()
-            except BaseException:
-                self.close()
-                raise
+            self._slots.extend(start_workers(n_envs, env_factory, config, n_obs_steps))
 
     def __enter__(self) -> RolloutEngine:
         return self
@@ -303,51 +282,36 @@ class RolloutEngine:
         """How many environments step in parallel."""
         return len(self._slots)
 
+    @property
+    def worker_pids(self) -> list[int]:
+        """The process ids of the environment workers (none with one environment)."""
+        return [slot.pid for slot in self._slots
+                if isinstance(slot, EnvWorker) and slot.pid is not None]
+
     def run(self, policy: Policy, trials: Sequence[TrialSpec],
             on_result: Callable[[TrialResult], None] | None = None) -> list[TrialResult]:
-        """Run ``trials`` with ``policy``; results in the order of ``trials``."""
+        """Run ``trials`` with ``policy``; results in the order of ``trials``.
+
+        ``on_result`` is called as trials finish (with several environments, not necessarily
+        in trial order). A run that fails (a worker died, the policy or ``on_result`` raised, an
+        interrupt) closes the engine: its workers may be in the middle of a command.
+        """
         if policy.n_obs_steps != self.n_obs_steps:
             raise ValueError(f"policy.n_obs_steps is {policy.n_obs_steps} but the engine was "
                              f"built for {self.n_obs_steps}")
-        pending = deque(trials)
-        active: dict[int, _Row] = {}
-        results: dict[int, TrialResult] = {}
-        self._start_free(pending, active, range(len(self._slots)))
-        while active:
-            chunks = self._infer(policy, active)
-            for index, chunk in chunks.items():
-                self._slots[index].send("execute", chunk)
-            freed = []
-            for index in chunks:
-                reply = self._slots[index].receive()
-                if isinstance(reply, TrialResult):
-                    results[reply.trial] = reply
-                    del active[index]
-                    freed.append(index)
-                    if on_result is not None:
-                        on_result(reply)
-                else:
-                    active[index].obs = reply
-                    active[index].steps += policy.n_action_steps
-            self._start_free(pending, active, freed)
-        return [results[spec.trial] for spec in trials]
+        if not self._slots:
+            raise RuntimeError("the rollout engine is closed")
+        loop = _Loop(self, policy, trials, on_result)
+        try:
+            with _torch_threads(self.inference_threads):
+                loop.run()
+        except BaseException:
+            self.close()
+            raise
+        return [loop.results[spec.trial] for spec in trials]
 
-    def _start_free(self, pending: deque[TrialSpec], active: dict[int, _Row],
-                    free: Sequence[int] | range) -> None:
-        started = []
-        for index in free:
-            if not pending:
-                break
-            spec = pending.popleft()
-            self._slots[index].send("start", spec)
-            started.append((index, spec))
-        for index, spec in started:
-            active[index] = _Row(spec.trial, self._slots[index].receive(),
-                                 _trial_generator(self.config.seed, spec.trial))
-
-    def _infer(self, policy: Policy, active: dict[int, _Row]) -> dict[int, np.ndarray]:
-        indices = sorted(active)
-        rows = [active[i] for i in indices]
+    def _infer(self, policy: Policy, rows: Sequence[_Row]) -> list[np.ndarray]:
+        """One policy call for ``rows``; the action chunk each of them executes next."""
         batch = {key: np.stack([row.obs[key] for row in rows]) for key in rows[0].obs}
         if isinstance(policy, TrialAwarePolicy):
             policy.assign_rows([row.trial for row in rows], [row.steps for row in rows])
@@ -360,29 +324,124 @@ class RolloutEngine:
                              f"({expected[0]}, >= {expected[1]}, 2)")
         start = self.n_obs_steps - 1
         chunk = actions[:, start:start + policy.n_action_steps]
-        return {index: chunk[i] for i, index in enumerate(indices)}
+        return [chunk[i] for i in range(len(rows))]
 
-    def _generator_for(self, policy: Policy, rows: Sequence[_Row]) -> Any:
-        """The sampling generator(s) of one batched inference.
+    @staticmethod
+    def _generator_for(policy: Policy, rows: Sequence[_Row]) -> Any:
+        """The sampling generator(s) of one call: each trial's own, seeded by eval seed and trial.
 
-        A policy that sets ``accepts_generator_list`` gets one generator per row, seeded per
-        trial, so its samples do not depend on which trials share the batch. Otherwise one
-        batch of one uses its trial's generator (sequential runs are reproducible per trial) and
-        a larger batch uses a generator seeded from its rows' trials and steps (reproducible for
-        the same ``n_envs``).
+        A policy that sets ``accepts_generator_list`` gets one per row; any other policy is only
+        ever called with one row (see :func:`_batch_size`).
         """
         if getattr(policy, "accepts_generator_list", False):
             return [row.generator for row in rows]
-        if len(rows) == 1:
-            return rows[0].generator
-        key = [int(self.config.seed)] + [v for row in rows for v in (row.trial, row.steps)]
-        return _seeded_generator(key)
+        if len(rows) != 1:
+            raise AssertionError("a policy without accepts_generator_list got a batch")
+        return rows[0].generator
 
     def close(self) -> None:
         """Stop the worker processes and close the environments."""
         slots, self._slots = self._slots, []
         for slot in slots:
             slot.close()
+
+
+class _Loop:
+    """One :meth:`RolloutEngine.run`: which slot holds which trial, and who waits for what.
+
+    A slot is *busy* while its environment works on a command (a reset or an action chunk) and
+    *ready* once its new observation waits for the policy. Replies are taken as they come; each
+    round infers for the ready slots (all of them for a batching policy, the longest-waiting one
+    otherwise) and hands the chunks out, so workers never wait for a batch to fill up.
+    """
+
+    def __init__(self, engine: RolloutEngine, policy: Policy, trials: Sequence[TrialSpec],
+                 on_result: Callable[[TrialResult], None] | None) -> None:
+        self.engine = engine
+        self.policy = policy
+        self.slots = engine._slots
+        self.pending = deque(trials)
+        self.on_result = on_result
+        self.results: dict[int, TrialResult] = {}
+        self.rows: dict[int, _Row] = {}
+        self.busy: set[int] = set()
+        self.ready: deque[int] = deque()
+        self.batch = _batch_size(policy, len(self.slots))
+
+    def run(self) -> None:
+        for index in range(len(self.slots)):
+            self._start_next(index)
+        while self.busy or self.ready:
+            for index in self._replies(block=not self.ready):
+                self._take_reply(index)
+            if self.ready:
+                self._infer_and_send()
+
+    def _start_next(self, index: int) -> None:
+        if not self.pending:
+            return
+        spec = self.pending.popleft()
+        self.rows[index] = _Row(spec.trial, {}, _trial_generator(self.engine.config.seed,
+                                                                 spec.trial))
+        self.slots[index].send("start", spec)
+        self.busy.add(index)
+
+    def _replies(self, *, block: bool) -> list[int]:
+        """Busy slots whose reply can be read now (waiting for one when ``block``)."""
+        local = [i for i in sorted(self.busy) if isinstance(self.slots[i], _LocalSlot)]
+        if local:
+            return local
+        remote = {i: self.slots[i] for i in self.busy}
+        if not remote:
+            return []
+        return wait_any(remote, timeout=None if block else 0)  # type: ignore[arg-type]
+
+    def _take_reply(self, index: int) -> None:
+        self.busy.discard(index)
+        reply = self.slots[index].receive()
+        if isinstance(reply, TrialResult):
+            self.results[reply.trial] = reply
+            del self.rows[index]
+            if self.on_result is not None:
+                self.on_result(reply)
+            self._start_next(index)
+        else:
+            self.rows[index].obs = reply
+            self.ready.append(index)
+
+    def _infer_and_send(self) -> None:
+        indices = [self.ready.popleft() for _ in range(min(self.batch, len(self.ready)))]
+        rows = [self.rows[i] for i in indices]
+        chunks = self.engine._infer(self.policy, rows)
+        for index, row, chunk in zip(indices, rows, chunks, strict=True):
+            row.steps += self.policy.n_action_steps
+            self.slots[index].send("execute", chunk)
+            self.busy.add(index)
+
+
+def _batch_size(policy: Policy, n_envs: int) -> int:
+    """How many trials one policy call may serve: all for a batching policy, else one.
+
+    Batching needs one noise generator per row (``accepts_generator_list``); a policy that draws
+    a batch's noise from one generator would make a trial's samples depend on which other
+    trials happen to share its call.
+    """
+    return n_envs if getattr(policy, "accepts_generator_list", False) else 1
+
+
+@contextmanager
+def _torch_threads(threads: int | None) -> Iterator[None]:
+    """Set torch's thread count for the duration (if torch is in use and ``threads`` is set)."""
+    torch = sys.modules.get("torch")
+    if threads is None or torch is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 @dataclass

@@ -105,8 +105,14 @@ class PushTEnv:
                 self._randomize_visuals(rng)
         return self._observation()
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], StepInfo]:
-        """Move the pusher toward ``action`` (next x, y) for one control period."""
+    def step(self, action: np.ndarray, *, render: bool = True,
+             ) -> tuple[dict[str, np.ndarray], StepInfo]:
+        """Move the pusher toward ``action`` (next x, y) for one control period.
+
+        ``render=False`` leaves the camera images out of this step's observation and skips
+        drawing them (a rollout only looks at the last observations of an action chunk); the
+        physics and everything else the step returns are the same.
+        """
         action = np.asarray(action, dtype=float)
         if action.shape != (2,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action must be a finite array of shape (2,), got {action!r}")
@@ -121,7 +127,7 @@ class PushTEnv:
         else:
             self.slider_pose = self.model.step(self.slider_pose, self.pusher_xy, target)
             self.pusher_xy = target
-            if self.render:
+            if self.render and render:
                 self._scene_for(self.shape).set_state(self.slider_pose, self.pusher_xy)
         self.time_s = round(self.time_s + self.control_period_s, 9)
         verdict = evaluate_success(self.slider_pose, self.pusher_xy, self.goal, self.time_s,
@@ -133,7 +139,7 @@ class PushTEnv:
                         time_s=self.time_s, success=verdict.success, done=done,
                         failure_reason=reason, position_error_m=verdict.position_error_m,
                         angle_error_rad=verdict.angle_error_rad)
-        return self._observation(), info
+        return self._observation(render), info
 
     def render_states(self, slider_poses: np.ndarray, pusher_xys: np.ndarray, seed: int,
                       shape: str | None = None) -> dict[str, np.ndarray]:
@@ -210,10 +216,10 @@ class PushTEnv:
         self.pusher_xy = scene.pusher_xy()
         return scene.slider_height() < _FALLEN_Z_M
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def _observation(self, render: bool = True) -> dict[str, np.ndarray]:
         obs = {"state": np.array([self.pusher_xy[0], self.pusher_xy[1], 0.0]),
                "target": self.goal.copy(), "slider_state": self.slider_pose.copy()}
-        if self.render and self._scene is not None:
+        if self.render and render and self._scene is not None:
             for name in CAMERA_NAMES:
                 obs[name] = self._scene.render(name)
         return obs
