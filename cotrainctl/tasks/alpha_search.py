@@ -1,91 +1,129 @@
-"""The ``alpha_search`` kind: an Optuna study over the mixing ratio α of one (|D_T|, |D_S|) cell.
+"""The α search kinds: an Optuna study over the mixing ratio α of one (|D_T|, |D_S|) cell,
+planned as batches of parallel tasks.
 
-Instead of a fixed α grid, a TPE sampler (seeded with ``seed``) proposes α ∈ [0, 1]; each trial
-runs the shipped ``train`` kind on the α-mixture and the shipped ``eval`` kind on the result, in
-this process, and the objective is the evaluation success rate of the best checkpoint. Ties
-between trials are broken by the lower target test action MSE of that checkpoint, then by the
-earlier trial. α is used as proposed: the ``train`` kind itself handles the end points (α = 0
-reads only the sim data, α = 1 only the target data), so no clamping is needed.
+The planner (``plan.builder.PlanBuilder._alpha_search``) lays the search out as a static DAG:
 
-Inputs by role: ``target``, ``sim`` and ``test`` (dataset views, as ``train`` takes them).
+* the cell's α = 0 and α = 1 ``train`` → ``eval`` tasks, the very tasks an α grid plans (same
+  ids), whose evaluations are told to the study as fixed trials;
+* per batch b, one ``alpha_ask`` task: it opens the study, tells it what finished since the
+  previous ask (the baselines for b = 0, batch b − 1 otherwise) and asks ``size`` new α values
+  from a TPE sampler, written to ``asked.json``;
+* per asked α (slot k), a ``train`` task with ``alpha_from: "ask:<j>"`` (α from slot j of its
+  ``ask`` input) and an ``eval`` of it; the trials of one batch run in parallel;
+* one ``alpha_search`` task after the last batch: it tells the last results, picks the best
+  trial and writes ``alpha_search.json`` and ``best_policy.json`` (the cell's ``alpha_search``
+  role, read by reports).
 
-Resuming: the study lives in an Optuna RDB storage, ``sqlite:///<workdir>/study.db``. Finished
-trials are kept; a trial that was running when the task stopped is run again with the same α,
-and its ``train`` and ``eval`` sub-tasks continue from their own checkpoints and trial logs in
-``trial-<n>/``. The sampler is re-seeded before every proposal from ``seed`` and the trial
-number, so an interrupted search proposes the same α values as an uninterrupted one.
+The objective is the evaluation success rate of a policy's best checkpoint. Ties between trials
+go to the lower target test action MSE of that checkpoint, then to the earlier trial (the
+baselines, α = 0 then α = 1, are trials 1 and 2; searched slot k is trial k + 3).
 
-Work folders and outputs::
+Where the study lives: in the store's database, next to (not inside) the store's own tables,
+whose names Optuna's fixed table names (``trials``, ``alembic_version``) would collide with. On
+PostgreSQL it is the schema ``optuna`` of the store's database; on SQLite, which has no schemas
+inside one file, it is the sibling file ``<db>.optuna.db`` in the store's folder
+(:func:`study_storage_url`). A task finds the store from ``$COTRAINCTL_STORE_URL`` or, for a
+folder store, from its own workdir (``<store>/work/<id>`` beside ``<store>/cotrain.db``). The
+Optuna rows are the study's, not task state: the coordinator stays the only writer of tasks.
 
-    <workdir>/study.db                       the Optuna study
-    <workdir>/trial-<n>/train, train-out     the trial's training (workdir, published output)
-    <workdir>/trial-<n>/eval, eval-out       the trial's evaluation
-    <output>/alpha_search.json               every trial (α, objective, n, action MSE), the best
-    <output>/best_policy/                    the best trial's training output (``checkpoints/``,
-                                             ``policy.json``) and its ``eval_results.json``
+Determinism and resume: every trial carries the user attribute ``cotrainctl_slot`` (``alpha0``,
+``alpha1`` or the searched slot number). An ask re-run after an interruption reuses the trials
+its slots already have, fails a trial it created but could not label, tells a result at most
+once and re-creates a told trial the study lost from the history its inputs carry; the sampler
+is re-seeded before every proposal from ``seed`` and the slot (:func:`trial_seed`), so an
+interrupted search proposes the same α values as an uninterrupted one. Trials asked in one
+batch see each other as running (TPE's constant liar), so a batch spreads out.
+
+Outputs::
+
+    alpha_ask     asked.json      {"study", "batch", "slots", "alphas"}
+                  history.json    every trial told so far (the outcomes below)
+    alpha_search  alpha_search.json   {"study_name", "storage", "trials", "best"}
+                  best_policy.json    {"task_id", "kind", "path", "eval_task_id", "alpha", ...}
 """
 
 from __future__ import annotations
 
 import json
 import math
-import shutil
-from dataclasses import asdict, dataclass
+import os
+import warnings
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from cotrainctl.errors import TaskError
-from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
-from cotrainctl.tasks.eval import RESULTS_FILE, EvalParams
-from cotrainctl.tasks.train import POLICY_FILE, TrainParams
+from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.tasks.base import (
+    Resources,
+    TaskContext,
+    TaskKind,
+    TaskParams,
+    TaskResult,
+    WorkEstimate,
+)
 
-STUDY_FILE = "study.db"
+ASKED_FILE = "asked.json"
+HISTORY_FILE = "history.json"
 SUMMARY_FILE = "alpha_search.json"
-BEST_POLICY_DIR = "best_policy"
-INPUT_ROLES = ("target", "sim", "test")
+BEST_POLICY_FILE = "best_policy.json"
+#: the results and policy files of the ``eval`` and ``train`` kinds (read, not imported: the
+#: kinds' modules import torch)
+EVAL_RESULTS_FILE = "results.json"
+POLICY_FILE = "policy.json"
+#: where a task learns the store's URL (URL stores, or to override the folder store's)
+STORE_URL_ENV = "COTRAINCTL_STORE_URL"
+#: the database file of a folder store (``store.db.DB_FILE``: tasks do not import the store)
+FOLDER_STORE_DB = "cotrain.db"
+#: the PostgreSQL schema that holds the studies, beside the store's tables
+OPTUNA_SCHEMA = "optuna"
+#: the trial user attribute naming its slot (``alpha0``, ``alpha1``, ``0``, ``1``, …)
+SLOT_ATTR = "cotrainctl_slot"
+#: the two baselines, as (slot, α, number)
+BASELINES = (("alpha0", 0.0, 1), ("alpha1", 1.0, 2))
 #: random proposals before TPE models the history; a search is a handful of trials, so TPE
 #: must take over early (Optuna's default of 10 would make a 6-trial search purely random)
 STARTUP_TRIALS = 3
 ALPHA_RANGE = (0.0, 1.0)
+STUDY_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+_SQLITE_TIMEOUT_S = 30.0
 
 
-class AlphaSearchParams(TaskParams):
-    """Params of one α search.
+# -- params ---------------------------------------------------------------------------------------
+class SearchParams(TaskParams):
+    """What both kinds share.
 
     Attributes:
-        trials: number of α values to train and evaluate.
-        seed: seed of the TPE sampler.
-        train: params of the ``train`` kind without ``alpha`` (the search supplies it).
-        eval: params of the ``eval`` kind.
+        study: the Optuna study's name (one per searched cell; the planner derives it).
+        seed: seed of the TPE sampler (re-seeded per slot, :func:`trial_seed`).
+        trials: α values the whole search proposes (beside the two baselines).
     """
 
-    trials: int = Field(ge=1)
+    study: str = Field(pattern=STUDY_PATTERN, max_length=200)
     seed: int = 0
-    train: dict[str, Any]
-    eval: dict[str, Any]
-
-    @field_validator("train")
-    @classmethod
-    def _train_without_alpha(cls, train: dict[str, Any]) -> dict[str, Any]:
-        if "alpha" in train:
-            raise ValueError(
-                f"train.alpha must not be set (the search proposes α), got {train['alpha']!r}"
-            )
-        TrainParams.model_validate({**train, "alpha": 0.5})
-        return train
-
-    @field_validator("eval")
-    @classmethod
-    def _valid_eval(cls, eval_params: dict[str, Any]) -> dict[str, Any]:
-        EvalParams.model_validate(eval_params)
-        return eval_params
+    trials: int = Field(ge=1)
 
 
+class AskParams(SearchParams):
+    """One batch: propose slots ``first`` … ``first + size − 1``."""
+
+    batch: int = Field(ge=0)
+    first: int = Field(ge=0)
+    size: int = Field(ge=1)
+
+
+class AlphaSearchParams(SearchParams):
+    """The search's end: tell the last batch, pick the best trial."""
+
+
+# -- outcomes -------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TrialOutcome:
-    """One finished trial of a search, as written to ``alpha_search.json``."""
+    """One finished trial of a search, as ``history.json`` and ``alpha_search.json`` list it."""
 
     number: int
     alpha: float
@@ -93,10 +131,22 @@ class TrialOutcome:
     n_trials: int
     action_mse: float | None
     best_checkpoint: int | str
+    slot: str = ""
+    fixed: bool = False
+    policy_task: str = ""
+    eval_task: str = ""
+    #: the published folder of the trial's policy (the ``train`` task's output)
+    policy_path: str = ""
 
     def summary(self) -> dict[str, Any]:
         """The trial as the task summary lists it."""
-        return {"alpha": self.alpha, "objective": self.objective, "n_trials": self.n_trials}
+        return {"alpha": self.alpha, "objective": self.objective, "n_trials": self.n_trials,
+                "fixed": self.fixed}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrialOutcome:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
 
 
 def best_outcome(outcomes: list[TrialOutcome]) -> TrialOutcome:
@@ -115,265 +165,331 @@ def best_outcome(outcomes: list[TrialOutcome]) -> TrialOutcome:
     return min(outcomes, key=key)
 
 
-def trial_seed(seed: int, number: int) -> int:
-    """The sampler seed used to propose trial ``number`` of a search seeded with ``seed``."""
-    return (seed * 1_000_003 + number) % (2**32)
+def trial_seed(seed: int, slot: int) -> int:
+    """The sampler seed used to propose searched slot ``slot`` of a search seeded with ``seed``."""
+    return (seed * 1_000_003 + slot) % (2**32)
+
+
+def slot_number(slot: str) -> int:
+    """The trial number of a slot: baselines 1 and 2, searched slot k is k + 3."""
+    for name, _, number in BASELINES:
+        if slot == name:
+            return number
+    return int(slot) + len(BASELINES) + 1
+
+
+def asked_alpha(ask_dir: Path, index: int) -> float:
+    """α of slot ``index`` (0-based, within the batch) of a published ``alpha_ask`` output;
+    what a ``train`` task with ``alpha_from: "ask:<index>"`` trains at."""
+    path = Path(ask_dir) / ASKED_FILE
+    try:
+        alphas = json.loads(path.read_text())["alphas"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise TaskError(f"{path}: no alphas (is it an alpha_ask task's output?)") from None
+    if not 0 <= index < len(alphas):
+        raise TaskError(f"{path}: slot {index} asked, the batch has {len(alphas)} "
+                        f"(slots 0–{len(alphas) - 1})")
+    return float(alphas[index])
+
+
+def _outcome(ctx: TaskContext, slot: str, alpha: float, fixed: bool) -> TrialOutcome:
+    """A trial's outcome from its ``eval`` (``eval_<slot>``) and ``train`` (``policy_<slot>``)
+    inputs."""
+    evaluation, policy = ctx.input(f"eval_{slot}"), ctx.input(f"policy_{slot}")
+    try:
+        results = json.loads((evaluation.path / EVAL_RESULTS_FILE).read_text())
+        trained = json.loads((policy.path / POLICY_FILE).read_text())
+        best = results["best_checkpoint"]
+        objective = float(results["success_rate"])
+        n_trials = int(results["n_trials"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise TaskError(f"input 'eval_{slot}' / 'policy_{slot}' of task {ctx.task_id}: "
+                        f"not an evaluated policy ({error})") from None
+    mse = trained.get("metrics", {}).get(str(best), {}).get("action_mse")
+    return TrialOutcome(number=slot_number(slot), alpha=alpha, objective=objective,
+                        n_trials=n_trials, action_mse=float(mse) if mse is not None else None,
+                        best_checkpoint=best, slot=slot, fixed=fixed,
+                        policy_task=policy.task_id, eval_task=evaluation.task_id,
+                        policy_path=str(policy.path))
+
+
+def _finished(ctx: TaskContext) -> tuple[list[TrialOutcome], list[TrialOutcome]]:
+    """(told before, new): the previous ask's history and the batch it asked, or (first
+    ask) nothing and the two baselines."""
+    if "prev" not in ctx.inputs:
+        missing = [r for s, _, _ in BASELINES for r in (f"eval_{s}", f"policy_{s}")
+                   if r not in ctx.inputs]
+        if missing:
+            raise TaskError(f"task {ctx.task_id} needs input(s) {', '.join(missing)}; got "
+                            f"{', '.join(sorted(ctx.inputs)) or 'none'}")
+        return [], [_outcome(ctx, slot, alpha, True) for slot, alpha, _ in BASELINES]
+    prev = ctx.input("prev").path
+    try:
+        history = [TrialOutcome.from_dict(t)
+                   for t in json.loads((prev / HISTORY_FILE).read_text())]
+        asked = json.loads((prev / ASKED_FILE).read_text())
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise TaskError(f"input 'prev' {prev}: not an alpha_ask output ({error})") from None
+    batch = [_outcome(ctx, str(slot), float(alpha), False)
+             for slot, alpha in zip(asked["slots"], asked["alphas"], strict=True)]
+    return history, batch
+
+
+# -- the study ------------------------------------------------------------------------------------
+def store_url(ctx: TaskContext) -> str:
+    """The store's URL: ``$COTRAINCTL_STORE_URL``, else the folder store the workdir is in."""
+    url = os.environ.get(STORE_URL_ENV)
+    if url:
+        return url
+    root = ctx.workdir.resolve().parent.parent
+    if ctx.workdir.resolve().parent.name == "work" and (root / FOLDER_STORE_DB).is_file():
+        return f"sqlite:///{root / FOLDER_STORE_DB}"
+    raise TaskError(f"task {ctx.task_id}: cannot tell which store it runs for (its workdir "
+                    f"{ctx.workdir} is not in a folder store); set {STORE_URL_ENV} to the "
+                    "store's URL")
+
+
+def study_storage_url(url: str) -> str:
+    """The Optuna storage URL of a store's studies (see the module docstring).
+
+    Raises:
+        TaskError: for a database other than SQLite (a file) and PostgreSQL.
+    """
+    from sqlalchemy.engine import make_url
+
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        if not parsed.database or parsed.database == ":memory:":
+            raise TaskError(f"store {url}: an α search needs a SQLite file, not memory")
+        db = Path(parsed.database)
+        return str(parsed.set(database=str(db.with_name(f"{db.stem}.optuna{db.suffix}"))))
+    if parsed.get_backend_name() == "postgresql":
+        options = parsed.query.get("options", "")
+        if isinstance(options, tuple):
+            options = " ".join(options)
+        search_path = f"-csearch_path={OPTUNA_SCHEMA}"
+        parsed = parsed.update_query_dict(
+            {"options": f"{options} {search_path}".strip()})
+        return parsed.render_as_string(hide_password=False)
+    raise TaskError(f"store {parsed.render_as_string(hide_password=True)}: α searches keep "
+                    "their studies in SQLite or PostgreSQL stores only")
+
+
+def _create_schema(url: str) -> None:
+    """``CREATE SCHEMA IF NOT EXISTS optuna`` in a PostgreSQL store (two racing creators
+    are fine)."""
+    from sqlalchemy import create_engine, inspect, text
+    from sqlalchemy.exc import SQLAlchemyError
+    from sqlalchemy.pool import NullPool
+
+    engine = create_engine(url, poolclass=NullPool)
+    try:
+        if OPTUNA_SCHEMA in inspect(engine).get_schema_names():
+            return
+        try:
+            with engine.begin() as conn:
+                conn.execute(text(f"CREATE SCHEMA IF NOT EXISTS {OPTUNA_SCHEMA}"))
+        except SQLAlchemyError:
+            if OPTUNA_SCHEMA not in inspect(engine).get_schema_names():
+                raise
+    finally:
+        engine.dispose()
+
+
+@contextmanager
+def open_study(url: str, name: str) -> Iterator[Any]:
+    """The study ``name`` of the store at ``url``, created if new; connections released after."""
+    import optuna
+    from sqlalchemy.exc import OperationalError
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage_url = study_storage_url(url)
+    kwargs: dict[str, Any] = {}
+    if storage_url.startswith("sqlite"):
+        kwargs = {"connect_args": {"timeout": _SQLITE_TIMEOUT_S}}
+    else:
+        _create_schema(url)
+    storage = None
+    for attempt in range(3):  # two first searches may create Optuna's tables at once
+        try:
+            storage = optuna.storages.RDBStorage(storage_url, engine_kwargs=kwargs)
+            break
+        except OperationalError:
+            if attempt == 2:
+                raise
+    assert storage is not None
+    try:
+        yield optuna.create_study(storage=storage, study_name=name, direction="maximize",
+                                  load_if_exists=True)
+    finally:
+        storage.remove_session()
+        storage.engine.dispose()
+
+
+def _distribution() -> Any:
+    import optuna
+
+    return optuna.distributions.FloatDistribution(*ALPHA_RANGE)
+
+
+def _by_slot(study: Any) -> dict[str, Any]:
+    found: dict[str, Any] = {}
+    for trial in study.get_trials(deepcopy=False):
+        slot = trial.user_attrs.get(SLOT_ATTR)
+        if slot is not None:
+            found.setdefault(str(slot), trial)
+    return found
+
+
+def tell(study: Any, outcomes: list[TrialOutcome]) -> int:
+    """Make the study hold every outcome as a complete trial, once; return how many it lacked.
+
+    A running trial of the slot is told its value; a slot the study has no trial for (a fixed
+    baseline, or a study that lost a trial) is added as a complete trial.
+    """
+    import optuna
+    from optuna.trial import TrialState
+
+    existing = _by_slot(study)
+    added = 0
+    for outcome in outcomes:
+        attrs = {"number": outcome.number, "n_trials": outcome.n_trials,
+                 "action_mse": outcome.action_mse, "fixed": outcome.fixed,
+                 "policy_task": outcome.policy_task, "eval_task": outcome.eval_task}
+        trial = existing.get(outcome.slot)
+        if trial is not None and trial.state == TrialState.COMPLETE:
+            continue
+        if trial is not None and trial.state == TrialState.RUNNING:
+            running = optuna.trial.Trial(study, trial._trial_id)  # the id FrozenTrial keeps
+            for key, value in attrs.items():
+                running.set_user_attr(key, value)
+            study.tell(running, outcome.objective)
+        else:
+            study.add_trial(optuna.trial.create_trial(
+                params={"alpha": outcome.alpha}, distributions={"alpha": _distribution()},
+                value=outcome.objective, user_attrs={SLOT_ATTR: outcome.slot, **attrs}))
+        added += 1
+    return added
+
+
+def ask(study: Any, params: AskParams) -> list[float]:
+    """α of slots ``first`` … ``first + size − 1``: the trial a slot already has, else a new
+    one proposed by a TPE sampler seeded from ``seed`` and the slot."""
+    import optuna
+    from optuna.trial import TrialState
+
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if SLOT_ATTR not in trial.user_attrs:  # created, then the ask stopped: nothing to keep
+            study.tell(trial.number, state=TrialState.FAIL)
+    existing = _by_slot(study)
+    alphas = []
+    for slot in range(params.first, params.first + params.size):
+        trial = existing.get(str(slot))
+        if trial is not None and trial.state in (TrialState.RUNNING, TrialState.COMPLETE):
+            alphas.append(float(trial.params["alpha"]))
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.sampler = optuna.samplers.TPESampler(
+                seed=trial_seed(params.seed, slot),
+                n_startup_trials=min(STARTUP_TRIALS, params.trials + len(BASELINES)),
+                constant_liar=True)
+        new = study.ask({"alpha": _distribution()})
+        new.set_user_attr(SLOT_ATTR, str(slot))
+        alphas.append(float(new.params["alpha"]))
+    return alphas
+
+
+def _display(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    atomic_write_json(path, data, indent=1)
+
+
+def _record(ctx: TaskContext, outcomes: list[TrialOutcome]) -> None:
+    for outcome in outcomes:
+        ctx.metric("objective", outcome.objective, step=outcome.number)
+        ctx.record("alpha_search", key=outcome.slot,
+                   data={"alpha": outcome.alpha, "objective": outcome.objective,
+                         "n_trials": outcome.n_trials, "fixed": outcome.fixed})
+
+
+_LIGHT = Resources(cpus=1, memory_gb=1.0, time_min=10)
+
+
+# -- the kinds ------------------------------------------------------------------------------------
+class AlphaAskTask(TaskKind):
+    """Tell the study what finished, ask the next batch of α values."""
+
+    name = "alpha_ask"
+    version = 1
+    Params = AskParams
+
+    def resources(self, params: TaskParams) -> Resources:
+        return _LIGHT
+
+    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
+                 ) -> WorkEstimate:
+        return WorkEstimate(units=1, prior_s=5.0)
+
+    def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
+        p = self.params_of(params)
+        earlier, new = _finished(ctx)
+        finished = earlier + new
+        ctx.progress(0, p.size, batch=p.batch, phase="tell")
+        url = store_url(ctx)
+        with open_study(url, p.study) as study:
+            tell(study, finished)
+            alphas = ask(study, p)
+        slots = list(range(p.first, p.first + p.size))
+        _write_json(ctx.output_dir / HISTORY_FILE, [asdict(o) for o in finished])
+        _write_json(ctx.output_dir / ASKED_FILE,
+                    {"study": p.study, "batch": p.batch, "slots": slots, "alphas": alphas})
+        _record(ctx, new)
+        ctx.progress(p.size, p.size, batch=p.batch, alphas=alphas)
+        return TaskResult({"study_name": p.study, "batch": p.batch, "slots": slots,
+                           "alphas": alphas, "told": len(finished)})
 
 
 class AlphaSearchTask(TaskKind):
-    """Search the mixing ratio α of one cell with Optuna, training and evaluating per trial."""
+    """Tell the study the last batch, pick the best trial, write the search's summary."""
 
     name = "alpha_search"
-    version = 1
+    #: 2: planned as ask / train / eval tasks (was one task training every trial itself)
+    version = 2
     Params = AlphaSearchParams
-    #: the kinds each trial runs (subclasses point them at other registered kinds)
-    train_kind: ClassVar[str] = "train"
-    eval_kind: ClassVar[str] = "eval"
 
     def resources(self, params: TaskParams) -> Resources:
-        p = _as_params(params)
-        from cotrainctl.tasks.eval import EvalTask
-        from cotrainctl.tasks.train import TrainTask
+        return _LIGHT
 
-        train = TrainTask().resources(TrainParams.model_validate({**p.train, "alpha": 0.5}))
-        evaluation = EvalTask().resources(EvalParams.model_validate(p.eval))
-        return Resources(
-            cpus=2,
-            gpus=max(train.gpus, evaluation.gpus),
-            memory_gb=max(train.memory_gb, evaluation.memory_gb),
-            time_min=p.trials * (train.time_min + evaluation.time_min),
-        )
+    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
+                 ) -> WorkEstimate:
+        return WorkEstimate(units=1, prior_s=5.0)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        p = _as_params(params)
-        missing = [role for role in INPUT_ROLES if role not in ctx.inputs]
-        if missing:
-            raise TaskError(
-                f"alpha_search task {ctx.task_id} needs input(s) "
-                f"{', '.join(missing)}; got {', '.join(sorted(ctx.inputs)) or 'none'}"
-            )
-        search = _Search(self, p, ctx)
-        try:
-            outcomes = search.run()
-        finally:
-            search.close()
-        return _publish(ctx, outcomes, search.study_name)
-
-
-class _Search:
-    """One study: resumes stale trials, then asks for new ones until ``trials`` are complete."""
-
-    def __init__(self, kind: AlphaSearchTask, params: AlphaSearchParams, ctx: TaskContext) -> None:
-        import optuna
-
-        self.kind, self.params, self.ctx = kind, params, ctx
-        self.study_name = f"alpha_search-{ctx.task_id}"
-        self.storage = optuna.storages.RDBStorage(f"sqlite:///{ctx.workdir / STUDY_FILE}")
-        self.study = optuna.create_study(
-            storage=self.storage,
-            study_name=self.study_name,
-            direction="maximize",
-            load_if_exists=True,
-        )
-        self.distribution = optuna.distributions.FloatDistribution(*ALPHA_RANGE)
-
-    def close(self) -> None:
-        """Release the study's database connections."""
-        self.storage.remove_session()
-        self.storage.engine.dispose()
-
-    def run(self) -> list[TrialOutcome]:
-        """Finish the study; return its complete trials in order."""
-        from optuna.trial import TrialState
-
-        for stale in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            if "alpha" in stale.params:
-                self._finish(stale.number, float(stale.params["alpha"]))
-            else:  # stopped between creating the trial and proposing α: nothing to redo
-                self.study.tell(stale.number, state=TrialState.FAIL)
-        while len(self._complete()) < self.params.trials:
-            trial = self._ask()
-            self._finish(trial.number, float(trial.params["alpha"]))
-        return [
-            self._outcome(t.number, float(t.params["alpha"]), float(t.value))
-            for t in self._complete()[: self.params.trials]
-        ]
-
-    def _complete(self) -> list[Any]:
-        from optuna.trial import TrialState
-
-        return self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-
-    def _ask(self) -> Any:
-        import optuna
-
-        number = len(self.study.get_trials(deepcopy=False))
-        startup = min(STARTUP_TRIALS, self.params.trials)
-        self.study.sampler = optuna.samplers.TPESampler(
-            seed=trial_seed(self.params.seed, number), n_startup_trials=startup
-        )
-        return self.study.ask({"alpha": self.distribution})
-
-    def _finish(self, number: int, alpha: float) -> None:
-        """Train and evaluate at ``alpha``, tell the study, report the trial."""
-        done = len(self._complete())
-        index = number + 1
-        self.ctx.progress(
-            done,
-            self.params.trials,
-            alpha=alpha,
-            best=self._best_so_far(),
-            trial=index,
-            phase="train",
-        )
-        folder = self.ctx.workdir / f"trial-{index}"
-        train_id, train_out = self._train(folder, index, alpha)
-        self.ctx.progress(
-            done,
-            self.params.trials,
-            alpha=alpha,
-            best=self._best_so_far(),
-            trial=index,
-            phase="eval",
-        )
-        evaluation = self._evaluate(folder, index, train_id, train_out, alpha)
-        objective = float(evaluation["success_rate"])
-        self.study.tell(number, objective)
-        self.ctx.metric("objective", objective, step=index)
-        self.ctx.record(
-            "alpha_search",
-            key=str(index),
-            data={"alpha": alpha, "objective": objective, "n_trials": int(evaluation["n_trials"])},
-        )
-        self.ctx.progress(
-            done + 1,
-            self.params.trials,
-            alpha=alpha,
-            best=self._best_so_far(),
-            trial=index,
-            phase="done",
-        )
-
-    def _best_so_far(self) -> float | None:
-        values = [float(t.value) for t in self._complete()]
-        return max(values) if values else None
-
-    def _train(self, folder: Path, index: int, alpha: float) -> tuple[str, Path]:
-        task_id = f"{self.ctx.task_id}.trial-{index}.train"
-        out = folder / "train-out"
-        inputs = {role: _input_ref(self.ctx, role) for role in INPUT_ROLES}
-        self._execute(
-            task_id,
-            self.kind.train_kind,
-            {**self.params.train, "alpha": alpha},
-            inputs,
-            folder / "train",
-            out,
-        )
-        return task_id, out
-
-    def _evaluate(
-        self, folder: Path, index: int, train_id: str, train_out: Path, alpha: float
-    ) -> dict[str, Any]:
-        policy = {
-            "task_id": train_id,
-            "kind": self.kind.train_kind,
-            "params": {**self.params.train, "alpha": alpha},
-            "path": str(train_out),
-        }
-        return self._execute(
-            f"{self.ctx.task_id}.trial-{index}.eval",
-            self.kind.eval_kind,
-            dict(self.params.eval),
-            {"policy": policy},
-            folder / "eval",
-            folder / "eval-out",
-        )
-
-    def _execute(
-        self,
-        task_id: str,
-        kind: str,
-        params: dict[str, Any],
-        inputs: dict[str, dict[str, Any]],
-        workdir: Path,
-        artifact_dir: Path,
-    ) -> dict[str, Any]:
-        """Run one sub-task to completion (or return its published summary)."""
-        from cotrainctl.runners.base import WorkItem
-        from cotrainctl.runners.execute import execute
-
-        item = WorkItem(
-            task_id=task_id,
-            kind=kind,
-            params=params,
-            inputs=inputs,
-            workdir=str(workdir),
-            artifact_dir=str(artifact_dir),
-            log_path=str(workdir.parent / f"{workdir.name}.log"),
-            resources=self.ctx.resources,
-            attempt=self.ctx.attempt,
-        )
-        # the search's own inputs were verified when it started; its sub-tasks' outputs are
-        # published with manifests and verified; a hand-made input folder has none
-        return execute(item, require_manifests=False)
-
-    def _outcome(self, number: int, alpha: float, objective: float) -> TrialOutcome:
-        """A complete trial with the details its published sub-task outputs hold."""
-        folder = self.ctx.workdir / f"trial-{number + 1}"
-        results = json.loads((folder / "eval-out" / RESULTS_FILE).read_text())
-        best = results["best_checkpoint"]
-        policy = json.loads((folder / "train-out" / POLICY_FILE).read_text())
-        mse = policy.get("metrics", {}).get(str(best), {}).get("action_mse")
-        return TrialOutcome(
-            number=number + 1,
-            alpha=alpha,
-            objective=objective,
-            n_trials=int(results["n_trials"]),
-            action_mse=float(mse) if mse is not None else None,
-            best_checkpoint=best,
-        )
-
-
-def _input_ref(ctx: TaskContext, role: str) -> dict[str, Any]:
-    artifact = ctx.input(role)
-    return {
-        "task_id": artifact.task_id,
-        "kind": artifact.kind,
-        "params": dict(artifact.params),
-        "path": str(artifact.path),
-    }
-
-
-def _publish(ctx: TaskContext, outcomes: list[TrialOutcome], study_name: str) -> TaskResult:
-    """Write ``alpha_search.json`` and the best policy; return the task summary."""
-    best = best_outcome(outcomes)
-    trial_dir = ctx.workdir / f"trial-{best.number}"
-    target = ctx.output_dir / BEST_POLICY_DIR
-    if target.exists():  # left by an attempt that stopped while publishing
-        shutil.rmtree(target)
-    shutil.copytree(trial_dir / "train-out" / "checkpoints", target / "checkpoints")
-    shutil.copyfile(trial_dir / "train-out" / POLICY_FILE, target / POLICY_FILE)
-    shutil.copyfile(trial_dir / "eval-out" / RESULTS_FILE, target / "eval_results.json")
-    details = {
-        "study_name": study_name,
-        "storage": STUDY_FILE,
-        "trials": [asdict(o) for o in outcomes],
-        "best": asdict(best),
-    }
-    (ctx.output_dir / SUMMARY_FILE).write_text(json.dumps(details, indent=1))
-    ctx.progress(len(outcomes), len(outcomes), alpha=best.alpha, best=best.objective)
-    return TaskResult(
-        {
-            "trials": [o.summary() for o in outcomes],
-            "best_alpha": best.alpha,
-            "best_objective": best.objective,
-            "study_name": study_name,
-        }
-    )
-
-
-def _as_params(params: TaskParams) -> AlphaSearchParams:
-    if not isinstance(params, AlphaSearchParams):
-        raise TypeError(f"expected AlphaSearchParams, got {type(params).__name__}")
-    return params
+        p = self.params_of(params)
+        if "prev" not in ctx.inputs:
+            raise TaskError(f"alpha_search task {ctx.task_id} needs input 'prev' (the last "
+                            f"alpha_ask); got {', '.join(sorted(ctx.inputs)) or 'none'}")
+        earlier, new = _finished(ctx)
+        outcomes = earlier + new
+        url = store_url(ctx)
+        with open_study(url, p.study) as study:
+            tell(study, outcomes)
+        best = best_outcome(outcomes)
+        reference = {"task_id": best.policy_task, "kind": "train", "path": best.policy_path,
+                     "eval_task_id": best.eval_task, "alpha": best.alpha,
+                     "objective": best.objective, "number": best.number, "slot": best.slot}
+        details = {"study_name": p.study, "storage": _display(study_storage_url(url)),
+                   "trials": [asdict(o) for o in outcomes], "best": asdict(best)}
+        _write_json(ctx.output_dir / BEST_POLICY_FILE, reference)
+        _write_json(ctx.output_dir / SUMMARY_FILE, details)
+        _record(ctx, new)
+        ctx.progress(len(outcomes), len(outcomes), alpha=best.alpha, best=best.objective)
+        return TaskResult({"trials": [o.summary() for o in outcomes],
+                           "best_alpha": best.alpha, "best_objective": best.objective,
+                           "best_policy": best.policy_task, "study_name": p.study})

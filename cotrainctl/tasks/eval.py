@@ -55,6 +55,9 @@ class EvalParams(TaskParams):
     device: str = "cpu"
     #: render camera images (pixel policies); state policies roll out without rendering
     render: bool = True
+    #: adaptive sweeps: this round ends after the first ``upto`` trials (None: all of them),
+    #: continuing input ``previous`` (the round before) unless input ``gate`` stopped the α
+    upto: int | None = Field(None, ge=1)
 
     @field_validator("rounds")
     @classmethod
@@ -73,7 +76,7 @@ class EvalTask(TaskKind):
     Params = EvalParams
 
     def resources(self, params: TaskParams) -> Resources:
-        assert isinstance(params, EvalParams)
+        params = self.params_of(params, EvalParams)
         gpus = 1 if params.device.startswith("cuda") else 0
         return Resources(cpus=params.n_envs, gpus=gpus, memory_gb=2.0 + 1.0 * params.n_envs,
                          time_min=max(60, params.trials // 2))
@@ -84,10 +87,12 @@ class EvalTask(TaskKind):
         fitted rate of past evaluations includes what their pruning saved). Priors per trial:
         1.1 s without rendering (50 state trials in 55 s on the 2-core development machine),
         30 s rendering on a CPU (the time limit's rule)."""
-        assert isinstance(params, EvalParams)
+        params = self.params_of(params, EvalParams)
         checkpoints = 1 if params.checkpoints == "latest" else int(
             inputs.get("policy", {}).get("checkpoints", 4))
-        return WorkEstimate(units=params.trials * checkpoints,
+        # an adaptive round runs its own trials: from the previous round's end to ``upto``
+        start = int(inputs.get("previous", {}).get("upto") or 0)
+        return WorkEstimate(units=((params.upto or params.trials) - start) * checkpoints,
                             group=(params.render, params.n_envs, params.device),
                             prior_s=30.0 if params.render else 1.1)
 
@@ -129,7 +134,7 @@ class EvalTask(TaskKind):
 
     # -- the work --------------------------------------------------------------------------------
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        assert isinstance(params, EvalParams)
+        params = self.params_of(params, EvalParams)
         from cotrainctl.evaluate.protocol import RolloutConfig
         from cotrainctl.evaluate.pruning import round_boundaries
         from cotrainctl.evaluate.rollout import TrialSpec
@@ -138,17 +143,27 @@ class EvalTask(TaskKind):
             discover_checkpoints,
             evaluate_checkpoints,
         )
+        from cotrainctl.tasks import select as adaptive
 
-        folders = discover_checkpoints(ctx.input("policy").path, params.checkpoints)
+        policy_input = ctx.input("policy")
+        passthrough = adaptive.eval_passthrough(ctx, float(policy_input.params.get("alpha", -1)))
+        if passthrough is not None:
+            return passthrough
+        folders = discover_checkpoints(policy_input.path, params.checkpoints)
         specs = [TrialSpec(i, ic) for i, ic in enumerate(self.initial_conditions(params))]
-        boundaries = (round_boundaries(params.trials, params.rounds)
-                      if params.prune == "bayesian" else [params.trials])
+        end = min(params.upto or params.trials, params.trials)
+        boundaries = [b for b in (round_boundaries(params.trials, params.rounds)
+                                  if params.prune == "bayesian" else [params.trials]) if b < end]
+        boundaries.append(end)
         config = RolloutConfig(time_limit_s=params.time_limit_s, cfg_weight=params.cfg_weight,
                                seed=params.seed,
                                video_trials=frozenset(range(params.video_trials)))
         log = TrialLog(ctx.workdir / TRIAL_LOG)
+        if "previous" in ctx.inputs:
+            adaptive.continue_trials(ctx, log.path)
+            adaptive.reemit_trials(ctx, log.path)
         done = log.load()
-        total = params.trials * len(folders)
+        total = end * len(folders)
         finished = sum(len(rows) for rows in done.values())
         goal, shape = self.video_goal(params) if params.video_trials else ((0.0, 0.0, 0.0), "T")
         home = self.video_home(params) if params.video_trials else (0.0, 0.0)
@@ -180,7 +195,7 @@ class EvalTask(TaskKind):
         results = {**summary, "boundaries": boundaries, "finalists": selection.finalists,
                    "pruning": [d.to_json() for d in selection.pruning],
                    "trials_run": sum(s["n"] for s in summary["per_checkpoint"].values()),
-                   "trials_without_pruning": total}
+                   "trials_without_pruning": params.trials * len(folders)}
         (ctx.output_dir / RESULTS_FILE).write_text(json.dumps(results, indent=1))
         if log.path.exists():
             shutil.copyfile(log.path, ctx.output_dir / TRIAL_LOG)

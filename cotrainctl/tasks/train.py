@@ -22,9 +22,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from cotrainctl.errors import TaskError
+from cotrainctl.policy.config import STRATEGIES, Preset, check_alpha
 from cotrainctl.tasks.base import (
     Resources,
     TaskContext,
@@ -34,6 +35,7 @@ from cotrainctl.tasks.base import (
     WorkEstimate,
 )
 from cotrainctl.tasks.dataset_view import open_dataset
+from cotrainctl.train.config import Device
 
 POLICY_FILE = "policy.json"
 #: rough seconds per optimizer step at batch 64, for the time request (cpu, cuda)
@@ -54,14 +56,17 @@ _STATE_STEP_SECONDS: dict[str, tuple[float, float]] = {
 class TrainParams(TaskParams):
     """Params of one cotraining run (one cell of a sweep, one seed)."""
 
-    preset: Literal["paper", "small", "tiny"] = "paper"
-    strategy: Literal["vanilla", "one_hot", "cfg", "mmd", "adversarial"] = "vanilla"
+    preset: Preset = "paper"
+    strategy: str = "vanilla"
     cfg_drop_prob: float = Field(default=0.1, ge=0.0, lt=1.0)
     cfg_weight: float = Field(default=0.0, ge=0.0)
     mmd_lambda: float = Field(default=0.01, ge=0.0)
     mmd_bandwidths: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
     adversarial_lambda: float = Field(default=0.01, ge=0.0)
-    alpha: float = Field(ge=0.0, le=1.0)
+    #: the mixing ratio; None when ``alpha_from`` names where to read it
+    alpha: float | None = None
+    #: α search trials: ``ask:<j>`` trains at slot j of the ``ask`` input (an ``alpha_ask``)
+    alpha_from: str | None = Field(default=None, pattern=r"^ask:\d+$")
     steps: int = Field(gt=0)
     batch_size: int = Field(gt=0)
     lr: float = Field(gt=0.0)
@@ -69,7 +74,7 @@ class TrainParams(TaskParams):
     warmup_steps: int = Field(default=500, ge=0)
     checkpoints: int = Field(default=4, gt=0)
     seed: int = 0
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: Device = "auto"
     bf16: bool = False
     compile: bool = False
     #: pixels (cameras + pusher pose) or state (pusher pose, slider pose, goal; no cameras)
@@ -78,6 +83,37 @@ class TrainParams(TaskParams):
     image_size: int | None = Field(default=None, gt=0)
     #: U-Net channel widths; None takes the preset's
     down_dims: tuple[int, ...] | None = None
+    #: adaptive sweeps: end this rung at ``stop_at`` steps of the ``steps`` schedule (None:
+    #: train to ``steps``); inputs ``parent`` (the previous rung) and ``gate`` (its ``select``)
+    stop_at: int | None = Field(default=None, gt=0)
+    #: the policy class (a name of :mod:`cotrainctl.policy.registry`); planned only when not
+    #: ``diffusion``, so that diffusion tasks keep their ids
+    policy_class: str = "diffusion"
+
+    @field_validator("strategy")
+    @classmethod
+    def _strategy(cls, value: str) -> str:
+        return STRATEGIES.check(value)
+
+    @field_validator("policy_class")
+    @classmethod
+    def _policy_class(cls, value: str) -> str:
+        from cotrainctl.policy.registry import check_policy_class
+
+        return check_policy_class(value)
+
+    @field_validator("alpha")
+    @classmethod
+    def _alpha(cls, value: float | None) -> float | None:
+        return value if value is None else check_alpha(value)
+
+    @model_validator(mode="after")
+    def _one_alpha(self) -> TrainParams:
+        if (self.alpha is None) == (self.alpha_from is None):
+            raise ValueError("give alpha (a number in [0, 1]) or alpha_from ('ask:<slot>'), "
+                             f"exactly one; got alpha={self.alpha!r}, "
+                             f"alpha_from={self.alpha_from!r}")
+        return self
 
 
 class FinetuneParams(TaskParams):
@@ -88,11 +124,14 @@ class FinetuneParams(TaskParams):
     batch_size: int = Field(gt=0)
     checkpoints: int = Field(default=4, gt=0)
     seed: int = 0
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: Device = "auto"
     weight_decay: float = Field(default=1e-6, ge=0.0)
     warmup_steps: int = Field(default=500, ge=0)
     bf16: bool = False
     compile: bool = False
+    #: the parent policy's preset and observations (what the finetune asks of a runner)
+    preset: Preset = "paper"
+    observations: Literal["pixels", "state"] = "pixels"
 
 
 def step_seconds(preset: str, device: str, batch_size: int, observations: str = "pixels"
@@ -174,6 +213,19 @@ def _check_roles(ctx: TaskContext, alpha: float) -> list[str]:
     return roles
 
 
+def _asked_alpha(p: TrainParams, ctx: TaskContext) -> TrainParams:
+    """``p`` with α read from its ``ask`` input when ``alpha_from`` names a slot of it."""
+    if p.alpha_from is None:
+        return p
+    from cotrainctl.tasks.alpha_search import asked_alpha
+
+    if "ask" not in ctx.inputs:
+        raise TaskError(f"task {ctx.task_id} (alpha_from={p.alpha_from}) needs input 'ask'; "
+                        f"got {', '.join(sorted(ctx.inputs)) or 'none'}")
+    alpha = asked_alpha(ctx.input("ask").path, int(p.alpha_from.split(":", 1)[1]))
+    return p.model_copy(update={"alpha": alpha})
+
+
 def _progress_reporter(ctx: TaskContext) -> Any:
     def report(progress: Any) -> None:
         ctx.progress(
@@ -240,21 +292,34 @@ class TrainTask(TaskKind):
     Params = TrainParams
 
     def resources(self, params: TaskParams) -> Resources:
-        p = _as(params, TrainParams)
+        p = self.params_of(params, TrainParams)
         return _resources(p.preset, p.device, p.steps, p.batch_size, p.observations)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:
-        p = _as(params, TrainParams)
-        return _estimate(p.preset, p.device, p.steps, p.batch_size, p.observations)
+        p = self.params_of(params, TrainParams)
+        # a rung trains from its parent's stop_at (a pruned one less: an upper bound)
+        start = int(inputs.get("parent", {}).get("stop_at") or 0)
+        work = _estimate(p.preset, p.device, (p.stop_at or p.steps) - start, p.batch_size,
+                         p.observations)
+        if p.policy_class != "diffusion":  # another policy class trains at another speed
+            work = WorkEstimate(units=work.units, group=(*work.group, p.policy_class),
+                                prior_s=work.prior_s)
+        return work
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        from cotrainctl.policy.config import PolicyConfig, StrategyConfig
+        from cotrainctl.policy.config import StrategyConfig
+        from cotrainctl.policy.registry import policy_class
+        from cotrainctl.tasks import select as adaptive
         from cotrainctl.train.config import TrainerConfig
         from cotrainctl.train.trainer import Trainer
 
-        p = _as(params, TrainParams)
+        p = _asked_alpha(self.params_of(params, TrainParams), ctx)
+        pruned = adaptive.gate_entry(ctx, p.alpha, "pruned")
+        if pruned is not None:
+            return adaptive.publish_passthrough(ctx, pruned)
         roles = _check_roles(ctx, p.alpha)
+        adaptive.seed_from_parent(ctx)
         strategy = StrategyConfig(
             name=p.strategy,
             cfg_drop_prob=p.cfg_drop_prob,
@@ -267,7 +332,7 @@ class TrainTask(TaskKind):
         image_size = (p.image_size or _image_size(ctx, roles)) if pixels else None
         overrides = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
         try:
-            policy_config = PolicyConfig.from_preset(
+            policy_config = policy_class(p.policy_class).config_from_preset(
                 p.preset, image_size=image_size, strategy=strategy,
                 observations=p.observations, **overrides
             )
@@ -298,6 +363,10 @@ class TrainTask(TaskKind):
             on_progress=_progress_reporter(ctx),
             on_metric=ctx.metric,
         )
+        if p.stop_at is not None and p.stop_at < p.steps:
+            result = adaptive.train_rung(trainer, p.stop_at)
+            published = _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
+            return adaptive.publish_rung(ctx, published, trainer, p.stop_at)
         result = trainer.run()
         return _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
 
@@ -312,22 +381,20 @@ class FinetuneTask(TaskKind):
     Params = FinetuneParams
 
     def resources(self, params: TaskParams) -> Resources:
-        p = _as(params, FinetuneParams)
-        return _resources("small", p.device, p.steps, p.batch_size)
+        p = self.params_of(params, FinetuneParams)
+        return _resources(p.preset, p.device, p.steps, p.batch_size, p.observations)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:
-        p = _as(params, FinetuneParams)
-        trained = inputs.get("policy", {})
-        return _estimate(str(trained.get("preset", "small")), p.device, p.steps, p.batch_size,
-                         str(trained.get("observations", "pixels")))
+        p = self.params_of(params, FinetuneParams)
+        return _estimate(p.preset, p.device, p.steps, p.batch_size, p.observations)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         from cotrainctl.train.checkpoint import read_checkpoint
         from cotrainctl.train.config import TrainerConfig
         from cotrainctl.train.trainer import TrainData, Trainer, data_keys
 
-        p = _as(params, FinetuneParams)
+        p = self.params_of(params, FinetuneParams)
         missing = [r for r in ("parent", "target", "test") if r not in ctx.inputs]
         if missing:
             raise TaskError(
@@ -391,9 +458,3 @@ def chosen_checkpoint(eval_dir: Path) -> str:
         raise TaskError(f"input 'selection' {eval_dir} has no results.json naming its "
                         "best_checkpoint (is it an eval task's output?)") from None
     return str(best)
-
-
-def _as(params: TaskParams, cls: type[TaskParams]) -> Any:
-    if not isinstance(params, cls):
-        raise TypeError(f"expected {cls.__name__}, got {type(params).__name__}")
-    return params

@@ -19,7 +19,20 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # datasets); 4 sim shards (400 / 100) + 1 target shard + 2 test shards; 5 views
     "quickstart.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
     # the pixel version: 2 |D_T| × 1 |D_S| × 3 α
+    # the quickstart with ACT; ACT beside diffusion (class as a sweep axis) at α ∈ {0.5, 1}
+    "quickstart_act.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
+    "quickstart_act_vs_diffusion.yaml": (4, {"train": 4, "eval": 4, "dataset": 3,
+                                             "datagen": 4}),
+    # α search: the α = 0 / 1 baselines + 4 asked trials in 2 batches of 2, one summary
+    "quickstart_alpha_search.yaml": (1, {"train": 6, "eval": 6, "alpha_ask": 2,
+                                         "alpha_search": 1, "dataset": 3, "datagen": 5}),
     "quickstart_pixels.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 8}),
+    # 2 seeds × 5 α: a rung and the last training per α, 1 select per seed, 3 evaluation
+    # rounds per α and 2 stop gates per seed (docs/adaptive.md); its twin is the plain grid
+    "quickstart_adaptive.yaml": (10, {"train": 20, "select": 2, "eval": 30, "stop": 4,
+                                      "dataset": 3, "datagen": 4}),
+    "quickstart_adaptive_full.yaml": (10, {"train": 10, "eval": 10, "dataset": 3,
+                                           "datagen": 4}),
     # one target-only policy on sim planner demos (4 shards + 1 test shard), evaluated in sim
     "checks/state_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
     "checks/pixel_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
