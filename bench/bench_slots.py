@@ -36,7 +36,7 @@ def child(preset: str, threads: int, steps: int, root: Path) -> None:
     try:
         from cotrainctl.testing.datasets import write_synthetic_dataset
     except ImportError:
-        from cotrainctl.train.synthetic import write_synthetic_dataset
+        from cotrainctl.testing.datasets import write_synthetic_dataset
 
     state = preset.startswith("state-")
     name = preset.removeprefix("state-")
