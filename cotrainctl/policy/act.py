@@ -38,9 +38,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from cotrainctl.data.normalizer import Normalizer
-from cotrainctl.policy.base import observation_tensors
+from cotrainctl.policy.base import PolicyMixin
 from cotrainctl.policy.config import ACT_STRATEGIES, TARGET_DOMAIN, ActConfig
-from cotrainctl.policy.model import NORMALIZED_FIELDS, TensorNormalizer
 from cotrainctl.policy.vision import ResNet18Trunk, center_crop, random_crop
 
 Batch = Mapping[str, torch.Tensor]
@@ -154,8 +153,12 @@ class Decoder(nn.Module):
         return self.norm(x)
 
 
-class ActPolicy(nn.Module):
+class ActPolicy(PolicyMixin, nn.Module):
     """ACT from pixels or low-dimensional state, with optional one-hot domain conditioning.
+
+    The domain code, the conditioning (observation tokens plus the code), the observation
+    tensors, ``predict_action`` and ``encode_observations`` are
+    :class:`~cotrainctl.policy.base.PolicyMixin`'s.
 
     Args:
         config: architecture, horizons and strategy (:class:`ActConfig`).
@@ -171,13 +174,7 @@ class ActPolicy(nn.Module):
 
     def __init__(self, config: ActConfig, normalizer: Normalizer) -> None:
         super().__init__()
-        self.config = config.validate()
-        self.normalizer = normalizer
-        self.n_obs_steps = config.n_obs_steps
-        self.n_action_steps = config.n_action_steps
-        self.horizon = config.horizon
-        self.norm = TensorNormalizer(normalizer, NORMALIZED_FIELDS + (("slider_state",)
-                                                                 if config.uses_state else ()))
+        self._init_policy(config, normalizer)
         d, c = config.dim_model, config
         robot_dim = c.state_dim + c.target_dim
         # observation tokens
@@ -223,10 +220,6 @@ class ActPolicy(nn.Module):
                 if param.dim() > 1:
                     nn.init.xavier_uniform_(param)
 
-    @property
-    def device(self) -> torch.device:
-        return next(self.parameters()).device
-
     # -- observation tokens ------------------------------------------------------------------
     def _images(self, images: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1]."""
@@ -240,12 +233,6 @@ class ActPolicy(nn.Module):
         return torch.cat([self.norm.normalize("state", obs["state"][:, steps].float()),
                           self.norm.normalize("target", obs["target"][:, steps].float())], -1)
 
-    def _slider(self, slider: torch.Tensor) -> torch.Tensor:
-        """Slider pose ``(..., 3)`` → normalized x, y and cos θ, sin θ ``(..., 4)``."""
-        xy = self.norm.normalize("slider_state", slider)[..., :2]
-        theta = slider[..., 2:3]
-        return torch.cat([xy, torch.cos(theta), torch.sin(theta)], dim=-1)
-
     def _tokens(self, obs: Batch, generator: torch.Generator | None) -> torch.Tensor:
         """Observation tokens ``(B, n_obs_steps · tokens_per_step, dim_model)``, step-major:
         pusher pose and goal, slider pose (state), then every camera's feature-map cells."""
@@ -254,7 +241,7 @@ class ActPolicy(nn.Module):
         window = slice(0, steps)
         parts = [self.robot_proj(self._robot(obs, window))[:, :, None]]
         if self.slider_proj is not None:
-            slider = self._slider(obs["slider_state"][:, window].float())
+            slider = self._slider_features(obs["slider_state"][:, window].float())
             parts.append(self.slider_proj(slider)[:, :, None])
         if self.backbone is not None and self.feature_proj is not None \
                 and self.camera_embed is not None:
@@ -278,25 +265,6 @@ class ActPolicy(nn.Module):
         """The observation tokens, flattened: ``(B, embedding_dim)``."""
         tokens = self._tokens(obs, generator)
         return tokens.reshape(tokens.shape[0], -1)
-
-    def domain_code(self, domains: torch.Tensor, drop: torch.Tensor | None = None
-                    ) -> torch.Tensor | None:
-        """One-hot domain codes ``(B, 2)`` (rows zeroed where ``drop``), or None if unused."""
-        if self.config.domain_code_dim == 0:
-            return None
-        code = F.one_hot(domains.long(), 2).float()
-        if drop is not None:
-            code = code * (~drop).float()[:, None]
-        return code
-
-    def conditioning(self, embedding: torch.Tensor, code: torch.Tensor | None) -> torch.Tensor:
-        """The observation tokens plus the domain code, if the strategy uses one."""
-        if self.config.domain_code_dim == 0:
-            return embedding
-        if code is None:
-            raise ValueError(f"strategy {self.config.strategy.name!r} conditions on a domain "
-                             "code but none was given")
-        return torch.cat([embedding, code.to(embedding.dtype)], dim=-1)
 
     # -- the CVAE and the transformer ----------------------------------------------------------
     def posterior(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -355,10 +323,6 @@ class ActPolicy(nn.Module):
         return self.training_loss(batch, cond, generator)["loss"]
 
     # -- inference -----------------------------------------------------------------------------
-    def to_tensors(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Numpy observations → tensors on the model's device (validating the shapes)."""
-        return observation_tensors(self.config, obs, self.device)
-
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
                cfg_weight: float = 0.0, generator: torch.Generator | None = None,
@@ -375,45 +339,11 @@ class ActPolicy(nn.Module):
         return self.conditioning(embedding, self.domain_code(target)), None
 
     @torch.no_grad()
-    def encode_observations(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> torch.Tensor:
-        """Observation embedding ``(B, embedding_dim)`` in evaluation mode (centre crop)."""
-        was_training = self.training
-        self.eval()
-        try:
-            return self.embed(self.to_tensors(obs))
-        finally:
-            self.train(was_training)
-
-    @torch.no_grad()
-    def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
-                       generator: torch.Generator | None = None) -> np.ndarray:
-        """Full predicted action chunks ``(B, horizon, 2)`` in world units.
-
-        Args:
-            obs: ``state`` (B, To, 3), ``target`` (B, To, 3), each camera (B, To, H, W, 3) uint8
-                (pixel policies) or ``slider_state`` (B, To, 3) (state policies).
-            cfg_weight: not used (ACT has no guidance).
-            generator: not used (the latent is the prior's mean).
-        """
-        was_training = self.training
-        self.eval()
-        try:
-            cond, _ = self._inference_conditioning(obs)
-            normalized = self.sample(cond)
-            return self.norm.unnormalize("action", normalized).cpu().numpy().astype(np.float32)
-        finally:
-            self.train(was_training)
-
-    @torch.no_grad()
     def final_activation(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
                          generator: torch.Generator | None = None) -> torch.Tensor:
         """The decoder's output before the action head, ``(B, horizon · dim_model)``."""
-        was_training = self.training
-        self.eval()
-        try:
+        with self.evaluating():
             cond, _ = self._inference_conditioning(obs)
             latent = cond.new_zeros(cond.shape[0], self.config.latent_dim)
             return self.decode(cond, latent).reshape(cond.shape[0], -1)
-        finally:
-            self.train(was_training)
 

@@ -20,7 +20,8 @@ policy's ε-MSE, ACT's L1 + β·KL. The offline metrics call it on the held-out 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -134,6 +135,118 @@ class Policy(Protocol):
     def train(self, mode: bool = True) -> Any: ...
 
     def eval(self) -> Any: ...
+
+
+class PolicyMixin:
+    """The :class:`Policy` members every built-in class computes alike, mixed into an
+    ``nn.Module`` before it (``class P(PolicyMixin, nn.Module)``) whose ``__init__`` calls
+    :meth:`_init_policy` and which defines ``embed``, ``sample`` and
+    ``_inference_conditioning``.
+
+    The domain code is one-hot over the two domains (target = (1, 0), sim = (0, 1); a dropped
+    row is (0, 0)) and is appended to the embedding; a strategy without one leaves the
+    embedding as it is. Imports torch only when called.
+    """
+
+    config: Any
+    norm: Any
+    training: bool
+
+    def _init_policy(self, config: Any, normalizer: Normalizer) -> None:
+        """Set the contract's attributes: the validated ``config``, the ``normalizer``, the
+        horizons and ``norm`` (the normalizer's statistics as buffers of the module). Called
+        by ``__init__`` right after ``nn.Module.__init__``."""
+        from cotrainctl.policy.model import TensorNormalizer, normalized_fields
+
+        self.config = config.validate()
+        self.normalizer = normalizer
+        self.n_obs_steps = config.n_obs_steps
+        self.n_action_steps = config.n_action_steps
+        self.horizon = config.horizon
+        self.norm = TensorNormalizer(normalizer, normalized_fields(config))
+
+    @property
+    def device(self) -> Any:
+        """The device of the weights."""
+        return next(self.parameters()).device  # type: ignore[attr-defined]
+
+    def domain_code(self, domains: Any, drop: Any = None) -> Any:
+        """One-hot domain codes ``(B, 2)`` (rows zeroed where ``drop``), or None if unused."""
+        from torch.nn import functional as F
+
+        if self.config.domain_code_dim == 0:
+            return None
+        code = F.one_hot(domains.long(), 2).float()
+        if drop is not None:
+            code = code * (~drop).float()[:, None]
+        return code
+
+    def conditioning(self, embedding: Any, code: Any) -> Any:
+        """What the loss and the sampler condition on: the embedding plus the domain code, if
+        the strategy uses one.
+
+        Raises:
+            ValueError: the strategy uses a domain code and ``code`` is None.
+        """
+        import torch
+
+        if self.config.domain_code_dim == 0:
+            return embedding
+        if code is None:
+            raise ValueError(f"strategy {self.config.strategy.name!r} conditions on a domain "
+                             "code but none was given")
+        return torch.cat([embedding, code.to(embedding.dtype)], dim=-1)
+
+    def _slider_features(self, slider: Any) -> Any:
+        """Slider pose ``(..., 3)`` → normalized x, y and cos θ, sin θ ``(..., 4)``."""
+        import torch
+
+        xy = self.norm.normalize("slider_state", slider)[..., :2]
+        theta = slider[..., 2:3]
+        return torch.cat([xy, torch.cos(theta), torch.sin(theta)], dim=-1)
+
+    def to_tensors(self, obs: Mapping[str, Any]) -> dict[str, Any]:
+        """Numpy observations → tensors on the model's device (validating the shapes)."""
+        return observation_tensors(self.config, obs, self.device)
+
+    @contextmanager
+    def evaluating(self) -> Iterator[None]:
+        """Evaluation mode (centre crops, no dropout) inside, the previous mode after."""
+        was_training = self.training
+        self.eval()  # type: ignore[attr-defined]
+        try:
+            yield
+        finally:
+            self.train(was_training)  # type: ignore[attr-defined]
+
+    def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
+                       generator: Any = None) -> np.ndarray:
+        """Full predicted action chunks ``(B, horizon, 2)`` in world units, sampled in
+        evaluation mode with the target-domain conditioning (``_inference_conditioning``).
+
+        Args:
+            obs: ``state`` (B, To, 3), ``target`` (B, To, 3), each camera (B, To, H, W, 3) uint8
+                (pixel policies) or ``slider_state`` (B, To, 3) (state policies).
+            cfg_weight: guidance weight w (``cfg`` policies; default: the config's); a class
+                without guidance (ACT) ignores it.
+            generator: CPU generator of the sampling noise (reproducible sampling); ACT, whose
+                latent is the prior's mean, draws none.
+        """
+        import torch
+
+        with torch.no_grad(), self.evaluating():
+            cond, uncond = self._inference_conditioning(obs)  # type: ignore[attr-defined]
+            weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
+            normalized = self.sample(cond, uncond=uncond,  # type: ignore[attr-defined]
+                                     cfg_weight=weight, generator=generator)
+            return self.norm.unnormalize("action", normalized).cpu().numpy().astype(np.float32)
+
+    def encode_observations(self, obs: Mapping[str, Any]) -> Any:
+        """Observation embedding ``(B, embedding_dim)`` in evaluation mode, without gradients."""
+        import torch
+
+        with torch.no_grad(), self.evaluating():
+            return self.embed(self.to_tensors(obs))  # type: ignore[attr-defined]
 
 
 def observation_tensors(config: Any, obs: Mapping[str, Any], device: Any) -> dict[str, Any]:

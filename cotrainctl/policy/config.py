@@ -26,7 +26,7 @@ the strategies and the checkpoints; their presets set the U-Net only:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Self
 
 # domain labels used throughout training and evaluation (defined in cotrainctl.domains)
 from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha  # noqa: F401
@@ -152,8 +152,148 @@ class StrategyConfig:
         return self
 
 
+class _ChunkPolicyConfig:
+    """What the policy configs share (mixed into each frozen dataclass; it adds no fields).
+
+    A subclass declares ``preset``, ``observations``, ``image_size``, ``crop_size``,
+    ``cameras``, ``resnet_width``, ``n_obs_steps``, ``horizon``, ``n_action_steps`` and
+    ``strategy`` as fields, and sets the class attributes below.
+    """
+
+    #: how error messages name the config (``unknown {label} field(s)``)
+    _label: ClassVar[str]
+    #: fields that must be > 0
+    _positive: ClassVar[tuple[str, ...]]
+    #: list-valued fields (JSON lists become tuples again in :meth:`from_dict`)
+    _tuple_fields: ClassVar[tuple[str, ...]] = ("cameras",)
+    #: the smallest ResNet18 feature-map side the policy can use, and what to say below it
+    _min_feature_side: ClassVar[int] = 1
+    _small_crop: ClassVar[str] = "policy.crop_size {crop} is too small for a ResNet18"
+
+    preset: str
+    observations: str
+    image_size: int
+    crop_size: int
+    cameras: tuple[str, ...]
+    resnet_width: int
+    n_obs_steps: int
+    horizon: int
+    n_action_steps: int
+    strategy: StrategyConfig
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_preset(cls, preset: str, *, image_size: int | None = None,
+                    strategy: StrategyConfig | None = None, observations: str = "pixels",
+                    **overrides: Any) -> Self:
+        """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
+        if preset not in PRESETS:
+            raise ValueError(f"policy.preset must be one of {', '.join(sorted(PRESETS))}; got {preset!r}")
+        if observations not in OBSERVATION_MODES:
+            raise ValueError(f"policy.observations must be one of "
+                             f"{', '.join(OBSERVATION_MODES)}; got {observations!r}")
+        values = cls._preset_values(preset, observations)
+        if observations != "state" and image_size is not None:
+            values["image_size"] = image_size
+            values["crop_size"] = crop_for(image_size)
+        values.update(overrides)
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})  # type: ignore[arg-type]
+        if unknown:
+            raise ValueError(f"unknown {cls._label} field(s): {', '.join(unknown)}")
+        return cls(strategy=strategy or StrategyConfig(),  # type: ignore[call-arg]
+                   **values).validate()
+
+    @classmethod
+    def _preset_values(cls, preset: str, observations: str) -> dict[str, Any]:
+        """The fields a preset sets for an observation mode."""
+        raise NotImplementedError
+
+    def with_strategy(self, strategy: StrategyConfig) -> Self:
+        """A copy with another strategy."""
+        return replace(self, strategy=strategy).validate()  # type: ignore[type-var]
+
+    # -- derived sizes -----------------------------------------------------------------------
+    @property
+    def domain_code_dim(self) -> int:
+        """Width of the domain code in the conditioning (0 when the strategy uses none)."""
+        return 2 if self.strategy.uses_domain_code else 0
+
+    @property
+    def uses_state(self) -> bool:
+        """True when the policy observes the slider pose instead of camera images."""
+        return self.observations == "state"
+
+    @property
+    def lowdim_obs_keys(self) -> tuple[str, ...]:
+        """Low-dimensional observation fields, in embedding order."""
+        return ("state", "target", "slider_state") if self.uses_state else ("state", "target")
+
+    @property
+    def embedding_dim(self) -> int:
+        """Width of the observation embedding (each subclass says how it is made)."""
+        raise NotImplementedError
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Width of the conditioning: the embedding plus the domain code."""
+        return self.embedding_dim + self.domain_code_dim
+
+    # -- checks and JSON ---------------------------------------------------------------------
+    def validate(self) -> Self:
+        """Check every field and the cross-field rules; raise ValueError. Returns self."""
+        raise NotImplementedError
+
+    def _validate_observations(self) -> None:
+        """The positive fields, the observation mode and the cameras and crops it needs."""
+        for name in self._positive:
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"policy.{name} must be > 0; got {getattr(self, name)}")
+        if self.observations not in OBSERVATION_MODES:
+            raise ValueError(f"policy.observations must be one of "
+                             f"{', '.join(OBSERVATION_MODES)}; got {self.observations!r}")
+        if self.uses_state:
+            if self.cameras:
+                raise ValueError("policy.cameras must be empty with observations 'state'; got "
+                                 f"{list(self.cameras)}")
+            return
+        if self.crop_size > self.image_size:
+            raise ValueError(f"policy.crop_size ({self.crop_size}) must be <= policy.image_size "
+                             f"({self.image_size})")
+        if feature_map_side(self.crop_size) < self._min_feature_side:
+            raise ValueError(self._small_crop.format(crop=self.crop_size))
+        if not self.cameras:
+            raise ValueError("policy.cameras must name at least one camera")
+        if self.resnet_width % 16:
+            raise ValueError(f"policy.resnet_width must be a multiple of 16 (GroupNorm uses "
+                             f"channels/16 groups); got {self.resnet_width}")
+
+    def _validate_chunk(self) -> None:
+        """The executed actions fit the predicted chunk after the observation window."""
+        if self.n_action_steps + self.n_obs_steps - 1 > self.horizon:
+            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) + n_obs_steps - 1 "
+                             f"must be <= horizon ({self.horizon})")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists)."""
+        return asdict(self)  # type: ignore[call-overload, no-any-return]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        data = dict(data)
+        strategy_data = dict(data.pop("strategy", {}))
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})  # type: ignore[arg-type]
+        if unknown:
+            raise ValueError(f"unknown {cls._label} field(s): {', '.join(unknown)}")
+        strategy = _strategy_from_dict(strategy_data)
+        for name in cls._tuple_fields:
+            if name in data:
+                data[name] = tuple(data[name])
+        return cls(strategy=strategy, **data).validate()  # type: ignore[call-arg]
+
+
 @dataclass(frozen=True)
-class PolicyConfig:
+class PolicyConfig(_ChunkPolicyConfig):
     """Architecture, horizons and diffusion schedule of one diffusion policy.
 
     Attributes:
@@ -186,6 +326,17 @@ class PolicyConfig:
 
     #: the policy registry's name of the class this config builds
     policy_class: ClassVar[str] = "diffusion"
+    _label: ClassVar[str] = "policy config"
+    _positive: ClassVar[tuple[str, ...]] = (
+        "image_size", "crop_size", "resnet_width", "keypoints", "kernel_size", "n_groups",
+        "diffusion_step_embed_dim", "n_obs_steps", "horizon", "n_action_steps",
+        "num_train_timesteps", "num_inference_steps")
+    _tuple_fields: ClassVar[tuple[str, ...]] = ("cameras", "down_dims")
+    #: spatial softmax over a 1×1 map is constant
+    _min_feature_side: ClassVar[int] = 2
+    _small_crop: ClassVar[str] = (
+        "policy.crop_size {crop} leaves a 1x1 ResNet18 feature map (the trunk downsamples "
+        "32x), where spatial softmax is constant; use crop_size >= 33 (image_size >= 38)")
 
     preset: str = "tiny"
     observations: ObservationMode = "pixels"
@@ -213,54 +364,13 @@ class PolicyConfig:
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
-    def from_preset(cls, preset: str, *, image_size: int | None = None,
-                    strategy: StrategyConfig | None = None, observations: str = "pixels",
-                    **overrides: Any) -> PolicyConfig:
-        """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
-        if preset not in _PRESET_FIELDS:
-            raise ValueError(f"policy.preset must be one of {', '.join(sorted(PRESETS))}; got {preset!r}")
-        if observations not in OBSERVATION_MODES:
-            raise ValueError(f"policy.observations must be one of "
-                             f"{', '.join(OBSERVATION_MODES)}; got {observations!r}")
+    def _preset_values(cls, preset: str, observations: str) -> dict[str, Any]:
         if observations == "state":
-            values: dict[str, Any] = {"preset": preset, "observations": "state", "cameras": (),
-                                      **_STATE_PRESET_FIELDS[preset]}
-            values.update(overrides)
-            return cls._build(values, strategy)
-        values = {"preset": preset, **_PRESET_FIELDS[preset]}
-        if image_size is not None:
-            values["image_size"] = image_size
-            values["crop_size"] = crop_for(image_size)
-        values.update(overrides)
-        return cls._build(values, strategy)
-
-    @classmethod
-    def _build(cls, values: dict[str, Any], strategy: StrategyConfig | None) -> PolicyConfig:
-        unknown = sorted(set(values) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown policy config field(s): {', '.join(unknown)}")
-        return cls(strategy=strategy or StrategyConfig(), **values).validate()
-
-    def with_strategy(self, strategy: StrategyConfig) -> PolicyConfig:
-        """A copy with another strategy."""
-        return replace(self, strategy=strategy).validate()
+            return {"preset": preset, "observations": "state", "cameras": (),
+                    **_STATE_PRESET_FIELDS[preset]}
+        return {"preset": preset, **_PRESET_FIELDS[preset]}
 
     # -- derived sizes -----------------------------------------------------------------------
-    @property
-    def domain_code_dim(self) -> int:
-        """Width of the domain code in the conditioning (0 when the strategy uses none)."""
-        return 2 if self.strategy.uses_domain_code else 0
-
-    @property
-    def uses_state(self) -> bool:
-        """True when the policy observes the slider pose instead of camera images."""
-        return self.observations == "state"
-
-    @property
-    def lowdim_obs_keys(self) -> tuple[str, ...]:
-        """Low-dimensional observation fields, in embedding order."""
-        return ("state", "target", "slider_state") if self.uses_state else ("state", "target")
-
     @property
     def feature_dim_per_step(self) -> int:
         """Observation features per step: cameras (or the slider pose) + pusher pose + goal."""
@@ -273,29 +383,10 @@ class PolicyConfig:
         """Width of the observation embedding (all observation steps, no domain code)."""
         return self.n_obs_steps * self.feature_dim_per_step
 
-    @property
-    def global_cond_dim(self) -> int:
-        """Width of the U-Net's global conditioning."""
-        return self.embedding_dim + self.domain_code_dim
-
-    # -- checks and JSON ---------------------------------------------------------------------
+    # -- checks ------------------------------------------------------------------------------
     def validate(self) -> PolicyConfig:
         """Check every field and the cross-field rules; raise ValueError. Returns self."""
-        positive = ("image_size", "crop_size", "resnet_width", "keypoints", "kernel_size",
-                    "n_groups", "diffusion_step_embed_dim", "n_obs_steps", "horizon",
-                    "n_action_steps", "num_train_timesteps", "num_inference_steps")
-        for name in positive:
-            if int(getattr(self, name)) <= 0:
-                raise ValueError(f"policy.{name} must be > 0; got {getattr(self, name)}")
-        if self.observations not in OBSERVATION_MODES:
-            raise ValueError(f"policy.observations must be one of "
-                             f"{', '.join(OBSERVATION_MODES)}; got {self.observations!r}")
-        if self.uses_state:
-            if self.cameras:
-                raise ValueError("policy.cameras must be empty with observations 'state'; got "
-                                 f"{list(self.cameras)}")
-        else:
-            self._validate_vision()
+        self._validate_observations()
         if not self.down_dims or any(d <= 0 or d % self.n_groups for d in self.down_dims):
             raise ValueError(f"policy.down_dims must be positive multiples of n_groups "
                              f"({self.n_groups}); got {list(self.down_dims)}")
@@ -305,9 +396,7 @@ class PolicyConfig:
         if self.horizon % factor:
             raise ValueError(f"policy.horizon ({self.horizon}) must be divisible by "
                              f"2^(len(down_dims)-1) = {factor}")
-        if self.n_action_steps + self.n_obs_steps - 1 > self.horizon:
-            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) + n_obs_steps - 1 "
-                             f"must be <= horizon ({self.horizon})")
+        self._validate_chunk()
         if self.num_inference_steps > self.num_train_timesteps:
             raise ValueError(f"policy.num_inference_steps ({self.num_inference_steps}) must be "
                              f"<= num_train_timesteps ({self.num_train_timesteps})")
@@ -316,45 +405,6 @@ class PolicyConfig:
                              f"scaled_linear; got {self.beta_schedule!r}")
         self.strategy.validate()
         return self
-
-    def _validate_vision(self) -> None:
-        if self.crop_size > self.image_size:
-            raise ValueError(f"policy.crop_size ({self.crop_size}) must be <= policy.image_size "
-                             f"({self.image_size})")
-        if feature_map_side(self.crop_size) < 2:
-            raise ValueError(f"policy.crop_size {self.crop_size} leaves a 1x1 ResNet18 feature map "
-                             "(the trunk downsamples 32x), where spatial softmax is constant; "
-                             "use crop_size >= 33 (image_size >= 38)")
-        if not self.cameras:
-            raise ValueError("policy.cameras must name at least one camera")
-        if self.resnet_width % 16:
-            raise ValueError(f"policy.resnet_width must be a multiple of 16 (GroupNorm uses "
-                             f"channels/16 groups); got {self.resnet_width}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (tuples become lists)."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        data = dict(data)
-        strategy_data = dict(data.pop("strategy", {}))
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown policy config field(s): {', '.join(unknown)}")
-        strategy_known = {f.name for f in fields(StrategyConfig)}
-        bad = sorted(set(strategy_data) - strategy_known)
-        if bad:
-            raise ValueError(f"unknown strategy field(s): {', '.join(bad)}")
-        for name in ("mmd_bandwidths", "discriminator_hidden"):
-            if name in strategy_data:
-                strategy_data[name] = tuple(strategy_data[name])
-        for name in ("cameras", "down_dims"):
-            if name in data:
-                data[name] = tuple(data[name])
-        return cls(strategy=StrategyConfig(**strategy_data), **data).validate()
 
 
 def crop_for(image_size: int) -> int:
@@ -403,7 +453,7 @@ ACT_STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot")
 
 
 @dataclass(frozen=True)
-class ActConfig:
+class ActConfig(_ChunkPolicyConfig):
     """Architecture and horizons of one ACT policy (action chunking transformer with a CVAE).
 
     ACT (Zhao et al. 2023, as LeRobot implements it) encodes the observation as tokens — one
@@ -440,6 +490,11 @@ class ActConfig:
     """
 
     policy_class: ClassVar[str] = "act"
+    _label: ClassVar[str] = "ACT config"
+    _positive: ClassVar[tuple[str, ...]] = (
+        "image_size", "crop_size", "resnet_width", "dim_model", "n_heads", "dim_feedforward",
+        "n_encoder_layers", "n_decoder_layers", "n_vae_encoder_layers", "latent_dim",
+        "n_obs_steps", "horizon", "n_action_steps")
 
     preset: str = "tiny"
     observations: ObservationMode = "pixels"
@@ -468,50 +523,16 @@ class ActConfig:
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
-    def from_preset(cls, preset: str, *, image_size: int | None = None,
-                    strategy: StrategyConfig | None = None, observations: str = "pixels",
-                    **overrides: Any) -> ActConfig:
-        """A preset's config; ``image_size`` derives the crop; other fields may be overridden."""
-        if preset not in _ACT_PRESET_FIELDS:
-            raise ValueError(f"policy.preset must be one of {', '.join(sorted(PRESETS))}; got {preset!r}")
-        if observations not in OBSERVATION_MODES:
-            raise ValueError(f"policy.observations must be one of "
-                             f"{', '.join(OBSERVATION_MODES)}; got {observations!r}")
+    def _preset_values(cls, preset: str, observations: str) -> dict[str, Any]:
         values: dict[str, Any] = {"preset": preset, "observations": observations,
                                   **_ACT_PRESET_FIELDS[preset]}
         if observations == "state":
             for name in ("image_size", "crop_size", "resnet_width"):
                 values.pop(name)
             values["cameras"] = ()
-        elif image_size is not None:
-            values["image_size"] = image_size
-            values["crop_size"] = crop_for(image_size)
-        values.update(overrides)
-        unknown = sorted(set(values) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown ACT config field(s): {', '.join(unknown)}")
-        return cls(strategy=strategy or StrategyConfig(), **values).validate()
-
-    def with_strategy(self, strategy: StrategyConfig) -> ActConfig:
-        """A copy with another strategy."""
-        return replace(self, strategy=strategy).validate()
+        return values
 
     # -- derived sizes ---------------------------------------------------------------------
-    @property
-    def domain_code_dim(self) -> int:
-        """Width of the domain code (0 when the strategy uses none)."""
-        return 2 if self.strategy.uses_domain_code else 0
-
-    @property
-    def uses_state(self) -> bool:
-        """True when the policy observes the slider pose instead of camera images."""
-        return self.observations == "state"
-
-    @property
-    def lowdim_obs_keys(self) -> tuple[str, ...]:
-        """Low-dimensional observation fields."""
-        return ("state", "target", "slider_state") if self.uses_state else ("state", "target")
-
     @property
     def feature_side(self) -> int:
         """Side of the ResNet18 feature map: tokens per camera = side²."""
@@ -527,30 +548,10 @@ class ActConfig:
         """Width of the flattened observation tokens (what ``embed`` returns)."""
         return self.n_obs_steps * self.tokens_per_step * self.dim_model
 
-    @property
-    def global_cond_dim(self) -> int:
-        """The embedding plus the domain code."""
-        return self.embedding_dim + self.domain_code_dim
-
-    # -- checks and JSON ---------------------------------------------------------------------
+    # -- checks ------------------------------------------------------------------------------
     def validate(self) -> ActConfig:
         """Check every field and the cross-field rules; raise ValueError. Returns self."""
-        positive = ("image_size", "crop_size", "resnet_width", "dim_model", "n_heads",
-                    "dim_feedforward", "n_encoder_layers", "n_decoder_layers",
-                    "n_vae_encoder_layers", "latent_dim", "n_obs_steps", "horizon",
-                    "n_action_steps")
-        for name in positive:
-            if int(getattr(self, name)) <= 0:
-                raise ValueError(f"policy.{name} must be > 0; got {getattr(self, name)}")
-        if self.observations not in OBSERVATION_MODES:
-            raise ValueError(f"policy.observations must be one of "
-                             f"{', '.join(OBSERVATION_MODES)}; got {self.observations!r}")
-        if self.uses_state and self.cameras:
-            raise ValueError("policy.cameras must be empty with observations 'state'; got "
-                             f"{list(self.cameras)}")
-        if not self.uses_state:
-            _validate_vision_fields(self.crop_size, self.image_size, self.cameras,
-                                    self.resnet_width)
+        self._validate_observations()
         if self.dim_model % self.n_heads:
             raise ValueError(f"policy.dim_model ({self.dim_model}) must be a multiple of "
                              f"policy.n_heads ({self.n_heads})")
@@ -558,44 +559,12 @@ class ActConfig:
             raise ValueError(f"policy.dropout must be in [0, 1); got {self.dropout}")
         if self.kl_weight < 0:
             raise ValueError(f"policy.kl_weight must be >= 0; got {self.kl_weight}")
-        if self.n_action_steps + self.n_obs_steps - 1 > self.horizon:
-            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) + n_obs_steps - 1 "
-                             f"must be <= horizon ({self.horizon})")
+        self._validate_chunk()
         self.strategy.validate()
         if self.strategy.name not in ACT_STRATEGIES:
             raise ValueError(f"strategy '{self.strategy.name}' is not available for policy "
                              f"class 'act'; use one of {', '.join(ACT_STRATEGIES)}")
         return self
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (tuples become lists)."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ActConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        data = dict(data)
-        strategy = _strategy_from_dict(dict(data.pop("strategy", {})))
-        unknown = sorted(set(data) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown ACT config field(s): {', '.join(unknown)}")
-        if "cameras" in data:
-            data["cameras"] = tuple(data["cameras"])
-        return cls(strategy=strategy, **data).validate()
-
-
-def _validate_vision_fields(crop_size: int, image_size: int, cameras: tuple[str, ...],
-                            resnet_width: int) -> None:
-    if crop_size > image_size:
-        raise ValueError(f"policy.crop_size ({crop_size}) must be <= policy.image_size "
-                         f"({image_size})")
-    if feature_map_side(crop_size) < 1:
-        raise ValueError(f"policy.crop_size {crop_size} is too small for a ResNet18")
-    if not cameras:
-        raise ValueError("policy.cameras must name at least one camera")
-    if resnet_width % 16:
-        raise ValueError(f"policy.resnet_width must be a multiple of 16 (GroupNorm uses "
-                         f"channels/16 groups); got {resnet_width}")
 
 
 def _strategy_from_dict(data: dict[str, Any]) -> StrategyConfig:

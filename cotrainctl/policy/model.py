@@ -25,6 +25,7 @@ from torch.nn import functional as F
 
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.policy import tuning
+from cotrainctl.policy.base import PolicyMixin
 from cotrainctl.policy.config import TARGET_DOMAIN, PolicyConfig
 from cotrainctl.policy.unet import ConditionalUnet1D
 from cotrainctl.policy.vision import CameraEncoder, center_crop_hwc, random_crop_hwc
@@ -33,7 +34,7 @@ LOWDIM_OBS: tuple[str, ...] = ("state", "target")
 NORMALIZED_FIELDS: tuple[str, ...] = ("state", "target", "action")
 
 
-def normalized_fields(config: PolicyConfig) -> tuple[str, ...]:
+def normalized_fields(config: Any) -> tuple[str, ...]:
     """The fields a policy's normalizer must cover (``slider_state`` for state policies)."""
     return (*NORMALIZED_FIELDS, "slider_state") if config.uses_state else NORMALIZED_FIELDS
 
@@ -59,8 +60,11 @@ class TensorNormalizer(nn.Module):
         return (x - getattr(self, f"{key}_offset")) / getattr(self, f"{key}_scale")
 
 
-class DiffusionPolicy(nn.Module):
+class DiffusionPolicy(PolicyMixin, nn.Module):
     """Diffusion Policy from pixels or low-dimensional state, with optional domain conditioning.
+
+    The domain code, the conditioning, the observation tensors, ``predict_action`` and
+    ``encode_observations`` are :class:`~cotrainctl.policy.base.PolicyMixin`'s.
 
     Args:
         config: architecture, horizons, schedule and strategy.
@@ -69,12 +73,7 @@ class DiffusionPolicy(nn.Module):
 
     def __init__(self, config: PolicyConfig, normalizer: Normalizer) -> None:
         super().__init__()
-        self.config = config.validate()
-        self.normalizer = normalizer
-        self.n_obs_steps = config.n_obs_steps
-        self.n_action_steps = config.n_action_steps
-        self.horizon = config.horizon
-        self.norm = TensorNormalizer(normalizer, normalized_fields(config))
+        self._init_policy(config, normalizer)
         # each trunk stage runs NHWC until :meth:`tune` measures which format is faster
         self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
                                       for name in config.cameras})
@@ -88,10 +87,6 @@ class DiffusionPolicy(nn.Module):
         self.sample_scheduler: Any = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
 
     # -- observations ----------------------------------------------------------------------
-    @property
-    def device(self) -> torch.device:
-        return next(self.parameters()).device
-
     def _images(self, images: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         """uint8 ``(N, H, W, 3)`` → cropped float ``(N, 3, c, c)`` in [-1, 1] (NHWC in memory).
 
@@ -117,31 +112,6 @@ class DiffusionPolicy(nn.Module):
         if self.config.uses_state:
             parts.append(self._slider_features(obs["slider_state"][:, :steps].float()))
         return torch.cat(parts, dim=-1).reshape(batch, -1)
-
-    def _slider_features(self, slider: torch.Tensor) -> torch.Tensor:
-        """Slider pose ``(..., 3)`` → normalized x, y and cos θ, sin θ ``(..., 4)``."""
-        xy = self.norm.normalize("slider_state", slider)[..., :2]
-        theta = slider[..., 2:3]
-        return torch.cat([xy, torch.cos(theta), torch.sin(theta)], dim=-1)
-
-    def domain_code(self, domains: torch.Tensor, drop: torch.Tensor | None = None
-                    ) -> torch.Tensor | None:
-        """One-hot domain codes ``(B, 2)`` (rows zeroed where ``drop``), or None if unused."""
-        if self.config.domain_code_dim == 0:
-            return None
-        code = F.one_hot(domains.long(), 2).float()
-        if drop is not None:
-            code = code * (~drop).float()[:, None]
-        return code
-
-    def conditioning(self, embedding: torch.Tensor, code: torch.Tensor | None) -> torch.Tensor:
-        """Global conditioning of the U-Net: the embedding plus the domain code, if any."""
-        if self.config.domain_code_dim == 0:
-            return embedding
-        if code is None:
-            raise ValueError(f"strategy {self.config.strategy.name!r} conditions on a domain "
-                             "code but none was given")
-        return torch.cat([embedding, code.to(embedding.dtype)], dim=-1)
 
     # -- speed -----------------------------------------------------------------------------
     def sample_batch(self, batch_size: int) -> dict[str, torch.Tensor]:
@@ -193,37 +163,6 @@ class DiffusionPolicy(nn.Module):
         return F.mse_loss(predicted.float(), noise, reduction="none").mean(dim=(1, 2))
 
     # -- inference -------------------------------------------------------------------------
-    def to_tensors(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Numpy observations → tensors on the model's device (validating the shapes)."""
-        out = {}
-        steps = self.n_obs_steps
-        needed = (*self.config.lowdim_obs_keys, *self.config.cameras)
-        for key in needed:
-            if key not in obs:
-                raise ValueError(f"observation lacks '{key}' (needs: {', '.join(needed)})")
-            value = torch.as_tensor(np.asarray(obs[key]) if not torch.is_tensor(obs[key])
-                                    else obs[key])
-            if value.ndim < 3 or value.shape[1] < steps:
-                raise ValueError(f"observation '{key}' must have shape (B, {steps}, ...); got "
-                                 f"{tuple(value.shape)}")
-            if key in self.config.cameras:
-                size = self.config.image_size
-                if tuple(value.shape[2:]) != (size, size, 3) or value.dtype != torch.uint8:
-                    raise ValueError(f"observation '{key}' must be uint8 (B, {steps}, {size}, "
-                                     f"{size}, 3); got {value.dtype} {tuple(value.shape)}")
-            out[key] = value[:, -steps:].to(self.device)
-        return out
-
-    @torch.no_grad()
-    def encode_observations(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> torch.Tensor:
-        """Observation embedding ``(B, embedding_dim)`` in evaluation mode (centre crop)."""
-        was_training = self.training
-        self.eval()
-        try:
-            return self.embed(self.to_tensors(obs))
-        finally:
-            self.train(was_training)
-
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
                cfg_weight: float = 0.0, generator: torch.Generator | None = None,
@@ -272,37 +211,12 @@ class DiffusionPolicy(nn.Module):
         return cond, uncond
 
     @torch.no_grad()
-    def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
-                       generator: torch.Generator | None = None) -> np.ndarray:
-        """Full predicted action chunks ``(B, horizon, 2)`` in world units.
-
-        Args:
-            obs: ``state`` (B, To, 3), ``target`` (B, To, 3), each camera (B, To, H, W, 3) uint8
-                (pixel policies) or ``slider_state`` (B, To, 3) (state policies).
-            cfg_weight: guidance weight w (``cfg`` policies; default: the config's).
-            generator: CPU generator of the initial noise (reproducible sampling).
-        """
-        was_training = self.training
-        self.eval()
-        try:
-            cond, uncond = self._inference_conditioning(obs)
-            weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
-            normalized = self.sample(cond, uncond=uncond, cfg_weight=weight, generator=generator)
-            return self.norm.unnormalize("action", normalized).cpu().numpy().astype(np.float32)
-        finally:
-            self.train(was_training)
-
-    @torch.no_grad()
     def final_activation(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
                          generator: torch.Generator | None = None) -> torch.Tensor:
         """The U-Net's final activation at the last DDIM step, ``(B, down_dims[0]·horizon)``."""
-        was_training = self.training
-        self.eval()
-        try:
+        with self.evaluating():
             cond, uncond = self._inference_conditioning(obs)
             weight = self.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
             _, activation = self.denoise(cond, uncond=uncond, cfg_weight=weight,
                                          generator=generator)
             return activation
-        finally:
-            self.train(was_training)

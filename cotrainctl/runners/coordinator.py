@@ -43,11 +43,12 @@ from cotrainctl.errors import (
 )
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.profile import resources_for
-from cotrainctl.store.db import Store, StoreLayout
+from cotrainctl.store.db import Store, StoreLayout, TaskPaths
 from cotrainctl.store.events import ingest_events
 from cotrainctl.store.models import TaskState
 from cotrainctl.store.queries import (
     OpenAttempt,
+    TaskRow,
     attempt_coordinator,
     dependencies,
     held_leases,
@@ -61,7 +62,7 @@ from cotrainctl.tasks.base import Resources
 from cotrainctl.tasks.execute import corrupt_inputs
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.workdir import heartbeat as _heartbeat
-from cotrainctl.workdir import log_name, read_finished, read_progress, write_fence
+from cotrainctl.workdir import read_finished, read_progress, write_fence
 
 LOG_TAIL_LINES = 30
 #: a task that finds a corrupt input this often in one run fails instead (a file system
@@ -69,19 +70,16 @@ LOG_TAIL_LINES = 30
 MAX_REMAKES = 3
 
 @dataclass
-class _Task:
-    id: str
-    kind: str
-    label: str
-    params: dict[str, Any]
-    state: str
-    attempts: int
-    retry_after: float
-    lease_owner: str | None
-    lease_expires: float
-    epoch: int = 0  # the claim generation last seen (ours while we hold the lease)
-    failures: int = 0
+class _Task(TaskRow):
+    """A task row as the coordinator follows it: its ``lease_epoch`` is the claim generation
+    last seen (ours while we hold the lease), ``deps`` its inputs by role."""
+
     deps: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def epoch(self) -> int:
+        """The claim generation last seen (``lease_epoch``)."""
+        return self.lease_epoch
 
 
 @dataclass
@@ -225,7 +223,7 @@ def log_tail(path: str, lines: int = LOG_TAIL_LINES) -> str:
 
 
 @dataclass(frozen=True)
-class _ResolvedLayout:
+class _ResolvedLayout(TaskPaths):
     """The store's artifact, work and log folders, resolved once: a path per task is then a
     join, not a ``realpath`` (four per task were a third of the scheduler's own time)."""
 
@@ -236,15 +234,6 @@ class _ResolvedLayout:
     @classmethod
     def of(cls, layout: StoreLayout) -> _ResolvedLayout:
         return cls(layout.artifacts.resolve(), layout.work.resolve(), layout.logs.resolve())
-
-    def artifact_dir(self, kind: str, task_id: str) -> Path:
-        return self.artifacts / kind / task_id
-
-    def workdir(self, task_id: str) -> Path:
-        return self.work / task_id
-
-    def log_path(self, task_id: str, attempt: int) -> Path:
-        return self.logs / log_name(task_id, attempt)
 
 
 class Coordinator:
@@ -287,10 +276,7 @@ class Coordinator:
         with self.store.session(readonly=True) as session:
             deps = dependencies(session, self.order)
             for row in task_rows(session, self.order):
-                self.tasks[row.id] = _Task(row.id, row.kind, row.label, row.params, row.state,
-                                           row.attempts, row.retry_after, row.lease_owner,
-                                           row.lease_expires, row.lease_epoch, row.failures,
-                                           deps.get(row.id, {}))
+                self.tasks[row.id] = _Task(**vars(row), deps=deps.get(row.id, {}))
         missing = [d for t in self.tasks.values() for d in t.deps.values() if d not in self.tasks]
         if missing:  # inputs recorded by another sweep: follow their state too
             self.order = list(dict.fromkeys(missing)) + self.order
@@ -341,7 +327,7 @@ class Coordinator:
                 task.lease_owner, task.lease_expires = row.lease_owner, row.lease_expires
                 task.failures = row.failures
                 if active is None:
-                    task.epoch = row.lease_epoch
+                    task.lease_epoch = row.lease_epoch
         if lost:
             self._lost(lost)
         cancelled = [t for t in self.active if self.tasks[t].state == TaskState.CANCELLED]
@@ -545,11 +531,11 @@ class Coordinator:
             # a live owner's lease is taken only once it expired in the store, never because
             # our copy of its expiry is old; a dead owner's (same host) is taken at once
             dead_owner = None if owner_alive(task.lease_owner) else task.lease_owner
-            if not self.leases.claim(session, task.id, task.epoch, now, expires,
+            if not self.leases.claim(session, task.id, task.lease_epoch, now, expires,
                                      stale=task.state == TaskState.RUNNING,
                                      dead_owner=dead_owner):
                 continue
-            task.epoch += 1
+            task.lease_epoch += 1
             followed = self._reattach(session, task, previous) if previous is not None \
                 else None
             if followed is None:
@@ -567,7 +553,7 @@ class Coordinator:
     def _open_attempt(self, session: Any, task: _Task) -> int:
         """The new attempt's row; it starts after the previous one was closed."""
         return self.leases.open_attempt(
-            session, task.id, task.attempts, task.epoch,
+            session, task.id, task.attempts, task.lease_epoch,
             str(self._paths.log_path(task.id, task.attempts)))
 
     def _previous_attempt(self, session: Any, task: _Task) -> tuple[OpenAttempt, bool] | None:
@@ -595,7 +581,7 @@ class Coordinator:
         if followable:
             handle = Handle(task.id, attempt.number, attempt.external_id,
                             dict(attempt.runner_data))
-            self.leases.adopt_attempt(session, attempt.id, task.epoch)
+            self.leases.adopt_attempt(session, attempt.id, task.lease_epoch)
             self._note(f"re-attached {task.kind} {task.id[:12]} ({attempt.external_id})")
             return handle, attempt.id
         self.leases.close_previous_attempt(session, attempt.id, log_tail(attempt.log_path))
@@ -606,12 +592,12 @@ class Coordinator:
         for claim in claimed:
             task = claim.task
             attempt = claim.handle.attempt if claim.handle else task.attempts
-            write_fence(layout.workdir(task.id), attempt, task.epoch, self.owner)
+            write_fence(layout.workdir(task.id), attempt, task.lease_epoch, self.owner)
             if claim.handle is not None:
                 self.active[task.id] = _Active(
                     claim.handle, claim.resources, now,
                     str(layout.log_path(task.id, claim.handle.attempt)), claim.attempt_id,
-                    task.epoch)
+                    task.lease_epoch)
         fresh = [c for c in claimed if c.handle is None]
         if not fresh:
             return
@@ -630,7 +616,7 @@ class Coordinator:
             rows.append({"attempt": claim.attempt_id, "pid": handle.data.get("pid"),
                          "external": handle.external_id or None, "data": handle.data or None})
             self.active[task.id] = _Active(handle, claim.resources, now, item.log_path,
-                                           claim.attempt_id, task.epoch)
+                                           claim.attempt_id, task.lease_epoch)
             self._note(f"started {task.kind} {task.id[:12]} {task.label}")
         with self.store.session() as session:
             self.leases.attempts_started(session, rows)
@@ -642,7 +628,7 @@ class Coordinator:
             for claim in claims:
                 task = claim.task
                 task.state = TaskState.FAILED
-                self.leases.reject(session, task.id, task.epoch, claim.attempt_id, why, now)
+                self.leases.reject(session, task.id, task.lease_epoch, claim.attempt_id, why, now)
                 self._note(f"FAILED {task.kind} {task.id[:12]} {task.label} (runner: {why})")
 
     def _release(self, claims: list[_Claim], why: str) -> None:
@@ -652,7 +638,7 @@ class Coordinator:
                 task = claim.task
                 task.attempts -= 1
                 task.state = TaskState.READY
-                self.leases.release(session, task.id, task.epoch, claim.attempt_id,
+                self.leases.release(session, task.id, task.lease_epoch, claim.attempt_id,
                                     task.attempts, time.time() + self.backoff_s)
         self._note(f"runner unavailable, will retry: {why}")
 
@@ -721,7 +707,7 @@ class Coordinator:
             task = self.tasks[task_id]
             row = lease_rows(session, [task_id])[0]
             (task.state, task.retry_after, task.failures, task.lease_owner, task.lease_expires,
-             task.epoch) = (row.state, row.retry_after, row.failures, row.lease_owner,
+             task.lease_epoch) = (row.state, row.retry_after, row.failures, row.lease_owner,
                             row.lease_expires, row.lease_epoch)
             if task_id in remade:
                 self._note(f"corrupt output of {task.kind} {task_id[:12]} {task.label}: "
@@ -740,7 +726,7 @@ class Coordinator:
         now = time.time()
         tail = log_tail(active.log_path) if active and new_state != TaskState.SUCCEEDED else None
         artifact_dir = self.store.layout.artifact_dir(task.kind, task_id)
-        epoch = active.epoch if active else task.epoch
+        epoch = active.epoch if active else task.lease_epoch
         summary: dict[str, Any] | None = None
         finished_at: float | None = None
         error: str | None = None
@@ -802,7 +788,7 @@ class Coordinator:
             except Exception as exc:  # keep going: the fence stops the worker anyway
                 self._note(f"could not stop {task_id[:12]}: {exc}")
         row = lease_rows(session, [task_id])[0]
-        task.state, task.lease_owner, task.epoch, task.lease_expires = (
+        task.state, task.lease_owner, task.lease_epoch, task.lease_expires = (
             row.state, row.lease_owner, row.lease_epoch, row.lease_expires)
         what = "left its job to it" if adopted else "stopped its worker"
         self._note(f"lost the lease of {task.kind} {task_id[:12]} {task.label} to "

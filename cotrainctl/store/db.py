@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import Engine, make_url
@@ -45,8 +46,33 @@ _SCHEMA_LOCK = 0x636F7472  # "cotr"
 _WRITE_LOCK = 0x636F7477  # "cotw"
 
 
+class _Folders(Protocol):
+    @property
+    def artifacts(self) -> Path: ...
+
+    @property
+    def work(self) -> Path: ...
+
+    @property
+    def logs(self) -> Path: ...
+
+
+class TaskPaths:
+    """A task's artifact folder, work folder and attempt logs, joined onto the ``artifacts``,
+    ``work`` and ``logs`` folders of the class it is mixed into (attributes or properties)."""
+
+    def artifact_dir(self: _Folders, kind: str, task_id: str) -> Path:
+        return self.artifacts / kind / task_id
+
+    def workdir(self: _Folders, task_id: str) -> Path:
+        return self.work / task_id
+
+    def log_path(self: _Folders, task_id: str, attempt: int) -> Path:
+        return self.logs / log_name(task_id, attempt)
+
+
 @dataclass(frozen=True)
-class StoreLayout:
+class StoreLayout(TaskPaths):
     """Where a store keeps files next to its database."""
 
     root: Path
@@ -66,15 +92,6 @@ class StoreLayout:
     @property
     def reports(self) -> Path:
         return self.root / "reports"
-
-    def artifact_dir(self, kind: str, task_id: str) -> Path:
-        return self.artifacts / kind / task_id
-
-    def workdir(self, task_id: str) -> Path:
-        return self.work / task_id
-
-    def log_path(self, task_id: str, attempt: int) -> Path:
-        return self.logs / log_name(task_id, attempt)
 
 
 def _sqlite_pragmas(engine: Engine, begin: str) -> None:

@@ -422,12 +422,8 @@ _LIGHT = Resources(cpus=1, memory_gb=1.0, time_min=10)
 
 
 # -- the kinds ------------------------------------------------------------------------------------
-class AlphaAskTask(TaskKind):
-    """Tell the study what finished, ask the next batch of α values."""
-
-    name = "alpha_ask"
-    version = 1
-    Params = AskParams
+class _StudyTask(TaskKind):
+    """What the study's bookkeeping kinds share: one light slot, one unit of work."""
 
     def resources(self, params: TaskParams) -> Resources:
         return _LIGHT
@@ -435,6 +431,14 @@ class AlphaAskTask(TaskKind):
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:
         return WorkEstimate(units=1, prior_s=5.0)
+
+
+class AlphaAskTask(_StudyTask):
+    """Tell the study what finished, ask the next batch of α values."""
+
+    name = "alpha_ask"
+    version = 1
+    Params = AskParams
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         p = self.params_of(params)
@@ -455,20 +459,13 @@ class AlphaAskTask(TaskKind):
                            "alphas": alphas, "told": len(finished)})
 
 
-class AlphaSearchTask(TaskKind):
+class AlphaSearchTask(_StudyTask):
     """Tell the study the last batch, pick the best trial, write the search's summary."""
 
     name = "alpha_search"
     #: 2: planned as ask / train / eval tasks (was one task training every trial itself)
     version = 2
     Params = AlphaSearchParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return _LIGHT
-
-    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
-                 ) -> WorkEstimate:
-        return WorkEstimate(units=1, prior_s=5.0)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         p = self.params_of(params)

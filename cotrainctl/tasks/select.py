@@ -73,23 +73,23 @@ class StopParams(TaskParams):
     best_to_cap: bool = True
 
 
-def _gate_resources() -> Resources:
-    return Resources(cpus=1, memory_gb=0.5, time_min=5)
+class _GateTask(TaskKind):
+    """What the gates share: one small slot, one unit of work, no batching group."""
+
+    def resources(self, params: TaskParams) -> Resources:
+        return Resources(cpus=1, memory_gb=0.5, time_min=5)
+
+    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
+                 ) -> WorkEstimate:
+        return WorkEstimate(units=1, group=(), prior_s=1.0)
 
 
-class SelectTask(TaskKind):
+class SelectTask(_GateTask):
     """Promote the α of one family that go on training (successive halving)."""
 
     name = "select"
     version = 1
     Params = SelectParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return _gate_resources()
-
-    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
-                 ) -> WorkEstimate:
-        return WorkEstimate(units=1, group=(), prior_s=1.0)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         from cotrainctl.analysis.adaptive import Candidate, promote
@@ -121,19 +121,12 @@ class SelectTask(TaskKind):
                            "pruned": sorted(decision.pruned)})
 
 
-class StopTask(TaskKind):
+class StopTask(_GateTask):
     """Stop the evaluation of the α of a cell that cannot be its best (Bayesian stopping)."""
 
     name = "stop"
     version = 1
     Params = StopParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return _gate_resources()
-
-    def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
-                 ) -> WorkEstimate:
-        return WorkEstimate(units=1, group=(), prior_s=1.0)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         from cotrainctl.analysis.adaptive import stop_round

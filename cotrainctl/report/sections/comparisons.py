@@ -63,6 +63,28 @@ def _comparison_parts(section: Section, comparison: Comparison, name: str, needs
     )
 
 
+def _sweep_curve_parts(
+    section: Section, curves: Sequence[SweepCurve], name: str, title: str, level: str,
+    caption: str, xlabel: str, figure_title: str, *, log_x: bool = False,
+) -> bool:
+    """A table and a figure of success vs a swept setting; False (nothing added) without curves.
+
+    ``title`` and ``level`` (the setting's column) head the table, ``caption`` the figure; ``xlabel`` and
+    ``figure_title`` label the plot.
+    """
+    if not curves:
+        return False
+    section.tables.append(sweep_curve_table(curves, name, title, level))
+    section.figures.append(
+        FigureItem(
+            name=name,
+            caption=caption,
+            figure=figures.sweep_curves_figure(curves, xlabel, figure_title, log_x=log_x),
+        )
+    )
+    return True
+
+
 def finetune_section(results: SweepResults) -> Section:
     """Sim-only pretrain + finetune vs cotrain vs cotrain + finetune."""
     section = Section(
@@ -169,17 +191,10 @@ def ablations_section(results: SweepResults) -> Section:
         "onehot_vs_vanilla",
         "needs one-hot (`strategy: one_hot`) and vanilla policies in the same cells",
     )
-    cfg = cfg_curves(results.policies)
-    if cfg:
-        section.tables.append(sweep_curve_table(cfg, "cfg", "CFG success vs w", "w"))
-        section.figures.append(
-            FigureItem(
-                name="cfg",
-                caption="CFG success vs guidance weight w",
-                figure=figures.sweep_curves_figure(cfg, "guidance weight w", "CFG"),
-            )
-        )
-    else:
+    if not _sweep_curve_parts(
+        section, cfg_curves(results.policies), "cfg", "CFG success vs w", "w",
+        "CFG success vs guidance weight w", "guidance weight w", "CFG",
+    ):
         section.missing.append("CFG: no `strategy: cfg` policies")
     _comparison_parts(
         section,
@@ -187,16 +202,10 @@ def ablations_section(results: SweepResults) -> Section:
         "losses",
         "needs MMD or adversarial policies next to vanilla ones",
     )
-    weights = loss_weight_curves(results.policies)
-    if weights:
-        section.tables.append(sweep_curve_table(weights, "loss_weights", "Success vs λ", "λ"))
-        section.figures.append(
-            FigureItem(
-                name="loss_weights",
-                caption="MMD / adversarial success vs λ",
-                figure=figures.sweep_curves_figure(weights, "λ", "MMD / adversarial", log_x=True),
-            )
-        )
+    _sweep_curve_parts(
+        section, loss_weight_curves(results.policies), "loss_weights", "Success vs λ", "λ",
+        "MMD / adversarial success vs λ", "λ", "MMD / adversarial", log_x=True,
+    )
     return section
 
 
