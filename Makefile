@@ -26,7 +26,7 @@ test-slow: install
 lint: install
 	.venv/bin/ruff check cotrainctl tests bench
 	.venv/bin/mypy cotrainctl/recipe cotrainctl/plan cotrainctl/store cotrainctl/runners/coordinator.py \
-		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/runners/execute.py \
+		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/tasks/execute.py \
 		cotrainctl/runners/profile.py cotrainctl/tasks/base.py cotrainctl/tasks/registry.py
 
 bench: install

@@ -269,7 +269,9 @@ class EnvWorker:
         for key, shape, dtype, offset in layout:
             assert self._shm is not None  # the worker asked for it before writing
             count = int(np.prod(shape))
-            view = np.frombuffer(self._shm.buf, dtype=dtype, count=count, offset=offset)
+            buffer = self._shm.buf
+            assert buffer is not None  # an open segment
+            view = np.frombuffer(buffer, dtype=dtype, count=count, offset=offset)
             obs[key] = view.reshape(shape).copy()
             del view
         return obs

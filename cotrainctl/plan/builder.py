@@ -450,15 +450,15 @@ class PlanBuilder:
         eval_params = self.eval_params(cell, image_size)
         cells = f"|D_T|={n_target} |D_S|={n_sim}"
         trial_inputs: dict[str, str] = {}  # eval_<slot> / policy_<slot> of the last batch
-        for slot, alpha in (("alpha0", 0.0), ("alpha1", 1.0)):
+        for baseline, alpha in (("alpha0", 0.0), ("alpha1", 1.0)):
             grid = replace(cell, alpha_label=alpha_label(alpha), alpha_value=alpha,
                            alpha_search=None)
             label = (f"train {cell.policy.strategy} α={grid.alpha_label} {cells} "
                      f"seed {cell.train.seed}")
-            roles[f"{slot}_train"] = trial_inputs[f"policy_{slot}"] = self._add(
+            roles[f"{baseline}_train"] = trial_inputs[f"policy_{baseline}"] = self._add(
                 "train", self.train_params(grid), inputs, label)
-            roles[f"{slot}_eval"] = trial_inputs[f"eval_{slot}"] = self._add(
-                "eval", eval_params, {"policy": roles[f"{slot}_train"]},
+            roles[f"{baseline}_eval"] = trial_inputs[f"eval_{baseline}"] = self._add(
+                "eval", eval_params, {"policy": roles[f"{baseline}_train"]},
                 f"eval {eval_params['env']} ← {label}")
         base = {k: v for k, v in self.train_params(cell).items() if k != "alpha"}
         identity = canonical_json({"train": base, "eval": eval_params, "inputs": inputs,

@@ -38,7 +38,7 @@ def choices(registry: Registry[Any] | str, extra: dict[str, Any] | None = None) 
         from cotrainctl.registry import load_path
 
         found = load_path(registry) if isinstance(registry, str) else registry
-        names = list(found() if callable(found) else found.names())  # type: ignore[union-attr]
+        names = list(found() if callable(found) else found.names())  # type: ignore[union-attr,attr-defined]
         if extra is not None:
             schema.update(extra)
             schema.setdefault("examples", names)

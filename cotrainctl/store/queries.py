@@ -266,9 +266,9 @@ def attempt_logs(session: Session, task_id: str, first: int, last: int) -> list[
     return [(number, log) for number, log in rows]
 
 
-def running_jobs(session: Session, task_ids: Sequence[str]) -> list[tuple[str, str]]:
+def running_jobs(session: Session, task_ids: Sequence[str]) -> list[tuple[str, str | None]]:
     """(runner, external id) of the open attempts of the given running tasks."""
-    rows: list[tuple[str, str]] = []
+    rows: list[tuple[str, str | None]] = []
     for part in chunks(list(task_ids)):
         rows.extend(session.execute(
             select(AttemptModel.runner, AttemptModel.external_id)

@@ -464,7 +464,9 @@ class TaskLeases:
             "b_id": task_id, "b_number": number, "b_epoch": epoch, "b_owner": self.owner,
             "b_host": self.host, "b_runner": self.runner, "b_now": time.time(),
             "b_log": log_path})
-        return int(result.inserted_primary_key[0])
+        key = result.inserted_primary_key
+        assert key is not None  # an INSERT always has one
+        return int(key[0])
 
     def keep_attempt_number(self, session: Session, task_id: str, attempts: int) -> None:
         """A re-attached claim follows the same attempt: undo the claim's attempt count."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import os
 from importlib import metadata
+from typing import Any, cast
 
 from cotrainctl.errors import UsageError
 from cotrainctl.registry import Registry, load_path
@@ -74,7 +75,7 @@ def register(kind: type[TaskKind] | str, name: str | None = None) -> None:
         key = name
     else:
         key = name or kind.name
-    KINDS.register(key, kind, replace=True)
+    KINDS.register(key, cast(Any, kind), replace=True)  # a class: adapted to an instance on use
 
 
 def installed_kinds() -> list[str]:

@@ -16,9 +16,9 @@ from starlette.testclient import TestClient
 from cotrainctl.dashboard import create_app
 from cotrainctl.dashboard.queries import combined_state, estimate_eta
 from cotrainctl.errors import StoreError
-from cotrainctl.tasks.execute import write_manifest
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_metrics, upsert_trials
+from cotrainctl.tasks.execute import write_manifest
 from tests.dashboard.conftest import (
     DESCRIPTION,
     SWEEP,

@@ -20,6 +20,8 @@ from sqlalchemy import select
 from cotrainctl.cli import app as app_module
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
+from cotrainctl.store.db import Store
+from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
 from cotrainctl.tasks import execute as execute_module
 from cotrainctl.tasks.execute import (
     CorruptInputError,
@@ -28,8 +30,6 @@ from cotrainctl.tasks.execute import (
     run_inline,
     verify_manifest,
 )
-from cotrainctl.store.db import Store
-from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
 from tests.reliability.helpers import run_plan
 
 

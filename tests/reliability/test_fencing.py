@@ -21,12 +21,12 @@ from sqlalchemy import func, insert, select, update
 from cotrainctl.plan.builder import Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.runners.coordinator import Coordinator
-from cotrainctl.tasks.execute import SupersededError, execute, write_fence
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.runners.worker import parent_gone
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
 from cotrainctl.store.repo import record_plan
+from cotrainctl.tasks.execute import SupersededError, execute, write_fence
 from cotrainctl.testing.conformance.runner import make_item
 from tests.reliability.helpers import (
     assert_done_once,

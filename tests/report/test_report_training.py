@@ -206,8 +206,8 @@ def test_a_real_drake_evaluation_reaches_the_report_with_its_criteria_track(
     import shutil
     import sys
 
-    from cotrainctl.tasks.execute import input_ref, run_inline
     from cotrainctl.store.events import ingest_events
+    from cotrainctl.tasks.execute import input_ref, run_inline
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate"))
     from eval_checkpoints import write_tiny_train_output

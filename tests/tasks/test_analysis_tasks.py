@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
-from cotrainctl.tasks.execute import input_ref, run_inline
 from cotrainctl.tasks.analysis import KnnParams, ProbeParams, evenly_spaced
+from cotrainctl.tasks.execute import input_ref, run_inline
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.testing.datasets import write_synthetic_dataset
 

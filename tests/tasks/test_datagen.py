@@ -7,10 +7,10 @@ import pytest
 from cotrainctl.data.episodes import EpisodeDataset, EpisodeWriter
 from cotrainctl.errors import DatasetError
 from cotrainctl.runners.base import WorkItem
-from cotrainctl.tasks.execute import build_context, run_inline
 from cotrainctl.tasks.base import InputArtifact, Resources
 from cotrainctl.tasks.datagen import DatagenParams, DatagenTask
 from cotrainctl.tasks.dataset_view import store_path
+from cotrainctl.tasks.execute import build_context, run_inline
 
 PARAMS = {"env": "sim", "expert": "planner", "seed": 4, "image_size": 16}
 

@@ -13,8 +13,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluate"))
 from eval_toy_env import HOME, ToyEnvFactory, push_to_goal_waypoints  # noqa: E402
 
 from cotrainctl.evaluate.scripted import HoldPolicy, WaypointPolicy  # noqa: E402
-from cotrainctl.tasks.execute import input_ref, run_inline  # noqa: E402
 from cotrainctl.tasks.eval import EvalParams, EvalTask  # noqa: E402
+from cotrainctl.tasks.execute import input_ref, run_inline  # noqa: E402
 from cotrainctl.tasks.registry import register  # noqa: E402
 
 ICS = [(0.45, -0.05, 0.0), (0.70, -0.12, 0.0), (0.55, -0.20, 0.0), (0.66, 0.02, 0.0),

@@ -13,10 +13,10 @@ import pytest
 
 from cotrainctl.data.episodes import EpisodeWriter
 from cotrainctl.errors import TaskError
-from cotrainctl.tasks.execute import run_inline
 from cotrainctl.store.integrity import _referenced_data_problems
 from cotrainctl.tasks.base import InputArtifact
 from cotrainctl.tasks.dataset_view import store_path
+from cotrainctl.tasks.execute import run_inline
 
 ROOT = Path(__file__).resolve().parents[2]
 
