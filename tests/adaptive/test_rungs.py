@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from cotrainctl.tasks.execute import input_ref, run_inline
-from cotrainctl.testing.datasets import write_synthetic_dataset
+from cotrainctl.testing.inputs import training_inputs
 from cotrainctl.train.checkpoint import read_checkpoint
 
 IMAGE = 40
@@ -19,16 +19,7 @@ PARAMS = {"preset": "tiny", "strategy": "vanilla", "alpha": 0.5, "steps": 6, "ba
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("datasets")
-    refs = {}
-    for role, (episodes, seed, shift) in {"target": (2, 0, 0.0), "sim": (2, 1, 0.2),
-                                          "test": (1, 2, 0.0)}.items():
-        folder = root / role
-        folder.mkdir()
-        write_synthetic_dataset(folder / "episodes.zarr", episodes, image_size=IMAGE, seed=seed,
-                                domain_shift=shift, length=20)
-        refs[role] = input_ref("import", f"{role}-id", folder)
-    return refs
+    return training_inputs(tmp_path_factory.mktemp("datasets"), IMAGE)
 
 
 def _gate(tmp_path, name: str, pruned: list[float]) -> dict:

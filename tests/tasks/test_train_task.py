@@ -9,7 +9,7 @@ from cotrainctl.errors import TaskError
 from cotrainctl.tasks.execute import input_ref, run_inline
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.tasks.train import TrainParams
-from cotrainctl.testing.datasets import write_synthetic_dataset
+from cotrainctl.testing.inputs import training_inputs
 from cotrainctl.train.checkpoint import load_policy, read_checkpoint
 
 IMAGE = 40
@@ -20,16 +20,7 @@ PARAMS = {"preset": "tiny", "strategy": "one_hot", "alpha": 0.5, "steps": 4, "ba
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("datasets")
-    refs = {}
-    for role, (episodes, seed, shift) in {"target": (2, 0, 0.0), "sim": (2, 1, 0.2),
-                                          "test": (1, 2, 0.0)}.items():
-        folder = root / role
-        folder.mkdir()
-        write_synthetic_dataset(folder / "episodes.zarr", episodes, image_size=IMAGE, seed=seed,
-                                domain_shift=shift, length=20)
-        refs[role] = input_ref("import", f"{role}-id", folder)
-    return refs
+    return training_inputs(tmp_path_factory.mktemp("datasets"), IMAGE)
 
 
 def _events(root, task_id: str) -> list[dict]:
