@@ -25,6 +25,7 @@ the strategies and the checkpoints; their presets set the U-Net only:
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, ClassVar, Literal, Self
 
@@ -152,7 +153,7 @@ class StrategyConfig:
         return self
 
 
-class _ChunkPolicyConfig:
+class _ChunkPolicyConfig(ABC):
     """What the policy configs share (mixed into each frozen dataclass; it adds no fields).
 
     A subclass declares ``preset``, ``observations``, ``image_size``, ``crop_size``,
@@ -204,9 +205,9 @@ class _ChunkPolicyConfig:
                    **values).validate()
 
     @classmethod
+    @abstractmethod
     def _preset_values(cls, preset: str, observations: str) -> dict[str, Any]:
         """The fields a preset sets for an observation mode."""
-        raise NotImplementedError
 
     def with_strategy(self, strategy: StrategyConfig) -> Self:
         """A copy with another strategy."""
@@ -229,9 +230,9 @@ class _ChunkPolicyConfig:
         return ("state", "target", "slider_state") if self.uses_state else ("state", "target")
 
     @property
+    @abstractmethod
     def embedding_dim(self) -> int:
         """Width of the observation embedding (each subclass says how it is made)."""
-        raise NotImplementedError
 
     @property
     def global_cond_dim(self) -> int:
@@ -239,9 +240,9 @@ class _ChunkPolicyConfig:
         return self.embedding_dim + self.domain_code_dim
 
     # -- checks and JSON ---------------------------------------------------------------------
+    @abstractmethod
     def validate(self) -> Self:
         """Check every field and the cross-field rules; raise ValueError. Returns self."""
-        raise NotImplementedError
 
     def _validate_observations(self) -> None:
         """The positive fields, the observation mode and the cameras and crops it needs."""
