@@ -44,7 +44,7 @@ TARGET = (10, 50, 150)
 SIM = (100, 250, 500, 2000, 4000)
 STEPS, BATCH, TRIALS = 60_000, 128, 200
 RUNGS = (1 / 9, 1 / 3)
-ETA = 2.0
+ETA = 1.5
 ROUNDS = (50, 50, 100)
 THRESHOLD = 0.02
 #: the eval kind's prior seconds per rendered trial (EvalTask.estimate)
@@ -99,10 +99,11 @@ def plateau_reading(best: dict[int, CheckpointStats]) -> str:
 
 
 def study(rng: np.random.Generator, best_to_cap: bool, *, keep: str = "eta", eta: float = ETA,
-          margin: float = 2.0) -> dict[str, object]:
+          margin: float = 2.0, protect_natural: bool = True,
+          rungs: tuple[float, ...] = RUNGS) -> dict[str, object]:
     """One simulated study: every cell under the full grid and the adaptive plan."""
-    steps = {"full": 0, "adaptive": 0}
-    trials = {"full": 0, "adaptive": 0}
+    steps = {"full": 0, "adaptive": 0, "oracle": 0}
+    trials = {"full": 0, "adaptive": 0, "oracle": 0}
     best_differs = best_outside_se = cells = rerun_differs = rerun_outside_se = 0
     rows = {"full": {}, "adaptive": {}, "rerun": {}}
     for n_target in TARGET:
@@ -110,15 +111,20 @@ def study(rng: np.random.Generator, best_to_cap: bool, *, keep: str = "eta", eta
             plan[n_target] = {}
         for n_sim in SIM:
             success, signal = success_model(n_target, n_sim, rng)
+            # the recipe's report fits power laws on the natural-α policies, so the planner
+            # protects the natural α (sweep.adaptive.protect's default)
+            natural = [n_target / (n_target + n_sim)] if protect_natural else []
             out = simulate_family(alphas(n_target, n_sim), success, signal, rng, steps=STEPS,
-                                  rung_fractions=RUNGS, trials=TRIALS, rounds=ROUNDS,
+                                  rung_fractions=rungs, trials=TRIALS, rounds=ROUNDS,
                                   threshold=THRESHOLD, keep=keep, eta=eta, margin=margin,
-                                  best_to_cap=best_to_cap)
+                                  best_to_cap=best_to_cap, protected=natural)
             cells += 1
             steps["full"] += out.full_steps
             steps["adaptive"] += out.adaptive_steps
             trials["full"] += out.full_trials
             trials["adaptive"] += out.adaptive_trials
+            steps["oracle"] += out.oracle_steps
+            trials["oracle"] += out.oracle_trials
             if out.adaptive_best != out.full_best:
                 best_differs += 1
                 # the report's tie rule: a difference counts beyond 2 SE of the difference
@@ -165,6 +171,11 @@ def main() -> None:
     parser.add_argument("--keep", choices=["eta", "can_be_best"], default="eta")
     parser.add_argument("--eta", type=float, default=ETA)
     parser.add_argument("--margin", type=float, default=2.0)
+    parser.add_argument("--rungs", type=lambda text: tuple(float(x) for x in text.split(",")),
+                        default=RUNGS, help="rungs as fractions of the steps, e.g. 0.333")
+    parser.add_argument("--no-protect", action="store_true",
+                        help="rank the natural α too (sweep.adaptive.protect: []); the "
+                             "power-law points are then no longer all trained to the end")
     parser.add_argument("--best-stops", action="store_true",
                         help="stop a decided cell's best α too (stop.best_to_cap: false)")
     args = parser.parse_args()
@@ -172,8 +183,9 @@ def main() -> None:
     readings: Counter[tuple[str, str]] = Counter()
     for k in range(args.studies):
         result = study(np.random.default_rng([args.seed, k]), not args.best_stops,
-                       keep=args.keep, eta=args.eta, margin=args.margin)
-        for plan in ("full", "adaptive"):
+                       keep=args.keep, eta=args.eta, margin=args.margin,
+                       protect_natural=not args.no_protect, rungs=args.rungs)
+        for plan in ("full", "adaptive", "oracle"):
             totals[f"steps_{plan}"] += result["steps"][plan]
             totals[f"trials_{plan}"] += result["trials"][plan]
         for key in ("cells", "best_differs", "best_outside_se", "rerun_differs",
@@ -185,6 +197,7 @@ def main() -> None:
     n = args.studies
     full_h = hours(totals["steps_full"], totals["trials_full"]) / n
     adaptive_h = hours(totals["steps_adaptive"], totals["trials_adaptive"]) / n
+    oracle_h = hours(totals["steps_oracle"], totals["trials_oracle"]) / n
     rows = [
         Row("training steps per study", "full grid", totals["steps_full"] / n,
             totals["steps_adaptive"] / n, "steps", higher_is_better=False),
@@ -192,6 +205,8 @@ def main() -> None:
             totals["trials_adaptive"] / n, "trials", higher_is_better=False),
         Row("GPU-hours per study (steps + trials, kind priors)", "full grid", full_h,
             adaptive_h, "h", higher_is_better=False),
+        Row("GPU-hours per study, the floor of this design (a rule knowing every α's success)",
+            "full grid", full_h, oracle_h, "h", higher_is_better=False),
         Row(f"cells (of {totals['cells']}) whose best α differs from the full grid's",
             "the full grid on fresh trials", totals["rerun_differs"], totals["best_differs"],
             "cells", higher_is_better=False),
@@ -208,9 +223,13 @@ def main() -> None:
     pairs = ", ".join(f"{a}→{b}: {c}" for (a, b), c in sorted(readings.items()))
     rule = f"eta {args.eta:g}" if args.keep == "eta" else f"can_be_best, margin {args.margin:g}"
     notes = (f"{n} simulated studies (seed {args.seed}), {totals['cells'] // n} cells each; "
-             f"rungs {[round(r, 3) for r in RUNGS]} of {STEPS} steps, {rule}, stopping "
+             f"rungs {[round(r, 3) for r in args.rungs]} of {STEPS} steps, {rule}, stopping "
              f"threshold {THRESHOLD} in rounds {list(ROUNDS)} of {TRIALS} trials, best α "
-             f"{'stops when decided' if args.best_stops else 'runs to the cap'}. Rows 4-7 "
+             f"{'stops when decided' if args.best_stops else 'runs to the cap'}, natural α "
+             f"{'ranked' if args.no_protect else 'protected (trains to the end)'}. Row 4 is the "
+             "floor of any promotion and stopping rule of this design: the baselines, the "
+             "protected α and the best α train to the end, every other α to the first rung, "
+             "and every fully trained α runs one first round. Rows 5-8 "
              "count disagreements with the full grid; their reference is the noise floor, the "
              "same count for a second full grid of the same policies on fresh trials "
              "(× better < 1: the adaptive plan disagrees more often than trial noise alone "
@@ -219,7 +238,10 @@ def main() -> None:
              "Success curves are invented (see the docstring).")
     suffix = "" if (args.keep, args.eta) == ("eta", ETA) and not args.best_stops else (
         f"_{args.keep}{args.eta:g}" if args.keep == "eta" else f"_margin{args.margin:g}")
-    emit("sim_adaptive" + suffix + ("_best_stops" if args.best_stops else ""), rows, notes)
+    emit("sim_adaptive" + suffix + ("_best_stops" if args.best_stops else "")
+         + ("_unprotected" if args.no_protect else "")
+         + ("" if args.rungs == RUNGS else "_rungs" + "-".join(f"{r:g}" for r in args.rungs)),
+         rows, notes)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@
   applied to the α of a cell; an α with P(p_α > p_best) below the threshold runs no more
   trials, and when only the best is left the cell is decided.
 * :func:`simulate_family` — the two rules on synthetic success curves, for the stopping
-  rule's coverage test and ``bench/sim_adaptive.py``.
+  rule's coverage test and ``bench/sim_adaptive.py``; :func:`oracle_cost` — the floor of what
+  any rule of this design spends.
 
 Nothing here reads files or the store.
 """
@@ -156,6 +157,26 @@ class FamilyOutcome:
     #: successes and trials of the chosen α, full grid then adaptive
     full_counts: CheckpointStats = CheckpointStats(0, 0)
     adaptive_counts: CheckpointStats = CheckpointStats(0, 0)
+    #: the cheapest plan of this design that keeps the answer (:func:`oracle_cost`)
+    oracle_steps: int = 0
+    oracle_trials: int = 0
+
+
+def oracle_cost(alphas: Sequence[float], final: Mapping[float, float], *, steps: int,
+                rung_fractions: Sequence[float], trials: int, rounds: Sequence[int],
+                protected: Sequence[float] = ()) -> tuple[int, int]:
+    """Training steps and trials of the cheapest plan any promotion and stopping rule of this
+    design can reach: a rule that knew every α's final success would still train the
+    baselines, the protected α and the best α to the end and every other α to the first rung,
+    and run one first evaluation round of every fully trained α (a stop gate decides only after
+    it) and every trial of the best. Savings beyond this need another design."""
+    best = max(alphas, key=lambda a: final[a])
+    full = {a for a in alphas if a in BASELINES or a in protected or a == best}
+    first_rung = max(1, round(min(rung_fractions) * steps)) if rung_fractions else steps
+    first_round = round_boundaries(trials, rounds)[0]
+    spent_steps = sum(steps if a in full else first_rung for a in alphas)
+    spent_trials = trials + first_round * (len(full) - 1)
+    return spent_steps, spent_trials
 
 
 def simulate_family(
@@ -163,7 +184,7 @@ def simulate_family(
     signal: Callable[[float, float, np.random.Generator], tuple[float, float]],
     rng: np.random.Generator, *, steps: int, rung_fractions: Sequence[float], trials: int,
     rounds: Sequence[int], threshold: float, keep: str = "eta", eta: float = 2.0,
-    margin: float = 2.0, best_to_cap: bool = True,
+    margin: float = 2.0, best_to_cap: bool = True, protected: Sequence[float] = (),
 ) -> FamilyOutcome:
     """One family under both plans.
 
@@ -179,6 +200,8 @@ def simulate_family(
         threshold: The stopping threshold.
         keep, eta, margin: The promotion rule.
         best_to_cap: Whether a decided cell's best runs on to the cap (:func:`stop_round`).
+        protected: α besides the baselines that are never ranked and train to the end
+            (``sweep.adaptive.protect``).
     """
     final = {a: success(a, 1.0) for a in alphas}
     outcomes = {a: rng.random(trials) < final[a] for a in alphas}
@@ -194,7 +217,8 @@ def simulate_family(
         for a in alive:
             value, se = signal(a, fraction, rng)
             measured.append(Candidate(a, value, se))
-        alive = promote(measured, keep=keep, eta=eta, margin=margin).promoted
+        alive = promote(measured, keep=keep, eta=eta, margin=margin,
+                        baselines=(*BASELINES, *protected)).promoted
     for a in alive:
         trained[a] = steps
     done = dict.fromkeys(alive, 0)
@@ -213,12 +237,16 @@ def simulate_family(
     counts = {a: CheckpointStats(int(outcomes[a][:done[a]].sum()), done[a]) for a in alive}
     adaptive_best = _best(counts)
     true_best = max(alphas, key=lambda a: final[a])
+    oracle_steps, oracle_trials = oracle_cost(
+        alphas, final, steps=steps, rung_fractions=rung_fractions, trials=trials,
+        rounds=rounds, protected=protected)
     return FamilyOutcome(
         true_best=true_best, full_best=full_best, adaptive_best=adaptive_best,
         true_best_kept=true_best in alive and true_best not in beaten,
         full_steps=steps * len(alphas), adaptive_steps=sum(trained.values()),
         full_trials=trials * len(alphas), adaptive_trials=sum(done.values()),
-        full_counts=full_counts[full_best], adaptive_counts=counts[adaptive_best])
+        full_counts=full_counts[full_best], adaptive_counts=counts[adaptive_best],
+        oracle_steps=oracle_steps, oracle_trials=oracle_trials)
 
 
 def _best(counts: Mapping[float, CheckpointStats]) -> float:

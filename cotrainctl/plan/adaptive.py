@@ -4,10 +4,15 @@
 A *family* is the cells of a sweep that are identical except α (same datasets, policy,
 training, evaluation and other axes). Per family and rung r (``AdaptiveSection.rung_steps``):
 
-* one ``train`` task per α with ``stop_at`` = the rung's step (none at the last rung, which is
-  ``train.steps``), inputs the cell's datasets plus ``parent`` (the same α's rung r − 1) and
-  ``gate`` (the ``select`` task of rung r − 1);
-* one ``select`` task (rungs before the last) over every α's rung r output.
+* one ``train`` task per cotrained α with ``stop_at`` = the rung's step (none at the last
+  rung, which is ``train.steps``), inputs the cell's datasets plus ``parent`` (the same α's
+  rung r − 1) and ``gate`` (the ``select`` task of rung r − 1);
+* one ``select`` task (rungs before the last) over every cotrained α's rung r output.
+
+The baselines α = 0 and α = 1 and the protected α (``sweep.adaptive.protect``; by default the
+natural α when the report fits power laws, whose points are the natural-α policies) are never
+ranked and always train to the end, so each is one plain ``train`` task — the full grid's task,
+with its id.
 
 Per cell, the evaluation runs in rounds (``stop.rounds`` scaled to ``eval.trials``): round k
 is an ``eval`` task with ``upto`` = the round's cumulative trials, inputs ``policy`` (the
@@ -21,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from cotrainctl.analysis.adaptive import BASELINES
 from cotrainctl.evaluate.pruning import round_boundaries
 from cotrainctl.plan.builder import Cell, PlanBuilder
 from cotrainctl.plan.spec import canonical_json
@@ -86,15 +92,30 @@ class _Family:
         return (f"train {cell.policy.strategy} {alpha} |D_T|={_demos(cell.datasets.target)} "
                 f"|D_S|={_demos(sim) if sim is not None else '-'} seed {cell.train.seed}")
 
+    def protected(self) -> list[float]:
+        """The α that are not ranked: the baselines and ``sweep.adaptive.protect``."""
+        wanted = self.section.protected(self.builder.recipe.report)
+        return [a for a in self.alphas if a in BASELINES or a in wanted
+                or ("natural" in wanted and any(c.alpha_label == "natural"
+                                                for c in self.cells if c.alpha_value == a))]
+
     def train(self) -> dict[float, str]:
         """Every rung's train tasks and gates; α → its last rung's task."""
         any_cell = self.cells[0]
         rungs = self.section.rung_steps(any_cell.train.steps)
         last: dict[float, str] = {}
+        # the baselines and the protected α always train to the end: one plain task each, the
+        # full grid's own (same id), so an adaptive sweep next to its full grid trains them once
+        protected = self.protected()
+        for alpha in protected:
+            cell = self.first[alpha]
+            last[alpha] = self.builder._add("train", self.builder.train_params(cell),
+                                            self.inputs(cell), self.label(cell))
+        ranked = [a for a in self.alphas if a not in protected]
         gate: str | None = None
         for r, stop_at in enumerate(rungs):
             final = r == len(rungs) - 1
-            for alpha in self.alphas:
+            for alpha in ranked:
                 cell = self.first[alpha]
                 params = {**self.builder.train_params(cell),
                           **({} if final else {"stop_at": stop_at})}
@@ -102,13 +123,13 @@ class _Family:
                           **({"gate": gate} if gate else {})}
                 what = "" if final and r == 0 else f" rung {r} (to step {stop_at})"
                 last[alpha] = self.builder._add("train", params, inputs, self.label(cell) + what)
-            if not final:
+            if not final and ranked:
                 gate = self.builder._add(
                     "select",
                     {"rung": r, "at_step": stop_at, "signal": self.section.signal,
                      "keep": self.section.keep, "eta": self.section.eta,
                      "margin": self.section.margin},
-                    {f"a{i}": last[a] for i, a in enumerate(self.alphas)},
+                    {f"a{i}": last[a] for i, a in enumerate(ranked)},
                     f"select α after rung {r} (step {stop_at}) ← {self.label(any_cell)}")
         return last
 

@@ -321,7 +321,8 @@ class AdaptiveSection(Strict):
     keep: Literal["eta", "can_be_best"] = Field(
         "eta", description="eta: keep the best 1/eta of the α at each rung; can_be_best: keep "
                            "every α within `margin` standard errors of the best signal.")
-    eta: float = Field(2.0, gt=1, description="Reduction factor of the eta rule.")
+    eta: float = Field(1.5, gt=1, description="Reduction factor of the eta rule: the best "
+                                              "⌈n/eta⌉ of the ranked α go on.")
     margin: float = Field(2.0, gt=0, description="Standard errors of the can_be_best rule.")
     signal: Literal["action_mse", "test_loss"] = Field(
         "action_mse", description="Rank signal (lower is better) on the cell's shared "
@@ -329,6 +330,11 @@ class AdaptiveSection(Strict):
     stop: AdaptiveStop | None = Field(
         default_factory=AdaptiveStop, description="Bayesian stopping of evaluations per cell; "
                                                   "null evaluates every α with every trial.")
+    protect: list[Literal["natural"] | float] | None = Field(
+        None, description="α that are never ranked and train to the end, like α = 0 and 1: "
+                          "'natural' and/or values. Default: [natural] when the report fits "
+                          "power laws (report.power_laws), whose points are the natural-α "
+                          "policies, so the exponents stay the full grid's; else [].")
 
     @field_validator("rungs")
     @classmethod
@@ -338,6 +344,23 @@ class AdaptiveSection(Strict):
                 raise ValueError(f"a rung is a fraction of train.steps (< 1) or a whole step "
                                  f"count, got {value}")
         return rungs
+
+    @field_validator("protect", mode="before")
+    @classmethod
+    def _alphas(cls, protect: Any) -> Any:
+        for value in protect if isinstance(protect, list) else []:
+            if value == "natural":
+                continue
+            if (isinstance(value, bool) or not isinstance(value, int | float)
+                    or not 0 <= value <= 1):
+                raise ValueError(f"an α is 'natural' or a number in [0, 1], got {value!r}")
+        return protect
+
+    def protected(self, report: ReportSection) -> list[str | float]:
+        """:attr:`protect` with its default resolved against the recipe's report."""
+        if self.protect is not None:
+            return list(self.protect)
+        return ["natural"] if report.power_laws else []
 
     def rung_steps(self, steps: int) -> list[int]:
         """The rungs as step counts below ``steps``, increasing, then ``steps`` itself."""

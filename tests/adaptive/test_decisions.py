@@ -120,3 +120,19 @@ def test_stop_kind_reads_each_alphas_chosen_checkpoint(tmp_path) -> None:
     with pytest.raises(Exception, match="alphas"):
         run_inline("stop", {"round": 0, "after_trials": 10, "alphas": []}, tmp_path,
                    task_id="bad", inputs=inputs)
+
+
+def test_the_oracle_floor_trains_baselines_protected_and_best_to_the_end() -> None:
+    from cotrainctl.analysis.adaptive import oracle_cost
+
+    alphas = [0.0, 0.1, 0.25, 0.5, 1.0]
+    final = {0.0: 0.1, 0.1: 0.4, 0.25: 0.6, 0.5: 0.5, 1.0: 0.3}
+    steps, trials = oracle_cost(alphas, final, steps=900, rung_fractions=[1 / 9, 1 / 3],
+                                trials=200, rounds=[50, 50, 100], protected=[0.1])
+    # 0, 0.1 (protected), 0.25 (best), 1 to the end; 0.5 to the first rung (100 steps)
+    assert steps == 4 * 900 + 100
+    # every trial of the best and a first round of 50 of the three other fully trained α
+    assert trials == 200 + 3 * 50
+    # no rung: everything trains to the end
+    assert oracle_cost(alphas, final, steps=900, rung_fractions=[], trials=200,
+                       rounds=[50, 50, 100])[0] == 5 * 900

@@ -21,25 +21,33 @@ def _plan(path: Path):
 def test_the_adaptive_quickstart_plans_rungs_gates_and_rounds() -> None:
     plan = _plan(REPO / "recipes" / "quickstart_adaptive.yaml")
     twin = _plan(REPO / "recipes" / "quickstart_adaptive_full.yaml")
-    assert len(plan.cells) == len(twin.cells) == 10
+    assert len(plan.cells) == len(twin.cells) == 18
     counts = plan.counts()
-    # 2 families (one per seed) of 5 α: 2 rungs, 1 select, 3 evaluation rounds, 2 stop gates
-    assert counts["train"] == 20 and counts["select"] == 2
-    assert counts["eval"] == 30 and counts["stop"] == 4
+    # 6 families (3 |D_S| × 2 seeds) of 3 α: the 2 cotrained α train in 2 rungs with 1 select,
+    # the α = 1 baseline in one task; 3 evaluation rounds per α with 2 stop gates
+    assert counts["train"] == 6 * (2 * 2 + 1) and counts["select"] == 6
+    assert counts["eval"] == 6 * 3 * 3 and counts["stop"] == 6 * 2
     # the datasets are the full grid's: the same tasks
     data = {t for t, s in plan.tasks.items() if s.kind in ("datagen", "dataset")}
     assert data == {t for t, s in twin.tasks.items() if s.kind in ("datagen", "dataset")}
+    twin_trains = {twin.tasks[c.tasks["train"]].id for c in twin.cells}
     for cell in plan.cells:
         train = plan.tasks[cell.tasks["train"]]
-        assert "stop_at" not in train.params and train.params["steps"] == 300
-        parent = plan.tasks[train.inputs["parent"]]
-        assert parent.params["stop_at"] == 90 and plan.tasks[train.inputs["gate"]].kind == "select"
-        gate = plan.tasks[train.inputs["gate"]]
-        assert train.inputs["parent"] in gate.inputs.values()
+        assert "stop_at" not in train.params and train.params["steps"] == 3000
+        if cell.coords["alpha"] == 1.0:
+            # the baseline is the full grid's own training task, not ranked, not gated
+            assert train.id in twin_trains
+            assert "parent" not in train.inputs and "gate" not in train.inputs
+        else:
+            parent = plan.tasks[train.inputs["parent"]]
+            assert parent.params["stop_at"] == 900
+            gate = plan.tasks[train.inputs["gate"]]
+            assert gate.kind == "select" and train.inputs["parent"] in gate.inputs.values()
+            assert train.id not in twin_trains
         ev = plan.tasks[cell.tasks["eval"]]
         assert "upto" not in ev.params and ev.inputs["policy"] == train.id
         previous = plan.tasks[ev.inputs["previous"]]
-        assert previous.params["upto"] == 8 and plan.tasks[ev.inputs["gate"]].kind == "stop"
+        assert previous.params["upto"] == 16 and plan.tasks[ev.inputs["gate"]].kind == "stop"
     for spec in plan.topological():  # inputs come first
         index = list(plan.tasks).index(spec.id)
         assert all(list(plan.tasks).index(dep) < index for dep in spec.inputs.values())
@@ -51,8 +59,9 @@ def test_cells_that_differ_only_in_alpha_share_their_gates() -> None:
     for cell in plan.cells:
         key = (cell.coords["sim_demos"], cell.coords["seed"])
         train = plan.tasks[cell.tasks["train"]]
-        gates.setdefault(key, set()).add(train.inputs["gate"])
-    assert all(len(g) == 1 for g in gates.values()) and len(gates) == 2
+        if "gate" in train.inputs:  # the α = 1 baseline has none
+            gates.setdefault(key, set()).add(train.inputs["gate"])
+    assert all(len(g) == 1 for g in gates.values()) and len(gates) == 6
 
 
 BAD = """\
@@ -83,3 +92,50 @@ def test_adaptive_refuses_finetuning() -> None:
     text = BAD.replace("[1.5]", "[0.5]") + "finetune: {steps: 10}\n"
     with pytest.raises(UsageError, match="sweep.adaptive needs a simulated evaluation"):
         load_recipe_text(text, "r.yaml")
+
+
+PROTECT = """\
+name: protect
+datasets: {target: {demos: 2}, sim: {demos: 30}}
+train: {steps: 100}
+sweep:
+  alpha: [0, natural, 0.25, 0.5, 1]
+  adaptive: {rungs: [0.5]%s}
+eval: {trials: 8}
+%s"""
+
+
+def _gated(text: str) -> dict[str, bool]:
+    """α label → whether its final training is gated (ranked) in the recipe's plan."""
+    loaded = load_recipe_text(text, "r.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    return {cell.coords["alpha_label"]: "gate" in plan.tasks[cell.tasks["train"]].inputs
+            for cell in plan.cells}
+
+
+def test_the_natural_alpha_trains_to_the_end_when_the_report_fits_power_laws() -> None:
+    # the power-law points are the natural-α policies: ranking it could prune one of them
+    assert _gated(PROTECT % ("", "")) == {"0": False, "natural": False, "0.25": True,
+                                          "0.5": True, "1": False}
+    # a report without power laws ranks it like any other α
+    assert _gated(PROTECT % ("", "report: {power_laws: []}\n"))["natural"] is True
+    # an explicit list wins either way
+    explicit = _gated(PROTECT % (", protect: [0.25]", ""))
+    assert explicit["0.25"] is False and explicit["natural"] is True
+    assert _gated(PROTECT % (", protect: []", ""))["natural"] is True
+
+
+def test_a_protected_value_out_of_range_is_a_located_usage_error() -> None:
+    import pytest
+
+    from cotrainctl.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"r\.yaml:6: sweep\.adaptive\.protect.*in \[0, 1\], got 1\.5"):
+        load_recipe_text(PROTECT % (", protect: [1.5]", ""), "r.yaml")
+
+
+def test_the_full_twins_seed_0_is_the_quickstart_itself() -> None:
+    twin = _plan(REPO / "recipes" / "quickstart_adaptive_full.yaml")
+    quickstart = _plan(REPO / "recipes" / "quickstart.yaml")
+    seed0 = {t for c in twin.cells if c.coords["seed"] == 0 for t in c.tasks.values()}
+    assert seed0 == {t for c in quickstart.cells for t in c.tasks.values()}
