@@ -24,16 +24,23 @@ class Timing:
     seconds: float
 
 
+#: summary keys of an adaptive sweep's passthrough tasks (a pruned rung, a stopped evaluation
+#: round): they finish in a second without doing their work, so they measure nothing
+PASSTHROUGH_KEYS = ("pruned", "stopped")
+
+
 def finished_timings(session: Session) -> list[Timing]:
-    """Every succeeded task of the store with its total attempt time."""
+    """Every succeeded task of the store with its total attempt time, passthroughs left out."""
     seconds = (select(AttemptModel.task_id,
                       func.sum(AttemptModel.ended_at - AttemptModel.started_at).label("s"))
                .where(AttemptModel.ended_at.is_not(None))
                .group_by(AttemptModel.task_id).subquery())
     rows = session.execute(
-        select(TaskModel.id, TaskModel.kind, TaskModel.params, seconds.c.s)
+        select(TaskModel.id, TaskModel.kind, TaskModel.params, TaskModel.summary, seconds.c.s)
         .join(seconds, seconds.c.task_id == TaskModel.id)
         .where(TaskModel.state == TaskState.SUCCEEDED)).all()
+    rows = [row for row in rows
+            if not any((row.summary or {}).get(key) for key in PASSTHROUGH_KEYS)]
     ids = [row.id for row in rows]
     inputs: dict[str, dict[str, dict[str, Any]]] = {}
     if ids:

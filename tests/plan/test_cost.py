@@ -113,3 +113,21 @@ def test_the_cli_forecasts_a_recipe_without_creating_a_store(tmp_path: Path) -> 
     assert "cost forecast" in result.stdout and "remaining: 30 tasks" in result.stdout
     assert "every figure is a prior" in result.stdout
     assert not (tmp_path / "store").exists()
+
+
+def test_passthroughs_of_an_adaptive_sweep_measure_nothing(tmp_path: Path) -> None:
+    from sqlalchemy import update
+
+    from cotrainctl.store.models import TaskModel
+
+    store = Store.open(tmp_path / "store")
+    specs = [_steps(f"m{i}", 10) for i in range(3)]
+    _, code = run_plan(store, _plan("measure", specs))
+    assert code == 0
+    with store.session() as session:  # as a stopped evaluation round records itself
+        session.execute(update(TaskModel).where(TaskModel.id == specs[0].id).values(
+            summary={"stopped": {"after_trials": 8, "p": 0.01, "round": 0}}))
+    with store.session(readonly=True) as session:
+        timings = finished_timings(session)
+    assert {t.task_id for t in timings} == {specs[1].id, specs[2].id}
+    assert fit_rates(timings)[("steps", (0.05,))].measured == 2
