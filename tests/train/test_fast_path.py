@@ -17,6 +17,7 @@ from torch.nn import functional as F
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.policy import tuning
 from cotrainctl.policy.model import NORMALIZED_FIELDS, DiffusionPolicy
+from cotrainctl.testing.reference_step import plain_steps
 from cotrainctl.train.config import TrainerConfig
 from cotrainctl.train.trainer import Trainer, match_state_layouts
 
@@ -43,32 +44,6 @@ def _alternatives(module: torch.nn.Module) -> dict[str, str]:
     return chosen
 
 
-def _reference_steps(trainer: Trainer, steps: int) -> list[float]:
-    """The plain step: default kernels, per-tensor AdamW, the textbook EMA loop."""
-    config = trainer.config
-    params = list(trainer.policy.parameters())
-    optimizer = torch.optim.AdamW(params, lr=config.lr, betas=config.betas,
-                                  weight_decay=config.weight_decay, foreach=False)
-    trainer.scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, trainer.scheduler.lr_lambdas[0])
-    averaged = list(trainer.ema.averaged.parameters())
-    losses = []
-    for _ in range(steps):
-        batch, domains = trainer.next_batch()
-        loss, denoising, _ = trainer._compute_loss(batch, domains)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        trainer.scheduler.step()
-        decay = trainer.ema.decay()
-        with torch.no_grad():
-            for average, param in zip(averaged, params, strict=True):
-                average.mul_(decay).add_(param, alpha=1.0 - decay)
-        trainer.ema.step_count += 1
-        losses.append(float(denoising.detach()))
-    return losses
-
-
 @pytest.mark.parametrize("strategy", ["vanilla", "cfg"])
 def test_fast_step_matches_the_plain_reference_step(tmp_path, micro_config, train_data,
                                                     strategy) -> None:
@@ -78,7 +53,7 @@ def test_fast_step_matches_the_plain_reference_step(tmp_path, micro_config, trai
     assert set(chosen.values()) == {"contiguous", "gemm"}
     plain = Trainer(config, _config(), train_data, tmp_path / "plain")
     fast_losses = [float(fast.optimizer_step()) for _ in range(STEPS)]
-    plain_losses = _reference_steps(plain, STEPS)
+    plain_losses = plain_steps(plain, STEPS)
     np.testing.assert_allclose(fast_losses, plain_losses, rtol=2e-3)
     assert len(set(fast_losses)) == STEPS  # the weights moved: not one loss repeated
     for (name, a), b in zip(fast.ema.averaged.named_parameters(),
