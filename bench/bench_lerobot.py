@@ -1,0 +1,296 @@
+"""Training and inference speed of cotrainctl against LeRobot's own DiffusionPolicy, in one run.
+
+Both run in one process, on the same torch and the same number of threads, alternating A/B
+``--rounds`` times after one warm-up call each:
+
+* training samples/s — LeRobot: its preprocessor (normalization) on one pre-made batch, then
+  ``lerobot.scripts.lerobot_train.update_policy`` (forward, backward through an ``Accelerator``
+  on the CPU, gradient clipping at the preset's norm 10, the policy preset's optimizer and
+  cosine schedule), exactly what ``lerobot-train`` runs per step. cotrainctl: its
+  ``Trainer.optimizer_step`` *including* drawing and cropping its batch from memory (as
+  ``bench/bench_train.py`` times it) and, in a second row, the same step on the same pre-made
+  batch LeRobot gets (no loading on either side);
+* DDIM-10 latency of one observation — LeRobot: ``reset`` + preprocessor + ``select_action``
+  (which generates a chunk on an empty action queue) + postprocessor, in ``eval`` mode;
+  cotrainctl: its EMA policy's ``predict_action`` and a copy tuned for batch 1.
+
+The batch: one drawn by cotrainctl's trainer from synthetic episodes
+(``cotrainctl.testing.datasets``); LeRobot gets the same samples as its keys want them
+(``observation.images.cam0/cam1`` float in [0, 1], channels first; ``observation.state`` =
+pusher pose + goal, 6 values per step; ``action``; ``action_is_pad`` all false), normalized by
+LeRobot's own preprocessor with statistics of that batch.
+
+The LeRobot config mirrors cotrainctl's: two cameras, 96² images cropped to 84² (random crop in
+training, centre crop at inference), a separate torchvision ResNet18 per camera with GroupNorm
+(channels/16 groups, no pretrained weights), spatial softmax with 32 keypoints, U-Net
+(256, 512, 1024) with kernel 5, 8 groups, step embedding 128 and FiLM scale + bias,
+n_obs_steps 2, horizon 16, n_action_steps 8, 100 training timesteps with the
+``squaredcos_cap_v2`` schedule, ε prediction, clipped samples, DDIM with 10 inference steps.
+Differences that remain, by design of each project:
+
+* LeRobot adds a Linear(64, 64) + ReLU after each camera's spatial softmax; cotrainctl feeds
+  the keypoints to the U-Net directly (the conditioning width is 134 per step on both sides);
+* LeRobot crops with torchvision's ``RandomCrop`` (one offset for the whole batch), cotrainctl
+  one offset per sample; LeRobot normalizes images by mean/std in its preprocessor, cotrainctl
+  scales them to [-1, 1] inside the policy;
+* LeRobot's optimizer preset is Adam (β = 0.95, 0.999, L2 weight decay 1e-6) with clipping,
+  cotrainctl's AdamW (same β, decoupled weight decay 1e-6) without clipping, plus an EMA
+  update every step (LeRobot keeps no EMA);
+* LeRobot uses one scheduler (here DDIM) for training noise and sampling; cotrainctl trains
+  with DDPM and samples with DDIM (the training noise is the same formula);
+* LeRobot's ``select_action`` repeats the one observation to fill its 2-step queue,
+  cotrainctl's window holds two observations; the compute is the same.
+
+LeRobot 0.4.4 pins torch < 2.11, so it lives in a separate virtual environment with its own
+torch: ``bash scripts/lerobot-venv.sh`` builds it (see docs/reproducing.md). Where LeRobot is
+not importable the bench prints one line saying so and exits 0, writing nothing.
+
+Usage: python bench/bench_lerobot.py [--configs paper96,paper64] [--rounds 3] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import sys
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+SKIP_LINE = ("bench_lerobot: skipped, LeRobot's DiffusionPolicy is not importable here ({why}); "
+             "build its environment with `bash scripts/lerobot-venv.sh`, then run "
+             "`../lerobot-venv/bin/python bench/bench_lerobot.py` (docs/reproducing.md)")
+#: the configurations of bench_train.py whose vision trunk is a standard ResNet18 (width 64)
+CONFIGS = ("paper96", "paper64")
+REFERENCE = "LeRobot 0.4.4 DiffusionPolicy"
+
+
+def lerobot_missing() -> str | None:
+    """Why LeRobot's diffusion policy cannot be imported here, or None when it can."""
+    try:
+        import lerobot.policies.diffusion.modeling_diffusion  # noqa: F401
+        import lerobot.scripts.lerobot_train  # noqa: F401
+    except Exception as exc:  # not installed, or its torchvision does not load beside torch
+        return f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return None
+
+
+def _version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+# -- the LeRobot side ---------------------------------------------------------------------------
+def lerobot_config(pc: Any) -> Any:
+    """LeRobot's ``DiffusionConfig`` matching a cotrainctl pixel ``PolicyConfig``."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    if pc.resnet_width != 64 or pc.uses_state:
+        raise ValueError("LeRobot's encoder is torchvision's ResNet18 (width 64) on images; "
+                         f"got resnet_width={pc.resnet_width}, observations={pc.observations}")
+    side = pc.image_size
+    images = {f"observation.images.cam{i}": PolicyFeature(FeatureType.VISUAL, (3, side, side))
+              for i in range(len(pc.cameras))}
+    return DiffusionConfig(
+        n_obs_steps=pc.n_obs_steps, horizon=pc.horizon, n_action_steps=pc.n_action_steps,
+        input_features={**images, "observation.state": PolicyFeature(
+            FeatureType.STATE, (pc.state_dim + pc.target_dim,))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (pc.action_dim,))},
+        device="cpu", push_to_hub=False,
+        crop_shape=(pc.crop_size, pc.crop_size), crop_is_random=True,
+        vision_backbone="resnet18", pretrained_backbone_weights=None, use_group_norm=True,
+        spatial_softmax_num_keypoints=pc.keypoints, use_separate_rgb_encoder_per_camera=True,
+        down_dims=tuple(pc.down_dims), kernel_size=pc.kernel_size, n_groups=pc.n_groups,
+        diffusion_step_embed_dim=pc.diffusion_step_embed_dim, use_film_scale_modulation=True,
+        noise_scheduler_type="DDIM", num_train_timesteps=pc.num_train_timesteps,
+        beta_schedule=pc.beta_schedule, clip_sample=pc.clip_sample, prediction_type="epsilon",
+        num_inference_steps=pc.num_inference_steps)
+
+
+def lerobot_batch(batch: dict[str, Any], pc: Any) -> dict[str, Any]:
+    """LeRobot's keys and layouts for one of cotrainctl's batches (the same samples)."""
+    import torch
+
+    out = {f"observation.images.cam{i}":
+           batch[camera].permute(0, 1, 4, 2, 3).float().div(255).contiguous()
+           for i, camera in enumerate(pc.cameras)}
+    out["observation.state"] = torch.cat([batch["state"], batch["target"]], dim=-1).float()
+    out["action"] = batch["action"].float()
+    out["action_is_pad"] = torch.zeros(batch["action"].shape[:2], dtype=torch.bool)
+    return out
+
+
+def dataset_stats(batch: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Normalization statistics of a LeRobot batch, shaped as LeRobot's dataset stats."""
+    stats: dict[str, dict[str, Any]] = {}
+    for key, value in batch.items():
+        if key.startswith("observation.images."):
+            dims = (0, 1, 3, 4)
+            stats[key] = {"mean": value.mean(dims).reshape(3, 1, 1),
+                          "std": value.std(dims).reshape(3, 1, 1),
+                          "min": value.amin(dims).reshape(3, 1, 1),
+                          "max": value.amax(dims).reshape(3, 1, 1)}
+        elif key in ("observation.state", "action"):
+            flat = value.reshape(-1, value.shape[-1])
+            stats[key] = {"mean": flat.mean(0), "std": flat.std(0),
+                          "min": flat.amin(0), "max": flat.amax(0)}
+    return stats
+
+
+class LeRobotRun:
+    """LeRobot's policy, processors, optimizer and scheduler, set up as ``lerobot-train`` does."""
+
+    def __init__(self, pc: Any, raw: dict[str, Any], total_steps: int = 10**6) -> None:
+        import torch
+        from accelerate import Accelerator
+        from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+        from lerobot.policies.diffusion.processor_diffusion import (
+            make_diffusion_pre_post_processors,
+        )
+        from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+
+        self.config = lerobot_config(pc)
+        torch.manual_seed(0)
+        policy = DiffusionPolicy(self.config)
+        self.preprocessor, self.postprocessor = make_diffusion_pre_post_processors(
+            self.config, dataset_stats(raw))
+        optimizer_config = self.config.get_optimizer_preset()
+        self.grad_clip_norm = optimizer_config.grad_clip_norm
+        optimizer = optimizer_config.build(policy.get_optim_params())
+        scheduler = self.config.get_scheduler_preset().build(optimizer, total_steps)
+        self.accelerator = Accelerator(step_scheduler_with_optimizer=False, cpu=True)
+        self.policy, self.optimizer, self.scheduler = self.accelerator.prepare(
+            policy, optimizer, scheduler)
+        self.raw = raw
+        batch_size = raw["action"].shape[0]
+        meters = {"loss": AverageMeter("loss", ":.3f"), "grad_norm": AverageMeter("grdn", ":.3f"),
+                  "lr": AverageMeter("lr", ":0.1e"), "update_s": AverageMeter("updt_s", ":.3f"),
+                  "dataloading_s": AverageMeter("data_s", ":.3f")}
+        self.tracker = MetricsTracker(batch_size, 60 * batch_size, batch_size, meters,
+                                      accelerator=self.accelerator)
+        # one observation: the newest step of the first sample
+        self.observation = {k: v[:1, -1] for k, v in raw.items()
+                            if k.startswith("observation.")}
+        self.last_loss = float("nan")
+
+    def train_step(self) -> None:
+        """What ``lerobot-train`` runs per step once the batch is loaded."""
+        from lerobot.scripts.lerobot_train import update_policy
+
+        batch = self.preprocessor(dict(self.raw))
+        self.tracker, _ = update_policy(self.tracker, self.policy, batch, self.optimizer,
+                                        self.grad_clip_norm, accelerator=self.accelerator,
+                                        lr_scheduler=self.scheduler)
+        self.last_loss = self.tracker.loss.val
+
+    def predict(self) -> Any:
+        """A fresh action chunk for one observation, as a LeRobot rollout computes it."""
+        policy = self.accelerator.unwrap_model(self.policy)
+        policy.eval()
+        policy.reset()  # an empty action queue: select_action generates a chunk
+        action = policy.select_action(self.preprocessor(dict(self.observation)))
+        return self.postprocessor(action)
+
+
+# -- the bench ---------------------------------------------------------------------------------
+def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
+    import numpy as np
+    import torch
+    from _common import Row
+    from bench_train import alternate, build_trainer, setups
+
+    from cotrainctl.train.trainer import data_keys
+
+    setup = setups()[name]
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer, startup_s = build_trainer(setup, Path(tmp))
+        pc = trainer.policy_config
+        batch, domains = trainer.next_batch()
+        raw = lerobot_batch(batch, pc)
+        theirs_run = LeRobotRun(pc, raw)
+        b = setup.batch_size
+        ours, theirs = alternate(trainer.optimizer_step, theirs_run.train_step, rounds)
+        rows = [Row(f"training samples/s, {setup.label}", REFERENCE,
+                    b / statistics.median(theirs), b / statistics.median(ours), "samples/s",
+                    extra={"config": name, "ours_s": ours, "lerobot_s": theirs})]
+        fixed = copy.copy(trainer)  # the same trainer state, drawing the pre-made batch
+        fixed.next_batch = lambda: (batch, domains)  # type: ignore[method-assign]
+        ours, theirs = alternate(fixed.optimizer_step, theirs_run.train_step, rounds)
+        rows.append(Row(f"training samples/s, same pre-made batch, {setup.label}", REFERENCE,
+                        b / statistics.median(theirs), b / statistics.median(ours),
+                        "samples/s", extra={"config": name, "ours_s": ours,
+                                            "lerobot_s": theirs}))
+        one = trainer.test_windows.sample(np.array([0]), data_keys(pc))
+        ema = trainer.ema.averaged.eval()
+        generator = torch.Generator()
+        ours, theirs = alternate(lambda: ema.predict_action(one, generator=generator),
+                                 theirs_run.predict, rounds + 2)
+        rows.append(Row(f"DDIM-10 latency, 1 observation, {setup.label}", REFERENCE,
+                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
+                        higher_is_better=False,
+                        extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
+        tuned = copy.deepcopy(ema)
+        tuned.tune(1, training=False)
+        ours, theirs = alternate(lambda: tuned.predict_action(one, generator=generator),
+                                 theirs_run.predict, rounds + 2)
+        rows.append(Row(f"DDIM-10 latency, tuned for batch 1, {setup.label}", REFERENCE,
+                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
+                        higher_is_better=False,
+                        extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
+        params = sum(p.numel() for p in theirs_run.policy.parameters())
+        ours_params = sum(p.numel() for p in trainer.policy.parameters())
+        note = (f"{name}: parameters LeRobot {params / 1e6:.2f} M, cotrainctl "
+                f"{ours_params / 1e6:.2f} M; cotrainctl start-up {startup_s:.1f} s (tuning "
+                f"included); last LeRobot loss {theirs_run.last_loss:.3f}")
+        return rows, note
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--configs", default="paper96",
+                        help=f"comma-separated, of: {', '.join(CONFIGS)}")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    names = args.configs.split(",")
+    for name in names:
+        if name not in CONFIGS:
+            parser.error(f"--configs: unknown configuration {name!r}; known: "
+                         f"{', '.join(CONFIGS)}")
+    if args.rounds < 1 or args.threads < 1:
+        parser.error(f"--rounds and --threads must be >= 1; got {args.rounds}, {args.threads}")
+    why = lerobot_missing()
+    if why is not None:
+        print(SKIP_LINE.format(why=why))
+        return 0
+
+    import torch
+    from _common import emit
+
+    torch.set_num_threads(args.threads)
+    rows, notes = [], []
+    for name in names:
+        print(f"… {name}", file=sys.stderr, flush=True)
+        config_rows, note = bench_config(name, args.rounds)
+        rows += config_rows
+        notes.append(note)
+    versions = ", ".join(f"{p} {_version(p)}" for p in ("lerobot", "torch", "torchvision",
+                                                        "diffusers", "accelerate"))
+    emit("lerobot", rows, "\n".join(notes + [
+        f"Versions: {versions}; {args.threads} torch threads; medians of {args.rounds} "
+        "alternating rounds after one warm-up call each.",
+        "LeRobot's step is its preprocessor + `update_policy` on one pre-made batch; cotrainctl's "
+        "first row includes drawing and cropping its batch from memory, its second reuses the "
+        "batch LeRobot gets. Remaining differences: see the docstring of bench/bench_lerobot.py."]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
