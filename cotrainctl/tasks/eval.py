@@ -11,6 +11,10 @@ pruning log), ``trials.jsonl`` (every trial) and ``videos/<checkpoint>/trial_<n>
 ``trials`` record of a video trial also holds ``track``: the success criteria's distances at
 every video frame (slider position and angle error, pusher to home), which reports draw on the
 video; it is not an output file, so the outputs stay those of version 1.
+
+Version 2: every trial draws the policy's noise from its own generator (the same trials for any
+number of envs, ``evaluate/vector.py``), so a policy's trials come out differently from version
+1's, where one generator was shared by the trials in turn.
 """
 
 from __future__ import annotations
@@ -72,7 +76,7 @@ class EvalTask(TaskKind):
     """Evaluate the checkpoints of a policy in simulation."""
 
     name = "eval"
-    version = 1
+    version = 2
     Params = EvalParams
 
     def resources(self, params: TaskParams) -> Resources:

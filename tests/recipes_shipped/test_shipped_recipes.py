@@ -27,12 +27,13 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     "quickstart_alpha_search.yaml": (1, {"train": 6, "eval": 6, "alpha_ask": 2,
                                          "alpha_search": 1, "dataset": 3, "datagen": 5}),
     "quickstart_pixels.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 8}),
-    # 2 seeds × 5 α: a rung and the last training per α, 1 select per seed, 3 evaluation
-    # rounds per α and 2 stop gates per seed (docs/adaptive.md); its twin is the plain grid
-    "quickstart_adaptive.yaml": (10, {"train": 20, "select": 2, "eval": 30, "stop": 4,
-                                      "dataset": 3, "datagen": 4}),
-    "quickstart_adaptive_full.yaml": (10, {"train": 10, "eval": 10, "dataset": 3,
-                                           "datagen": 4}),
+    # 3 |D_S| × 2 seeds × 3 α: a rung and the last training per cotrained α, one training of
+    # the α = 1 baseline, 1 select per family, 3 evaluation rounds per α and 2 stop gates per
+    # family (docs/adaptive.md); its twin is the plain grid
+    "quickstart_adaptive.yaml": (18, {"train": 30, "select": 6, "eval": 54, "stop": 12,
+                                      "dataset": 5, "datagen": 7}),
+    "quickstart_adaptive_full.yaml": (18, {"train": 18, "eval": 18, "dataset": 5,
+                                           "datagen": 7}),
     # one target-only policy on sim planner demos (4 shards + 1 test shard), evaluated in sim
     "checks/state_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
     "checks/pixel_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
