@@ -2,7 +2,8 @@
 
     python bench/bench_eval.py                    # K = 1, 2, 4; tiny policy, 96 px, target env
     python bench/bench_eval.py --k 1,2,4,8        # on a machine with the cores for it
-    python bench/bench_eval.py --preset paper --trials 8 --time-limit 3
+    python bench/bench_eval.py --preset paper --trials 8 --time-limit 40
+    python bench/bench_eval.py --reference-sampler  # + the rollouts with the reference sampler
 
 The policy is a randomly initialised diffusion policy of the chosen preset, written as a
 checkpoint (normalizer fitted on a small synthetic dataset) and loaded back the way the ``eval``
@@ -10,8 +11,14 @@ task loads one: the cost of a rollout does not depend on the weights. It never s
 every trial runs to the time limit, the worst case of an evaluation. The same trials run with a
 hold policy (no inference) to show what the environments alone scale to. Every K runs the same
 trials after a warm-up, the K taking turns; each figure is the best of ``--repeats`` runs.
-Further sections: the cost of batched inference per sample, and the Bayesian pruning replay on
-synthetic checkpoints. About 1–2 minutes on 2 idle cores with the defaults.
+Then the CPU and wall time of one batch-1 inference call (what every rollout step asks) with the
+fast sampler the rollouts use against the reference sampler (``DiffusionPolicy.denoise``),
+taking turns in one process: a ratio that holds on a loaded machine, where the K = 2 ratio does
+not. Further sections: the cost of batched inference per sample, and the Bayesian pruning replay
+on synthetic checkpoints. Trials last the paper's 75 s by default (``--time-limit``): short
+trials understate the K scaling, because each trial's reset and last chunk leave a worker idle
+(on 2 idle cores, K = 2 against K = 1: × 1.59 with 3 s trials, × 1.79 with 40 s, × 1.90 with
+75 s). About 8 minutes on 2 idle cores with the defaults.
 """
 
 from __future__ import annotations
@@ -128,6 +135,64 @@ def bench_inference(policy, batch_sizes: list[int], repeats: int) -> dict[int, f
     return ms_per_call
 
 
+class ReferenceSampling:
+    """``policy`` predicting with its reference sampler (``DiffusionPolicy.denoise``: the U-Net
+    module and diffusers' DDIM step once per step) instead of the fast one (``sample``)."""
+
+    def __init__(self, policy) -> None:  # noqa: ANN001 (torch module)
+        self.policy = policy
+        self.n_obs_steps = policy.n_obs_steps
+        self.n_action_steps = policy.n_action_steps
+
+    def predict_action(self, obs, *, cfg_weight=None, generator=None) -> np.ndarray:  # noqa: ANN001
+        import torch
+
+        policy = self.policy
+        weight = policy.config.strategy.cfg_weight if cfg_weight is None else float(cfg_weight)
+        with torch.no_grad(), policy.evaluating():
+            cond, uncond = policy._inference_conditioning(obs)
+            normalized = policy.denoise(cond, uncond=uncond, cfg_weight=weight,
+                                        generator=generator)[0]
+            return policy.norm.unnormalize("action", normalized).cpu().numpy().astype(np.float32)
+
+
+def bench_sampler(policy, repeats: int) -> dict[str, float]:  # noqa: ANN001 (torch module)
+    """CPU and wall milliseconds per batch-1 ``predict_action`` call: the fast sampler
+    (``DiffusionPolicy.sample``) against the reference one (``denoise``), taking turns in this
+    process, and the largest difference of their actions (world units, the same noise)."""
+    import torch
+
+    side = policy.config.image_size
+    rng = np.random.default_rng(1)
+    obs = {"state": rng.uniform(0.4, 0.7, (1, 2, 3)).astype(np.float32),
+           "target": np.zeros((1, 2, 3), np.float32),
+           "overhead_camera": rng.integers(0, 255, (1, 2, side, side, 3), np.uint8),
+           "wrist_camera": rng.integers(0, 255, (1, 2, side, side, 3), np.uint8)}
+
+    slow = ReferenceSampling(policy)
+
+    def reference(seed: int) -> np.ndarray:
+        return slow.predict_action(obs, generator=torch.Generator().manual_seed(seed))
+
+    def fast(seed: int) -> np.ndarray:
+        return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed))
+
+    calls = {"reference": reference, "fast": fast}
+    difference = max(float(np.abs(fast(seed) - reference(seed)).max()) for seed in range(3))
+    cpu: dict[str, list[float]] = {name: [] for name in calls}
+    wall: dict[str, list[float]] = {name: [] for name in calls}
+    for index in range(repeats):
+        for name, call in calls.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            call(index)
+            wall[name].append(1000 * (time.perf_counter() - start))
+            cpu[name].append(1000 * (time.process_time() - start_cpu))
+    out = {f"{kind}_{name}": float(np.median(values[name]))
+           for kind, values in (("cpu", cpu), ("wall", wall)) for name in calls}
+    out["max_difference"] = difference
+    return out
+
+
 def bench_pruning(sweeps: int) -> list[tuple[str, float, float, float]]:
     """Trials used, true best kept and picked, for simulated sweeps with known rates."""
     from cotrainctl.evaluate.pruning import simulate_sweep
@@ -166,13 +231,22 @@ def main() -> None:
                         help="environment counts, comma-separated (K = 1 is always measured)")
     parser.add_argument("--trials", type=int, default=8,
                         help="trials per run (a multiple of every K keeps the envs busy)")
-    parser.add_argument("--time-limit", type=float, default=3.0)
+    parser.add_argument("--time-limit", type=float, default=75.0,
+                        help="seconds of simulated time per trial (default: the paper's 75 s; "
+                             "short trials understate the K scaling: each trial's start and "
+                             "end leave a worker idle)")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--sweeps", type=int, default=300)
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads of the K = 1 run (1 is robust on a busy machine: "
                              "OpenMP barriers stall badly when cores are oversubscribed); "
                              "with K > 1 the engine uses the cores the workers leave")
+    parser.add_argument("--reference-sampler", action="store_true",
+                        help="also run the rollouts with the reference sampler (denoise), the "
+                             "speed before the fast sampler, in the same run")
+    parser.add_argument("--sampler-repeats", type=int, default=40,
+                        help="batch-1 inference calls per sampler (fast and reference take "
+                             "turns)")
     parser.add_argument("--skip-extras", action="store_true",
                         help="only the rollout table (no inference or pruning sections)")
     args = parser.parse_args()
@@ -189,7 +263,10 @@ def main() -> None:
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}", flush=True)
     rows: list[Row] = []
     loads: list[float] = []
-    for label, controller in (("diffusion policy", policy), ("hold policy", HoldPolicy())):
+    controllers = [("diffusion policy", policy), ("hold policy", HoldPolicy())]
+    if args.reference_sampler:
+        controllers.insert(1, ("diffusion policy, reference sampler", ReferenceSampling(policy)))
+    for label, controller in controllers:
         runs = bench_rollouts(controller, args.env, args.image_size, args.trials,
                               args.time_limit, args.k, args.repeats)
         reference = runs[1]["rollouts_per_s"]
@@ -206,6 +283,19 @@ def main() -> None:
                                    "sim_s_per_wall_s": run["sim_s_per_wall_s"],
                                    "cpu_s_per_rollout": run["cpu_s_per_rollout"]}))
 
+    sampler_load = os.getloadavg()[0]
+    sampler = bench_sampler(policy, repeats=args.sampler_repeats)
+    print(f"  inference, batch 1, {torch.get_num_threads()} thread(s): "
+          f"{sampler['cpu_fast']:.1f} CPU ms per call, reference sampler "
+          f"{sampler['cpu_reference']:.1f} (× {sampler['cpu_reference'] / sampler['cpu_fast']:.2f}"
+          f"); actions differ by at most {sampler['max_difference']:.1e}; load "
+          f"{sampler_load:.2f}", flush=True)
+    for kind in ("cpu", "wall"):
+        rows.append(Row(f"{kind} ms per inference call, batch 1, fast sampler",
+                        "reference sampler (denoise), same run", sampler[f"{kind}_reference"],
+                        sampler[f"{kind}_fast"], "ms", higher_is_better=False,
+                        extra={"load": sampler_load, "threads": torch.get_num_threads(),
+                               "max_action_difference": sampler["max_difference"]}))
     extras = ""
     if not args.skip_extras:
         batches = sorted({1, *args.k})

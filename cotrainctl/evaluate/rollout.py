@@ -315,8 +315,9 @@ class RolloutEngine:
         batch = {key: np.stack([row.obs[key] for row in rows]) for key in rows[0].obs}
         if isinstance(policy, TrialAwarePolicy):
             policy.assign_rows([row.trial for row in rows], [row.steps for row in rows])
-        actions = policy.predict_action(batch, cfg_weight=self.config.cfg_weight,
-                                        generator=self._generator_for(policy, rows))
+        with _inference_mode():
+            actions = policy.predict_action(batch, cfg_weight=self.config.cfg_weight,
+                                            generator=self._generator_for(policy, rows))
         actions = _to_numpy(actions)
         expected = (len(rows), self.n_obs_steps - 1 + policy.n_action_steps)
         if actions.ndim != 3 or actions.shape[0] != expected[0] or actions.shape[1] < expected[1]:
@@ -442,6 +443,18 @@ def _torch_threads(threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
+
+
+@contextmanager
+def _inference_mode() -> Iterator[None]:
+    """``torch.inference_mode`` for a policy call, if torch is in use: no autograd bookkeeping
+    (version counters, views), the same numbers; about 4 % of a tiny policy's batch-1 call."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    with torch.inference_mode():
+        yield
 
 
 @dataclass

@@ -14,6 +14,7 @@ target code is used, and CFG combines ε = (1 + w)·ε(c) − w·ε(∅).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -85,6 +86,7 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
                     "prediction_type": "epsilon"}
         self.train_scheduler: Any = DDPMScheduler(**schedule)
         self.sample_scheduler: Any = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
+        self._fast_sampler: FastSampler | None = None
 
     # -- observations ----------------------------------------------------------------------
     def _images(self, images: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
@@ -170,14 +172,27 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
         """DDIM-denoise normalized action chunks ``(B, horizon, action_dim)``.
 
         With ``uncond`` and ``cfg_weight`` w > 0: ε = (1 + w)·ε(cond) − w·ε(uncond).
+        Computed by :class:`FastSampler` (the numbers of :meth:`denoise`, float rounding
+        apart, at a fraction of its cost); :meth:`denoise` itself while ``torch.export`` or
+        ``torch.compile`` traces the model.
         """
-        return self.denoise(cond, uncond=uncond, cfg_weight=cfg_weight, generator=generator)[0]
+        if torch.compiler.is_exporting() or torch.compiler.is_compiling():
+            return self.denoise(cond, uncond=uncond, cfg_weight=cfg_weight,
+                                generator=generator)[0]
+        if self._fast_sampler is None:
+            self._fast_sampler = FastSampler(self)
+        return self._fast_sampler.sample(cond, uncond=uncond, cfg_weight=cfg_weight,
+                                         generator=generator)
 
     @torch.no_grad()
     def denoise(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
                 cfg_weight: float = 0.0, generator: torch.Generator | None = None,
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`sample`, also returning the U-Net's final activation at the last step."""
+        """:meth:`sample`, also returning the U-Net's final activation at the last step.
+
+        The reference sampler: the U-Net module and diffusers' DDIM step, one call each per
+        denoising step (:class:`FastSampler` must give its numbers).
+        """
         shape = (cond.shape[0], self.horizon, self.config.action_dim)
         x = torch.randn(shape, generator=generator, device="cpu").to(cond.device)
         scheduler = self.sample_scheduler
@@ -220,3 +235,265 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
             _, activation = self.denoise(cond, uncond=uncond, cfg_weight=weight,
                                          generator=generator)
             return activation
+
+
+# -- the fast sampler ---------------------------------------------------------------------------
+
+#: a convolution runs as one matrix product with a prepared (in·k, out) weight matrix when it
+#: has at least this many inputs per output (in·k) and at most :data:`GEMM_MAX_ROWS` output
+#: positions (batch × time); elsewhere PyTorch's kernel is faster (measured per layer shape at
+#: batch 1, 8 and 64 on one CPU thread: docs/evaluation.md). At batch 1 both give the same bits
+GEMM_MIN_INPUTS = 640
+GEMM_MAX_ROWS = 64
+#: a U-Net input shape is traced (:meth:`FastSampler._step_function`) at its this-many-th
+#: sampling call with unchanged weights: rollouts make hundreds, the trainer's offline metrics
+#: at most 4 per evaluation (256 windows, batch 64) of weights that change in between
+TRACE_AFTER = 8
+
+
+def _conv_matrix(layer: nn.Conv1d) -> torch.Tensor:
+    """``layer``'s weight as the contiguous ``(in·k, out)`` matrix of an im2col product."""
+    return layer.weight.detach().reshape(layer.out_channels, -1).t().contiguous()
+
+
+def _matrix_conv1d(x: torch.Tensor, matrix: torch.Tensor, bias: torch.Tensor | None,
+                   size: int, stride: int, padding: int) -> torch.Tensor:
+    """``F.conv1d`` (dilation 1, one group) of ``x`` ``(B, C, T)`` as one matrix product with
+    :func:`_conv_matrix`'s matrix; the result is ``(B, out, T')``, time-major in memory."""
+    if padding:
+        x = F.pad(x, (padding, padding))
+    columns = x.unfold(2, size, stride)  # (B, C, T', k)
+    batch, channels, steps, _ = columns.shape
+    columns = columns.permute(0, 2, 1, 3).reshape(batch * steps, channels * size)
+    out = torch.addmm(bias, columns, matrix) if bias is not None else columns @ matrix
+    return out.view(batch, steps, -1).transpose(1, 2)
+
+
+class _Conv:
+    """One 1-D convolution of the fast sampler: the prepared matrix or PyTorch's kernel."""
+
+    def __init__(self, layer: Any) -> None:
+        self.layer = layer
+        self.size, self.stride = layer.kernel_size[0], layer.stride[0]
+        padding = layer.padding
+        self.padding = int(padding[0]) if isinstance(padding, tuple) else 0
+        self.weight = layer.weight.detach()  # detached views (the same storage) can be traced
+        self.bias = None if layer.bias is None else layer.bias.detach()
+        plain = (layer.groups == 1 and layer.dilation == (1,) and isinstance(padding, tuple)
+                 and layer.padding_mode == "zeros")
+        self.matrix = (_conv_matrix(layer)
+                       if plain and layer.in_channels * self.size >= GEMM_MIN_INPUTS else None)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        if self.matrix is not None:
+            rows = x.shape[0] * ((x.shape[2] + 2 * self.padding - self.size) // self.stride + 1)
+            if rows <= GEMM_MAX_ROWS:
+                return _matrix_conv1d(x, self.matrix, self.bias, self.size, self.stride,
+                                      self.padding)
+        layer = self.layer
+        return F.conv1d(x, self.weight, self.bias, layer.stride, layer.padding)
+
+
+class _ConvBlock:
+    """Conv1d → GroupNorm → Mish of a :class:`~cotrainctl.policy.unet.Conv1dBlock`."""
+
+    def __init__(self, block: Any) -> None:
+        conv, norm, _ = block
+        self.conv, self.groups, self.eps = _Conv(conv), norm.num_groups, norm.eps
+        self.weight, self.bias = norm.weight.detach(), norm.bias.detach()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        # torch.group_norm: F.group_norm's kernel without its Python checks
+        return F.mish(torch.group_norm(self.conv(x), self.groups, self.weight, self.bias,
+                                       self.eps, False))
+
+
+class _Upsample:
+    """A ``ConvTranspose1d`` of the U-Net, called with detached weights."""
+
+    def __init__(self, layer: Any) -> None:
+        self.layer = layer
+        self.weight = layer.weight.detach()
+        self.bias = None if layer.bias is None else layer.bias.detach()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        layer = self.layer
+        return F.conv_transpose1d(x, self.weight, self.bias, layer.stride, layer.padding,
+                                  layer.output_padding, layer.groups, layer.dilation)
+
+
+class _ResidualBlock:
+    """A FiLM residual block; its FiLM output comes precomputed (:class:`FastSampler`)."""
+
+    def __init__(self, block: Any) -> None:
+        self.block1, self.block2 = _ConvBlock(block.block1), _ConvBlock(block.block2)
+        self.residual = None if isinstance(block.residual, nn.Identity) else _Conv(block.residual)
+        self.channels = block.out_channels
+
+    def __call__(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        scale, bias = film.view(-1, 2, self.channels, 1).unbind(1)
+        out = self.block2(scale * self.block1(x) + bias)
+        return out + (x if self.residual is None else self.residual(x))
+
+
+class FastSampler:
+    """DDIM sampling of a :class:`DiffusionPolicy` in fewer, cheaper operations (inference).
+
+    The numbers are :meth:`DiffusionPolicy.denoise`'s, float rounding apart (the equality is
+    tested); what changes is how they are computed:
+
+    * the FiLM inputs ``Mish([step embedding, conditioning])`` of every residual block and every
+      denoising step are known before the first step: one matrix product (every block's FiLM
+      layer side by side) over all steps replaces one linear layer per block and step, and the
+      step encoder runs once;
+    * the wide convolutions at the bottom of the U-Net (:data:`GEMM_MIN_INPUTS`) run as one
+      matrix product with a weight matrix prepared once, in the layout the product reads
+      fastest; the others call PyTorch's kernel directly;
+    * the U-Net is walked with functional calls (no module call overhead), traced once a batch
+      shape recurs (:meth:`_step_function`), and the DDIM update is diffusers' arithmetic on
+      precomputed coefficients (the same tensors, the same operations: the same bits) instead
+      of its per-step Python.
+
+    The prepared matrices and coefficients are rebuilt when any weight changes (a new
+    ``data_ptr`` or an in-place update: ``load_state_dict``, an optimizer or EMA step).
+    """
+
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        self.policy: Any = policy
+        self._key: tuple[Any, ...] | None = None
+        self._calls: dict[tuple[int, ...], int] = {}
+        self._traced: dict[tuple[int, ...], Any] = {}
+
+    def _weights_key(self) -> tuple[Any, ...]:
+        params = tuple(self.policy.unet.parameters())
+        return (self.policy.config.num_inference_steps,
+                *((p.data_ptr(), p._version) for p in params))  # type: ignore[attr-defined]
+
+    def _prepare(self) -> None:
+        policy = self.policy
+        unet: Any = policy.unet
+        config = policy.config
+        blocks: list[Any] = []
+        self.down: list[tuple[_ResidualBlock, _ResidualBlock, _Conv | None]] = []
+        for level in unet.down:
+            res1, res2, downsample = level
+            blocks += [res1, res2]
+            self.down.append((_ResidualBlock(res1), _ResidualBlock(res2),
+                              None if isinstance(downsample, nn.Identity) else _Conv(downsample)))
+        self.mid = [_ResidualBlock(res) for res in unet.mid]
+        blocks += list(unet.mid)
+        self.up: list[tuple[_ResidualBlock, _ResidualBlock, _Upsample]] = []
+        for level in unet.up:
+            res1, res2, upsample = level
+            blocks += [res1, res2]
+            self.up.append((_ResidualBlock(res1), _ResidualBlock(res2), _Upsample(upsample)))
+        self.final_block = _ConvBlock(unet.final_block)
+        self.final_conv = _Conv(unet.final_conv)
+        # every block's FiLM linear layer as one: the columns of block j are widths[j] wide
+        linears = [block.film[1] for block in blocks]
+        self.film_weight = torch.cat([lin.weight.detach() for lin in linears]).t().contiguous()
+        self.film_bias = torch.cat([lin.bias.detach() for lin in linears])
+        self.film_widths = [lin.out_features for lin in linears]
+        # the DDIM schedule: timesteps, their step embeddings and diffusers' coefficients
+        scheduler = policy.sample_scheduler
+        scheduler.set_timesteps(config.num_inference_steps)
+        self.timesteps = [int(t) for t in scheduler.timesteps]
+        device = policy.device
+        steps = torch.tensor(self.timesteps, dtype=torch.long, device=device)
+        self.step_features = F.mish(unet.step_encoder(steps))  # (S, step_embed_dim)
+        stride = scheduler.config.num_train_timesteps // scheduler.num_inference_steps
+        self.coefficients: list[tuple[torch.Tensor, ...]] = []
+        for t in self.timesteps:
+            alpha = scheduler.alphas_cumprod[t]
+            previous = (scheduler.alphas_cumprod[t - stride] if t - stride >= 0
+                        else scheduler.final_alpha_cumprod)
+            self.coefficients.append(tuple(c.to(device) for c in (
+                (1 - alpha) ** 0.5, alpha ** 0.5, previous ** 0.5, (1 - previous - 0.0) ** 0.5)))
+        self.clip = (float(scheduler.config.clip_sample_range)
+                     if scheduler.config.clip_sample else None)
+        self._calls.clear()
+        self._traced.clear()
+
+    def _films(self, cond: torch.Tensor) -> list[list[torch.Tensor]]:
+        """The FiLM outputs ``[step][block] → (B, 2·channels)`` for conditioning ``cond``."""
+        n_steps, batch = len(self.timesteps), cond.shape[0]
+        inputs = torch.cat([self.step_features[:, None].expand(-1, batch, -1),
+                            F.mish(cond)[None].expand(n_steps, -1, -1)], dim=-1)
+        out = torch.addmm(self.film_bias, inputs.reshape(n_steps * batch, -1), self.film_weight)
+        per_block = out.view(n_steps, batch, -1).split(self.film_widths, dim=-1)
+        return [[block[i] for block in per_block] for i in range(n_steps)]
+
+    def _step_function(self, x: torch.Tensor, films: list[torch.Tensor]) -> Any:
+        """What computes ε for inputs shaped like ``x``: :meth:`_epsilon`, or its trace once
+        this shape has been sampled :data:`TRACE_AFTER` times with the same weights.
+
+        The trace replays the same ATen operations on the same tensors without the Python in
+        between; it runs unoptimized (``torch.jit.optimized_execution(False)``: no fusion), so
+        its numbers are :meth:`_epsilon`'s bit for bit (tested). A shape that cannot be traced
+        keeps :meth:`_epsilon`.
+        """
+        shape = tuple(x.shape)
+        traced = self._traced.get(shape)
+        if traced is not None:
+            return traced
+        self._calls[shape] = calls = self._calls.get(shape, 0) + 1
+        if calls < TRACE_AFTER:
+            return self._epsilon
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # its deprecation and its notes on constants
+                function = torch.jit.trace(self._epsilon_flat, (x, *films), check_trace=False)
+        except Exception:  # noqa: BLE001 - an untraceable layer: stay with the Python walk
+            function = None
+        self._traced[shape] = traced = (self._epsilon if function is None else
+                                        lambda x, films: function(x, *films))
+        return traced
+
+    def _epsilon_flat(self, x: torch.Tensor, *films: torch.Tensor) -> torch.Tensor:
+        return self._epsilon(x, list(films))
+
+    def _epsilon(self, x: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """:class:`~cotrainctl.policy.unet.ConditionalUnet1D`'s forward at one step."""
+        h = x.transpose(1, 2)
+        film = iter(films)
+        skips = []
+        for res1, res2, downsample in self.down:
+            h = res2(res1(h, next(film)), next(film))
+            skips.append(h)
+            if downsample is not None:
+                h = downsample(h)
+        for res in self.mid:
+            h = res(h, next(film))
+        for res1, res2, upsample in self.up:
+            h = torch.cat([h, skips.pop()], dim=1)
+            h = upsample(res2(res1(h, next(film)), next(film)))
+        return self.final_conv(self.final_block(h)).transpose(1, 2)
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, *, uncond: torch.Tensor | None = None,
+               cfg_weight: float = 0.0, generator: torch.Generator | None = None,
+               ) -> torch.Tensor:
+        """:meth:`DiffusionPolicy.denoise`'s action chunks (the same noise from ``generator``)."""
+        key = self._weights_key()
+        if key != self._key:
+            self._prepare()
+            self._key = key
+        policy = self.policy
+        shape = (cond.shape[0], policy.horizon, policy.config.action_dim)
+        x = torch.randn(shape, generator=generator, device="cpu").to(cond.device)
+        guided = uncond is not None and cfg_weight != 0.0
+        films = self._films(torch.cat([cond, uncond]) if guided else cond)  # type: ignore[list-item]
+        with torch.jit.optimized_execution(False):
+            epsilon = self._step_function(torch.cat([x, x]) if guided else x, films[0])
+            for step_films, (beta, alpha, previous, direction) in zip(films, self.coefficients,
+                                                                       strict=True):
+                if guided:
+                    eps_c, eps_u = epsilon(torch.cat([x, x]), step_films).chunk(2)
+                    eps = (1.0 + cfg_weight) * eps_c - cfg_weight * eps_u
+                else:
+                    eps = epsilon(x, step_films)
+                original = (x - beta * eps) / alpha
+                if self.clip is not None:
+                    original = original.clamp(-self.clip, self.clip)
+                x = previous * original + direction * eps
+        return x

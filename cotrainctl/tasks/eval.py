@@ -14,7 +14,10 @@ video; it is not an output file, so the outputs stay those of version 1.
 
 Version 2: every trial draws the policy's noise from its own generator (the same trials for any
 number of envs, ``evaluate/vector.py``), so a policy's trials come out differently from version
-1's, where one generator was shared by the trials in turn.
+1's, where one generator was shared by the trials in turn. Like the trainer's per-machine kernel
+choices, the fast sampler (:class:`~cotrainctl.policy.model.FastSampler`) changes actions only
+by float rounding (about 1e-6); that is not a new version, though a closed-loop rollout can
+turn such a difference into another outcome of a trial on the edge (docs/reproducing.md).
 """
 
 from __future__ import annotations
