@@ -230,20 +230,16 @@ def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
         one = trainer.test_windows.sample(np.array([0]), data_keys(pc))
         ema = trainer.ema.averaged.eval()
         generator = torch.Generator()
-        ours, theirs = alternate(lambda: ema.predict_action(one, generator=generator),
-                                 theirs_run.predict, rounds + 2)
-        rows.append(Row(f"DDIM-10 latency, 1 observation, {setup.label}", REFERENCE,
-                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
-                        higher_is_better=False,
-                        extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
         tuned = copy.deepcopy(ema)
         tuned.tune(1, training=False)
-        ours, theirs = alternate(lambda: tuned.predict_action(one, generator=generator),
-                                 theirs_run.predict, rounds + 2)
-        rows.append(Row(f"DDIM-10 latency, tuned for batch 1, {setup.label}", REFERENCE,
-                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
-                        higher_is_better=False,
-                        extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
+        for what, policy in (("1 observation", ema), ("tuned for batch 1", tuned)):
+            ours, theirs = alternate(
+                lambda policy=policy: policy.predict_action(one, generator=generator),
+                theirs_run.predict, rounds + 2)
+            rows.append(Row(f"DDIM-10 latency, {what}, {setup.label}", REFERENCE,
+                            1e3 * statistics.median(theirs), 1e3 * statistics.median(ours),
+                            "ms", higher_is_better=False,
+                            extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
         params = sum(p.numel() for p in theirs_run.policy.parameters())
         ours_params = sum(p.numel() for p in trainer.policy.parameters())
         note = (f"{name}: parameters LeRobot {params / 1e6:.2f} M, cotrainctl "

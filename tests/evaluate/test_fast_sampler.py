@@ -31,12 +31,7 @@ IMAGE = 40
 TOLERANCE = 1e-5
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():  # noqa: ANN201
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _normalizer(observations: str) -> Normalizer:

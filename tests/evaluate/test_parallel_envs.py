@@ -35,15 +35,7 @@ IMAGE = 40
 TOY_ICS = [(0.45, -0.05, 0.0), (0.70, -0.12, 0.0), (0.55, -0.20, 0.0), (0.66, 0.02, 0.0)]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():  # noqa: ANN201
-    """One inference thread, as the engine picks on 2 cores (more stall on a busy machine)."""
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
