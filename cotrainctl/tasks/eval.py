@@ -12,12 +12,12 @@ pruning log), ``trials.jsonl`` (every trial) and ``videos/<checkpoint>/trial_<n>
 every video frame (slider position and angle error, pusher to home), which reports draw on the
 video; it is not an output file, so the outputs stay those of version 1.
 
-Version 2: every trial draws the policy's noise from its own generator (the same trials for any
-number of envs, ``evaluate/vector.py``), so a policy's trials come out differently from version
-1's, where one generator was shared by the trials in turn. Like the trainer's per-machine kernel
-choices, the fast sampler (:class:`~cotrainctl.policy.model.FastSampler`) changes actions only
-by float rounding (about 1e-6); that is not a new version, though a closed-loop rollout can
-turn such a difference into another outcome of a trial on the edge (docs/reproducing.md).
+Every trial draws the policy's noise from its own generator, so the same trials come out for any
+number of envs (``evaluate/vector.py``); with one env they are the trials the engine gave before
+that change. Like the trainer's per-machine kernel choices, the fast sampler
+(:class:`~cotrainctl.policy.model.FastSampler`) changes actions only by float rounding (about
+1e-6), which is not a new version, though a closed-loop rollout can turn such a difference into
+another outcome of a trial on the edge (docs/reproducing.md).
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ class EvalTask(TaskKind):
     """Evaluate the checkpoints of a policy in simulation."""
 
     name = "eval"
-    version = 2
+    version = 1
     Params = EvalParams
 
     def resources(self, params: TaskParams) -> Resources:
