@@ -251,24 +251,6 @@ GEMM_MAX_ROWS = 64
 TRACE_AFTER = 8
 
 
-def _conv_matrix(layer: nn.Conv1d) -> torch.Tensor:
-    """``layer``'s weight as the contiguous ``(in·k, out)`` matrix of an im2col product."""
-    return layer.weight.detach().reshape(layer.out_channels, -1).t().contiguous()
-
-
-def _matrix_conv1d(x: torch.Tensor, matrix: torch.Tensor, bias: torch.Tensor | None,
-                   size: int, stride: int, padding: int) -> torch.Tensor:
-    """``F.conv1d`` (dilation 1, one group) of ``x`` ``(B, C, T)`` as one matrix product with
-    :func:`_conv_matrix`'s matrix; the result is ``(B, out, T')``, time-major in memory."""
-    if padding:
-        x = F.pad(x, (padding, padding))
-    columns = x.unfold(2, size, stride)  # (B, C, T', k)
-    batch, channels, steps, _ = columns.shape
-    columns = columns.permute(0, 2, 1, 3).reshape(batch * steps, channels * size)
-    out = torch.addmm(bias, columns, matrix) if bias is not None else columns @ matrix
-    return out.view(batch, steps, -1).transpose(1, 2)
-
-
 class _Conv:
     """One 1-D convolution of the fast sampler: the prepared matrix or PyTorch's kernel."""
 
@@ -281,15 +263,15 @@ class _Conv:
         self.bias = None if layer.bias is None else layer.bias.detach()
         plain = (layer.groups == 1 and layer.dilation == (1,) and isinstance(padding, tuple)
                  and layer.padding_mode == "zeros")
-        self.matrix = (_conv_matrix(layer)
+        self.matrix = (tuning.conv1d_matrix(self.weight).contiguous()
                        if plain and layer.in_channels * self.size >= GEMM_MIN_INPUTS else None)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if self.matrix is not None:
             rows = x.shape[0] * ((x.shape[2] + 2 * self.padding - self.size) // self.stride + 1)
             if rows <= GEMM_MAX_ROWS:
-                return _matrix_conv1d(x, self.matrix, self.bias, self.size, self.stride,
-                                      self.padding)
+                return tuning.matrix_conv1d(x, self.matrix, self.bias, self.size,
+                                            self.stride, self.padding)
         layer = self.layer
         return F.conv1d(x, self.weight, self.bias, layer.stride, layer.padding)
 

@@ -154,18 +154,31 @@ class MemoryFormatted(nn.Sequential):
         return super().forward(x.contiguous(memory_format=MEMORY_FORMATS[self.choice]))
 
 
-def gemm_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int,
-                padding: int) -> torch.Tensor:
-    """``F.conv1d`` (dilation 1, one group) as one im2col matrix product."""
-    size = weight.shape[-1]
+def conv1d_matrix(weight: torch.Tensor) -> torch.Tensor:
+    """A conv1d weight ``(out, in, k)`` as the ``(in·k, out)`` matrix of an im2col product (a
+    transposed view; ``.contiguous()`` it to keep one prepared for many calls)."""
+    return weight.reshape(weight.shape[0], -1).t()
+
+
+def matrix_conv1d(x: torch.Tensor, matrix: torch.Tensor, bias: torch.Tensor | None, size: int,
+                  stride: int, padding: int) -> torch.Tensor:
+    """``F.conv1d`` (dilation 1, one group) of ``x`` ``(B, C, T)`` as one im2col matrix
+    product with :func:`conv1d_matrix`'s matrix; the result ``(B, out, T')`` is a time-major
+    view."""
     if padding:
         x = F.pad(x, (padding, padding))
     columns = x.unfold(2, size, stride)  # (B, C, T', k)
     batch, channels, steps, _ = columns.shape
     columns = columns.permute(0, 2, 1, 3).reshape(batch * steps, channels * size)
-    matrix = weight.reshape(weight.shape[0], channels * size).t()
     out = torch.addmm(bias, columns, matrix) if bias is not None else columns @ matrix
-    return out.reshape(batch, steps, -1).transpose(1, 2).contiguous()
+    return out.view(batch, steps, -1).transpose(1, 2)
+
+
+def gemm_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int,
+                padding: int) -> torch.Tensor:
+    """``F.conv1d`` (dilation 1, one group) as one im2col matrix product."""
+    return matrix_conv1d(x, conv1d_matrix(weight), bias, weight.shape[-1], stride,
+                         padding).contiguous()
 
 
 class TunedConv1d(nn.Conv1d):
