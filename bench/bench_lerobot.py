@@ -202,9 +202,8 @@ class LeRobotRun:
 # -- the bench ---------------------------------------------------------------------------------
 def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
     import numpy as np
-    import torch
     from _common import Row
-    from bench_train import alternate, build_trainer, setups
+    from bench_train import alternate, build_trainer, latency_rows, setups
 
     from cotrainctl.train.trainer import data_keys
 
@@ -228,18 +227,8 @@ def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
                         "samples/s", extra={"config": name, "ours_s": ours,
                                             "lerobot_s": theirs}))
         one = trainer.test_windows.sample(np.array([0]), data_keys(pc))
-        ema = trainer.ema.averaged.eval()
-        generator = torch.Generator()
-        tuned = copy.deepcopy(ema)
-        tuned.tune(1, training=False)
-        for what, policy in (("1 observation", ema), ("tuned for batch 1", tuned)):
-            ours, theirs = alternate(
-                lambda policy=policy: policy.predict_action(one, generator=generator),
-                theirs_run.predict, rounds + 2)
-            rows.append(Row(f"DDIM-10 latency, {what}, {setup.label}", REFERENCE,
-                            1e3 * statistics.median(theirs), 1e3 * statistics.median(ours),
-                            "ms", higher_is_better=False,
-                            extra={"config": name, "ours_s": ours, "lerobot_s": theirs}))
+        rows += latency_rows(trainer, one, theirs_run.predict, REFERENCE, setup.label, rounds,
+                             {"config": name})
         params = sum(p.numel() for p in theirs_run.policy.parameters())
         ours_params = sum(p.numel() for p in trainer.policy.parameters())
         note = (f"{name}: parameters LeRobot {params / 1e6:.2f} M, cotrainctl "

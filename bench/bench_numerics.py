@@ -69,15 +69,16 @@ def trainer(root: Path, steps: int, seed: int, policy: str) -> Trainer:
                    root / f"work-{seed}-{time.monotonic_ns()}")
 
 
-SWITCHED: dict[str, int] = {}
+def alternatives(run: Trainer) -> dict[str, int]:
+    """Set every tunable layer to its non-default kernel; how many layers got each."""
+    chosen = {name: layer.options[1] for name, layer in tuning.tunables(run.policy)}
+    tuning.apply(run.policy, chosen)
+    return {option: list(chosen.values()).count(option) for option in sorted(set(chosen.values()))}
 
 
 def fast_steps(run: Trainer, steps: int) -> list[float]:
     """The trainer's own step with every tunable layer on its alternative kernel."""
-    chosen = {name: layer.options[1] for name, layer in tuning.tunables(run.policy)}
-    tuning.apply(run.policy, chosen)
-    for option in chosen.values():
-        SWITCHED[option] = SWITCHED.get(option, 0) + 1
+    alternatives(run)
     return [float(run.optimizer_step()) for _ in range(steps)]
 
 
@@ -103,7 +104,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         started = time.perf_counter()
-        fast = fast_steps(trainer(root, args.steps, 0, args.policy), args.steps)
+        first = trainer(root, args.steps, 0, args.policy)
+        switched = alternatives(first)
+        fast = [float(first.optimizer_step()) for _ in range(args.steps)]
         plain = plain_steps(trainer(root, args.steps, 0, args.policy), args.steps)
         other = fast_steps(trainer(root, args.steps, 1, args.policy), args.steps)
         took = time.perf_counter() - started
@@ -123,7 +126,7 @@ def main() -> None:
          f"{POLICIES[args.policy]}, batch 64, lr 1e-3, synthetic episodes, seeds "
          f"0 (fast, plain) and 1 (other seed), {args.threads} threads; {took:.0f} s for the "
          f"three trainings; layers switched to their alternative kernel per fast run: "
-         f"{ {k: v // 2 for k, v in SWITCHED.items()} }. A ratio above 1 in the first row: the fast and plain curves lie "
+         f"{switched}. A ratio above 1 in the first row: the fast and plain curves lie "
          "closer together than the curves of two seeds.")
 
 

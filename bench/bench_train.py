@@ -115,6 +115,27 @@ def alternate(a: Callable[[], object], b: Callable[[], object], rounds: int
     return times_a, times_b
 
 
+def latency_rows(trainer: Trainer, one: dict[str, np.ndarray], reference: Callable[[], object],
+                 reference_label: str, label: str, rounds: int, extra: dict[str, object],
+                 ) -> list[Row]:
+    """DDIM-10 latency of one observation against ``reference``, taking turns: the trainer's
+    EMA policy (what the offline metrics and rollouts call), then a copy tuned for batch 1."""
+    ema = trainer.ema.averaged.eval()
+    tuned = copy.deepcopy(ema)
+    tuned.tune(1, training=False)
+    generator = torch.Generator()
+    rows = []
+    for what, policy in (("1 observation", ema), ("tuned for batch 1", tuned)):
+        ours, theirs = alternate(
+            lambda policy=policy: policy.predict_action(one, generator=generator), reference,
+            rounds + 2)
+        rows.append(Row(f"DDIM-10 latency, {what}, {label}", reference_label,
+                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
+                        higher_is_better=False,
+                        extra={**extra, "ours_s": ours, "reference_s": theirs}))
+    return rows
+
+
 def bench_setup(name: str, setup: Setup, rounds: int) -> tuple[list[Row], str]:
     with tempfile.TemporaryDirectory() as tmp:
         trainer, startup_s = build_trainer(setup, Path(tmp))
@@ -132,21 +153,9 @@ def bench_setup(name: str, setup: Setup, rounds: int) -> tuple[list[Row], str]:
         keys = data_keys(config)
         one = trainer.test_windows.sample(np.array([0]), keys)
         one_plain = replica_batch({k: torch.from_numpy(v) for k, v in one.items()}, config)
-        ema = trainer.ema.averaged.eval()
-        generator = torch.Generator()
-        ours, theirs = alternate(lambda: ema.predict_action(one, generator=generator),
-                                 lambda: replica.ema.predict(one_plain), rounds + 2)
-        rows.append(Row(f"DDIM-10 latency, 1 observation, {setup.label}", "plain-torch replica",
-                        1e3 * statistics.median(theirs), 1e3 * statistics.median(ours), "ms",
-                        higher_is_better=False, extra={"config": name}))
-        tuned = copy.deepcopy(ema)
-        tuned.tune(1, training=False)
-        ours, theirs = alternate(lambda: tuned.predict_action(one, generator=generator),
-                                 lambda: replica.ema.predict(one_plain), rounds + 2)
-        rows.append(Row(f"DDIM-10 latency, tuned for batch 1, {setup.label}",
-                        "plain-torch replica", 1e3 * statistics.median(theirs),
-                        1e3 * statistics.median(ours), "ms", higher_is_better=False,
-                        extra={"config": name}))
+        rows += latency_rows(trainer, one, lambda: replica.ema.predict(one_plain),
+                             "plain-torch replica", setup.label, rounds,
+                             {"config": name})
         chosen = trainer.tuning
         summary = {option: sum(1 for c in chosen.values() if c == option)
                    for option in sorted(set(chosen.values()))}
