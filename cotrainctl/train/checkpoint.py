@@ -154,10 +154,17 @@ def read_checkpoint(folder: Path, *, with_state: bool = False) -> CheckpointCont
 
 def load_policy(checkpoint_dir: Path, device: str = "cpu") -> Policy:
     """The EMA policy of a checkpoint folder (of the class it names), in evaluation mode on
-    ``device``."""
+    ``device``, its parameters frozen.
+
+    Frozen as the trainer's EMA model is: PyTorch picks some inference kernels by whether a
+    parameter requires grad, even under ``no_grad`` (seen on AMD EPYC: actions 7e-8 apart with
+    the same weights), so a loaded policy computes exactly what the EMA model it was saved from
+    computes only when both agree on it. A policy for rollouts needs no gradients anyway.
+    """
     contents = read_checkpoint(Path(checkpoint_dir))
     policy = build_policy(contents.config, contents.normalizer)
     policy.load_state_dict(contents.ema_weights)
+    policy.requires_grad_(False)
     return policy.to(device).eval()
 
 

@@ -15,6 +15,7 @@ from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.data.sequence import WindowData
 from cotrainctl.policy.act import ActPolicy, sinusoidal_2d
+from cotrainctl.policy import tuning
 from cotrainctl.policy.config import ActConfig, StrategyConfig
 from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import load_policy, read_checkpoint
@@ -174,9 +175,16 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, stores) -> None
     policy = load_policy(folder)
     assert isinstance(policy, ActPolicy) and not policy.training
     batch = trainer.test_windows.sample(np.arange(3), ["state", "target", *config.cameras])
-    trainer.ema.averaged.eval()
-    np.testing.assert_array_equal(policy.predict_action(batch),
-                                  trainer.ema.averaged.predict_action(batch))
+    ema = trainer.ema.averaged.eval()
+    # Exact equality holds only where both instances provably run the same kernels: the same
+    # weights in the same memory layout, the same tuning choices, and the same autograd state
+    # (PyTorch dispatches some inference kernels on requires_grad even under no_grad; an
+    # unfrozen loaded policy differed from the EMA model by 7e-8 on AMD EPYC).
+    assert not any(p.requires_grad for p in policy.parameters())
+    assert not any(p.requires_grad for p in ema.parameters())
+    assert tuning.choices(policy) == tuning.choices(ema)
+    assert all(p.stride() == q.stride() for p, q in zip(policy.parameters(), ema.parameters()))
+    np.testing.assert_array_equal(policy.predict_action(batch), ema.predict_action(batch))
     # resuming from the workdir continues where it stopped
     resumed = Trainer(config, trainer_config(steps=6), train_data(stores, config), tmp_path)
     assert resumed.resume() and resumed.step == 4
