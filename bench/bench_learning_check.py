@@ -4,13 +4,14 @@ Runs ``cotrainctl run <recipe>`` (default ``recipes/checks/state_learning.yaml``
 store, then reads the store: wall time, time per task kind, training steps per second, and the
 evaluation's success rate ± SE per checkpoint (the success curve against training steps when
 the recipe evaluates every checkpoint). The state check passes with >= 80 % success over >= 50
-trials within 20 minutes.
+trials within 20 minutes; the pixel check with >= 80 % over >= 50 trials at its best checkpoint,
+the training within 60 minutes (2 CPU cores).
 
 Usage:
     python bench/bench_learning_check.py                                  # the state check
     python bench/bench_learning_check.py --recipe recipes/checks/pixel_learning.yaml
     python bench/bench_learning_check.py --recipe recipes/checks/pixel_learning.yaml \\
-        train.device=auto eval.device=auto                                # on a GPU machine
+        --device cuda                        # on a GPU machine: bf16 autocast in training
     python bench/bench_learning_check.py --store /tmp/check train.steps=2000   # overrides
 """
 
@@ -32,8 +33,11 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 STATE_CHECK = ROOT / "recipes" / "checks" / "state_learning.yaml"
+PIXEL_CHECK = ROOT / "recipes" / "checks" / "pixel_learning.yaml"
 #: the bar of the state check: success rate, trials, wall minutes on 2 CPU cores
 PASS_RATE, PASS_TRIALS, PASS_MINUTES = 0.8, 50, 20.0
+#: the pixel check's bar on the time: minutes of training (not of the whole run) on 2 cores
+PIXEL_TRAIN_MINUTES = 60.0
 
 
 def run_recipe(recipe: Path, store: Path, overrides: list[str]) -> tuple[int, float]:
@@ -84,7 +88,9 @@ def success_rows(evaluation: dict[str, Any]) -> list[tuple[str, int, int, float,
 
 def print_figures(recipe: Path, code: int, wall_s: float, figures: dict[str, Any],
                   load: tuple[float, float]) -> bool:
-    """Print the bench's table; True when the state check's bar is met."""
+    """Print the bench's table; True when the check's bar is met (the state check: the whole
+    run within :data:`PASS_MINUTES`; the pixel check: training within
+    :data:`PIXEL_TRAIN_MINUTES`)."""
     print(f"\nlearning check: {recipe.relative_to(ROOT) if recipe.is_relative_to(ROOT) else recipe}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
           f"{platform.python_version()}; load average before {load[0]:.2f}, after {load[1]:.2f}")
@@ -102,8 +108,11 @@ def print_figures(recipe: Path, code: int, wall_s: float, figures: dict[str, Any
             print(f"  {checkpoint:>10}  {successes:4d}/{n:<4d}  {rate:.3f} ± {se:.3f}")
         best = evaluation["per_checkpoint"][str(evaluation["best_checkpoint"])]
         rate = best["successes"] / best["n"]
-        passed = (rate >= PASS_RATE and best["n"] >= PASS_TRIALS
-                  and wall_s <= PASS_MINUTES * 60 and code == 0)
+        if recipe == PIXEL_CHECK:
+            in_time = all(t["seconds"] <= PIXEL_TRAIN_MINUTES * 60 for t in figures["trains"])
+        else:
+            in_time = wall_s <= PASS_MINUTES * 60
+        passed = rate >= PASS_RATE and best["n"] >= PASS_TRIALS and in_time and code == 0
     return passed
 
 
@@ -112,8 +121,14 @@ def main() -> int:
     parser.add_argument("--recipe", type=Path, default=STATE_CHECK)
     parser.add_argument("--store", type=Path, default=None,
                         help="store folder (default: a new temporary folder)")
+    parser.add_argument("--device", choices=("recipe", "cuda"), default="recipe",
+                        help="cuda: train (with bf16 autocast) and evaluate on the GPU; "
+                             "default: what the recipe says")
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. train.steps=2000")
     args = parser.parse_args()
+    if args.device == "cuda":
+        args.overrides = ["train.device=cuda", "train.bf16=true", "eval.device=cuda",
+                          *args.overrides]
     store = args.store or Path(tempfile.mkdtemp(prefix="cotrainctl-check-"))
     load_before = os.getloadavg()[0]
     code, wall_s = run_recipe(args.recipe.resolve(), store, args.overrides)
@@ -123,6 +138,10 @@ def main() -> int:
     if args.recipe.resolve() == STATE_CHECK:
         print(f"state check (>= {PASS_RATE:.0%} over >= {PASS_TRIALS} trials in "
               f"<= {PASS_MINUTES:.0f} min): {'PASS' if passed else 'FAIL'}")
+    elif args.recipe.resolve() == PIXEL_CHECK:
+        print(f"pixel check (>= {PASS_RATE:.0%} over >= {PASS_TRIALS} trials at the best "
+              f"checkpoint, training <= {PIXEL_TRAIN_MINUTES:.0f} min): "
+              f"{'PASS' if passed else 'FAIL'}")
     print(f"store: {store}")
     return code
 

@@ -35,6 +35,16 @@ class StoreError(CotrainError):
     """The store could not be read or written (schema mismatch, unreachable database, …)."""
 
 
+class NoStoreError(UsageError):
+    """A location that holds no initialised cotrainctl store (and was not to be made one)."""
+
+
+class StoreDamagedError(StoreError):
+    """The store's database fails its integrity check (damaged pages). Exit code 4."""
+
+    exit_code = EXIT_STORE_UNAVAILABLE
+
+
 class TaskError(CotrainError):
     """A task kind failed while doing its work."""
 

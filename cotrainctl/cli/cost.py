@@ -39,10 +39,17 @@ def plan_forecast(plan: Plan, store: str | None, runner: Path | None) -> tuple[F
     rates, done, source = {}, set(), "no store yet: every figure is a prior"
     text = str(store) if store is not None else str(DEFAULT_STORE)
     root = Path(text)  # a folder store that does not exist yet: its folder
+    db = None
     if "://" in text or (root / DB_FILE).is_file():
+        from cotrainctl.errors import NoStoreError
+
+        try:
+            db = Store.open(store, migrate=False, create=False)
+        except NoStoreError:
+            db = None  # a URL store not made yet: priors only, and nothing is created
+    if db is not None:
         from cotrainctl.store.timings import finished_timings, succeeded_ids
 
-        db = Store.open(store, migrate=False)
         try:
             root = db.layout.root
             with db.session(readonly=True) as session:

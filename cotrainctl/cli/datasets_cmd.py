@@ -29,7 +29,7 @@ def _open_source(source: str, store: str | None) -> tuple[Any, str]:
     from cotrainctl.tasks.base import InputArtifact
     from cotrainctl.tasks.dataset_view import open_dataset
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         task = find_task(session, source)
         kind, state, task_id, params = task.kind, task.state, task.id, dict(task.params)

@@ -21,7 +21,7 @@ def _policy_folder(policy: str, store: str | None) -> Path:
     from cotrainctl.store.models import TaskState
     from cotrainctl.store.repo import find_task
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         task = find_task(session, policy)
         kind, state, task_id = task.kind, task.state, task.id

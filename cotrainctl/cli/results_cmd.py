@@ -51,7 +51,7 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     chosen = _formats(formats)
     if (sweep is None) == (compare is None):
         raise UsageError("give a SWEEP or --compare SWEEP_A SWEEP_B (one of them)")
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         names = [sweep] if sweep is not None else list(compare or ())
         loaded = [load_sweep_results(session, name) for name in names]
@@ -95,7 +95,7 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
 
     if (trials is None) == (not prompt):
         raise UsageError("give --trials results.csv or --prompt (one of them)")
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         target = find_task(session, policy)
         if target.kind not in ("train", "finetune"):
@@ -147,7 +147,7 @@ def import_dataset(path: Annotated[Path, typer.Argument(
     from cotrainctl.store.db import Store
 
     params, summary = _import_params(path, copy, maps or [], mapping_file, image_size)
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     spec_id, summary = _run_import(db, path, params, summary, kind_version("import"))
     converted = params.get("format") == "lerobot" or "image_size" in params
     use = (str(db.layout.artifact_dir("import", spec_id).resolve() / "episodes.zarr")

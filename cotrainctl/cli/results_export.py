@@ -125,7 +125,7 @@ def results(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
     _check_output(output, chosen)
     if chosen == "parquet":
         _pyarrow()
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         loaded = load_sweep_results(session, sweep)
     rows = results_rows(loaded)

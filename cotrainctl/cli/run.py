@@ -158,7 +158,7 @@ def register(app: typer.Typer) -> None:
         else:
             from cotrainctl.store.queries import find_sweep
 
-            db = Store.open(store)
+            db = Store.open(store, create=False)
             with db.session(readonly=True) as session:
                 sweep = find_sweep(session, str(resume))
                 text, recipe_path, saved = sweep.recipe_text, sweep.recipe_path, sweep.overrides

@@ -277,7 +277,7 @@ def register(app: typer.Typer) -> None:
         if not interval > 0:
             raise UsageError(f"<command line>: --interval must be a number of seconds > 0, "
                              f"got {interval:g}")
-        db = Store.open(store)
+        db = Store.open(store, create=False)
         if watch:
             watch_status(db, sweep, interval)
             return
@@ -311,7 +311,7 @@ def register(app: typer.Typer) -> None:
 
         if tail is not None and tail < 1:
             raise UsageError(f"<command line>: --tail must be a number of lines >= 1, got {tail}")
-        db = Store.open(store)
+        db = Store.open(store, create=False)
         if follow:
             with db.session(readonly=True) as session:
                 found = find_task(session, task)
@@ -352,7 +352,7 @@ def register(app: typer.Typer) -> None:
             raise UsageError("give a TASK id or --failed (one of them)")
         if force and task is None:
             raise UsageError("--force re-makes one TASK (and its dependents); give its id")
-        db = Store.open(store)
+        db = Store.open(store, create=False)
         with db.session() as session:
             if task is not None:
                 found = find_task(session, task)
@@ -386,7 +386,7 @@ def register(app: typer.Typer) -> None:
         from cotrainctl.store.integrity import verify_tasks
         from cotrainctl.store.queries import find_sweep, sweep_task_ids
 
-        db = Store.open(store)
+        db = Store.open(store, create=False)
         with db.session(readonly=True) as session:
             ids = sweep_task_ids(session, find_sweep(session, sweep).id) if sweep else None
             checked, corrupt = verify_tasks(session, db.layout, ids)
@@ -417,7 +417,7 @@ def register(app: typer.Typer) -> None:
         from cotrainctl.store.queries import find_sweep, running_jobs, sweep_task_ids
         from cotrainctl.store.writes import cancel_tasks
 
-        db = Store.open(store)
+        db = Store.open(store, create=False)
         with db.session() as session:
             ids = sweep_task_ids(session, find_sweep(session, sweep).id)
             jobs = [(r, job) for r, job in running_jobs(session, ids) if r == "slurm"]

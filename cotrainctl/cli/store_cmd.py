@@ -21,10 +21,27 @@ def upgrade(store: StoreOpt = None) -> None:
     """Apply pending schema migrations (Alembic) to the store."""
     from cotrainctl.store.db import Store
 
-    db = Store.open(store, check=False)
+    db = Store.open(store, check=False, create=False)
     before = db.current_revision()
     db.upgrade()
     out.print(f"{db.url}: schema {before or '(empty)'} → {db.current_revision()}")
+
+
+@store_app.command()
+def init(store: StoreOpt = None) -> None:
+    """Make a new, empty store (cotrainctl run also makes one); an existing one is kept."""
+    from cotrainctl.errors import NoStoreError
+    from cotrainctl.store.db import Store
+
+    try:
+        Store.open(store, create=False).dispose()
+        existed = True
+    except NoStoreError:
+        existed = False
+    db = Store.open(store)
+    state = "already a store" if existed else "made a new store"
+    out.print(f"{db.layout.root}: {state} (database {db.url}, schema {db.current_revision()})",
+              highlight=False)
 
 
 @store_app.command()
@@ -32,7 +49,7 @@ def info(store: StoreOpt = None) -> None:
     """Where the store keeps its database, artifacts, work folders, logs and reports."""
     from cotrainctl.store.db import Store
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     layout = db.layout
     out.print(f"database   {db.url} (schema {db.current_revision()})")
     for name in ("artifacts", "work", "logs", "reports"):
@@ -49,7 +66,7 @@ def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = N
     from cotrainctl.store.db import Store
     from cotrainctl.store.lifecycle import disk_usage, human_bytes
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         usage = disk_usage(session, db, sweep)
     if as_json:
@@ -78,6 +95,10 @@ def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = N
 def gc(keep: Annotated[str | None, typer.Option(
            "--keep", help="'chosen': also remove checkpoints no evaluation chose.")] = None,
        yes: Annotated[bool, typer.Option("--yes", help="Remove (default: dry run).")] = False,
+       empty_ok: Annotated[bool, typer.Option(
+           "--i-know-the-store-is-empty",
+           help="Act although the database has no sweeps while the folder holds outputs.")]
+       = False,
        store: StoreOpt = None) -> None:
     """Reclaim space: work folders of published tasks, leftovers, unchosen checkpoints.
 
@@ -92,7 +113,10 @@ def gc(keep: Annotated[str | None, typer.Option(
     if keep not in (None, "chosen"):
         raise UsageError(f"<command line>: --keep '{keep}' is not allowed; the only value is "
                          "'chosen' (keep only the checkpoints an evaluation chose)")
-    db = Store.open(store)
+    from cotrainctl.store.guards import refuse_empty_database_with_files
+
+    db = Store.open(store, create=False)
+    refuse_empty_database_with_files(db, "store gc", allowed=empty_ok)
     with db.session(readonly=True) as session:
         plan = plan_gc(session, db.layout, keep_chosen=keep == "chosen")
     for reason, (count, size) in plan.by_reason().items():

@@ -37,7 +37,7 @@ def tag(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
     from cotrainctl.store.db import Store
     from cotrainctl.store.writes import update_sweep_labels
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
     with db.session() as session:
         updated = update_sweep_labels(session, sweep, add=add or [], remove=remove or [],
                                       note=note)
@@ -52,6 +52,10 @@ def tag(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
 def delete(name: Annotated[str, typer.Argument(help="Sweep name.")],
            yes: Annotated[bool, typer.Option("--yes", help="Delete (default: dry run).")]
            = False,
+           empty_ok: Annotated[bool, typer.Option(
+               "--i-know-the-store-is-empty",
+               help="Act although the database has no sweeps while the folder holds outputs.")]
+           = False,
            store: StoreOpt = None) -> None:
     """Delete a sweep: its rows, published outputs, work folders, logs and report.
 
@@ -61,9 +65,11 @@ def delete(name: Annotated[str, typer.Argument(help="Sweep name.")],
     from rich.progress import Progress
 
     from cotrainctl.store.db import Store
+    from cotrainctl.store.guards import refuse_empty_database_with_files
     from cotrainctl.store.lifecycle import apply_sweep_delete, human_bytes, plan_sweep_delete
 
-    db = Store.open(store)
+    db = Store.open(store, create=False)
+    refuse_empty_database_with_files(db, "sweep delete", allowed=empty_ok)
     with db.session(readonly=True) as session:
         plan = plan_sweep_delete(session, db.layout, name)
     kinds: dict[str, int] = {}
@@ -93,6 +99,10 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
             = False,
             force: Annotated[bool, typer.Option("--force", help="Replace an existing file.")]
             = False,
+            empty_ok: Annotated[bool, typer.Option(
+               "--i-know-the-store-is-empty",
+               help="Act although the database has no sweeps while the folder holds outputs.")]
+           = False,
             store: StoreOpt = None) -> None:
     """Write a sweep's rows (JSON) and published outputs to a tarball for sweep restore.
 
@@ -109,7 +119,10 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
                          "--force")
     if not output.parent.is_dir():
         raise UsageError(f"<command line>: -o {output}: no folder {output.parent}")
-    db = Store.open(store)
+    from cotrainctl.store.guards import refuse_empty_database_with_files
+
+    db = Store.open(store, create=False)
+    refuse_empty_database_with_files(db, "sweep archive", allowed=empty_ok)
     rows, members = archive_contents(db, name)
     size = sum(path.stat().st_size for _, path in members)
     if not yes:
@@ -129,13 +142,21 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
 @sweep_app.command()
 def restore(archive_file: Annotated[Path, typer.Argument(
                 help="A tarball written by cotrainctl sweep archive.")],
+            empty_ok: Annotated[bool, typer.Option(
+               "--i-know-the-store-is-empty",
+               help="Act although the database has no sweeps while the folder holds outputs.")]
+           = False,
             store: StoreOpt = None) -> None:
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
     from cotrainctl.store.db import Store
     from cotrainctl.store.lifecycle import read_archive_rows, restore_archive
 
     read_archive_rows(archive_file)  # a bad file fails before the store is opened
-    summary = restore_archive(Store.open(store), archive_file)
+    from cotrainctl.store.guards import refuse_empty_database_with_files
+
+    db = Store.open(store, create=False)
+    refuse_empty_database_with_files(db, "sweep restore", allowed=empty_ok)
+    summary = restore_archive(db, archive_file)
     out.print(f"restored sweep {escape(summary.name)}: {summary.new_tasks} new tasks "
               f"({summary.files} files), {summary.existing_tasks} the store already had",
               highlight=False)

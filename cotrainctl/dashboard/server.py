@@ -40,7 +40,7 @@ def open_store(location: str | Path | None) -> Store:
                          f"{database}); give the folder or URL of an existing store (cotrainctl "
                          "run makes one)")
     url, layout = resolve_store(location)
-    return Store(url, layout, migrate=False)
+    return Store(url, layout, migrate=False, create=False)
 
 
 def bind_socket(host: str, port: int) -> socket.socket:

@@ -305,6 +305,7 @@ class PlanBuilder:
             **({"image_size": policy.resolved_image_size()} if policy.observations == "pixels"
                else {"observations": policy.observations}),
             **({"down_dims": list(policy.down_dims)} if policy.down_dims else {}),
+            **policy.vision_overrides(),  # only when set, as above
             "policy_class": policy.policy_class,  # named only when not the default, diffusion
         }, when_set=("policy_class",), what=f"cell {cell.index}: train")
 

@@ -260,7 +260,11 @@ class _ChunkPolicyConfig(ABC):
         if self.crop_size > self.image_size:
             raise ValueError(f"policy.crop_size ({self.crop_size}) must be <= policy.image_size "
                              f"({self.image_size})")
-        if feature_map_side(self.crop_size) < self._min_feature_side:
+        encoder = getattr(self, "encoder", "resnet18")
+        if encoder not in ENCODERS:
+            raise ValueError(f"policy.encoder must be one of {', '.join(ENCODERS)}; "
+                             f"got {encoder!r}")
+        if feature_map_side(self.crop_size, encoder) < self._min_feature_side:
             raise ValueError(self._small_crop.format(crop=self.crop_size))
         if not self.cameras:
             raise ValueError("policy.cameras must name at least one camera")
@@ -303,9 +307,16 @@ class PolicyConfig(_ChunkPolicyConfig):
             slider pose and goal; no cameras).
         image_size: side of the stored (square) camera images, in pixels.
         crop_size: side of the random (training) / centre (evaluation) crop.
-        cameras: camera keys, one ResNet18 each (none with ``state`` observations).
-        resnet_width: channels of the first ResNet18 stage (64 in the standard ResNet18).
+        cameras: camera keys, one encoder each (none with ``state`` observations).
+        encoder: camera trunk, ``resnet18`` (the paper) or ``convnet`` (four convolutions
+            downsampling 4×: a CPU-sized encoder whose keypoints still resolve the T at 56²).
+        resnet_width: channels of the first trunk stage (64 in the standard ResNet18; the
+            convnet's first layer, its others have twice as many).
         keypoints: spatial-softmax keypoints per camera (features = 2 × keypoints).
+        slider_aux_weight: weight of an auxiliary training loss (pixels only): a linear head
+            regresses the slider pose (x, y, cos θ, sin θ, normalized) from each observation
+            step's features. Training-time supervision of the encoder from the demos' recorded
+            slider pose; the policy never observes the slider pose (0: off).
         down_dims: channel widths of the U-Net levels.
         kernel_size: temporal convolution kernel of the U-Net.
         n_groups: GroupNorm groups in the U-Net.
@@ -346,6 +357,8 @@ class PolicyConfig(_ChunkPolicyConfig):
     cameras: tuple[str, ...] = CAMERAS
     resnet_width: int = 16
     keypoints: int = 16
+    encoder: str = "resnet18"
+    slider_aux_weight: float = 0.0
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 5
     n_groups: int = 8
@@ -404,8 +417,19 @@ class PolicyConfig(_ChunkPolicyConfig):
         if self.beta_schedule not in ("squaredcos_cap_v2", "linear", "scaled_linear"):
             raise ValueError("policy.beta_schedule must be one of squaredcos_cap_v2, linear, "
                              f"scaled_linear; got {self.beta_schedule!r}")
+        if not 0.0 <= self.slider_aux_weight < 1e6:
+            raise ValueError(f"policy.slider_aux_weight must be in [0, 1e6); got "
+                             f"{self.slider_aux_weight}")
+        if self.slider_aux_weight and self.uses_state:
+            raise ValueError("policy.slider_aux_weight is for pixel policies (a state policy "
+                             "observes the slider pose)")
         self.strategy.validate()
         return self
+
+    @property
+    def uses_slider_aux(self) -> bool:
+        """True when training regresses the slider pose from the image features."""
+        return self.slider_aux_weight > 0
 
 
 def crop_for(image_size: int) -> int:
@@ -415,10 +439,15 @@ def crop_for(image_size: int) -> int:
     return max(1, int(round(image_size * CROP_FRACTION)))
 
 
-def feature_map_side(crop_size: int) -> int:
-    """Side of the ResNet18 trunk's output for a square input (five stride-2 stages)."""
+#: camera trunks (:mod:`cotrainctl.policy.vision`) and their stride-2 stages
+ENCODERS: dict[str, int] = {"resnet18": 5, "convnet": 2}
+
+
+def feature_map_side(crop_size: int, encoder: str = "resnet18") -> int:
+    """Side of a camera trunk's output for a square input (ResNet18: five stride-2 stages;
+    convnet: two)."""
     side = crop_size
-    for _ in range(5):
+    for _ in range(ENCODERS[encoder]):
         side = (side + 1) // 2
     return side
 

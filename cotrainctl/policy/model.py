@@ -37,7 +37,8 @@ NORMALIZED_FIELDS: tuple[str, ...] = ("state", "target", "action")
 
 def normalized_fields(config: Any) -> tuple[str, ...]:
     """The fields a policy's normalizer must cover (``slider_state`` for state policies)."""
-    return (*NORMALIZED_FIELDS, "slider_state") if config.uses_state else NORMALIZED_FIELDS
+    slider = config.uses_state or getattr(config, "uses_slider_aux", False)
+    return (*NORMALIZED_FIELDS, "slider_state") if slider else NORMALIZED_FIELDS
 
 Batch = Mapping[str, torch.Tensor]
 
@@ -76,8 +77,12 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
         super().__init__()
         self._init_policy(config, normalizer)
         # each trunk stage runs NHWC until :meth:`tune` measures which format is faster
-        self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints)
+        self.cameras = nn.ModuleDict({name: CameraEncoder(config.resnet_width, config.keypoints,
+                                                          config.encoder)
                                       for name in config.cameras})
+        #: the auxiliary slider-pose head (training only; ``slider_aux_weight`` > 0)
+        self.slider_head = (nn.Linear(config.feature_dim_per_step, 4)
+                            if config.uses_slider_aux else None)
         self.unet = ConditionalUnet1D(config.action_dim, config.global_cond_dim,
                                       config.diffusion_step_embed_dim, config.down_dims,
                                       config.kernel_size, config.n_groups)
@@ -153,6 +158,18 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
         return tuning.tune(self, forward, device=self.device, backward=training)
 
     # -- training --------------------------------------------------------------------------
+    def auxiliary_loss(self, embedding: torch.Tensor, batch: Batch) -> torch.Tensor:
+        """``slider_aux_weight`` × the per-sample MSE ``(B,)`` of the slider pose predicted from
+        each observation step's features (zeros without the head)."""
+        if self.slider_head is None:
+            return embedding.new_zeros(embedding.shape[0])
+        steps = self.n_obs_steps
+        features = embedding.reshape(embedding.shape[0], steps, -1)
+        predicted = self.slider_head(features)
+        recorded = self._slider_features(batch["slider_state"][:, :steps].float())
+        error = F.mse_loss(predicted.float(), recorded, reduction="none").mean(dim=(1, 2))
+        return self.config.slider_aux_weight * error
+
     def denoising_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
                        ) -> torch.Tensor:
         """Per-sample ε-prediction MSE ``(B,)`` at random diffusion steps."""

@@ -1,4 +1,11 @@
-"""Image encoder: a ResNet18 with GroupNorm and spatial-softmax pooling, one per camera.
+"""Image encoders with GroupNorm and spatial-softmax pooling, one per camera.
+
+Two trunks (the policy config's ``encoder``):
+
+* ``resnet18`` — the paper's encoder, described below;
+* ``convnet`` — a four-layer CNN sized for a CPU (:class:`ConvNetTrunk`): it downsamples 4×
+  instead of 32×, so that the spatial softmax sees a 14×14 map of a 56² crop (the ResNet18
+  leaves 2×2 of the tiny preset's 42² crops, where keypoints cannot say where the T is).
 
 The ResNet18 is the standard one (7×7 stem, four stages of two basic blocks) with every
 BatchNorm replaced by GroupNorm(channels / 16), as in the paper's configs: batch statistics
@@ -67,6 +74,33 @@ class ResNet18Trunk(nn.Module):
         return self.stages(self.stem(x))
 
 
+class ConvNetTrunk(nn.Module):
+    """A CPU-sized trunk: ``(B, 3, H, W)`` → ``(B, 2·width, ⌈H/4⌉, ⌈W/4⌉)``.
+
+    A 5×5 stride-2 convolution, a 3×3 stride-2 one, then two 3×3 at that resolution, each with
+    GroupNorm and ReLU (the spatial-autoencoder encoder of Finn et al. 2016, the
+    ``ShallowConv`` of robomimic, in this module's norms). The input stays NCHW.
+    """
+
+    def __init__(self, width: int = 16) -> None:
+        super().__init__()
+        wide = 2 * width
+        self.layers = nn.Sequential(
+            nn.Conv2d(3, width, 5, 2, 2, bias=False), group_norm(width), nn.ReLU(inplace=True),
+            nn.Conv2d(width, wide, 3, 2, 1, bias=False), group_norm(wide), nn.ReLU(inplace=True),
+            nn.Conv2d(wide, wide, 3, 1, 1, bias=False), group_norm(wide), nn.ReLU(inplace=True),
+            nn.Conv2d(wide, wide, 3, 1, 1, bias=False), group_norm(wide), nn.ReLU(inplace=True))
+        self.out_channels = wide
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(x.contiguous())
+
+
+#: the camera trunks by the policy config's ``encoder`` name, and how much each downsamples
+TRUNKS: dict[str, type[nn.Module]] = {"resnet18": ResNet18Trunk, "convnet": ConvNetTrunk}
+DOWNSAMPLING: dict[str, int] = {"resnet18": 32, "convnet": 4}
+
+
 class SpatialSoftmax(nn.Module):
     """Keypoints as the softmax-weighted mean (x, y) of learned 1×1-conv heat maps."""
 
@@ -88,11 +122,13 @@ class SpatialSoftmax(nn.Module):
 
 
 class CameraEncoder(nn.Module):
-    """One camera: ResNet18 trunk + spatial softmax → ``2·keypoints`` features."""
+    """One camera: a trunk (:data:`TRUNKS`) + spatial softmax → ``2·keypoints`` features."""
 
-    def __init__(self, width: int, keypoints: int) -> None:
+    def __init__(self, width: int, keypoints: int, encoder: str = "resnet18") -> None:
         super().__init__()
-        self.trunk = ResNet18Trunk(width)
+        if encoder not in TRUNKS:
+            raise ValueError(f"encoder must be one of {', '.join(TRUNKS)}; got {encoder!r}")
+        self.trunk = TRUNKS[encoder](width)
         self.pool = SpatialSoftmax(self.trunk.out_channels, keypoints)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:

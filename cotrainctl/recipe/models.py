@@ -24,8 +24,38 @@ from cotrainctl.policy.registry import (
 from cotrainctl.registry import Registry
 from cotrainctl.train.config import Device
 
+#: caps on the numbers of a recipe: generous for any real study, and finite, so that no value
+#: can overflow SQLite or JSON, make a retry sleep forever or the planner build a huge grid
+MAX_SEED = 2**31 - 1
+MAX_DEMOS = 1_000_000  # demonstrations of a dataset, episodes of a shard
+MAX_SHARDS = 100_000  # generation tasks of one dataset: ceil(demos / shard_size)
+MAX_STEPS = 10_000_000  # optimizer steps (training, warmup, finetuning, adaptive rungs)
+MAX_BATCH_SIZE = 65_536
+MAX_CHECKPOINTS = 1_000
+MAX_TRIALS = 1_000_000  # evaluation trials, rounds, rollouts
+MAX_SEARCH_TRIALS = 1_000  # α search trials (each one trains a policy)
+MAX_IMAGE_SIZE = 1024
+MAX_ENVS = 1024
+MAX_LR = 10.0
+MAX_LR_SCALE = 10.0
+MAX_WEIGHT = 1000.0  # loss weights λ, CFG guidance weight, weight decay ≤ MAX_WEIGHT_DECAY
+MAX_WEIGHT_DECAY = 10.0
+MAX_KNN_K = 10_000
+MAX_KNN_TAU = 1e6
+MAX_FACTOR = 1000.0  # the adaptive eta and margin
+MAX_SHIFT = 1_000_000  # |numeric shift level|
+MAX_SECONDS = 86_400.0  # time limits and the retry backoff: one day
+MAX_RETRIES = 100
+#: a sweep name names folders of the store: ``reports/<name>`` and, for a comparison,
+#: ``reports/<a>-vs-<b>`` (2 × 100 + 4 characters, below the 255 a file name may have)
+MAX_NAME_LENGTH = 100
+
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+Demos = Annotated[int, Field(gt=0, le=MAX_DEMOS)]
+Trials = Annotated[int, Field(gt=0, le=MAX_TRIALS)]
 Alpha = float | Literal["natural"]
-ShiftValue = float | int | str
+ShiftValue = (Annotated[float, Field(ge=-MAX_SHIFT, le=MAX_SHIFT, allow_inf_nan=False)]
+              | Annotated[int, Field(ge=-MAX_SHIFT, le=MAX_SHIFT)] | str)
 
 
 def choices(registry: Registry[Any] | str, extra: dict[str, Any] | None = None) -> Any:
@@ -79,15 +109,17 @@ class DatasetSpec(Strict):
                           "with human timing and noise), operator (a person's translate-turn-"
                           "tap strategy) or a registered one. Default by env.",
         json_schema_extra=choices(EXPERTS))
-    demos: Annotated[int, Field(gt=0)] | list[Annotated[int, Field(gt=0)]] | None = Field(
+    demos: Demos | list[Demos] | None = Field(
         None, description="Number of demonstrations; a list makes it a sweep axis.")
-    seed: int = Field(0, description="Generator seed; episode i is drawn from the random "
-                                     "stream (seed, stream, i).")
+    seed: int = Field(0, ge=0, le=MAX_SEED,
+                      description="Generator seed; episode i is drawn from the random "
+                                  "stream (seed, stream, i).")
     stream: str | None = Field(
         None, description="Name of the random stream (default: the env name, so target and "
                           "sim data never share initial conditions); give two datasets the "
                           "same stream and seed to pair their episodes.")
-    shard_size: int = Field(50, gt=0, description="Episodes per generation task (shard).")
+    shard_size: int = Field(50, gt=0, le=MAX_DEMOS,
+                            description="Episodes per generation task (shard).")
     shifts: dict[str, ShiftValue] = Field(
         default_factory=dict, description="Distribution shifts applied to the scenario; a shift "
                                           "that changes nothing (color_mean: 0) plans the "
@@ -95,7 +127,8 @@ class DatasetSpec(Strict):
                                           "re-render the unshifted data.")
     path: str | None = Field(None, description="Import an existing zarr dataset from this path.")
     copy_data: bool = Field(False, description="Copy an imported dataset into the store.")
-    image_size: int | None = Field(None, gt=0, description="Rendered image size (pixels).")
+    image_size: int | None = Field(None, gt=0, le=MAX_IMAGE_SIZE,
+                                   description="Rendered image size (pixels).")
 
     @field_validator("expert")
     @classmethod
@@ -108,6 +141,11 @@ class DatasetSpec(Strict):
             raise ValueError("give 'demos' (generate) or 'path' (import)")
         if isinstance(self.demos, list) and len(self.demos) == 0:
             raise ValueError("'demos' list is empty")
+        most = max(self.demos) if isinstance(self.demos, list) else self.demos or 0
+        if -(-most // self.shard_size) > MAX_SHARDS:
+            raise ValueError(f"{most} demos in shards of {self.shard_size} make "
+                             f"{-(-most // self.shard_size):,} generation tasks, more than "
+                             f"{MAX_SHARDS:,}; raise shard_size")
         return self
 
     def resolved_expert(self) -> str:
@@ -119,9 +157,10 @@ class DatasetSpec(Strict):
 class TestSetSpec(Strict):
     """The held-out target test set for offline metrics: disjoint episodes of the target env."""
 
-    demos: int = Field(20, gt=0, description="Test episodes.")
-    seed: int = Field(10_000, description="Generator seed. The test set draws from its own "
-                                          "stream, so it never repeats a training episode.")
+    demos: int = Field(20, gt=0, le=MAX_DEMOS, description="Test episodes.")
+    seed: int = Field(10_000, ge=0, le=MAX_SEED,
+                      description="Generator seed. The test set draws from its own "
+                                  "stream, so it never repeats a training episode.")
     path: str | None = Field(None, description="Import the test set instead of generating it.")
 
 
@@ -149,13 +188,32 @@ class PolicySection(Strict):
     strategy: str = Field("vanilla", description="Cotraining strategy.",
                           json_schema_extra=choices(STRATEGIES))
     loss_weight: float | None = Field(
-        None, ge=0, description="λ of the MMD or adversarial term.")
-    cfg_drop_prob: float = Field(0.1, ge=0, lt=1, description="CFG: domain-code dropout.")
-    image_size: int | None = Field(None, gt=0, description="Image size; default by preset.")
-    down_dims: list[int] | None = Field(
+        None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
+        description="λ of the MMD or adversarial term.")
+    cfg_drop_prob: float = Field(0.1, ge=0, lt=1, allow_inf_nan=False,
+                                 description="CFG: domain-code dropout.")
+    image_size: int | None = Field(None, gt=0, le=MAX_IMAGE_SIZE,
+                                   description="Image size; default by preset.")
+    down_dims: list[Annotated[int, Field(le=4096)]] | None = Field(
         None, min_length=1, max_length=5,
         description="U-Net channel widths, multiples of 8 (default by preset: tiny "
                     "[64, 128, 256], small [128, 256, 512], paper [256, 512, 1024]).")
+    encoder: Literal["resnet18", "convnet"] | None = Field(
+        None, description="Camera trunk (pixels): resnet18 (the paper's, the default) or "
+                          "convnet (four convolutions downsampling 4x; CPU-sized, see "
+                          "docs/policy.md).")
+    cameras: list[Literal["overhead_camera", "wrist_camera"]] | None = Field(
+        None, min_length=1, max_length=2,
+        description="Cameras the policy sees (pixels; default both).")
+    crop_size: int | None = Field(
+        None, gt=0, le=1024,
+        description="Side of the random (training) / centre (evaluation) crop; equal to the "
+                    "image size: no crop. Default: 7/8 of the image size, as the paper.")
+    slider_aux_weight: float | None = Field(
+        None, ge=0, le=1000,
+        description="Pixels: weight of an auxiliary training loss regressing the slider pose "
+                    "from the image features (training-time supervision from the demos; the "
+                    "policy never observes the slider pose). Default 0: off.")
 
     @field_validator("down_dims")
     @classmethod
@@ -186,7 +244,30 @@ class PolicySection(Strict):
         if self.down_dims is not None:
             raise ValueError(f"down_dims sets the diffusion U-Net; policy class "
                              f"'{self.policy_class}' has none")
+        for name in ("encoder", "cameras", "crop_size", "slider_aux_weight"):
+            if getattr(self, name) is not None:
+                raise ValueError(f"{name} is a diffusion policy setting; policy class "
+                                 f"'{self.policy_class}' has none")
         return self
+
+    @model_validator(mode="after")
+    def _vision(self) -> PolicySection:
+        vision = ("encoder", "cameras", "crop_size", "slider_aux_weight")
+        if self.observations == "state":
+            given = [name for name in vision if getattr(self, name) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)} set(s) the camera encoder; observations "
+                                 f"'state' have no cameras")
+        elif self.crop_size is not None and self.crop_size > self.resolved_image_size():
+            raise ValueError(f"crop_size ({self.crop_size}) must be <= the image size "
+                             f"({self.resolved_image_size()})")
+        return self
+
+    def vision_overrides(self) -> dict[str, Any]:
+        """The encoder settings the recipe gives (none: the preset's), as train-task params."""
+        values = {"encoder": self.encoder, "cameras": self.cameras, "crop_size": self.crop_size,
+                  "slider_aux_weight": self.slider_aux_weight}
+        return {name: value for name, value in values.items() if value is not None}
 
     @model_validator(mode="after")
     def _weights(self) -> PolicySection:
@@ -199,14 +280,16 @@ class PolicySection(Strict):
 
 
 class TrainSection(Strict):
-    steps: int = Field(60_000, gt=0, description="Optimizer steps (same for every data size).")
-    batch_size: int = Field(128, gt=0)
-    lr: float = Field(2e-4, gt=0)
-    weight_decay: float = Field(1e-6, ge=0)
-    warmup_steps: int = Field(500, ge=0)
-    checkpoints: int = Field(4, gt=0, description="Evenly spaced checkpoints saved.")
+    steps: int = Field(60_000, gt=0, le=MAX_STEPS,
+                       description="Optimizer steps (same for every data size).")
+    batch_size: int = Field(128, gt=0, le=MAX_BATCH_SIZE)
+    lr: float = Field(2e-4, gt=0, le=MAX_LR, allow_inf_nan=False)
+    weight_decay: float = Field(1e-6, ge=0, le=MAX_WEIGHT_DECAY, allow_inf_nan=False)
+    warmup_steps: int = Field(500, ge=0, le=MAX_STEPS)
+    checkpoints: int = Field(4, gt=0, le=MAX_CHECKPOINTS,
+                             description="Evenly spaced checkpoints saved.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"
     bf16: bool = False
     compile: bool = False
@@ -219,9 +302,10 @@ class TrainSection(Strict):
 
 
 class FinetuneSection(Strict):
-    steps: int = Field(10_000, gt=0)
-    lr_scale: float = Field(0.1, gt=0, description="Finetuning lr = training lr × this.")
-    checkpoints: int = Field(4, gt=0)
+    steps: int = Field(10_000, gt=0, le=MAX_STEPS)
+    lr_scale: float = Field(0.1, gt=0, le=MAX_LR_SCALE, allow_inf_nan=False,
+                            description="Finetuning lr = training lr × this.")
+    checkpoints: int = Field(4, gt=0, le=MAX_CHECKPOINTS)
     variants: list[Literal["sim_only", "cotrain"]] = Field(
         default_factory=lambda: ["sim_only", "cotrain"],  # type: ignore[arg-type]
         description="sim_only: finetune α=0 policies; cotrain: finetune 0<α<1 policies.")
@@ -242,24 +326,27 @@ class EvalSection(Strict):
                      json_schema_extra=choices("cotrainctl.sim.scenario:ENVIRONMENTS",
                                                {"anyOf": [{"pattern": r"\.ya?ml$"}]}))
     shifts: dict[str, ShiftValue] = Field(default_factory=dict)
-    trials: int = Field(200, gt=0)
-    seed: int = Field(0, description="Initial-condition set seed (same trials for every policy).")
-    time_limit_s: float = Field(75.0, gt=0)
+    trials: int = Field(200, gt=0, le=MAX_TRIALS)
+    seed: int = Field(0, ge=0, le=MAX_SEED,
+                      description="Initial-condition set seed (same trials for every policy).")
+    time_limit_s: float = Field(75.0, gt=0, le=MAX_SECONDS, allow_inf_nan=False)
     checkpoints: Literal["all", "latest"] = "all"
     prune: Literal["none", "bayesian"] = "bayesian"
-    rounds: list[Annotated[int, Field(gt=0)]] = Field(default_factory=lambda: [50, 50, 100])
-    cfg_weight: float | None = Field(None, ge=0, description="CFG guidance weight w.")
-    n_envs: int = Field(1, gt=0, description="Environments stepped in parallel.")
-    video_trials: int = Field(0, ge=0)
+    rounds: list[Trials] = Field(default_factory=lambda: [50, 50, 100])
+    cfg_weight: float | None = Field(None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
+                                     description="CFG guidance weight w.")
+    n_envs: int = Field(1, gt=0, le=MAX_ENVS, description="Environments stepped in parallel.")
+    video_trials: int = Field(0, ge=0, le=MAX_TRIALS)
     device: Device = "cpu"
 
 
 class AnalysisSection(Strict):
     probes: bool = Field(False, description="Sim-vs-target logistic probes (Table II).")
     knn: bool = Field(False, description="kNN attribution of action chunks (Fig. 12).")
-    knn_k: int = Field(3, gt=0)
-    knn_tau: float = Field(1.0, ge=0)
-    rollouts: int = Field(10, gt=0, description="Rollouts per env for the kNN analysis.")
+    knn_k: int = Field(3, gt=0, le=MAX_KNN_K)
+    knn_tau: float = Field(1.0, ge=0, le=MAX_KNN_TAU, allow_inf_nan=False)
+    rollouts: int = Field(10, gt=0, le=MAX_TRIALS,
+                          description="Rollouts per env for the kNN analysis.")
 
 
 class ReportSection(Strict):
@@ -273,12 +360,14 @@ class AlphaSearch(Strict):
     """``sweep: {alpha: {search: optuna, trials: 6}}``: search α per cell instead of a grid."""
 
     search: Literal["optuna"]
-    trials: int = Field(gt=0, description="Policies trained per cell by the search (beside "
-                                          "the α = 0 and α = 1 baselines it reuses).")
-    parallel: int = Field(1, gt=0, description="Trials asked per batch, trained and evaluated "
-                                               "as parallel tasks; the search runs "
-                                               "ceil(trials / parallel) batches.")
-    seed: int = Field(0, description="Seed of the TPE sampler.")
+    trials: int = Field(gt=0, le=MAX_SEARCH_TRIALS,
+                        description="Policies trained per cell by the search (beside "
+                                    "the α = 0 and α = 1 baselines it reuses).")
+    parallel: int = Field(1, gt=0, le=MAX_SEARCH_TRIALS,
+                          description="Trials asked per batch, trained and evaluated "
+                                      "as parallel tasks; the search runs "
+                                      "ceil(trials / parallel) batches.")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of the TPE sampler.")
 
     def batches(self) -> list[tuple[int, int]]:
         """(first slot, size) of each batch."""
@@ -298,11 +387,11 @@ class AdaptiveStop(Strict):
     """``sweep.adaptive.stop``: evaluate in rounds and stop the α that cannot be a cell's best."""
 
     threshold: float = Field(
-        0.02, gt=0, lt=0.5,
+        0.02, gt=0, lt=0.5, allow_inf_nan=False,
         description="An α whose posterior probability of beating the cell's best, P(p_α > "
                     "p_best), falls below this after a round runs no more trials; a cell whose "
                     "best is alone is decided.")
-    rounds: list[Annotated[int, Field(gt=0)]] = Field(
+    rounds: list[Trials] = Field(
         default_factory=lambda: [25, 25, 50],
         description="Trials per round, scaled to eval.trials (the cap), as eval.rounds are.")
     best_to_cap: bool = Field(
@@ -314,16 +403,18 @@ class AdaptiveSection(Strict):
     """``sweep.adaptive``: successive halving over α per family and Bayesian stopping per cell
     (docs/adaptive.md)."""
 
-    rungs: list[Annotated[float, Field(gt=0)]] = Field(
+    rungs: list[Annotated[float, Field(gt=0, le=MAX_STEPS, allow_inf_nan=False)]] = Field(
         min_length=1,
         description="Where training is judged: fractions of train.steps (< 1) or step counts "
                     "(whole numbers >= 1), increasing; the last rung is train.steps itself.")
     keep: Literal["eta", "can_be_best"] = Field(
         "eta", description="eta: keep the best 1/eta of the α at each rung; can_be_best: keep "
                            "every α within `margin` standard errors of the best signal.")
-    eta: float = Field(1.5, gt=1, description="Reduction factor of the eta rule: the best "
-                                              "⌈n/eta⌉ of the ranked α go on.")
-    margin: float = Field(2.0, gt=0, description="Standard errors of the can_be_best rule.")
+    eta: float = Field(1.5, gt=1, le=MAX_FACTOR, allow_inf_nan=False,
+                       description="Reduction factor of the eta rule: the best "
+                                   "⌈n/eta⌉ of the ranked α go on.")
+    margin: float = Field(2.0, gt=0, le=MAX_FACTOR, allow_inf_nan=False,
+                          description="Standard errors of the can_be_best rule.")
     signal: Literal["action_mse", "test_loss"] = Field(
         "action_mse", description="Rank signal (lower is better) on the cell's shared "
                                   "normalizer and test windows; α = 0 and 1 are always kept.")
@@ -439,8 +530,9 @@ class ExtraTask(Strict):
 
 
 class Recipe(Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
-                      description="Sweep name (letters, digits, _ . -).")
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=MAX_NAME_LENGTH,
+                      description=f"Sweep name (letters, digits, _ . -; at most "
+                                  f"{MAX_NAME_LENGTH} characters).")
     description: str = ""
     datasets: Datasets
     policy: PolicySection = Field(default_factory=PolicySection)
@@ -452,11 +544,24 @@ class Recipe(Strict):
     analysis: AnalysisSection = Field(default_factory=AnalysisSection)
     report: ReportSection = Field(default_factory=ReportSection)
     sweep: SweepSection = Field(default_factory=SweepSection)
-    retries: int = Field(2, ge=0, description="Retries of a failed task before it is failed.")
-    retry_backoff_s: float = Field(5.0, ge=0)
+    retries: int = Field(2, ge=0, le=MAX_RETRIES,
+                         description="Retries of a failed task before it is failed.")
+    retry_backoff_s: float = Field(5.0, ge=0, le=MAX_SECONDS, allow_inf_nan=False,
+                                   description="Seconds before the first retry of a failed "
+                                               "task; each further retry waits twice as long "
+                                               f"(at most {MAX_SECONDS:,.0f} s).")
     tasks: list[ExtraTask] = Field(
         default_factory=list, description="Extra tasks planned in each cell (any registered "
                                           "kind, e.g. a plugin's), by role.")
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _name_length(cls, value: Any) -> Any:
+        if isinstance(value, str) and len(value) > MAX_NAME_LENGTH:
+            raise ValueError(f"a sweep name is at most {MAX_NAME_LENGTH} characters (it names "
+                             f"the store's folders, reports/<name> and reports/<a>-vs-<b>), "
+                             f"got {len(value)} characters")
+        return value
 
     @field_validator("tasks")
     @classmethod

@@ -55,14 +55,52 @@ def _choices(info: FieldInfo) -> str:
 
 
 def _type_name(info: FieldInfo) -> str:
-    return _annotation_name(info) + _choices(info)
+    bounds = _bounds(info.metadata)
+    return _annotation_name(info.annotation) + (f", {bounds}" if bounds else "") + _choices(info)
 
 
-def _annotation_name(info: FieldInfo) -> str:
-    text = str(info.annotation).replace("typing.", "").replace("cotrainctl.recipe.models.", "")
-    text = text.replace("<class '", "").replace("'>", "")
-    return text.replace("Annotated[int, FieldInfo(annotation=NoneType, required=True, "
-                        "metadata=[Gt(gt=0)])]", "int>0")
+def _number(value: Any) -> str:
+    return f"{value:,}" if isinstance(value, int) else f"{value:g}"
+
+
+def _bounds(metadata: Any) -> str:
+    """``0 < x ≤ 1,000,000`` from pydantic's Gt/Ge/Lt/Le metadata (``""`` when unbounded)."""
+    low = high = ""
+    for item in metadata or ():
+        for attr, text in (("gt", "{} <"), ("ge", "{} ≤")):
+            if getattr(item, attr, None) is not None:
+                low = text.format(_number(getattr(item, attr)))
+        for attr, text in (("lt", "< {}"), ("le", "≤ {}")):
+            if getattr(item, attr, None) is not None:
+                high = text.format(_number(getattr(item, attr)))
+    if not (low or high):
+        return ""
+    return " ".join(part for part in (low, "x", high) if part)
+
+
+def _annotation_name(annotation: Any) -> str:
+    """A readable type: ``list[int, 0 < x ≤ 1,000,000] | None`` rather than pydantic's repr."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        bounds = _bounds([m for item in args[1:] for m in getattr(item, "metadata", [item])])
+        inner = _annotation_name(args[0])
+        return f"{inner}, {bounds}" if bounds else inner
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_annotation_name(a) for a in args)
+    if origin is typing.Literal:
+        return "Literal[" + ", ".join(repr(a) for a in args) + "]"
+    if origin is not None:
+        name = getattr(origin, "__name__", str(origin))
+        return f"{name}[" + ", ".join(_annotation_name(a) for a in args) + "]"
+    if annotation is type(None):
+        return "None"
+    name = getattr(annotation, "__name__", None)
+    if name is not None:
+        return str(name)
+    return str(annotation).replace("typing.", "").replace("cotrainctl.recipe.models.", "")
 
 
 def _default(info: FieldInfo) -> str:

@@ -68,6 +68,9 @@ LOG_TAIL_LINES = 30
 #: a task that finds a corrupt input this often in one run fails instead (a file system
 #: that keeps losing files would otherwise re-make the input forever)
 MAX_REMAKES = 3
+#: the longest a failed task waits for its retry, whatever the backoff and the failures (a
+#: recipe caps retry_backoff_s too; a sweep recorded before may hold any number)
+MAX_BACKOFF_S = 86_400.0
 
 @dataclass
 class _Task(TaskRow):
@@ -247,7 +250,8 @@ class Coordinator:
         self.store = store
         self.runner = runner
         self.retries = retries
-        self.backoff_s = backoff_s
+        # NaN or negative: no wait; infinite or huge: at most MAX_BACKOFF_S
+        self.backoff_s = min(backoff_s, MAX_BACKOFF_S) if backoff_s > 0 else 0.0
         self.lease_s = lease_s
         self.overrides = overrides or {}
         self.on_change = on_change
@@ -734,7 +738,8 @@ class Coordinator:
         if new_state == TaskState.SUCCEEDED:
             summary, finished_at = state.summary or read_finished(artifact_dir) or {}, now
         elif new_state == TaskState.READY:
-            task.retry_after = now + self.backoff_s * 2 ** task.failures
+            task.retry_after = now + min(self.backoff_s * 2 ** min(task.failures, 64),
+                                         MAX_BACKOFF_S)
             retry_after = task.retry_after
         elif new_state == TaskState.FAILED:
             error, finished_at = (state.message + "\n" + (tail or "")).strip(), now

@@ -31,7 +31,7 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from cotrainctl.errors import StoreError, UsageError
+from cotrainctl.errors import NoStoreError, StoreDamagedError, StoreError, UsageError
 from cotrainctl.workdir import log_name
 
 DEFAULT_STORE = Path("store")
@@ -191,20 +191,32 @@ class Store:
         artifacts: the folder given for a URL store (``--artifacts``), recorded the first time.
         migrate: give a new empty database the newest schema.
         check: check the schema revision now (``store upgrade`` opens without).
+        create: make the store when there is none (``run``, ``store init``). False: a
+            location without an initialised database (no file, an empty file, a database
+            without cotrainctl's schema) is a usage error and nothing is made or changed —
+            so that no command but those two mistakes a missing store for an empty one.
     """
 
     def __init__(self, url: str, layout: StoreLayout | None = None, *,
                  artifacts: str | Path | None = None, migrate: bool = True,
-                 check: bool = True) -> None:
+                 check: bool = True, create: bool = True) -> None:
         self.url = url
         self._layout = layout
         self._artifacts = Path(artifacts) if artifacts is not None else None
         self.is_sqlite = url.startswith("sqlite")
         self.is_postgresql = url.startswith("postgres")
         self._database_file = _sqlite_file(url)
+        self._create = create
         #: where a SQLite file URL store keeps its files when it recorded no other folder
         self._default_root = self._database_file.parent if self._database_file else None
-        if self.is_sqlite and layout is not None:
+        if not create and self._database_file is not None:
+            database = self._database_file
+            if not database.is_file() or database.stat().st_size == 0:
+                what = "no database file" if not database.is_file() else "an empty database file"
+                raise NoStoreError(self._no_store(f"{what} {database}"))
+        if not create:
+            pass  # nothing is made: no folder, no file
+        elif self.is_sqlite and layout is not None:
             layout.root.mkdir(parents=True, exist_ok=True)
         elif self._database_file is not None and check:
             self._database_file.parent.mkdir(parents=True, exist_ok=True)
@@ -221,6 +233,8 @@ class Store:
         if check:
             try:
                 self._check_schema(migrate)
+                if not create:
+                    self.check_integrity(quick=True)
                 _ = self.layout  # a URL store without a folder is refused before any work
             except BaseException:
                 self.dispose()
@@ -228,19 +242,58 @@ class Store:
 
     @classmethod
     def open(cls, location: str | Path | None = None, *, artifacts: str | Path | None = None,
-             migrate: bool = True, check: bool = True) -> Store:
+             migrate: bool = True, check: bool = True, create: bool = True) -> Store:
         """Open ``--store URL|DIR``; a new empty database gets the newest schema.
 
         ``artifacts`` (or a :class:`StoreLocation` carrying it) is ``--artifacts DIR``.
+        ``create=False`` opens only an existing store (see the class docstring).
 
         Raises:
-            UsageError: see :attr:`layout`; StoreError: an unreachable or outdated database.
+            UsageError: see :attr:`layout`, or no store there (``create=False``);
+            StoreError: an unreachable or outdated database; StoreDamagedError: a database
+            whose pages fail SQLite's quick check.
         """
         text, folder, given = _split_location(location, artifacts)
         if folder is not None:
             return cls(f"sqlite:///{folder / DB_FILE}", StoreLayout(folder), migrate=migrate,
-                       check=check)
-        return cls(text, None, artifacts=given, migrate=migrate, check=check)
+                       check=check, create=create)
+        return cls(text, None, artifacts=given, migrate=migrate, check=check, create=create)
+
+    def _no_store(self, why: str) -> str:
+        shown = display_url(self.url) if self._layout is None else str(self._layout.root)
+        return (f"<command line>: --store {shown}: no cotrainctl store at {shown} ({why}); "
+                "give the folder or URL of an existing store — only 'cotrainctl run' and "
+                "'cotrainctl store init' make a new one")
+
+    #: databases up to this size get SQLite's quick check every time they are opened by a
+    #: command that does not create stores (it reads every page: ~0.1 s for 50 MB)
+    QUICK_CHECK_BYTES = 256 * 2**20
+
+    def check_integrity(self, *, quick: bool = True) -> None:
+        """SQLite's ``PRAGMA quick_check`` (``quick``: only for databases up to
+        :data:`QUICK_CHECK_BYTES`; else always ``integrity_check``). Other dialects keep their
+        own page checksums: nothing to do.
+
+        Raises:
+            StoreDamagedError: damaged pages, with the fix.
+        """
+        if not self.is_sqlite or self._database_file is None:
+            return
+        if quick and self._database_file.stat().st_size > self.QUICK_CHECK_BYTES:
+            return
+        pragma = "quick_check" if quick else "integrity_check"
+        try:
+            with self.read_engine.connect() as conn:
+                rows = [str(r[0]) for r in conn.exec_driver_sql(f"PRAGMA {pragma}")]
+        except SQLAlchemyError as exc:
+            rows = [f"{exc.__class__.__name__}: {str(exc).splitlines()[0]}"]
+        if rows != ["ok"]:
+            shown = self._database_file
+            raise StoreDamagedError(
+                f"store database {shown} is damaged ({pragma}: {'; '.join(rows[:3])}); "
+                f"fix: restore {shown} from a backup, or recover what SQLite can read: "
+                f"sqlite3 {shown} .recover | sqlite3 recovered.db, then check it with "
+                "cotrainctl verify --store on a folder holding recovered.db as cotrain.db")
 
     # -- files -----------------------------------------------------------------------------------
     @property
@@ -334,11 +387,20 @@ class Store:
         try:
             current = self.current_revision()
         except SQLAlchemyError as exc:
+            if "not a database" in str(exc) or "malformed" in str(exc):
+                raise StoreDamagedError(
+                    f"store database {display_url(self.url)} is not a readable SQLite "
+                    f"database ({str(exc).splitlines()[0]}); fix: restore it from a backup, or "
+                    "give the folder or URL of the store you meant") from None
             raise StoreError(f"cannot read store {display_url(self.url)}: "
                              f"{exc.__class__.__name__}: {exc}") from None
         head = self._head()
         if current == head:
             return
+        if current is None and not self._create:
+            if self._layout is None:  # a URL store without a folder: say that first
+                self._artifacts_root(record=False)
+            raise NoStoreError(self._no_store("the database has no cotrainctl schema"))
         if current is None and migrate:
             if self._layout is None:  # a new URL store without a folder: refused, nothing made
                 self._artifacts_root(record=False)

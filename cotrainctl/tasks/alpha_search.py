@@ -104,16 +104,16 @@ class SearchParams(TaskParams):
     """
 
     study: str = Field(pattern=STUDY_PATTERN, max_length=200)
-    seed: int = 0
-    trials: int = Field(ge=1)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    trials: int = Field(ge=1, le=1_000)
 
 
 class AskParams(SearchParams):
     """One batch: propose slots ``first`` … ``first + size − 1``."""
 
-    batch: int = Field(ge=0)
-    first: int = Field(ge=0)
-    size: int = Field(ge=1)
+    batch: int = Field(ge=0, le=1_000)
+    first: int = Field(ge=0, le=1_000)
+    size: int = Field(ge=1, le=1_000)
 
 
 class AlphaSearchParams(SearchParams):

@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import Field
@@ -50,34 +50,36 @@ CHUNK_DECIMALS = 5
 class ProbeParams(TaskParams):
     """Params of the sim-vs-target probes of one policy."""
 
-    seed: int = 0
-    samples_per_domain: int = Field(512, ge=2)
-    test_fraction: float = Field(0.25, gt=0.0, lt=1.0)
-    l2: float = Field(1e-3, ge=0.0)
-    batch_size: int = Field(64, ge=1)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    samples_per_domain: int = Field(512, ge=2, le=10_000_000)
+    test_fraction: float = Field(0.25, gt=0.0, lt=1.0, allow_inf_nan=False)
+    l2: float = Field(1e-3, ge=0.0, le=1e6, allow_inf_nan=False)
+    batch_size: int = Field(64, ge=1, le=65_536)
     device: str = "cpu"
 
 
 class KnnParams(TaskParams):
     """Params of the kNN attribution of one policy's rollouts."""
 
-    k: int = Field(3, ge=1)
-    tau: float = Field(1.0, ge=0.0)
-    rollouts: int = Field(10, ge=1)
-    time_limit_s: float = Field(75.0, gt=0.0)
-    image_size: int = Field(96, ge=8)
-    seed: int = 0
+    k: int = Field(3, ge=1, le=10_000)
+    tau: float = Field(1.0, ge=0.0, le=1e6, allow_inf_nan=False)
+    rollouts: int = Field(10, ge=1, le=1_000_000)
+    time_limit_s: float = Field(75.0, gt=0.0, le=86_400.0, allow_inf_nan=False)
+    image_size: int = Field(96, ge=8, le=1024)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
     #: chunks kept per environment (evenly spaced over the rollouts)
-    max_chunks: int = Field(200, ge=1)
+    max_chunks: int = Field(200, ge=1, le=1_000_000)
     #: training windows used (evenly spaced over D_T ∪ D_S, keeping their ratio); None: all
-    max_train_windows: int | None = Field(None, ge=1)
-    batch_size: int = Field(64, ge=1)
+    max_train_windows: int | None = Field(None, ge=1, le=10**9)
+    batch_size: int = Field(64, ge=1, le=65_536)
     device: str = "cpu"
     #: where the rollouts run: the scenarios the target and sim datasets were generated in
     target_env: str = "target"
-    target_shifts: dict[str, float | str] = Field(default_factory=dict)
+    target_shifts: dict[str, Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+                             | str] = Field(default_factory=dict)
     sim_env: str = "sim"
-    sim_shifts: dict[str, float | str] = Field(default_factory=dict)
+    sim_shifts: dict[str, Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+                          | str] = Field(default_factory=dict)
 
     def scene(self, domain: str) -> tuple[str, dict[str, float | str]]:
         """(scenario, shifts) of the ``target`` or ``sim`` rollouts."""

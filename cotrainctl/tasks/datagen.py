@@ -21,7 +21,7 @@ import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -50,13 +50,14 @@ class GeneratorParams(TaskParams):
     ``datagen`` kind, which plans and renders, and ``render``, which re-renders states)."""
 
     env: str
-    shifts: dict[str, float | str] = Field(default_factory=dict)
+    shifts: dict[str, Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+                      | str] = Field(default_factory=dict)
     #: a name in :data:`cotrainctl.experts.EXPERTS`
     expert: str
-    seed: int
-    shard: int = Field(ge=0)
-    shard_size: int = Field(ge=1)
-    image_size: int = Field(default=96, ge=8)
+    seed: int = Field(ge=0, le=2**31 - 1)
+    shard: int = Field(ge=0, le=1_000_000)
+    shard_size: int = Field(ge=1, le=1_000_000)
+    image_size: int = Field(default=96, ge=8, le=1024)
     #: name of the random stream (default: the env name); equal streams and seeds share episodes
     stream: str | None = None
 

@@ -14,6 +14,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
+
 from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.errors import TaskError
 from cotrainctl.tasks.base import (
@@ -31,9 +33,9 @@ VIEW_FILE = "dataset.json"
 
 class DatasetViewParams(TaskParams):
     #: None: every episode of the inputs (an imported dataset used whole)
-    n_episodes: int | None
+    n_episodes: int | None = Field(ge=0, le=1_000_000)
     #: inputs are named shard00000, shard00001, …; their order is the episode order
-    n_shards: int
+    n_shards: int = Field(ge=0, le=1_000_000)
 
 
 class DatasetViewTask(TaskKind):

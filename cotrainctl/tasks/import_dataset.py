@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
@@ -40,7 +40,8 @@ class ImportParams(TaskParams):
     #: LeRobot only: project field → feature name (``NAME`` or ``NAME[start:stop]``)
     mapping: dict[str, str] = Field(default_factory=dict)
     #: (H, W) camera images are resized and centre-cropped to; None keeps them as stored
-    image_size: tuple[int, int] | None = None
+    image_size: tuple[Annotated[int, Field(gt=0, le=1024)],
+                      Annotated[int, Field(gt=0, le=1024)]] | None = None
 
     @model_validator(mode="after")
     def _converted_copies(self) -> ImportParams:

@@ -26,7 +26,7 @@ import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
@@ -54,22 +54,22 @@ TRIAL_LOG = "trials.jsonl"
 class SelectParams(TaskParams):
     """One rung's promotion rule (``sweep.adaptive``)."""
 
-    rung: int = Field(ge=0)
-    at_step: int = Field(gt=0)
+    rung: int = Field(ge=0, le=1_000_000)
+    at_step: int = Field(gt=0, le=10_000_000)
     signal: Literal["action_mse", "test_loss"] = "action_mse"
     keep: Literal["eta", "can_be_best"] = "eta"
-    eta: float = Field(2.0, gt=1)
-    margin: float = Field(2.0, gt=0)
+    eta: float = Field(2.0, gt=1, le=1000.0, allow_inf_nan=False)
+    margin: float = Field(2.0, gt=0, le=1000.0, allow_inf_nan=False)
 
 
 class StopParams(TaskParams):
     """One evaluation round's stopping rule."""
 
-    round: int = Field(ge=0)
-    after_trials: int = Field(gt=0)
+    round: int = Field(ge=0, le=1_000_000)
+    after_trials: int = Field(gt=0, le=1_000_000)
     #: the α of inputs ``a0``, ``a1``, … in order
-    alphas: list[float] = Field(min_length=1)
-    threshold: float = Field(0.02, gt=0, lt=0.5)
+    alphas: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(min_length=1)
+    threshold: float = Field(0.02, gt=0, lt=0.5, allow_inf_nan=False)
     best_to_cap: bool = True
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -58,34 +58,41 @@ class TrainParams(TaskParams):
 
     preset: Preset = "paper"
     strategy: str = "vanilla"
-    cfg_drop_prob: float = Field(default=0.1, ge=0.0, lt=1.0)
-    cfg_weight: float = Field(default=0.0, ge=0.0)
-    mmd_lambda: float = Field(default=0.01, ge=0.0)
-    mmd_bandwidths: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
-    adversarial_lambda: float = Field(default=0.01, ge=0.0)
+    cfg_drop_prob: float = Field(default=0.1, ge=0.0, lt=1.0, allow_inf_nan=False)
+    cfg_weight: float = Field(default=0.0, ge=0.0, le=1000.0, allow_inf_nan=False)
+    mmd_lambda: float = Field(default=0.01, ge=0.0, le=1000.0, allow_inf_nan=False)
+    mmd_bandwidths: tuple[Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)], ...] = (
+        0.25, 0.5, 1.0, 2.0, 4.0)
+    adversarial_lambda: float = Field(default=0.01, ge=0.0, le=1000.0, allow_inf_nan=False)
     #: the mixing ratio; None when ``alpha_from`` names where to read it
     alpha: float | None = None
     #: α search trials: ``ask:<j>`` trains at slot j of the ``ask`` input (an ``alpha_ask``)
     alpha_from: str | None = Field(default=None, pattern=r"^ask:\d+$")
-    steps: int = Field(gt=0)
-    batch_size: int = Field(gt=0)
-    lr: float = Field(gt=0.0)
-    weight_decay: float = Field(default=1e-6, ge=0.0)
-    warmup_steps: int = Field(default=500, ge=0)
-    checkpoints: int = Field(default=4, gt=0)
-    seed: int = 0
+    steps: int = Field(gt=0, le=10_000_000)
+    batch_size: int = Field(gt=0, le=65_536)
+    lr: float = Field(gt=0.0, le=10.0, allow_inf_nan=False)
+    weight_decay: float = Field(default=1e-6, ge=0.0, le=10.0, allow_inf_nan=False)
+    warmup_steps: int = Field(default=500, ge=0, le=10_000_000)
+    checkpoints: int = Field(default=4, gt=0, le=1_000)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
     device: Device = "auto"
     bf16: bool = False
     compile: bool = False
     #: pixels (cameras + pusher pose) or state (pusher pose, slider pose, goal; no cameras)
     observations: Literal["pixels", "state"] = "pixels"
     #: side of the stored images; None takes it from the datasets (the crop is derived)
-    image_size: int | None = Field(default=None, gt=0)
+    image_size: int | None = Field(default=None, gt=0, le=1024)
     #: U-Net channel widths; None takes the preset's
-    down_dims: tuple[int, ...] | None = None
+    down_dims: tuple[Annotated[int, Field(gt=0, le=4096)], ...] | None = None
+    #: camera trunk, cameras, crop side and auxiliary slider-pose weight; None takes the
+    #: preset's (planned only when a recipe sets them, so other tasks keep their ids)
+    encoder: Literal["resnet18", "convnet"] | None = None
+    cameras: tuple[Literal["overhead_camera", "wrist_camera"], ...] | None = None
+    crop_size: int | None = Field(default=None, gt=0, le=1024)
+    slider_aux_weight: float | None = Field(default=None, ge=0.0, le=1000.0)
     #: adaptive sweeps: end this rung at ``stop_at`` steps of the ``steps`` schedule (None:
     #: train to ``steps``); inputs ``parent`` (the previous rung) and ``gate`` (its ``select``)
-    stop_at: int | None = Field(default=None, gt=0)
+    stop_at: int | None = Field(default=None, gt=0, le=10_000_000)
     #: the policy class (a name of :mod:`cotrainctl.policy.registry`); planned only when not
     #: ``diffusion``, so that diffusion tasks keep their ids
     policy_class: str = "diffusion"
@@ -119,14 +126,15 @@ class TrainParams(TaskParams):
 class FinetuneParams(TaskParams):
     """Params of finetuning a trained policy on the target data."""
 
-    steps: int = Field(gt=0)
-    lr: float = Field(gt=0.0)
-    batch_size: int = Field(gt=0)
-    checkpoints: int = Field(default=4, gt=0)
-    seed: int = 0
+    steps: int = Field(gt=0, le=10_000_000)
+    #: the recipe's lr (≤ 10) × its finetune lr_scale (≤ 10)
+    lr: float = Field(gt=0.0, le=100.0, allow_inf_nan=False)
+    batch_size: int = Field(gt=0, le=65_536)
+    checkpoints: int = Field(default=4, gt=0, le=1_000)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
     device: Device = "auto"
-    weight_decay: float = Field(default=1e-6, ge=0.0)
-    warmup_steps: int = Field(default=500, ge=0)
+    weight_decay: float = Field(default=1e-6, ge=0.0, le=10.0, allow_inf_nan=False)
+    warmup_steps: int = Field(default=500, ge=0, le=10_000_000)
     bf16: bool = False
     compile: bool = False
     #: the parent policy's preset and observations (what the finetune asks of a runner)
@@ -330,7 +338,10 @@ class TrainTask(TaskKind):
         )
         pixels = p.observations == "pixels"
         image_size = (p.image_size or _image_size(ctx, roles)) if pixels else None
-        overrides = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
+        overrides: dict[str, Any] = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
+        overrides.update({name: value for name, value in (
+            ("encoder", p.encoder), ("cameras", p.cameras), ("crop_size", p.crop_size),
+            ("slider_aux_weight", p.slider_aux_weight)) if value is not None})
         try:
             policy_config = policy_class(p.policy_class).config_from_preset(
                 p.preset, image_size=image_size, strategy=strategy,

@@ -108,7 +108,8 @@ class TrainResult:
 
 def data_keys(config: PolicyConfigLike) -> list[str]:
     """Dataset fields a policy trains on."""
-    slider = ["slider_state"] if config.uses_state else []
+    slider = (["slider_state"] if config.uses_state or getattr(config, "uses_slider_aux", False)
+              else [])
     return [*LOWDIM_TRAIN_KEYS, *slider, *config.cameras]
 
 
@@ -265,6 +266,9 @@ class Trainer:
             cond = self.policy.conditioning(embedding, code)
             denoising = self.policy.denoising_loss(batch, cond, self.generator).mean()
             regularizer = self.strategy.regularizer(embedding.float(), domains)
+            auxiliary = getattr(self.policy, "auxiliary_loss", None)
+            if auxiliary is not None:
+                regularizer = regularizer + auxiliary(embedding, batch).mean()
         return denoising + regularizer, denoising, embedding
 
     def optimizer_step(self) -> torch.Tensor:

@@ -1,4 +1,5 @@
-"""The learning check, end to end (``-m slow``; about 15 minutes on 2 CPU cores).
+"""The learning checks, end to end (``-m slow``: the state check, about 15 minutes on 2 CPU
+cores; ``-m hour``: the pixel check, about 70).
 
 Runs ``recipes/checks/state_learning.yaml`` through ``cotrainctl run`` on a fresh store —
 planner demos in sim, a state diffusion policy, 50 evaluation trials in sim with the paper's
@@ -35,6 +36,25 @@ def test_a_state_policy_learns_the_task_in_sim(tmp_path) -> None:
     assert best["n"] >= bench.PASS_TRIALS
     rate = best["successes"] / best["n"]
     assert rate >= bench.PASS_RATE, f"{best['successes']}/{best['n']} successes"
+
+
+@pytest.mark.slow
+@pytest.mark.hour
+def test_a_pixel_policy_learns_the_task_in_sim(tmp_path) -> None:
+    """The pixel check (``-m hour``: about 70 minutes on 2 CPU cores; not in CI's slow step,
+    which it would not fit): camera images and the pusher pose, >= 80 % over 50 trials at the
+    best of five checkpoints, training within the bar."""
+    bench = _bench()
+    code, _ = bench.run_recipe(bench.PIXEL_CHECK, tmp_path / "store", [])
+    assert code == 0
+    figures = bench.store_figures(tmp_path / "store")
+    (evaluation,) = figures["evals"]
+    assert len(evaluation["per_checkpoint"]) >= 4  # the success curve against steps
+    best = evaluation["per_checkpoint"][str(evaluation["best_checkpoint"])]
+    assert best["n"] >= bench.PASS_TRIALS
+    assert best["successes"] / best["n"] >= bench.PASS_RATE, f"{best['successes']}/{best['n']}"
+    (train,) = figures["trains"]
+    assert train["seconds"] <= bench.PIXEL_TRAIN_MINUTES * 60
 
 
 def test_the_bench_runs_the_check_recipe_from_a_test_process(tmp_path) -> None:

@@ -88,6 +88,7 @@ def test_bad_recipe_exit_2_store_unchanged(monkeypatch, capsys, tmp_path: Path, 
 
 def test_unknown_sweep_and_task(monkeypatch, capsys, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     store = str(tmp_path / "store")
+    assert cli(monkeypatch, capsys, "store", "init", "--store", store)[0] == 0
     code, _, err = cli(monkeypatch, capsys, "status", "nope", "--store", store)
     assert code == 2 and "no sweep named 'nope'" in err
     code, _, err = cli(monkeypatch, capsys, "logs", "abcdef", "--store", store)

@@ -108,6 +108,7 @@ def test_ctrl_c_stops_the_watch_with_130_and_no_traceback(store: Store, store_di
 ])
 def test_bad_watch_options_exit_2(store_dir: Path, monkeypatch, capsys, args: list[str],  # type: ignore[no-untyped-def]
                                   message: str) -> None:
+    assert cli(monkeypatch, capsys, "store", "init", "--store", str(store_dir))[0] == 0
     code, _, err = cli(monkeypatch, capsys, "status", "--watch", *args, "--store",
                        str(store_dir))
     assert code == 2 and message in err and "Traceback" not in err

@@ -79,6 +79,6 @@ def test_cli_refuses_artifacts_beside_a_folder_store(monkeypatch: pytest.MonkeyP
     assert code == 2 and "Traceback" not in err
     assert f"--artifacts {other}" in err and str(store.resolve()) in err
     assert not store.exists() and not other.exists()
-    code, _ = _cli(monkeypatch, capsys, "status", "--store", str(store), "--artifacts",
+    code, _ = _cli(monkeypatch, capsys, "store", "init", "--store", str(store), "--artifacts",
                    str(store))
     assert code == 0 and (store / "cotrain.db").is_file()

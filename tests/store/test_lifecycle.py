@@ -287,6 +287,10 @@ def test_archive_then_restore_into_another_store(monkeypatch, capsys, store: Pat
     fresh = tmp_path / "fresh"
     code, out, err = cli(monkeypatch, capsys, "sweep", "restore", str(archive), "--store",
                          str(fresh))
+    assert code == 2 and "no cotrainctl store" in err and not fresh.exists()
+    assert cli(monkeypatch, capsys, "store", "init", "--store", str(fresh))[0] == 0
+    code, out, err = cli(monkeypatch, capsys, "sweep", "restore", str(archive), "--store",
+                         str(fresh))
     assert code == 0, err
     assert "8 new tasks" in out
     assert report_md(monkeypatch, capsys, fresh, tmp_path / "r2") == \
