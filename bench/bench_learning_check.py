@@ -74,6 +74,12 @@ def store_figures(store: Path) -> dict[str, Any]:
     return {"task_seconds": dict(kinds), "trains": trains, "evals": evals}
 
 
+def _eval_params(store: Path) -> dict[str, Any]:
+    db = sqlite3.connect(store / "cotrain.db")
+    (params,) = next(db.execute("select params from tasks where kind = 'eval'"))
+    return dict(json.loads(params))
+
+
 def success_rows(evaluation: dict[str, Any]) -> list[tuple[str, int, int, float, float]]:
     """(checkpoint, successes, trials, rate, se) per checkpoint, in training order."""
     rows = []
@@ -116,6 +122,45 @@ def print_figures(recipe: Path, code: int, wall_s: float, figures: dict[str, Any
     return passed
 
 
+def baseline_rows(store: Path, evaluation: dict[str, Any], trials: int, env: str, seed: int,
+                  time_limit_s: float) -> list[tuple[str, int, int]]:
+    """(baseline, successes, trials) of the trivial policies on the check's own trials: the
+    check's policy with untrained weights (its config and normalizer, fresh initialization at
+    training seed 0) and a stand-still policy (the pusher holds where it starts)."""
+    import torch
+
+    from cotrainctl.evaluate.envs import SimEnvFactory
+    from cotrainctl.evaluate.initial_conditions import evaluation_initial_conditions
+    from cotrainctl.evaluate.protocol import RolloutConfig
+    from cotrainctl.evaluate.rollout import TrialSpec, run_trials
+    from cotrainctl.evaluate.scripted import HoldPolicy
+    from cotrainctl.policy.registry import build_policy
+    from cotrainctl.train.checkpoint import read_checkpoint
+
+    torch.set_num_threads(1)  # as an evaluation task with one environment runs
+    db = sqlite3.connect(store / "cotrain.db")
+    (train_id,) = next(db.execute("select id from tasks where kind = 'train' and state = "
+                                  "'succeeded'"))
+    folder = store / "artifacts" / "train" / train_id / "checkpoints" / str(
+        evaluation["best_checkpoint"])
+    contents = read_checkpoint(folder)
+    torch.manual_seed(0)
+    untrained = build_policy(contents.config, contents.normalizer).eval()
+    untrained.requires_grad_(False)
+    image_size = getattr(contents.config, "image_size", 96)
+    factory = SimEnvFactory(env=env, image_size=image_size, time_limit_s=time_limit_s,
+                            render=bool(getattr(contents.config, "cameras", ())))
+    specs = [TrialSpec(trial=i, initial_condition=ic) for i, ic in
+             enumerate(evaluation_initial_conditions(env, seed, trials))]
+    config = RolloutConfig(time_limit_s=time_limit_s)
+    rows = []
+    for name, policy in (("untrained", untrained),
+                         ("stand-still", HoldPolicy(untrained.n_obs_steps))):
+        results = run_trials(policy, factory, specs, config)
+        rows.append((name, sum(r.success for r in results), len(results)))
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--recipe", type=Path, default=STATE_CHECK)
@@ -124,6 +169,11 @@ def main() -> int:
     parser.add_argument("--device", choices=("recipe", "cuda"), default="recipe",
                         help="cuda: train (with bf16 autocast) and evaluate on the GPU; "
                              "default: what the recipe says")
+    parser.add_argument("--baselines", action="store_true",
+                        help="also evaluate the untrained and the stand-still policy on the "
+                             "check's trials")
+    parser.add_argument("--no-run", action="store_true",
+                        help="read the figures of a store the check already ran in (--store)")
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. train.steps=2000")
     args = parser.parse_args()
     if args.device == "cuda":
@@ -131,10 +181,26 @@ def main() -> int:
                           *args.overrides]
     store = args.store or Path(tempfile.mkdtemp(prefix="cotrainctl-check-"))
     load_before = os.getloadavg()[0]
-    code, wall_s = run_recipe(args.recipe.resolve(), store, args.overrides)
+    if args.no_run:
+        if args.store is None:
+            parser.error("--no-run reads an existing store: give --store")
+        code, wall_s = 0, float("nan")
+    else:
+        code, wall_s = run_recipe(args.recipe.resolve(), store, args.overrides)
     figures = store_figures(store)
     passed = print_figures(args.recipe.resolve(), code, wall_s, figures,
                            (load_before, os.getloadavg()[0]))
+    if args.baselines and figures["evals"]:
+        evaluation = figures["evals"][0]
+        trials = int(max(e["n"] for e in evaluation["per_checkpoint"].values()))
+        params = _eval_params(store)
+        print("  baseline     successes  rate ± SE   (the check's trials)")
+        for name, successes, n in baseline_rows(store, evaluation, trials, params["env"],
+                                                int(params["seed"]),
+                                                float(params["time_limit_s"])):
+            rate = successes / n
+            print(f"  {name:<11}  {successes:4d}/{n:<4d}  {rate:.3f} ± "
+                  f"{math.sqrt(rate * (1 - rate) / n):.3f}")
     if args.recipe.resolve() == STATE_CHECK:
         print(f"state check (>= {PASS_RATE:.0%} over >= {PASS_TRIALS} trials in "
               f"<= {PASS_MINUTES:.0f} min): {'PASS' if passed else 'FAIL'}")

@@ -39,6 +39,10 @@ class NoStoreError(UsageError):
     """A location that holds no initialised cotrainctl store (and was not to be made one)."""
 
 
+class ReadOnlyStoreError(UsageError):
+    """A command that writes, pointed at a store this process cannot write. Exit code 2."""
+
+
 class StoreDamagedError(StoreError):
     """The store's database fails its integrity check (damaged pages). Exit code 4."""
 

@@ -28,7 +28,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -171,6 +171,58 @@ def verify_manifest(artifact_dir: Path, expected: dict[str, tuple[str, int]] | N
             problems.append(f"{name}: recorded in the store, not in the manifest")
         elif info.get("sha256") != sha or info.get("bytes") != size:
             problems.append(f"{name}: manifest differs from the checksum recorded in the store")
+    return problems
+
+
+def verify_recorded(artifact_dir: Path, recorded: Mapping[str, tuple[str, int]],
+                    finished_at: float | None) -> list[str]:
+    """Problems found checking a published input against the checksums the store recorded
+    (path → (sha256, bytes)) when its task succeeded at ``finished_at``; [] when intact.
+
+    The store is the authority, not ``MANIFEST.json``: a file rewritten together with its
+    manifest (both consistent, so :func:`verify_manifest` alone passes) differs from the
+    store. Cheap in the common case, where nothing changed since publication: per file one
+    ``stat`` and a comparison of its manifest entry with the store's; nothing is read. A
+    file's sha256 is computed only when
+
+    * its mtime is newer than ``finished_at`` (it was written after its task was recorded as
+      finished; unknown ``finished_at``: always), or
+    * its manifest entry differs from the store's (whoever rewrote the manifest may have
+      rewritten the file keeping its size and mtime);
+
+    and it must then equal the recorded one. The size is compared with the store's always.
+    Also a problem: a manifest that is missing or torn, a file the manifest lists that the
+    store never recorded (added later), a recorded file that is gone while the manifest still
+    lists it. A recorded file gone from the manifest and the disk was pruned (``store gc``
+    forgets the rows, then the manifest entries, then the files) and is no problem.
+
+    Not caught here: a same-size change that keeps the file's mtime and its manifest entry
+    (bit rot, a ``touch -r`` after a rewrite); ``cotrainctl verify`` hashes every file.
+    """
+    if not (artifact_dir / MANIFEST_FILE).exists():
+        return [f"{artifact_dir}: no {MANIFEST_FILE} (missing or unpublished)"]
+    manifest = read_manifest(artifact_dir)
+    if manifest is None:
+        return [f"{artifact_dir / MANIFEST_FILE}: torn or unreadable"]
+    files: dict[str, Any] = manifest["files"]
+    problems = [f"{name}: in the manifest, not recorded in the store"
+                for name in sorted(set(files) - set(recorded))]
+    for name, (sha, size) in sorted(recorded.items()):
+        info = files.get(name)
+        path = artifact_dir / name
+        try:
+            stat = path.stat()
+        except OSError:
+            if info is not None:
+                problems.append(f"{name}: missing")
+            continue
+        if stat.st_size != size:
+            problems.append(f"{name}: {stat.st_size} bytes, the store recorded {size}")
+            continue
+        listed = isinstance(info, dict) and info.get("sha256") == sha and info.get("bytes") == size
+        newer = finished_at is None or stat.st_mtime > finished_at
+        if (newer or not listed) and checksum(path) != sha:
+            problems.append(f"{name}: sha256 differs from the checksum recorded in the store")
     return problems
 
 

@@ -39,6 +39,9 @@ def export(
     step: Annotated[str | None, typer.Option(help="Checkpoint step of a training output "
                                                   "(default: the latest).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing bundle.")] = False,
+    allow_nonfinite: Annotated[bool, typer.Option(
+        "--allow-nonfinite", help="Export weights that hold NaN or infinite values (with a "
+                                  "warning) instead of refusing them.")] = False,
     store: StoreOpt = None,
 ) -> None:
     """Export a policy bundle: weights, config, normalizer, the traced policy and a loader.
@@ -46,12 +49,20 @@ def export(
     The bundle's loader.py needs only torch and numpy (no cotrainctl): load(device),
     predict(obs) and predict_chunk(obs). Tracing the policy (torch.export) takes a few seconds
     per DDIM step.
+
+    Every checkpoint file is checked first: a missing, truncated or corrupt one is refused
+    (exit code 2) naming the file, and so are weights holding NaN or infinite values unless
+    --allow-nonfinite is given.
     """
     from cotrainctl.evaluate.export import export_bundle
 
+    def warn(message: str) -> None:
+        err.print(f"warning: {message}", markup=False, highlight=False)
+
     source = _policy_folder(policy, store)
     with err.status(f"exporting {source} (tracing the policy with torch.export)"):
-        bundle = export_bundle(source, output, step=step, overwrite=force)
+        bundle = export_bundle(source, output, step=step, overwrite=force,
+                               allow_nonfinite=allow_nonfinite, warn=warn)
     out.print(str(bundle), highlight=False)
 
 

@@ -52,6 +52,8 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     if (sweep is None) == (compare is None):
         raise UsageError("give a SWEEP or --compare SWEEP_A SWEEP_B (one of them)")
     db = Store.open(store, create=False)
+    if output is None:  # the report goes into the store's own folder
+        db.require_writable("report (without -o DIR)")
     with db.session(readonly=True) as session:
         names = [sweep] if sweep is not None else list(compare or ())
         loaded = [load_sweep_results(session, name) for name in names]
@@ -147,7 +149,7 @@ def import_dataset(path: Annotated[Path, typer.Argument(
     from cotrainctl.store.db import Store
 
     params, summary = _import_params(path, copy, maps or [], mapping_file, image_size)
-    db = Store.open(store, create=False)
+    db = Store.open(store)  # like run, an import may start a store (it adds, never removes)
     spec_id, summary = _run_import(db, path, params, summary, kind_version("import"))
     converted = params.get("format") == "lerobot" or "image_size" in params
     use = (str(db.layout.artifact_dir("import", spec_id).resolve() / "episodes.zarr")

@@ -379,14 +379,16 @@ def register(app: typer.Typer) -> None:
                store: StoreOpt = None) -> None:
         """Check every succeeded task's outputs against their checksums.
 
+        The database itself gets SQLite's full integrity check first, whatever its size.
         Exit codes: 0 all intact, 3 some task's outputs are corrupt (each listed, with the
-        command that re-makes it), 2 unknown sweep.
+        command that re-makes it), 2 unknown sweep or no store, 4 a damaged database.
         """
         from cotrainctl.store.db import Store
         from cotrainctl.store.integrity import verify_tasks
         from cotrainctl.store.queries import find_sweep, sweep_task_ids
 
         db = Store.open(store, create=False)
+        db.check_integrity(quick=False)
         with db.session(readonly=True) as session:
             ids = sweep_task_ids(session, find_sweep(session, sweep).id) if sweep else None
             checked, corrupt = verify_tasks(session, db.layout, ids)

@@ -117,6 +117,8 @@ def gc(keep: Annotated[str | None, typer.Option(
 
     db = Store.open(store, create=False)
     refuse_empty_database_with_files(db, "store gc", allowed=empty_ok)
+    if yes:
+        db.require_writable("store gc --yes")
     with db.session(readonly=True) as session:
         plan = plan_gc(session, db.layout, keep_chosen=keep == "chosen")
     for reason, (count, size) in plan.by_reason().items():

@@ -70,6 +70,8 @@ def delete(name: Annotated[str, typer.Argument(help="Sweep name.")],
 
     db = Store.open(store, create=False)
     refuse_empty_database_with_files(db, "sweep delete", allowed=empty_ok)
+    if yes:
+        db.require_writable("sweep delete --yes")
     with db.session(readonly=True) as session:
         plan = plan_sweep_delete(session, db.layout, name)
     kinds: dict[str, int] = {}
@@ -150,13 +152,16 @@ def restore(archive_file: Annotated[Path, typer.Argument(
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
     from cotrainctl.store.db import Store
     from cotrainctl.store.lifecycle import read_archive_rows, restore_archive
+    from cotrainctl.tasks.registry import known_kinds
 
-    read_archive_rows(archive_file)  # a bad file fails before the store is opened
+    kinds = known_kinds()
+    read_archive_rows(archive_file, kinds)  # a bad file fails before the store is opened
     from cotrainctl.store.guards import refuse_empty_database_with_files
 
     db = Store.open(store, create=False)
     refuse_empty_database_with_files(db, "sweep restore", allowed=empty_ok)
-    summary = restore_archive(db, archive_file)
+    db.require_writable("sweep restore")
+    summary = restore_archive(db, archive_file, kinds)
     out.print(f"restored sweep {escape(summary.name)}: {summary.new_tasks} new tasks "
               f"({summary.files} files), {summary.existing_tasks} the store already had",
               highlight=False)

@@ -34,6 +34,8 @@ LOWDIM_KEYS: dict[str, int] = {"state": 3, "slider_state": 3, "action": 2, "targ
 IMAGE_KEYS: tuple[str, ...] = ("overhead_camera", "wrist_camera")
 REQUIRED_KEYS: tuple[str, ...] = ("state", "action")
 FRAME_CHUNK = 100
+#: numpy dtype kinds a data/ array may have: bool, signed and unsigned integers, floats
+NUMERIC_KINDS = "biuf"
 
 
 def _compressors() -> Any:
@@ -324,7 +326,17 @@ def validate_store(path: Path | str) -> dict[str, Any]:
         if key not in data:
             raise DatasetError(f"{path}: missing data/{key} (required: {', '.join(REQUIRED_KEYS)})")
     for key in data.array_keys():
-        arr = data[key]
+        try:
+            arr = data[key]
+            dtype = np.dtype(arr.dtype)
+        except Exception as exc:  # zarr raises several types for data types it cannot read
+            raise DatasetError(f"{path}: data/{key} cannot be opened ({exc.__class__.__name__}: "
+                               f"{exc}); allowed: float, integer or bool arrays (uint8 for the "
+                               "camera images)") from None
+        if dtype.kind not in NUMERIC_KINDS:
+            raise DatasetError(f"{path}: data/{key} has dtype {dtype}, which cotrainctl cannot "
+                               "read; allowed: float, integer or bool arrays (uint8 for the "
+                               "camera images)")
         if arr.shape[0] != n:
             raise DatasetError(f"{path}: data/{key} has {arr.shape[0]} frames, "
                                f"meta/episode_ends says {n}")

@@ -25,7 +25,7 @@ import hashlib
 import json
 import shutil
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -125,13 +125,32 @@ def resolve_checkpoint(source: Path | str, step: str | int | None = None) -> Pat
     """The checkpoint folder to export: ``source`` itself, or a step (default: latest) of it.
 
     Raises:
-        UsageError: when ``source`` holds no checkpoint or not the step asked for.
+        UsageError: when ``source`` holds no checkpoint or not the step asked for, or when a
+            checkpoint folder lacks a file or has a ``checkpoint.json`` that does not parse
+            (the message names the file).
     """
-    from cotrainctl.evaluate.selection import discover_checkpoints
+    from cotrainctl.evaluate.selection import CHECKPOINTS_DIR, LATEST_NAMES, discover_checkpoints
+    from cotrainctl.train.checkpoint import INFO_FILE, read_json
 
     source = Path(source)
     if not source.exists():
         raise UsageError(f"{source}: no such checkpoint or training output folder")
+    if source.is_dir() and any((source / name).is_file() for name in CHECKPOINT_FILES):
+        missing = [name for name in CHECKPOINT_FILES if not (source / name).is_file()]
+        if missing:  # a checkpoint folder missing a file, not a training output
+            raise UsageError(f"checkpoint {source} lacks {', '.join(missing)} ("
+                             f"{source / missing[0]}: no such file); a checkpoint folder "
+                             f"holds {', '.join(CHECKPOINT_FILES)}")
+    # the checkpoint.json files discovery reads a step from: checked here, so that a corrupt
+    # one is reported by name
+    for folder in (source, *(root / name for root in (source, source / CHECKPOINTS_DIR)
+                             for name in LATEST_NAMES)):
+        if (folder / INFO_FILE).is_file():
+            step_value = read_json(folder / INFO_FILE).get("step")
+            if step_value is not None and (isinstance(step_value, bool) or not isinstance(
+                    step_value, (int, str)) or not str(step_value).strip().isdigit()):
+                raise UsageError(f"{folder / INFO_FILE}: 'step' must be a step number, got "
+                                 f"{step_value!r}")
     try:
         found = discover_checkpoints(source, "all" if step is not None else "latest")
     except ValueError as exc:
@@ -143,8 +162,48 @@ def resolve_checkpoint(source: Path | str, step: str | int | None = None) -> Pat
     return found[str(step)]
 
 
+def first_nonfinite(weights: Mapping[str, Any]) -> str | None:
+    """The name of the first tensor of ``weights`` holding a NaN or an infinity, or None.
+
+    Integer and bool tensors hold no such values and are skipped.
+    """
+    import torch
+
+    for name, tensor in weights.items():
+        if (tensor.is_floating_point() or tensor.is_complex()) and \
+                not bool(torch.isfinite(tensor).all()):
+            return str(name)
+    return None
+
+
+def check_finite_weights(checkpoint: Path, *, allow_nonfinite: bool = False,
+                         warn: Callable[[str], None] | None = None) -> None:
+    """Refuse a checkpoint whose weights hold NaN or infinite values.
+
+    Reads (and so checks) the whole checkpoint. With ``allow_nonfinite`` such weights are
+    reported through ``warn`` (default: :func:`warnings.warn`) instead.
+
+    Raises:
+        UsageError: naming the weights file and the first non-finite tensor, unless
+            ``allow_nonfinite``; or when a checkpoint file is corrupt.
+    """
+    from cotrainctl.train.checkpoint import POLICY_WEIGHTS, read_checkpoint
+
+    bad = first_nonfinite(read_checkpoint(checkpoint).ema_weights)
+    if bad is None:
+        return
+    message = (f"{checkpoint / POLICY_WEIGHTS}: tensor '{bad}' holds NaN or infinite values "
+               "(a diverged training run?)")
+    if not allow_nonfinite:
+        raise UsageError(f"{message}; a bundle of it would predict garbage. Export a finite "
+                         "checkpoint (another --step), or pass --allow-nonfinite to export it "
+                         "anyway")
+    (warn or warnings.warn)(f"{message}; exporting anyway (--allow-nonfinite)")
+
+
 def export_bundle(source: Path | str, out_dir: Path | str, *, step: str | int | None = None,
-                  overwrite: bool = False) -> Path:
+                  overwrite: bool = False, allow_nonfinite: bool = False,
+                  warn: Callable[[str], None] | None = None) -> Path:
     """Write a self-contained policy bundle.
 
     Args:
@@ -152,13 +211,20 @@ def export_bundle(source: Path | str, out_dir: Path | str, *, step: str | int | 
         out_dir: the bundle folder to create.
         step: which checkpoint of a training output (default: the latest).
         overwrite: replace an existing bundle folder.
+        allow_nonfinite: export weights that hold NaN or infinite values (after a warning
+            through ``warn``) instead of refusing them.
+        warn: where that warning goes (default: :func:`warnings.warn`).
 
     Returns:
         The bundle folder.
 
     Raises:
-        UsageError: bad source, unknown step, or ``out_dir`` exists without ``overwrite``.
+        UsageError: bad source, unknown step, ``out_dir`` exists without ``overwrite``, a
+            missing, truncated or corrupt checkpoint file (named in the message), or
+            non-finite weights without ``allow_nonfinite``.
     """
+    from cotrainctl.train.checkpoint import CONFIG_FILE, read_json
+
     checkpoint = resolve_checkpoint(source, step)
     out_dir = Path(out_dir)
     missing = [name for name in CHECKPOINT_FILES if not (checkpoint / name).is_file()]
@@ -172,18 +238,24 @@ def export_bundle(source: Path | str, out_dir: Path | str, *, step: str | int | 
             raise UsageError(f"{out_dir} is not a policy bundle (no {BUNDLE_FILE} written by "
                              "cotrainctl export): --force replaces only an earlier bundle; "
                              "give a new or empty folder")
+    # every file checked (and the weights for NaN) before anything is written
+    check_finite_weights(checkpoint, allow_nonfinite=allow_nonfinite, warn=warn)
+    config = read_json(checkpoint / CONFIG_FILE)
     tmp = out_dir.with_name(f".{out_dir.name}.tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    for name in CHECKPOINT_FILES:
-        shutil.copy2(checkpoint / name, tmp / name)
-    config = json.loads((checkpoint / "config.json").read_text())
-    (tmp / "normalizer.json").write_text(json.dumps(config.get("normalizer", {}), indent=1))
-    program = export_program(checkpoint, tmp / PROGRAM_FILE)
-    (tmp / LOADER_FILE).write_text(LOADER_SOURCE)
-    (tmp / BUNDLE_FILE).write_text(json.dumps(
-        {**_bundle_info(tmp, checkpoint, config), **program}, indent=1))
+    try:
+        for name in CHECKPOINT_FILES:
+            shutil.copy2(checkpoint / name, tmp / name)
+        (tmp / "normalizer.json").write_text(json.dumps(config.get("normalizer", {}), indent=1))
+        program = export_program(checkpoint, tmp / PROGRAM_FILE)
+        (tmp / LOADER_FILE).write_text(LOADER_SOURCE)
+        (tmp / BUNDLE_FILE).write_text(json.dumps(
+            {**_bundle_info(tmp, checkpoint, config), **program}, indent=1))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # no half-written bundle left behind
+        raise
     # the old bundle goes only once the new one is complete: moved aside, replaced, removed
     old = out_dir.with_name(f".{out_dir.name}.old")
     if old.exists():
@@ -310,10 +382,10 @@ def _fixed_schedule(policy: Any) -> Iterator[None]:
 
 
 def _bundle_info(folder: Path, checkpoint: Path, config: dict[str, Any]) -> dict[str, Any]:
-    from cotrainctl.train.checkpoint import code_version
+    from cotrainctl.train.checkpoint import INFO_FILE, code_version, read_json
 
     policy = config.get("policy", {})
-    info = json.loads((checkpoint / "checkpoint.json").read_text())
+    info = read_json(checkpoint / INFO_FILE)
     files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
              for p in sorted(folder.iterdir()) if p.is_file()}
     return {"source": str(checkpoint.resolve()), "step": info.get("step"),

@@ -19,10 +19,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from cotrainctl.errors import UsageError
+from cotrainctl.errors import RecipeError, UsageError
 from cotrainctl.plan.spec import TaskSpec, canonical_json
 from cotrainctl.policy.config import LOSS_WEIGHT_FIELDS, STRATEGIES
-from cotrainctl.recipe.grid import alpha_label
+from cotrainctl.recipe.grid import alpha_label, env_limit
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
 from cotrainctl.sim.scenario import canonical_shifts, split_visual
 from cotrainctl.tasks.base import TaskKind
@@ -68,6 +68,16 @@ def kind_params(kind: str, values: dict[str, Any], *, when_set: tuple[str, ...] 
 #: "planner planning time per IC" of ``bench/bench_sim.py`` (2.39 s, one core of the 2-core
 #: development machine under load, no rendering; docs/simulation.md#figures)
 PLANNER_SECONDS_PER_DEMO = 2.39
+#: the most tasks a plan may have; the environment variable :data:`MAX_TASKS_ENV` raises or
+#: lowers it. Checked as the graph grows, so planning stops (bounded memory) as soon as a plan
+#: passes it; the cells are capped before expansion (:data:`cotrainctl.recipe.grid.MAX_CELLS`)
+MAX_TASKS = 1_000_000
+MAX_TASKS_ENV = "COTRAINCTL_MAX_TASKS"
+
+
+def max_tasks() -> int:
+    """The cap on a plan's tasks: ``$COTRAINCTL_MAX_TASKS``, else :data:`MAX_TASKS`."""
+    return env_limit(MAX_TASKS_ENV, MAX_TASKS)
 
 
 @dataclass
@@ -142,6 +152,8 @@ class PlanBuilder:
         # cells share validated sections: params (and their JSON) are computed once per section
         self._params: dict[tuple[Any, ...], tuple[Any, dict[str, Any], str]] = {}
         self._shifts: dict[tuple[str, str], dict[str, Any]] = {}
+        self.max_tasks = max_tasks()
+        self._at_cell: int | None = None  # the cell being planned, for the cap's message
 
     def shifts(self, env: str, shifts: dict[str, Any]) -> dict[str, Any]:
         """``shifts`` of ``env`` in canonical form (:func:`canonical_shifts`): the recipe → plan
@@ -157,8 +169,18 @@ class PlanBuilder:
              params_json: str = "") -> str:
         spec = TaskSpec(kind, kind_version(kind), params, inputs, label, params_json=params_json)
         if spec.id not in self.tasks:
+            if len(self.tasks) >= self.max_tasks:
+                raise self._too_many()
             self.tasks[spec.id] = spec
         return spec.id
+
+    def _too_many(self) -> RecipeError:
+        where = f" at cell {self._at_cell:,}" if self._at_cell is not None else ""
+        return RecipeError([
+            f"recipe {self.recipe.name}: sweep: the plan grows past the cap of "
+            f"{self.max_tasks:,} tasks{where} (planning stopped there); sweep fewer values or "
+            f"split the study into several recipes, or raise the cap with the environment "
+            f"variable {MAX_TASKS_ENV}"])
 
     # -- datasets --------------------------------------------------------------------------------
     def dataset(self, spec: DatasetSpec, n: int | None, image_size: int, role: str,
@@ -333,6 +355,7 @@ class PlanBuilder:
         }, what=f"cell {cell.index}: eval")
 
     def cell(self, cell: CellConfig) -> Cell:
+        self._at_cell = cell.index
         image_size = cell.policy.resolved_image_size()
         target_spec, sim_spec = cell.datasets.target, cell.datasets.sim
         n_target = target_spec.demos if isinstance(target_spec.demos, int) else None

@@ -104,16 +104,17 @@ def task_costs(plan: Plan, done: set[str], rates: Mapping[tuple[str, tuple[Any, 
     """The remaining tasks of ``plan`` (not in ``done``), each with its forecast seconds and
     the resources it will ask for (with the runner profile's per-kind overrides)."""
     costs = []
+    per_kind = dict(overrides or {})
     for spec in plan.tasks.values():
         if spec.id in done:
             continue
         inputs = {role: plan.tasks[input_id].params for role, input_id in spec.inputs.items()
                   if input_id in plan.tasks}
-        estimate = _estimate(spec.kind, spec.params, inputs)
-        rate = rates.get((spec.kind, estimate.group), Rate(estimate.prior_s))
         task_kind = get_kind(spec.kind)
-        wanted = resources_for(spec.kind, task_kind.resources(
-            task_kind.Params.model_validate(spec.params)), dict(overrides or {}))
+        params = task_kind.Params.model_validate(dict(spec.params))  # once: estimate, resources
+        estimate = task_kind.estimate(params, inputs)
+        rate = rates.get((spec.kind, estimate.group), Rate(estimate.prior_s))
+        wanted = resources_for(spec.kind, task_kind.resources(params), per_kind)
         costs.append(TaskCost(spec.id, spec.kind, estimate.units * rate.seconds_per_unit,
                               wanted, rate.measured,
                               tuple(i for i in spec.inputs.values() if i not in done)))
@@ -123,34 +124,52 @@ def task_costs(plan: Plan, done: set[str], rates: Mapping[tuple[str, tuple[Any, 
 def schedule_wall_seconds(costs: list[TaskCost], capacity: Resources) -> float:
     """Wall time of a list schedule: whenever slots are free, start the first task (in the
     given order) whose inputs have finished and whose cpus/gpus fit; a task larger than the
-    machine runs alone, as the coordinator does."""
+    machine runs alone, as the coordinator does.
+
+    Near-linear in tasks: a task joins a ready queue when its last input in ``costs``
+    finishes (a count per task, not a rescan), and the ready tasks are kept per clamped
+    (cpus, gpus) size, each size a heap of plan positions. The first ready task that fits is
+    then the smallest head among the sizes that fit: O(sizes · log n) per start, where a
+    plan has a handful of sizes. Task finishing at the same time are taken one at a time,
+    each followed by the starts it allows, as before.
+    """
     by_id = {cost.task_id: cost for cost in costs}
-    finished: set[str] = set()
-    waiting = list(costs)
-    running: list[tuple[float, str]] = []  # (end time, task id)
+    sizes = [(min(c.resources.cpus, capacity.cpus), min(c.resources.gpus, capacity.gpus))
+             for c in costs]
+    users: dict[str, list[int]] = {}  # task id → positions of the tasks waiting on it
+    pending = [0] * len(costs)  # inputs in ``costs`` not finished yet, per task
+    ready: dict[tuple[int, int], list[int]] = {}  # (cpus, gpus) → heap of ready positions
+    for index, cost in enumerate(costs):
+        waits = {i for i in cost.inputs if i in by_id}
+        pending[index] = len(waits)
+        for input_id in waits:
+            users.setdefault(input_id, []).append(index)
+        if not waits:
+            ready.setdefault(sizes[index], []).append(index)  # increasing: already a heap
+    running: list[tuple[float, str, int]] = []  # (end time, task id, position)
     now, free_cpus, free_gpus = 0.0, capacity.cpus, capacity.gpus
-    while waiting or running:
-        started = True
-        while started:
-            started = False
-            for index, cost in enumerate(waiting):
-                if any(i in by_id and i not in finished for i in cost.inputs):
-                    continue
-                cpus = min(cost.resources.cpus, capacity.cpus)
-                gpus = min(cost.resources.gpus, capacity.gpus)
-                if cpus <= free_cpus and gpus <= free_gpus:
-                    free_cpus, free_gpus = free_cpus - cpus, free_gpus - gpus
-                    heapq.heappush(running, (now + cost.seconds, cost.task_id))
-                    del waiting[index]
-                    started = True
-                    break
-        if not running:  # nothing can start: inputs outside the plan that never finish
+    while True:
+        while True:  # start the first ready task that fits, until none does
+            best: tuple[int, int] | None = None
+            for size, queue in ready.items():
+                if queue and size[0] <= free_cpus and size[1] <= free_gpus and (
+                        best is None or queue[0] < ready[best][0]):
+                    best = size
+            if best is None:
+                break
+            index = heapq.heappop(ready[best])
+            free_cpus, free_gpus = free_cpus - best[0], free_gpus - best[1]
+            heapq.heappush(running, (now + costs[index].seconds, costs[index].task_id, index))
+        if not running:  # all done, or nothing can start: tasks whose inputs never finish
             break
-        now, task_id = heapq.heappop(running)
-        finished.add(task_id)
-        done = by_id[task_id]
-        free_cpus += min(done.resources.cpus, capacity.cpus)
-        free_gpus += min(done.resources.gpus, capacity.gpus)
+        now, task_id, index = heapq.heappop(running)
+        cpus, gpus = sizes[index]
+        free_cpus += cpus
+        free_gpus += gpus
+        for user in users.pop(task_id, ()):
+            pending[user] -= 1
+            if pending[user] == 0:
+                heapq.heappush(ready.setdefault(sizes[user], []), user)
     return now
 
 

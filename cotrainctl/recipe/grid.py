@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import copy
 import itertools
+import math
+import os
 from collections.abc import Iterator
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
 from cotrainctl.domains import natural_alpha
-from cotrainctl.errors import RecipeError
+from cotrainctl.errors import RecipeError, UsageError
 from cotrainctl.recipe.models import (
     AlphaSearch,
     AnalysisSection,
@@ -59,6 +61,11 @@ SECTIONS: dict[str, type[BaseModel]] = {
 }
 #: fields whose values are free-form mappings: any sub-key may be swept
 _FREE_MAPPINGS = ("shifts",)
+#: the most cells a grid may have (the product of its axis lengths, counted before expansion:
+#: every cell is a validated object in memory, and a 3·10⁶-cell grid ran out of it); the
+#: environment variable :data:`MAX_CELLS_ENV` raises or lowers it
+MAX_CELLS = 100_000
+MAX_CELLS_ENV = "COTRAINCTL_MAX_CELLS"
 
 
 def canonical_axis(name: str) -> str:
@@ -167,6 +174,54 @@ def alpha_search(recipe: Recipe, source: SourceMap) -> AlphaSearch | None:
     return None
 
 
+def env_limit(name: str, default: int) -> int:
+    """A size cap: the positive integer in the environment variable ``name``, else ``default``.
+
+    Raises:
+        UsageError: a value that is not a positive integer (``_`` separators allowed).
+    """
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise UsageError(f"{name}={text!r}: must be a positive whole number (the default is "
+                         f"{default:,})")
+    return value
+
+
+def max_cells() -> int:
+    """The cap on a grid's cells: ``$COTRAINCTL_MAX_CELLS``, else :data:`MAX_CELLS`."""
+    return env_limit(MAX_CELLS_ENV, MAX_CELLS)
+
+
+def grid_size(axes: dict[str, list[Any]], groups: list[list[dict[str, Any]]]) -> int:
+    """The cells of a grid before ``only_if`` drops any: the product of the axis lengths and
+    zip group lengths (exact integer arithmetic, so 10¹² cells cost nothing to count)."""
+    return math.prod(len(values) for values in axes.values()) * math.prod(map(len, groups))
+
+
+def check_size(axes: dict[str, list[Any]], groups: list[list[dict[str, Any]]],
+               source: SourceMap, only_if: bool = False) -> int:
+    """The grid's size (:func:`grid_size`); :class:`RecipeError` at the ``sweep`` section if
+    it exceeds :func:`max_cells`, before any cell is made."""
+    cells, cap = grid_size(axes, groups), max_cells()
+    if cells > cap:
+        sizes = [f"{path} {len(values)}" for path, values in axes.items()]
+        sizes += [f"sweep.zip.{g} {len(rows)}" for g, rows in enumerate(groups)]
+        loc = "sweep" if "sweep" in source.lines or not axes else next(iter(axes))
+        before = ", before only_if" if only_if else ""
+        raise RecipeError([
+            f"{source.where(loc)}: {loc}: the grid has {cells:,} cells "
+            f"({' × '.join(sizes)}{before}), more than the cap of {cap:,} cells; sweep fewer values "
+            f"or split the study into several recipes, or raise the cap with the environment "
+            f"variable {MAX_CELLS_ENV}=N, N ≥ {cells} (every cell is held in memory)"])
+    return cells
+
+
 def check_axes(recipe: Recipe, source: SourceMap) -> None:
     """Raise :class:`RecipeError` if the sweep is malformed (cheap; no expansion)."""
     collect_axes(recipe, source)
@@ -257,9 +312,15 @@ class _SectionCache:
 
 
 def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
-    """All cells of the recipe's grid, in a stable order."""
+    """All cells of the recipe's grid, in a stable order.
+
+    Raises:
+        RecipeError: a malformed sweep, or one of more than :func:`max_cells` cells (counted
+            before expansion, :func:`check_size`).
+    """
     source = source or SourceMap("<recipe>")
     axes, groups = collect_axes(recipe, source)
+    check_size(axes, groups, source, bool(recipe.sweep.only_if))  # before any cell is made
     locs = {canonical_axis(name): f"sweep.{name}" for name in recipe.sweep.axes()}
     locs |= {p: f"sweep.zip.{i}" for i, rows in enumerate(groups) for row in rows for p in row}
     for role in ("target", "sim"):

@@ -15,8 +15,16 @@ again. The holder also names its attempt in the workdir's fence file, so a super
 stops itself and never publishes (``tasks.execute``).
 
 Retry budget: ``tasks.failures`` counts attempts that failed on their own (the task raised, its
-worker died); interruptions, lost leases and corrupt inputs do not count. A task whose input
-fails its checksums goes back to waiting while the input is re-made.
+worker died); interruptions, lost leases, corrupt inputs and "busy" attempts do not count. A
+task whose input fails its checksums goes back to waiting while the input is re-made. Inputs
+are handed to the worker with the checksums the store recorded for them, so an input whose
+files were rewritten together with its ``MANIFEST.json`` is found corrupt too. An attempt that
+gave up waiting for another execution's lock in the workdir (``ExecLockBusyError``) is re-queued
+after the backoff, never failed.
+
+Notes (:attr:`Coordinator.events`): a note repeated unchanged is shown once, then
+``(same message N more times)`` when it changes or the run ends (a full disk otherwise printed
+the same "will retry" line for every round of the loop).
 """
 
 from __future__ import annotations
@@ -48,18 +56,20 @@ from cotrainctl.store.events import ingest_events
 from cotrainctl.store.models import TaskState
 from cotrainctl.store.queries import (
     OpenAttempt,
+    RecordedOutputs,
     TaskRow,
     attempt_coordinator,
     dependencies,
     held_leases,
     lease_rows,
     open_attempt,
+    recorded_outputs,
     task_rows,
     task_state,
 )
 from cotrainctl.store.writes import TaskLeases, invalidate_tasks, record_artifacts
 from cotrainctl.tasks.base import Resources
-from cotrainctl.tasks.execute import corrupt_inputs
+from cotrainctl.tasks.execute import busy_tasks, corrupt_inputs
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.workdir import heartbeat as _heartbeat
 from cotrainctl.workdir import read_finished, read_progress, write_fence
@@ -102,6 +112,8 @@ class _Claim:
     resources: Resources
     attempt_id: int
     handle: Handle | None = None  # set when the previous owner's work is followed on
+    #: the store's checksums of its inputs' outputs, by input task id (read with the claim)
+    recorded: dict[str, RecordedOutputs] = field(default_factory=dict)
 
 
 @dataclass
@@ -274,6 +286,9 @@ class Coordinator:
         #: how long store writes may keep failing (locked, disk full) before the run stops
         self.store_patience_s = store_patience_s
         self._store_down_since: float | None = None
+        #: notes held back as repeats: channel → [the note, how many times it was held back]
+        self._repeats: dict[str, list[Any]] = {}
+        self._last_note: str | None = None
 
     # -- loading ---------------------------------------------------------------------------------
     def _load(self) -> None:
@@ -372,6 +387,7 @@ class Coordinator:
             self._interrupt()
             return RunOutcome(self.counts(), interrupted=True)
         finally:
+            self._flush_notes()
             signal.signal(signal.SIGTERM, previous)
 
     def _wait_out_store_fault(self, cause: str) -> bool:
@@ -381,10 +397,10 @@ class Coordinator:
         if self._store_down_since is None:
             self._store_down_since = now
             self._note(f"store unavailable ({cause}); retrying for up to "
-                       f"{self.store_patience_s:g} s")
+                       f"{self.store_patience_s:g} s", key="store")
         waited = now - self._store_down_since
         if waited >= self.store_patience_s:
-            self._note(f"store unavailable for {waited:.0f} s ({cause}): stopping")
+            self._note(f"store unavailable for {waited:.0f} s ({cause}): stopping", key="store")
             self._stop_after_store_fault()
             return False
         time.sleep(min(0.5 * 2 ** min(8, int(waited // 2)), 5.0,
@@ -530,7 +546,8 @@ class Coordinator:
                     previous = self._previous_attempt(session, task)
                 except RunnerUnavailable as exc:
                     self._note(f"cannot tell whether {task.kind} {task.id[:12]} still runs "
-                               f"(runner unavailable: {exc}); will ask again")
+                               f"(runner unavailable: {exc}); will ask again",
+                               key=f"task:{task.id}")
                     continue
             # a live owner's lease is taken only once it expired in the store, never because
             # our copy of its expiry is old; a dead owner's (same host) is taken at once
@@ -552,6 +569,13 @@ class Coordinator:
                                                                 self.owner, expires)
             claimed.append(_Claim(task, resources, attempt_id,
                                   followed[0] if followed else None))
+        fresh = [c for c in claimed if c.handle is None]
+        if fresh:  # in the claim's transaction: a failed read undoes the claims too
+            recorded = recorded_outputs(session, [d for c in fresh
+                                                  for d in c.task.deps.values()])
+            for claim in fresh:
+                claim.recorded = {d: recorded[d] for d in claim.task.deps.values()
+                                  if d in recorded}
         return claimed
 
     def _open_attempt(self, session: Any, task: _Task) -> int:
@@ -605,7 +629,7 @@ class Coordinator:
         fresh = [c for c in claimed if c.handle is None]
         if not fresh:
             return
-        items = [self._work_item(c.task, c.resources) for c in fresh]
+        items = [self._work_item(c.task, c.resources, c.recorded) for c in fresh]
         try:
             handles = self.runner.submit(items)
         except RunnerUnavailable as exc:
@@ -644,15 +668,24 @@ class Coordinator:
                 task.state = TaskState.READY
                 self.leases.release(session, task.id, task.lease_epoch, claim.attempt_id,
                                     task.attempts, time.time() + self.backoff_s)
-        self._note(f"runner unavailable, will retry: {why}")
+        self._note(f"runner unavailable, will retry: {why}", key="runner:submit")
 
-    def _work_item(self, task: _Task, resources: Resources) -> WorkItem:
+    def _work_item(self, task: _Task, resources: Resources,
+                   recorded: dict[str, RecordedOutputs] | None = None) -> WorkItem:
+        """The work item of ``task``. Each input's reference carries the checksums the store
+        recorded for it (``recorded``), which the worker checks the input against: a worker
+        may have no store access (a Slurm node)."""
         paths = self._paths
-        inputs = {}
+        inputs: dict[str, dict[str, Any]] = {}
         for role, dep in task.deps.items():
             dep_task = self.tasks[dep]
             inputs[role] = {"task_id": dep, "kind": dep_task.kind, "params": dep_task.params,
                             "path": str(paths.artifact_dir(dep_task.kind, dep))}
+            outputs = (recorded or {}).get(dep)
+            if outputs is not None and outputs.checksums:
+                inputs[role]["checksums"] = {name: [sha, size] for name, (sha, size)
+                                             in outputs.checksums.items()}
+                inputs[role]["finished_at"] = outputs.finished_at
         return WorkItem(task_id=task.id, kind=task.kind, params=task.params, inputs=inputs,
                         workdir=str(paths.workdir(task.id)),
                         artifact_dir=str(paths.artifact_dir(task.kind, task.id)),
@@ -667,7 +700,8 @@ class Coordinator:
         try:
             states = self.runner.poll([self.active[t].handle for t in ids])
         except RunnerUnavailable as exc:
-            self._note(f"runner unavailable, still following {len(ids)} tasks: {exc}")
+            self._note(f"runner unavailable, still following {len(ids)} tasks: {exc}",
+                       key="runner:poll")
             return []
         for task_id, state in zip(ids, states, strict=True):
             if state.external_state:
@@ -692,6 +726,10 @@ class Coordinator:
         if published is not None:
             self._end_attempt(session, task_id, WorkState(Phase.SUCCEEDED, 0, summary=published),
                               TaskState.SUCCEEDED)
+            return
+        if task_id in busy_tasks(state.message):
+            # another execution held the workdir's lock all along: not the task's fault
+            self._end_attempt(session, task_id, state, TaskState.READY, busy=True)
             return
         corrupt = [d for d in corrupt_inputs(state.message) if d in task.deps.values()]
         if corrupt and self._remakes.get(task_id, 0) < MAX_REMAKES:
@@ -719,10 +757,12 @@ class Coordinator:
         self._todo = self._schedule_order()
 
     def _end_attempt(self, session: Any, task_id: str, state: WorkState, new_state: str, *,
-                     failed: bool = False) -> bool:
+                     failed: bool = False, busy: bool = False) -> bool:
         """Record how our attempt ended and move the task to ``new_state``, fenced.
 
-        ``failed``: the attempt failed on its own and counts against the retry budget. Returns
+        ``failed``: the attempt failed on its own and counts against the retry budget.
+        ``busy``: it never ran (another execution held the workdir's lock): the attempt is
+        closed as interrupted and the task waits for its backoff, nothing counted. Returns
         False (and writes nothing to the task) when the lease was lost meanwhile.
         """
         active = self.active.pop(task_id, None)
@@ -745,6 +785,8 @@ class Coordinator:
             error, finished_at = (state.message + "\n" + (tail or "")).strip(), now
         attempt_state = {TaskState.READY: TaskState.FAILED,
                          TaskState.PENDING: TaskState.FAILED}.get(new_state, new_state)
+        if busy:
+            attempt_state = TaskState.INTERRUPTED
         if not self.leases.end(session, task_id, epoch, new_state, now, summary=summary,
                                finished_at=finished_at, error=error, retry_after=retry_after,
                                failed=failed):
@@ -765,9 +807,12 @@ class Coordinator:
                 TaskState.FAILED: "FAILED", TaskState.CANCELLED: "cancelled",
                 TaskState.INTERRUPTED: "interrupted",
                 TaskState.PENDING: "waits for a re-made input"}[new_state]
+        if busy:
+            verb = "busy, will try again"
         detail = f" ({state.message.splitlines()[-1]})" if state.message and new_state != \
             TaskState.SUCCEEDED else ""
-        self._note(f"{verb} {task.kind} {task_id[:12]} {task.label}{detail}")
+        self._note(f"{verb} {task.kind} {task_id[:12]} {task.label}{detail}",
+                   key=f"task:{task_id}")
         return True
 
     # -- losing a lease ---------------------------------------------------------------------------
@@ -843,8 +888,44 @@ class Coordinator:
                                                               message="interrupted"),
                                   TaskState.INTERRUPTED)
 
-    def _note(self, message: str) -> None:
+    def _note(self, message: str, key: str | None = None) -> None:
+        """Append ``message`` to :attr:`events`, collapsing repeats.
+
+        A note equal to the one just before it, or with a ``key`` (one channel of messages: a
+        task, the runner, the store) equal to the last note of that channel, is held back and
+        counted; the count is shown as ``(same message N more times)`` when the channel's
+        note changes or the run ends (:meth:`_flush_notes`). Other notes in between do not
+        end a keyed channel's repeats: a task retried on a full disk prints its "will retry"
+        line once, however often it is started again.
+        """
+        channel = "" if key is None else f"key:{key}"
+        held = self._repeats.get(channel)
+        repeat = held is not None and held[0] == message and (
+            key is not None or self._last_note == message)
+        self._last_note = message
+        if repeat:
+            assert held is not None
+            held[1] += 1
+            return
+        self._flush_notes(channel)
+        if channel:
+            self._flush_notes("")  # the unkeyed repeats ended with this other note
         self.events.append(message)
+        self._repeats[channel] = [message, 0]
+
+    def _flush_notes(self, channel: str | None = None) -> None:
+        """Show the held-back repeats of ``channel`` (None: of every channel)."""
+        for name in list(self._repeats) if channel is None else [channel]:
+            held = self._repeats.get(name)
+            if not held or not held[1]:
+                continue
+            message, times = held
+            held[1] = 0
+            count = f"same message {times} more time{'s' if times > 1 else ''}"
+            if self.events and self.events[-1] == message:
+                self.events.append(f"({count})")
+            else:
+                self.events.append(f"({count}: {message})")
 
     def running_progress(self) -> dict[str, dict[str, Any]]:
         """task id → last progress payload of each running task."""

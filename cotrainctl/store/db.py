@@ -20,6 +20,7 @@ recorded folder nor ``--artifacts`` is refused rather than guessed.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -31,7 +32,13 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from cotrainctl.errors import NoStoreError, StoreDamagedError, StoreError, UsageError
+from cotrainctl.errors import (
+    NoStoreError,
+    ReadOnlyStoreError,
+    StoreDamagedError,
+    StoreError,
+    UsageError,
+)
 from cotrainctl.workdir import log_name
 
 DEFAULT_STORE = Path("store")
@@ -94,12 +101,60 @@ class StoreLayout(TaskPaths):
         return self.root / "reports"
 
 
-def _sqlite_pragmas(engine: Engine, begin: str) -> None:
+def _read_only_reason(database: Path) -> str | None:
+    """Why ``database`` (an existing SQLite file) cannot be written, or None when it can.
+
+    ``os.access`` answers for the calling user and for read-only file systems (EROFS), root
+    included; SQLite also needs to write the folder (its -wal and -shm files).
+    """
+    if not database.is_file():
+        return None
+    for path, what in ((database, "the database file"), (database.parent, "its folder")):
+        if not os.access(path, os.W_OK):
+            return f"{what} {path} is not writable"
+    return None
+
+
+def _read_only_url(database: Path) -> str:
+    """The URL that reads a SQLite WAL database this process cannot write.
+
+    ``mode=ro`` reads the database and its write-ahead log when SQLite can use the log's
+    -shm index (it exists, or the folder is writable). Otherwise only ``immutable=1`` opens
+    it, which ignores the log: safe only when the log is absent or empty (a cleanly closed
+    store); with committed pages still in the log that would read an older store, so it is
+    refused instead.
+
+    Raises:
+        StoreError: a log with pages that cannot be read without writing.
+    """
+    import sqlite3
+
+    read_only = f"sqlite:///file:{database}?mode=ro&uri=true"
+    try:
+        with sqlite3.connect(f"file:{database}?mode=ro", uri=True) as probe:
+            probe.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        return read_only
+    except sqlite3.Error:
+        pass
+    log = database.with_name(database.name + "-wal")
+    if not log.exists() or log.stat().st_size == 0:
+        return f"sqlite:///file:{database}?immutable=1&uri=true"
+    raise StoreError(
+        f"store {database} is read-only and its write-ahead log {log} holds changes SQLite "
+        "cannot read without writing (its -shm index is missing); make the store writable "
+        "once (any command checkpoints the log), or copy the folder somewhere writable")
+
+
+def _sqlite_pragmas(engine: Engine, begin: str, *, writable: bool = True) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn, _record) -> None:  # type: ignore[no-untyped-def]
         dbapi_conn.isolation_level = None  # we issue BEGIN ourselves
         cursor = dbapi_conn.cursor()
         cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+        if not writable:
+            cursor.execute("PRAGMA query_only=ON")
+            cursor.close()
+            return
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
@@ -191,10 +246,11 @@ class Store:
         artifacts: the folder given for a URL store (``--artifacts``), recorded the first time.
         migrate: give a new empty database the newest schema.
         check: check the schema revision now (``store upgrade`` opens without).
-        create: make the store when there is none (``run``, ``store init``). False: a
-            location without an initialised database (no file, an empty file, a database
-            without cotrainctl's schema) is a usage error and nothing is made or changed —
-            so that no command but those two mistakes a missing store for an empty one.
+        create: make the store when there is none (``run``, ``import``, ``store init``: they
+            add, never remove). False: a location without an initialised database (no file,
+            an empty file, a database without cotrainctl's schema) is a usage error and nothing
+            is made or changed — so that no other command mistakes a missing store for an
+            empty one.
     """
 
     def __init__(self, url: str, layout: StoreLayout | None = None, *,
@@ -214,6 +270,10 @@ class Store:
             if not database.is_file() or database.stat().st_size == 0:
                 what = "no database file" if not database.is_file() else "an empty database file"
                 raise NoStoreError(self._no_store(f"{what} {database}"))
+        #: why the store cannot be written (a read-only file, folder or file system), or None
+        self.read_only: str | None = None
+        if self._database_file is not None:
+            self.read_only = _read_only_reason(self._database_file)
         if not create:
             pass  # nothing is made: no folder, no file
         elif self.is_sqlite and layout is not None:
@@ -221,11 +281,18 @@ class Store:
         elif self._database_file is not None and check:
             self._database_file.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self.engine = create_engine(url)
-            self.read_engine = create_engine(url) if self.is_sqlite else self.engine
+            if self.read_only is not None and self._database_file is not None:
+                # every session reads, none writes (see session())
+                self.engine = self.read_engine = create_engine(
+                    _read_only_url(self._database_file))
+            else:
+                self.engine = create_engine(url)
+                self.read_engine = create_engine(url) if self.is_sqlite else self.engine
         except (SQLAlchemyError, ImportError) as exc:
             raise StoreError(f"cannot open store {display_url(url)}: {exc}") from None
-        if self.is_sqlite:
+        if self.is_sqlite and self.read_only is not None:
+            _sqlite_pragmas(self.read_engine, "BEGIN", writable=False)
+        elif self.is_sqlite:
             _sqlite_pragmas(self.engine, "BEGIN IMMEDIATE")
             _sqlite_pragmas(self.read_engine, "BEGIN")
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
@@ -262,8 +329,8 @@ class Store:
     def _no_store(self, why: str) -> str:
         shown = display_url(self.url) if self._layout is None else str(self._layout.root)
         return (f"<command line>: --store {shown}: no cotrainctl store at {shown} ({why}); "
-                "give the folder or URL of an existing store — only 'cotrainctl run' and "
-                "'cotrainctl store init' make a new one")
+                "give the folder or URL of an existing store — only 'cotrainctl run', "
+                "'cotrainctl import' and 'cotrainctl store init' make a new one")
 
     #: databases up to this size get SQLite's quick check every time they are opened by a
     #: command that does not create stores (it reads every page: ~0.1 s for 50 MB)
@@ -427,6 +494,14 @@ class Store:
             cfg.attributes["connection"] = conn
             command.upgrade(cfg, revision)
 
+    def require_writable(self, command: str) -> None:
+        """Raise ReadOnlyStoreError when ``command`` would write a read-only store."""
+        if self.read_only is not None:
+            raise ReadOnlyStoreError(
+                f"store {self._database_file} is read-only ({self.read_only}): {command} "
+                "writes to it; read commands (status, report -o DIR, results, verify, "
+                "dashboard) work, or make the store writable")
+
     # -- sessions --------------------------------------------------------------------------------
     @contextmanager
     def session(self, *, readonly: bool = False) -> Iterator[Session]:
@@ -436,6 +511,8 @@ class Store:
         when they begin, so concurrent writers wait (up to the busy timeout) instead of failing
         midway; ``readonly`` sessions do not.
         """
+        if not readonly:
+            self.require_writable("this command")
         session = (self._read_sessions if readonly else self._sessions)()
         try:
             if self.is_postgresql and not readonly:

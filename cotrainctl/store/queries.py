@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from cotrainctl.errors import UsageError
 from cotrainctl.store.models import (
+    ArtifactModel,
     AttemptModel,
     EdgeModel,
     SweepModel,
@@ -364,3 +365,28 @@ def open_attempt(session: Session, task_id: str) -> OpenAttempt | None:
         return None
     return OpenAttempt(row.id, row.number, row.runner or "", row.external_id or "",
                        dict(row.runner_data or {}), row.log_path or "")
+
+
+@dataclass(frozen=True)
+class RecordedOutputs:
+    """What the store recorded of a succeeded task's published files: path → (sha256, bytes),
+    and when the task was recorded as finished (None: never)."""
+
+    checksums: dict[str, tuple[str, int]]
+    finished_at: float | None
+
+
+def recorded_outputs(session: Session, task_ids: Sequence[str]) -> dict[str, RecordedOutputs]:
+    """The recorded checksums of the given tasks' outputs (tasks with none are left out)."""
+    artifacts, tasks = table(ArtifactModel), table(TaskModel)
+    result: dict[str, RecordedOutputs] = {}
+    for part in chunks(sorted(set(task_ids))):
+        for task_id, path, sha, size, finished in session.execute(
+                select(artifacts.c.task_id, artifacts.c.path, artifacts.c.sha256,
+                       artifacts.c.bytes, tasks.c.finished_at)
+                .join(tasks, tasks.c.id == artifacts.c.task_id)
+                .where(artifacts.c.task_id.in_(list(part)))):
+            if task_id not in result:
+                result[task_id] = RecordedOutputs({}, finished)
+            result[task_id].checksums[path] = (sha, size)
+    return result

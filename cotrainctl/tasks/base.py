@@ -65,13 +65,23 @@ class TaskParams(BaseModel):
 
 @dataclass(frozen=True)
 class InputArtifact:
-    """One finished input of a task, as the task sees it."""
+    """One finished input of a task, as the task sees it.
+
+    ``checksums`` (path → (sha256, bytes)) and ``finished_at`` are what the store recorded
+    when the input's task succeeded; the coordinator hands them over with the input so a
+    worker without store access checks the input against the store, not only against its own
+    ``MANIFEST.json`` (``tasks.execute.verify_inputs``). None: nothing recorded (an input
+    handed in by hand, a store from before).
+    """
 
     role: str
     task_id: str
     kind: str
     params: Mapping[str, Any]
     path: Path
+    checksums: Mapping[str, tuple[str, int]] | None = field(default=None, repr=False,
+                                                            compare=False)
+    finished_at: float | None = field(default=None, compare=False)
 
     def manifest(self) -> dict[str, Any]:
         """The input's checksum manifest (written last by the executor)."""

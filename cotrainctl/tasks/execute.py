@@ -9,7 +9,14 @@ is not run again (idempotence across coordinators and requeued jobs).
 Fencing: the coordinator holding a task's lease writes ``FENCE.json`` into the workdir, naming
 the one attempt that may run. An execution of any other attempt refuses to start, stops itself
 when the fence changes under it, and never publishes; a new execution waits until the previous
-one in the same workdir has ended (``flock``), so two never overlap.
+one in the same workdir has ended (``flock``), so two never overlap. An execution that waits
+longer than :data:`EXEC_LOCK_WAIT_S` for that lock gives up with :class:`ExecLockBusyError`:
+"busy, try later", which a coordinator re-queues without counting it as a failure.
+
+Inputs are checked against the checksums the store recorded when their tasks succeeded (the
+coordinator puts them in each input's reference, ``checksums`` and ``finished_at``, so a worker
+needs no store access): a file rewritten together with its manifest is re-made, not consumed.
+See :func:`cotrainctl.workdir.verify_recorded` for what is hashed and when.
 
 A :class:`WorkItem` is what a runner hands a worker (JSON). This module belongs to the task
 layer: runners import it, it never imports a runner. File names, manifests and the fence file
@@ -26,7 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +57,7 @@ from cotrainctl.workdir import (  # noqa: F401  (re-exported: the execution's fi
     read_finished,
     read_manifest,
     verify_manifest,
+    verify_recorded,
     write_fence,
     write_manifest,
 )
@@ -57,8 +65,11 @@ from cotrainctl.workdir import (  # noqa: F401  (re-exported: the execution's fi
 #: exit status of a worker that stops itself because a newer attempt took its task over
 EXIT_SUPERSEDED = 75
 FENCE_POLL_S = 0.5
+#: how long an execution waits for the previous one in its workdir to end before it gives up
+#: with :class:`ExecLockBusyError` (read at each execution: tests shorten it)
 EXEC_LOCK_WAIT_S = 120.0
 _CORRUPT_RE = re.compile(r"\(task ([0-9A-Za-z_.-]+)\) is corrupt")
+_BUSY_RE = re.compile(r"\(task ([0-9A-Za-z_.-]+)\) is busy")
 
 
 class WorkItem(BaseModel):
@@ -67,7 +78,9 @@ class WorkItem(BaseModel):
     task_id: str
     kind: str
     params: dict[str, Any]
-    inputs: dict[str, dict[str, Any]]  # role → {task_id, kind, params, path}
+    #: role → {task_id, kind, params, path}, and from a coordinator also ``checksums``
+    #: (path → [sha256, bytes] recorded in the store) and ``finished_at``
+    inputs: dict[str, dict[str, Any]]
     workdir: str
     artifact_dir: str
     log_path: str
@@ -88,6 +101,21 @@ class CorruptInputError(RuntimeError):
         super().__init__(f"input '{role}' (task {task_id}) is corrupt: {problems[0]}{more}")
 
 
+class ExecLockBusyError(RuntimeError):
+    """Another execution still holds the task's execution lock: try later; not a failure.
+
+    Raised only while waiting for the lock, never for anything the task itself raises. The
+    message names the task as ``(task <id>) is busy`` so a coordinator finds it in a failure
+    message from any runner (:func:`busy_tasks`) and re-queues the task without counting it
+    against the retry budget.
+    """
+
+    def __init__(self, task_id: str, waited_s: float) -> None:
+        self.task_id = task_id
+        super().__init__(f"(task {task_id}) is busy: another execution still holds its "
+                         f"{EXEC_LOCK} after {waited_s:g} s; try later")
+
+
 class SupersededError(RuntimeError):
     """A newer attempt of this task holds the workdir's fence: this one must not run or publish."""
 
@@ -97,16 +125,30 @@ def corrupt_inputs(message: str) -> list[str]:
     return list(dict.fromkeys(_CORRUPT_RE.findall(message or "")))
 
 
-def verify_inputs(inputs: dict[str, InputArtifact], *, require_manifests: bool = True) -> None:
-    """Raise :class:`CorruptInputError` for the first input that fails its manifest.
+def busy_tasks(message: str) -> list[str]:
+    """Task ids that a failure message reports as busy (see ExecLockBusyError)."""
+    return list(dict.fromkeys(_BUSY_RE.findall(message or "")))
 
-    With ``require_manifests=False`` (inputs handed in by hand, :func:`run_inline`) a folder
-    without a manifest is taken as it is; one with a manifest is still checked.
+
+def verify_inputs(inputs: dict[str, InputArtifact], *, require_manifests: bool = True) -> None:
+    """Raise :class:`CorruptInputError` for the first input that fails its checksums.
+
+    An input with checksums recorded in the store (handed over by the coordinator) is checked
+    against them (:func:`~cotrainctl.workdir.verify_recorded`: a stat per file and a
+    comparison with its manifest, sha256 only of files changed since publication), so a file
+    rewritten together with its ``MANIFEST.json`` is caught. One without (an old coordinator's
+    work item, an input handed in by hand) is checked against its manifest, every file hashed.
+    With ``require_manifests=False`` (:func:`run_inline`) a folder without a manifest is taken
+    as it is; one with a manifest is still checked.
     """
     for role, artifact in inputs.items():
         if not require_manifests and not (Path(artifact.path) / MANIFEST_FILE).exists():
             continue
-        problems = verify_manifest(artifact.path)
+        if artifact.checksums:
+            problems = verify_recorded(Path(artifact.path), artifact.checksums,
+                                       artifact.finished_at)
+        else:
+            problems = verify_manifest(artifact.path)
         if problems:
             raise CorruptInputError(role, artifact.task_id, problems)
 
@@ -192,11 +234,35 @@ def build_context(item: WorkItem) -> TaskContext:
     (staging / MANIFEST_FILE).unlink(missing_ok=True)  # a crash between manifest and rename
     inputs = {
         role: InputArtifact(role=role, task_id=ref["task_id"], kind=ref["kind"],
-                            params=ref["params"], path=Path(ref["path"]))
+                            params=ref["params"], path=Path(ref["path"]),
+                            checksums=_checksums(ref.get("checksums")),
+                            finished_at=ref.get("finished_at"))
         for role, ref in item.inputs.items()
     }
     return TaskContext(task_id=item.task_id, kind=item.kind, workdir=workdir, output_dir=staging,
                        inputs=inputs, resources=item.resources, attempt=item.attempt)
+
+
+def _checksums(value: Any) -> dict[str, tuple[str, int]] | None:
+    """An input reference's recorded checksums (JSON: path → [sha256, bytes]), or None."""
+    if not isinstance(value, dict) or not value:
+        return None
+    return {str(name): (str(sha), int(size)) for name, (sha, size) in value.items()}
+
+
+@contextmanager
+def _exec_lock(item: WorkItem) -> Iterator[None]:
+    """Hold the workdir's execution lock; :class:`ExecLockBusyError` if it stays taken.
+
+    Only the wait is turned into "busy": a ``TimeoutError`` the task raises stays a failure.
+    """
+    wait_s = EXEC_LOCK_WAIT_S
+    with ExitStack() as stack:
+        try:
+            stack.enter_context(flock(Path(item.workdir) / EXEC_LOCK, wait_s=wait_s))
+        except TimeoutError as exc:
+            raise ExecLockBusyError(item.task_id, wait_s) from exc
+        yield
 
 
 def execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]:
@@ -205,14 +271,15 @@ def execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]
     Contract: a task whose artifact folder holds an intact manifest is not run again; a torn
     one is discarded and the task runs. Only the attempt named in the workdir's fence (when
     there is one) runs and publishes, and only after the previous execution in the workdir
-    has ended; inputs are checked against their manifests first (:class:`CorruptInputError`).
+    has ended (:class:`ExecLockBusyError` after waiting :data:`EXEC_LOCK_WAIT_S`); inputs are
+    checked against their recorded checksums first (:class:`CorruptInputError`).
     """
     artifact_dir = Path(item.artifact_dir)
     done = read_finished(artifact_dir)
     if done is not None and not verify_manifest(artifact_dir):
         return done
     workdir = Path(item.workdir)
-    with flock(workdir / EXEC_LOCK, wait_s=EXEC_LOCK_WAIT_S):
+    with _exec_lock(item):
         _check_fence(item)
         done = read_finished(artifact_dir)  # the previous execution may have published
         if done is not None and not verify_manifest(artifact_dir):
@@ -268,5 +335,6 @@ def run_inline(kind: str, params: dict[str, Any], root: Path | str, *, task_id: 
 
 def input_ref(kind: str, task_id: str, artifact_dir: Path, params: dict[str, Any] | None = None,
               ) -> dict[str, Any]:
-    """The input description ``run_inline`` and ``WorkItem.inputs`` expect."""
+    """The input description ``run_inline`` and ``WorkItem.inputs`` expect (a coordinator adds
+    the store's ``checksums`` and ``finished_at``)."""
     return {"task_id": task_id, "kind": kind, "params": params or {}, "path": str(artifact_dir)}

@@ -300,6 +300,10 @@ def test_export_refuses_a_folder_that_is_not_empty(monkeypatch, capsys, zarr_dat
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     code, _, err = cli(monkeypatch, capsys, "export-dataset", "abcdef0", "-o",
                        str(tmp_path / "new"), "--store", str(tmp_path / "store"))
+    assert code == 2 and "no cotrainctl store" in err and not (tmp_path / "store").exists()
+    assert cli(monkeypatch, capsys, "store", "init", "--store", str(tmp_path / "store"))[0] == 0
+    code, _, err = cli(monkeypatch, capsys, "export-dataset", "abcdef0", "-o",
+                       str(tmp_path / "new"), "--store", str(tmp_path / "store"))
     assert code == 2 and "no task with id starting 'abcdef0'" in err
 
 

@@ -14,8 +14,8 @@ import torch
 from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.data.sequence import WindowData
-from cotrainctl.policy.act import ActPolicy, sinusoidal_2d
 from cotrainctl.policy import tuning
+from cotrainctl.policy.act import ActPolicy, sinusoidal_2d
 from cotrainctl.policy.config import ActConfig, StrategyConfig
 from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import load_policy, read_checkpoint
@@ -183,7 +183,7 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, stores) -> None
     assert not any(p.requires_grad for p in policy.parameters())
     assert not any(p.requires_grad for p in ema.parameters())
     assert tuning.choices(policy) == tuning.choices(ema)
-    assert all(p.stride() == q.stride() for p, q in zip(policy.parameters(), ema.parameters()))
+    assert all(p.stride() == q.stride() for p, q in zip(policy.parameters(), ema.parameters(), strict=True))
     np.testing.assert_array_equal(policy.predict_action(batch), ema.predict_action(batch))
     # resuming from the workdir continues where it stopped
     resumed = Trainer(config, trainer_config(steps=6), train_data(stores, config), tmp_path)

@@ -34,7 +34,7 @@ def test_a_missing_store_is_refused_and_nothing_is_made(monkeypatch, capsys, tmp
     assert not missing.exists()
 
 
-def test_an_empty_database_file_is_not_a_store(monkeypatch, capsys, store: Path) -> None:  # type: ignore[no-untyped-def]
+def test_an_empty_database_file_is_not_a_store(monkeypatch, capsys, store: Path) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
     before = snapshot(store)
     (store / "cotrain.db").write_bytes(b"")
     for name in ("cotrain.db-wal", "cotrain.db-shm"):
@@ -46,7 +46,7 @@ def test_an_empty_database_file_is_not_a_store(monkeypatch, capsys, store: Path)
 
 
 def test_a_mistyped_url_with_the_right_artifacts_deletes_nothing(monkeypatch, capsys,  # type: ignore[no-untyped-def]
-                                                                 store: Path,
+                                                                 store: Path,  # noqa: F811
                                                                  tmp_path: Path) -> None:
     before = snapshot(store)
     typo = tmp_path / "elsewhere" / "cotrian.db"
@@ -58,7 +58,7 @@ def test_a_mistyped_url_with_the_right_artifacts_deletes_nothing(monkeypatch, ca
 
 
 def test_a_database_without_sweeps_beside_outputs_needs_the_flag(monkeypatch, capsys,  # type: ignore[no-untyped-def]
-                                                                 store: Path,
+                                                                 store: Path,  # noqa: F811
                                                                  tmp_path: Path) -> None:
     fresh = tmp_path / "fresh"
     code, out, _ = cli(monkeypatch, capsys, "store", "init", "--store", str(fresh))
@@ -80,7 +80,7 @@ def test_a_database_without_sweeps_beside_outputs_needs_the_flag(monkeypatch, ca
     assert code == 0, err
 
 
-def test_damaged_pages_exit_4_with_a_fix(monkeypatch, capsys, store: Path) -> None:  # type: ignore[no-untyped-def]
+def test_damaged_pages_exit_4_with_a_fix(monkeypatch, capsys, store: Path) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
     database = store / "cotrain.db"
     with sqlite3.connect(database) as conn:  # every page into the main file
         conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")

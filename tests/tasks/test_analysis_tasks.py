@@ -145,10 +145,10 @@ def test_knn_checks_image_size_and_k(tmp_path, trained) -> None:
         run_inline(
             "knn", {"rollouts": 1, "time_limit_s": 1.0}, tmp_path, task_id="bad", inputs=inputs
         )
-    with pytest.raises(ValueError, match="k is 100000 but the training set has only"):
+    with pytest.raises(ValueError, match="k is 9999 but the training set has only"):
         run_inline(
             "knn",
-            {"k": 100000, "rollouts": 1, "time_limit_s": 1.0, "image_size": IMAGE},
+            {"k": 9999, "rollouts": 1, "time_limit_s": 1.0, "image_size": IMAGE},
             tmp_path,
             task_id="bad_k",
             inputs=inputs,
