@@ -138,6 +138,32 @@ def _open_store(store: str | Path | Store | None) -> tuple[Store, Path]:
     return opened, opened.layout.root
 
 
+def _refuse_gpu_tasks_without_gpus(plan: Plan, runner: Runner) -> None:
+    """A plan whose tasks ask for a GPU on a runner with no GPU slots would fail every such
+    task after its inputs were made: refuse it before anything starts."""
+    from cotrainctl.errors import UsageError
+    from cotrainctl.runners.profile import resources_for
+    from cotrainctl.tasks.registry import get_kind
+
+    if runner.capacity().gpus > 0:
+        return
+    overrides = getattr(getattr(runner, "profile", None), "overrides", {}) or {}
+    wanting: dict[str, int] = {}
+    for spec in plan.tasks.values():
+        kind = get_kind(spec.kind)
+        wanted = resources_for(spec.kind, kind.resources(kind.Params.model_validate(spec.params)),
+                               overrides)
+        if wanted.gpus > 0:
+            wanting[spec.kind] = wanting.get(spec.kind, 0) + 1
+    if wanting:
+        counts = ", ".join(f"{n} {kind}" for kind, n in sorted(wanting.items()))
+        raise UsageError(
+            f"<command line>: {counts} task(s) of this recipe ask for a GPU (train.device / "
+            "eval.device: cuda) and the runner has no GPU slots; give a runner with GPUs "
+            "(--runner runners/slurm.yaml on a cluster) or run on the CPU with "
+            "train.device=cpu eval.device=cpu")
+
+
 def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
               store: str | Path | Store | None = None,
               profile: str | Path | Runner | None = None,
@@ -177,6 +203,7 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
         runner, lease = load_runner(profile, root)
         lease = lease if lease_s is None else lease_s
     try:
+        _refuse_gpu_tasks_without_gpus(plan, runner)
         db, _ = _open_store(store)
         _, new = record_plan(db, plan, recipe_path=recipe_path, recipe_text=loaded.text,
                              overrides=list(overrides), retries=loaded.recipe.retries,

@@ -10,6 +10,7 @@ from rich.table import Table
 
 from cotrainctl.cli.common import out
 from cotrainctl.cli.run import OverridesArg, RecipeArg, StoreOpt, plan_recipe
+from cotrainctl.errors import UsageError
 from cotrainctl.plan.builder import Plan
 from cotrainctl.plan.cost import Forecast, fit_rates, forecast
 from cotrainctl.recipe.loader import load_recipe
@@ -86,6 +87,13 @@ def print_forecast(result: Forecast, source: str) -> None:
               f"{slots}", markup=False, highlight=False)
     out.print(f"({source}; 'measured' counts the remaining tasks whose speed the store has "
               "measured, the rest use the kind's prior)", markup=False, highlight=False)
+    if result.gpu_hours > 0 and result.capacity.gpus == 0:
+        kinds = ", ".join(row.kind for row in result.rows if row.gpu_hours > 0)
+        raise UsageError(
+            f"<command line>: this recipe's {kinds} tasks ask for a GPU (train.device / "
+            "eval.device: cuda) and the runner has no GPU slots, so they cannot run there; "
+            "give a runner with GPUs (--runner runners/slurm.yaml on a cluster) or run on the "
+            "CPU with train.device=cpu eval.device=cpu")
 
 
 def register(app: typer.Typer) -> None:

@@ -14,7 +14,7 @@ name: check-pixels
 description: CPU-sized pixel policy trained on planner demos in sim, evaluated in sim per checkpoint.
 policy: {preset: tiny, encoder: convnet, image_size: 64, crop_size: 64, down_dims: [32, 64, 128],
          slider_aux_weight: 1.0}
-train: {steps: 10000, batch_size: 128, lr: 1.0e-3, warmup_steps: 200, checkpoints: 5,
+train: {steps: 8000, batch_size: 128, lr: 1.0e-3, warmup_steps: 200, checkpoints: 4,
         device: cpu}
 datasets:
   target: {env: sim, expert: planner, demos: 300, shard_size: 75}

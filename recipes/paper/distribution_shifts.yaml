@@ -14,14 +14,19 @@
 # its visual shifts removed, so the planner runs for 9 generators only (the plain sim, which
 # sim_sim_scaling.yaml generates too, 3 centre-of-mass, 3 goal, mixed objects, target physics).
 #
+# The α grid is every mixture of sim_sim_scaling.yaml's grid at |D_T| = 50, |D_S| = 2000
+# (natural, 0.1, 0.25, 0.5, 0.75; α = 0 and 1 are no mixture): the paper reports the best
+# mixture per shift and finds the optimal α rising with colour randomization and goal shift,
+# so a grid stopping at 0.5 would censor that optimum at its edge.
+#
 # Cost: 19 sim datasets of 2,000 demos (baseline, 5 shifts × 3 levels, mixed objects, two gap
 # removals: 38,000 demos, all rendered from 18,000 planned ones; ≈ 25 planner-hours saved at
-# 2.39 s per demo), × 4 α = 76 policies, 76 × 200 evaluation trials before pruning; 4.6 M
-# optimizer steps.
+# 2.39 s per demo), × 5 α = 95 policies, 95 × 200 evaluation trials before pruning; 5.7 M
+# optimizer steps, on GPUs (`device: cuda`).
 name: distribution-shifts
 description: Cotraining sensitivity to visual, physics and task shifts of the sim data.
 policy: {preset: paper}
-train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4}
+train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4, device: cuda}
 datasets:
   target: {env: target, expert: teleop, demos: 50, shard_size: 50}
   # level 1 of every shift: the baseline each row shares
@@ -29,7 +34,7 @@ datasets:
         shifts: {color_randomization: 0.025}}
   test: {demos: 20}
 sweep:
-  alpha: [natural, 0.1, 0.25, 0.5]
+  alpha: [natural, 0.1, 0.25, 0.5, 0.75]
   zip:
     # one row per sim dataset: the baseline, then one shift at a time at levels 2-4
     - - {datasets.sim.shifts.color_randomization: 0.025}
@@ -51,4 +56,4 @@ sweep:
       - {datasets.sim.shifts.object: mixed}
       - {datasets.sim.shifts.visual: target, datasets.sim.shifts.color_randomization: 0.0}
       - {datasets.sim.shifts.physics: target}
-eval: {env: target, trials: 200, time_limit_s: 75, prune: bayesian}
+eval: {env: target, trials: 200, time_limit_s: 75, prune: bayesian, device: cuda}

@@ -12,7 +12,7 @@
 name: real-world-cotraining
 description: Sim-and-real cotraining with imported real demonstrations.
 policy: {preset: paper}
-train: {steps: 60000, batch_size: 64, lr: 1.0e-4, checkpoints: 4}
+train: {steps: 60000, batch_size: 64, lr: 1.0e-4, checkpoints: 4, device: cuda}
 datasets:
   target: {path: data/pusht_real.zarr, demos: [10, 50, 150]}
   sim: {env: sim, expert: planner, demos: [500, 2000], shard_size: 50}

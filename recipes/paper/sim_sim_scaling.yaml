@@ -13,11 +13,15 @@
 # arms = 105 policies, 105 × 200 = 21,000 evaluation trials before pruning (Bayesian pruning of
 # 4 checkpoints typically saves 40–60 %), 4,000 sim + 600 target + 20 test demos (the two arms
 # add 450 target demos, ≈ 2.4 CPU-hours of the teleop model at 3.1 demos/min), 105 × 60k =
-# 6.3 M optimizer steps at batch 128.
+# 6.3 M optimizer steps at batch 128, on GPUs (`device: cuda` below asks every train and eval
+# task for one; override with train.device=cpu eval.device=cpu to run on CPUs).
+#
+# The paper fits its power laws to every checkpoint of the natural-α policies; the report fits
+# the checkpoint each policy's evaluation chose (its selection column says so).
 name: sim-sim-scaling
 description: Sim-and-sim cotraining over |D_T| × |D_S| × α with the paper's grid.
 policy: {preset: paper}
-train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4}
+train: {steps: 60000, batch_size: 128, lr: 2.0e-4, checkpoints: 4, device: cuda}
 datasets:
   target: {env: target, expert: teleop, demos: [10, 50, 150, 300, 600], shard_size: 50}
   sim: {env: sim, expert: planner, demos: [100, 250, 500, 2000, 4000], shard_size: 50}
@@ -32,5 +36,5 @@ sweep:
     - {axis: target_demos, value: 300, when: {alpha: [1], sim_demos: [2000]}}
     - {axis: target_demos, value: 600, when: {alpha: [1], sim_demos: [2000]}}
 eval: {env: target, trials: 200, time_limit_s: 75, checkpoints: all, prune: bayesian,
-       rounds: [50, 50, 100]}
+       rounds: [50, 50, 100], device: cuda}
 report: {best_alpha: true, plateaus: true, power_laws: [test_loss, action_mse]}

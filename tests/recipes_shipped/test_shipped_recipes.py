@@ -37,6 +37,7 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # one target-only policy on sim planner demos (4 shards + 1 test shard), evaluated in sim
     "checks/state_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
     "checks/pixel_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
+    "checks/pixel_ablation.yaml": (5, {"train": 5, "eval": 5, "dataset": 2, "datagen": 5}),
     # 3 |D_T| × 5 |D_S| × 6 α + 13 cells with α = 0.1 = 103 cells, one training each (the
     # baselines too: one normalizer per cell), + 2 target-only arms (|D_T| = 300, 600 at α = 1,
     # |D_S| = 2000) for the equivalent-data multiplier. Datasets: 80 sim shards (4000 / 50) +
@@ -47,29 +48,35 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # real data imported (target + test), evaluated by operators (no eval tasks)
     "paper/real_world_cotraining.yaml": (36, {"train": 36, "import": 2, "dataset": 6,
                                               "datagen": 40}),
-    # 2 × 4 × 5 α = 40 cells, one training each; 40 finetunes (α = 0 and cotrained cells)
-    "paper/finetuning.yaml": (40, {"train": 40, "finetune": 40, "eval": 80, "dataset": 7,
+    # 2 × 4 × 6 α (sim-sim's, 0.1 included) = 48 cells, one training each; 48 finetunes
+    # (α = 0 and cotrained cells), each evaluated
+    "paper/finetuning.yaml": (48, {"train": 48, "finetune": 48, "eval": 96, "dataset": 7,
                                    "datagen": 42}),
+    # the real-world one: 2 |D_R| × 2 |D_S| × 5 α = 20 cells, 20 finetunes; operator-judged
+    # (no eval tasks); imported target + test
+    "paper/real_world_finetuning.yaml": (20, {"train": 20, "finetune": 20, "import": 2,
+                                              "dataset": 5, "datagen": 40}),
     # 19 sim datasets (the level-1 baseline, 5 graded shifts × 3 levels, the mixed-object
-    # dataset, 2 gap removals) × 4 α; zero levels are the baseline itself (canonical shifts).
+    # dataset, 2 gap removals) × 5 α; zero levels are the baseline itself (canonical shifts).
     # Every dataset has a visual shift (the baseline's r), so all 19 × 40 shards are rendered
     # from the states of 9 planned generators (plain sim, 3 com, 3 goal, mixed, target physics)
-    "paper/distribution_shifts.yaml": (76, {"train": 76, "eval": 76, "dataset": 21,
+    "paper/distribution_shifts.yaml": (95, {"train": 95, "eval": 95, "dataset": 21,
                                             "render": 19 * 40, "datagen": 9 * 40 + 2}),
-    # 3 sim settings (as it is, no visual gap, no physics gap) × 2 strategies × 2 × 2 × 3 α;
-    # 2 planned sim generators × 40 shards + target + test; no visual gap rendered (40)
-    "paper/one_hot.yaml": (72, {"train": 72, "eval": 72, "dataset": 9, "datagen": 82,
-                                "render": 40}),
-    # 3 α trainings, each evaluated at 5 guidance weights
-    "paper/cfg.yaml": (15, {"train": 3, "eval": 15, "dataset": 3, "datagen": 42}),
+    # 4 sim settings (as it is, no visual gap, no physics gap, neither) × 2 strategies × 2 × 2
+    # × 3 α; 2 planned sim generators × 40 shards + target + test; the two without a visual
+    # gap rendered from them (2 × 40)
+    "paper/one_hot.yaml": (96, {"train": 96, "eval": 96, "dataset": 11, "datagen": 82,
+                                "render": 80}),
+    # 3 α × (CFG at 5 guidance weights + vanilla): 3 CFG trainings, 3 vanilla ones
+    "paper/cfg.yaml": (18, {"train": 6, "eval": 18, "dataset": 3, "datagen": 42}),
     # (vanilla + 5 MMD λ + 5 adversarial λ) × 2 α
     "paper/alternative_losses.yaml": (22, {"train": 22, "eval": 22, "dataset": 3,
                                            "datagen": 42}),
-    # Table II's 4 configurations ({vanilla, one-hot} × {sim, no visual gap}) at Fig. 12's
-    # cell (50, 500, α = 0.75), each evaluated in target and in sim, probed and kNN-attributed;
-    # 10 planned sim shards + target + test; the no-visual-gap sim rendered from them (10)
-    "paper/analysis.yaml": (8, {"train": 4, "eval": 8, "probe": 4, "knn": 4, "dataset": 4,
-                                "datagen": 12, "render": 10}),
+    # Table II's 4 policies (probed; the first is Fig. 12's, kNN-attributed) + Fig. 10's, each
+    # evaluated in target and in sim; 40 sim shards + target + test; views 10 and 50 of the
+    # target data, 500 and 2000 of the sim data, the test set
+    "paper/analysis.yaml": (10, {"train": 5, "eval": 10, "probe": 4, "knn": 1, "dataset": 5,
+                                 "datagen": 42}),
 }
 
 
@@ -121,3 +128,88 @@ def test_target_only_arms_extend_the_multiplier_curve() -> None:
     arms = [c.coords for c in plan.cells if c.coords["target_demos"] in (300, 600)]
     assert [(a["target_demos"], a["sim_demos"], a["alpha"]) for a in arms] == [
         (300, 2000, 1.0), (600, 2000, 1.0)]
+
+
+def _cell(coords: dict) -> tuple:
+    return (coords["target_demos"], coords["sim_demos"], round(coords["alpha"], 4))
+
+
+def test_analysis_plans_table_ii_and_the_behaviour_figure_policies() -> None:
+    plan = _plan("paper/analysis.yaml")
+    assert all(c.coords["strategy"] == "vanilla" and not c.coords["sim_shifts"]
+               for c in plan.cells)
+    # Table II's (|D_T|, |D_S|, α); its 5e-3 is the natural ratio 10 / 2010, rounded
+    probed = {_cell(c.coords) for c in plan.cells if "probe" in c.tasks}
+    assert probed == {(50, 500, 0.75), (50, 2000, 0.75), (10, 500, 0.75), (10, 2000, 0.005)}
+    low = next(c.coords for c in plan.cells if _cell(c.coords) == (10, 2000, 0.005))
+    assert low["alpha_label"] == "natural" and f"{low['alpha']:.0e}" == "5e-03"
+    # Fig. 12's kNN policy
+    assert {_cell(c.coords) for c in plan.cells if "knn" in c.tasks} == {(50, 500, 0.75)}
+    # Fig. 10's policy, natural α (50 / 2050 = 0.024), rolled out in target and in sim
+    fig_10 = [c.coords for c in plan.cells if _cell(c.coords) == (50, 2000, 0.0244)]
+    assert [c["alpha_label"] for c in fig_10] == ["natural", "natural"]
+    assert sorted(c["eval_env"] for c in fig_10) == ["sim", "target"]
+    # every policy is sim_sim_scaling's: same training, same task
+    scaling = _plan("paper/sim_sim_scaling.yaml").tasks
+    assert all(c.tasks["train"] in scaling for c in plan.cells)
+
+
+def test_one_hot_has_the_dataset_without_either_gap() -> None:
+    plan = _plan("paper/one_hot.yaml")
+    settings = Counter(repr(sorted(c.coords["sim_shifts"].items())) for c in plan.cells)
+    neither = repr(sorted({"physics": "target", "visual": "target"}.items()))
+    assert settings[neither] == 2 * 2 * 2 * 3  # both strategies, every |D_T|, |D_S| and α
+    assert {c.coords["strategy"] for c in plan.cells
+            if repr(sorted(c.coords["sim_shifts"].items())) == neither} == {"vanilla", "one_hot"}
+    assert len(settings) == 4
+
+
+def test_cfg_has_a_vanilla_arm_at_every_alpha() -> None:
+    plan = _plan("paper/cfg.yaml")
+    vanilla = [c.coords for c in plan.cells if c.coords["strategy"] == "vanilla"]
+    assert sorted(c["alpha_label"] for c in vanilla) == ["0.25", "0.5", "natural"]
+    assert all(c["cfg_weight"] is None for c in vanilla)
+    weights = {c.coords["cfg_weight"] for c in plan.cells if c.coords["strategy"] == "cfg"}
+    assert weights == {0, 0.25, 0.5, 1, 2}
+    scaling = _plan("paper/sim_sim_scaling.yaml").tasks
+    assert all(c.tasks["train"] in scaling for c in plan.cells
+               if c.coords["strategy"] == "vanilla")
+
+
+def test_finetuning_alpha_grid_has_sim_sim_alpha_0_1() -> None:
+    plan = _plan("paper/finetuning.yaml")
+    labels = {c.coords["alpha_label"] for c in plan.cells}
+    assert labels == {"0", "natural", "0.1", "0.25", "0.5", "0.75"}
+    assert all("finetune" in c.tasks for c in plan.cells if c.coords["alpha_label"] == "0.1")
+    scaling = _plan("paper/sim_sim_scaling.yaml").tasks
+    assert all(c.tasks["train"] in scaling for c in plan.cells)
+
+
+def test_real_world_finetuning_grid() -> None:
+    plan = _plan("paper/real_world_finetuning.yaml")
+    grid = {(c.coords["target_demos"], c.coords["sim_demos"], c.coords["alpha_label"])
+            for c in plan.cells}
+    assert grid == {(t, s, a) for t in (10, 50) for s in (500, 2000)
+                    for a in ("0", "natural", "0.25", "0.5", "0.75")}
+    assert all("finetune" in c.tasks for c in plan.cells)
+    variants = Counter(c.coords["finetune_variant"] for c in plan.cells)
+    assert variants == {"sim_only": 4, "cotrain": 16}
+    finetunes = [t for t in plan.tasks.values() if t.kind == "finetune"]
+    assert {t.params["lr"] for t in finetunes} == {1.0e-5}  # the real-world lr ÷ 10
+    # pretrained and cotrained policies are real_world_cotraining's
+    cotraining = _plan("paper/real_world_cotraining.yaml").tasks
+    assert all(c.tasks["train"] in cotraining for c in plan.cells)
+
+
+def test_shift_alpha_grid_reaches_0_75() -> None:
+    plan = _plan("paper/distribution_shifts.yaml")
+    labels = Counter(c.coords["alpha_label"] for c in plan.cells)
+    assert labels == {a: 19 for a in ("natural", "0.1", "0.25", "0.5", "0.75")}
+
+
+def test_paper_recipes_train_and_evaluate_on_gpus() -> None:
+    for name in (n for n in EXPECTED if n.startswith("paper/")):
+        plan = _plan(name)
+        devices = {(t.kind, t.params["device"]) for t in plan.tasks.values()
+                   if t.kind in ("train", "finetune", "eval")}
+        assert devices and all(device == "cuda" for _, device in devices), (name, devices)
