@@ -22,6 +22,23 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+def _print_version(value: bool) -> None:
+    if value:
+        import platform
+
+        from cotrainctl import __version__
+
+        typer.echo(f"cotrainctl {__version__} (Python {platform.python_version()})")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True,
+        help="Print cotrainctl's version and exit.")) -> None:
+    """Declarative experiments for sim-and-real cotraining of diffusion policies."""
+
+
 #: one module per verb (or group of verbs); order is the order of --help
 COMMAND_MODULES: list[str] = [
     "run",

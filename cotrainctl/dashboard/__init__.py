@@ -12,7 +12,23 @@ read-only sessions on a connection that SQLite itself keeps read-only (``query_o
 - :mod:`cotrainctl.dashboard.server`: running it under uvicorn until Ctrl-C.
 """
 
-from cotrainctl.dashboard.app import create_app
-from cotrainctl.dashboard.config import DashboardConfig
+from __future__ import annotations
+
+from typing import Any
 
 __all__ = ["DashboardConfig", "create_app"]
+
+
+def __getattr__(name: str) -> Any:
+    """``create_app`` and ``DashboardConfig`` on first use: the command line imports
+    :mod:`cotrainctl.dashboard.config` for its defaults, which must not pull in the app, the
+    store's result queries and SciPy (seconds on every ``--help``)."""
+    if name == "create_app":
+        from cotrainctl.dashboard.app import create_app
+
+        return create_app
+    if name == "DashboardConfig":
+        from cotrainctl.dashboard.config import DashboardConfig
+
+        return DashboardConfig
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -145,7 +145,8 @@ def _read_only_url(database: Path) -> str:
         "once (any command checkpoints the log), or copy the folder somewhere writable")
 
 
-def _sqlite_pragmas(engine: Engine, begin: str, *, writable: bool = True) -> None:
+def _sqlite_pragmas(engine: Engine, begin: str, *, writable: bool = True,
+                    wal: bool = True) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn, _record) -> None:  # type: ignore[no-untyped-def]
         dbapi_conn.isolation_level = None  # we issue BEGIN ourselves
@@ -155,7 +156,8 @@ def _sqlite_pragmas(engine: Engine, begin: str, *, writable: bool = True) -> Non
             cursor.execute("PRAGMA query_only=ON")
             cursor.close()
             return
-        cursor.execute("PRAGMA journal_mode=WAL")
+        if wal:
+            cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute("PRAGMA cache_size=-131072")  # 128 MiB: large plans are index-bound
@@ -293,8 +295,11 @@ class Store:
         if self.is_sqlite and self.read_only is not None:
             _sqlite_pragmas(self.read_engine, "BEGIN", writable=False)
         elif self.is_sqlite:
-            _sqlite_pragmas(self.engine, "BEGIN IMMEDIATE")
-            _sqlite_pragmas(self.read_engine, "BEGIN")
+            # WAL is a property of the file, set when a store is made; an existing database is
+            # not switched (that would rewrite a foreign database's header before the schema
+            # check refuses it)
+            _sqlite_pragmas(self.engine, "BEGIN IMMEDIATE", wal=create)
+            _sqlite_pragmas(self.read_engine, "BEGIN", wal=create)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self._read_sessions = sessionmaker(self.read_engine, expire_on_commit=False)
         if check:

@@ -31,12 +31,7 @@ from cotrainctl.tasks.execute import (
 )
 from cotrainctl.workdir import read_manifest, verify_recorded
 from tests.reliability.helpers import run_plan
-
-
-def _specs() -> tuple[TaskSpec, TaskSpec]:
-    a = TaskSpec("steps", 1, {"steps": 2, "step_s": 0.0, "tag": "a"}, {}, "a")
-    b = TaskSpec("steps", 1, {"steps": 3, "step_s": 0.0, "tag": "b"}, {"x": a.id}, "b")
-    return a, b
+from tests.reliability.test_artifacts import _specs
 
 
 def _attempt_states(store: Store, task: TaskSpec) -> list[str]:

@@ -19,6 +19,7 @@ from cotrainctl.report.section import Section
 from cotrainctl.report.sections.adaptive import compute_section
 from cotrainctl.report.sections.alpha import alpha_curves_section, best_alpha_section
 from cotrainctl.report.sections.behaviour import behaviour_section
+from cotrainctl.report.sections.checkpoints import checkpoint_success_section
 from cotrainctl.report.sections.claims import claims_section
 from cotrainctl.report.sections.comparisons import (
     ablations_section,
@@ -100,6 +101,7 @@ def build_sections(
         ),
         lambda: offline_section(results),
         lambda: training_section(results),
+        lambda: checkpoint_success_section(results),
         lambda: alpha_curves_section(cells),
         lambda: (
             plateaus_section(results, cells)
