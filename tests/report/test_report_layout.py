@@ -11,7 +11,8 @@ SECTIONS = Path(cotrainctl.report.sections.__file__).parent
 ANALYSIS = Path(cotrainctl.analysis.__file__).parent
 #: section modules with no analysis module of their own: shared helpers, and sections that
 #: show the sweep's records (counts, the training runs, failures, the environment, the recipe)
-REPORT_ONLY = {"common", "overview", "training", "failures", "reproducibility", "recipe"}
+REPORT_ONLY = {"common", "overview", "training", "checkpoints", "failures", "reproducibility",
+               "recipe"}
 
 
 def test_every_section_module_mirrors_an_analysis_module() -> None:
