@@ -21,7 +21,7 @@ from cotrainctl.store.models import AttemptModel, TaskModel
 from tests.runners.test_coordinator import _check_all_done_once, _coordinator
 
 KILLS = 20
-N, STEPS, STEP_S = 10, 40, 0.05
+N, STEPS, STEP_S = 10, 80, 0.05
 
 
 @pytest.mark.slow
