@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 STORE ?= store
 
-.PHONY: install quickstart test test-slow lint bench docs clean-store
+.PHONY: install quickstart test test-slow test-hour lint bench docs clean-store
 
 install: .venv/.installed
 
@@ -21,7 +21,11 @@ test: install
 
 ## The long checks (minutes each): real domain tasks end to end.
 test-slow: install
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m 'slow and not hour'
+
+## The pixel learning check (about 40 minutes on 2 cores).
+test-hour: install
+	$(PY) -m pytest -q -m hour
 
 lint: install
 	.venv/bin/ruff check cotrainctl tests bench

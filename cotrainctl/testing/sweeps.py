@@ -132,6 +132,11 @@ class _Builder:
     def _set_metrics(policy: PolicyResult, loss: float, mse: float) -> None:
         steps = CHECKPOINT_STEPS
         policy.test_loss, policy.action_mse = loss, mse
+        # success at every checkpoint, rising to the chosen (last) one's; no random draw
+        policy.per_checkpoint = {
+            str(s): {"n": policy.n_trials,
+                     "successes": round(policy.n_success * (i + 1) / len(steps))}
+            for i, s in enumerate(steps)}
         policy.test_loss_curve = {s: loss * (1 + 0.4 * (3 - i) / 4) for i, s in enumerate(steps)}
         policy.action_mse_curve = {s: mse * (1 + 0.6 * (3 - i) / 4) for i, s in enumerate(steps)}
         # window SEs and the stand-still baseline, as training records them; no random draw, so

@@ -1,5 +1,5 @@
 """The learning checks, end to end (``-m slow``: the state check, about 15 minutes on 2 CPU
-cores; ``-m hour``: the pixel check, about 70).
+cores; ``-m hour``: the pixel check, about 40).
 
 Runs ``recipes/checks/state_learning.yaml`` through ``cotrainctl run`` on a fresh store —
 planner demos in sim, a state diffusion policy, 50 evaluation trials in sim with the paper's
@@ -41,9 +41,9 @@ def test_a_state_policy_learns_the_task_in_sim(tmp_path) -> None:
 @pytest.mark.slow
 @pytest.mark.hour
 def test_a_pixel_policy_learns_the_task_in_sim(tmp_path) -> None:
-    """The pixel check (``-m hour``: about 70 minutes on 2 CPU cores; not in CI's slow step,
-    which it would not fit): camera images and the pusher pose, >= 80 % over 50 trials at the
-    best of five checkpoints, training within the bar."""
+    """The pixel check (``-m hour``: about 40 minutes on 2 CPU cores, more on a loaded
+    machine; not in CI's slow step): camera images and the pusher pose, >= 80 % over 50 trials
+    at the best of four checkpoints, training within the bar."""
     bench = _bench()
     code, _ = bench.run_recipe(bench.PIXEL_CHECK, tmp_path / "store", [])
     assert code == 0

@@ -22,6 +22,7 @@ SECTION_TITLES = [
     "Best α",
     "Offline metrics",
     "Training",
+    "Success per checkpoint",
     "α curves",
     "Plateaus and equivalent target data",
     "Finetuning comparison",

@@ -30,7 +30,7 @@ def test_sections_build_from_random_subsets(synthetic, seed):
         alpha_searches=synthetic.alpha_searches[: rng.integers(0, 3)],
     )
     sections = build_sections(results, n_bootstrap=20)
-    assert len(sections) == 21  # every section, Compute included
+    assert len(sections) == 22  # every section, Compute included
     for section in sections:
         assert section.tables or section.figures or section.missing or section.id == "recipe"
         for item in section.figures:

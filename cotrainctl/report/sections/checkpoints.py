@@ -11,7 +11,7 @@ from cotrainctl.analysis.table import Table
 from cotrainctl.report.section import FigureItem, Section
 from cotrainctl.report.sections.common import _eval_name
 
-#: at most this many policies get a curve in the figure (the table lists every one)
+#: at most this many evaluations get rows and a curve (``cotrainctl results`` has them all)
 MAX_CURVES = 12
 
 
@@ -47,8 +47,12 @@ def checkpoint_success_section(results: SweepResults) -> Section:
         section.missing.append("no evaluation ran two or more checkpoints (eval.checkpoints: "
                                "all with prune: none evaluates every one)")
         return section
+    shown = curves[:MAX_CURVES]
+    if len(curves) > len(shown):
+        section.text.append(f"The first {len(shown)} of {len(curves)} such evaluations; "
+                            "`cotrainctl results` has every checkpoint of every one.")
     table_rows = []
-    for policy, rows in curves:
+    for policy, rows in shown:
         for step, successes, n in rows:
             rate = successes / n
             table_rows.append([_label(policy), step, f"{successes}/{n}", f"{rate:.3f}",
@@ -62,7 +66,7 @@ def checkpoint_success_section(results: SweepResults) -> Section:
 
     figure = figures.new_figure(width=5.2, height=3.4)
     axis = figure.subplots()
-    for policy, rows in curves[:MAX_CURVES]:
+    for policy, rows in shown:
         steps = [r[0] for r in rows]
         rates = [r[1] / r[2] for r in rows]
         errors = [math.sqrt(p * (1 - p) / r[2]) for p, r in zip(rates, rows, strict=True)]
