@@ -220,6 +220,12 @@ class _ChunkPolicyConfig(ABC):
         return 2 if self.strategy.uses_domain_code else 0
 
     @property
+    def uses_slider_aux(self) -> bool:
+        """True when training regresses the slider pose from the image features (a config
+        without ``slider_aux_weight``, ACT's, never does)."""
+        return float(getattr(self, "slider_aux_weight", 0.0)) > 0
+
+    @property
     def uses_state(self) -> bool:
         """True when the policy observes the slider pose instead of camera images."""
         return self.observations == "state"
@@ -426,10 +432,6 @@ class PolicyConfig(_ChunkPolicyConfig):
         self.strategy.validate()
         return self
 
-    @property
-    def uses_slider_aux(self) -> bool:
-        """True when training regresses the slider pose from the image features."""
-        return self.slider_aux_weight > 0
 
 
 def crop_for(image_size: int) -> int:

@@ -37,8 +37,14 @@ NORMALIZED_FIELDS: tuple[str, ...] = ("state", "target", "action")
 
 def normalized_fields(config: Any) -> tuple[str, ...]:
     """The fields a policy's normalizer must cover (``slider_state`` for state policies)."""
-    slider = config.uses_state or getattr(config, "uses_slider_aux", False)
-    return (*NORMALIZED_FIELDS, "slider_state") if slider else NORMALIZED_FIELDS
+    return (*NORMALIZED_FIELDS, "slider_state") if needs_slider_state(config) \
+        else NORMALIZED_FIELDS
+
+
+def needs_slider_state(config: Any) -> bool:
+    """True when training reads the recorded slider pose: as an observation (``state``) or as
+    the auxiliary loss's target. A registered policy class's config need declare neither."""
+    return bool(config.uses_state or getattr(config, "uses_slider_aux", False))
 
 Batch = Mapping[str, torch.Tensor]
 

@@ -34,7 +34,7 @@ from cotrainctl.data.sequence import LOWDIM_TRAIN_KEYS, SequenceSampler, WindowD
 from cotrainctl.policy import tuning
 from cotrainctl.policy.base import Policy, PolicyConfigLike
 from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN
-from cotrainctl.policy.model import normalized_fields
+from cotrainctl.policy.model import needs_slider_state, normalized_fields
 from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import (
     CheckpointContents,
@@ -108,8 +108,7 @@ class TrainResult:
 
 def data_keys(config: PolicyConfigLike) -> list[str]:
     """Dataset fields a policy trains on."""
-    slider = (["slider_state"] if config.uses_state or getattr(config, "uses_slider_aux", False)
-              else [])
+    slider = ["slider_state"] if needs_slider_state(config) else []
     return [*LOWDIM_TRAIN_KEYS, *slider, *config.cameras]
 
 
