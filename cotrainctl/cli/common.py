@@ -1,20 +1,151 @@
-"""What every command shares: consoles, error handling, exit codes."""
+"""What every command shares: consoles, JSON output, logging, error handling, exit codes."""
 
 from __future__ import annotations
 
+import json
+import logging
 import os
 import signal
 import sys
 from typing import Any
 
-from rich.console import Console
+from rich.console import Console, Group
 from rich.markup import escape
+from rich.measure import Measurement
+from rich.table import Table
 
 from cotrainctl.errors import EXIT_STORE_UNAVAILABLE, CotrainError
 
+
+class CliConsole(Console):
+    """A console that stays readable off a terminal (``| tee log``, ``| less``, a file).
+
+    On a terminal, tables fit the window as usual. Elsewhere a table is printed at its natural
+    width (the width its cells need), so no cell is cut to ``…`` or wrapped at 80 columns;
+    other output keeps the console's width (``$COLUMNS`` if set, else 80), and lines are never
+    wrapped (``soft_wrap``). A closed pipe (``| head``) raises :class:`BrokenPipeError` for
+    :func:`cotrainctl.cli.app.main` to end quietly.
+    """
+
+    #: no table is printed wider than this, whatever its cells hold
+    MAX_TABLE_WIDTH = 100_000
+
+    def _natural_width(self, objects: Any) -> int:
+        """The widest natural width of the tables among ``objects`` (and in their groups)."""
+        options = self.options.update_width(self.MAX_TABLE_WIDTH)
+        widths = [0]
+        for item in objects:
+            if isinstance(item, Table):
+                widths.append(Measurement.get(self, options, item).maximum)
+            elif isinstance(item, Group):
+                widths.append(self._natural_width(item.renderables))
+        return max(widths)
+
+    def print(self, *objects: Any, **kwargs: Any) -> None:
+        wide = 0 if self.is_terminal or kwargs.get("width") else self._natural_width(objects)
+        if wide <= self.width:
+            super().print(*objects, **kwargs)
+            return
+        with self._lock:  # the width of this one print only
+            saved = self._width
+            self._width = wide
+            try:
+                super().print(*objects, **kwargs)
+            finally:
+                self._width = saved
+
+    def on_broken_pipe(self) -> None:
+        self.quiet = True
+        raise BrokenPipeError(32, "Broken pipe")
+
+
 #: data goes to stdout, diagnostics to stderr
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
+out = CliConsole(soft_wrap=True)
+err = CliConsole(stderr=True, soft_wrap=True)
+
+
+def print_json(data: Any) -> None:
+    """Print one JSON document on stdout (indented, with colours only on a terminal).
+
+    What ``--json`` prints: plain numbers, strings, lists and objects, never console markup.
+    """
+    text = json.dumps(_finite(data), indent=2, ensure_ascii=False, allow_nan=False)
+    if out.is_terminal:
+        out.print_json(text)
+    else:
+        out.file.write(text + "\n")
+        out.file.flush()
+
+
+def _finite(data: Any) -> Any:
+    """``data`` with NaN and infinite floats as null (JSON has no such numbers)."""
+    if isinstance(data, float):
+        return data if data == data and data not in (float("inf"), float("-inf")) else None
+    if isinstance(data, dict):
+        return {str(key): _finite(value) for key, value in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [_finite(value) for value in data]
+    return data
+
+
+# -- logging ----------------------------------------------------------------------------------
+LOG_LEVELS = ("debug", "info", "warning", "error")
+#: the level when neither --log-level, -v nor $COTRAINCTL_LOG_LEVEL says one
+DEFAULT_LOG_LEVEL = "warning"
+LOG_ENV = "COTRAINCTL_LOG_LEVEL"
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever ``sys.stderr`` is at the time of each record (not at creation)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+
+    @property  # type: ignore[override]
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: Any) -> None:
+        pass
+
+
+def log_level(level: str | None, verbose: int = 0) -> str:
+    """The level to log at: ``level`` (--log-level), else one step down per ``-v`` from the
+    default, else ``$COTRAINCTL_LOG_LEVEL``, else warning."""
+    if level is None and verbose:
+        return LOG_LEVELS[max(0, LOG_LEVELS.index(DEFAULT_LOG_LEVEL) - verbose)]
+    chosen = (level or os.environ.get(LOG_ENV) or DEFAULT_LOG_LEVEL).strip().lower()
+    if chosen not in LOG_LEVELS:
+        from cotrainctl.errors import UsageError
+
+        where = "--log-level" if level else f"${LOG_ENV}"
+        raise UsageError(f"<command line>: {where} must be one of {', '.join(LOG_LEVELS)}, "
+                         f"got '{chosen}'")
+    return chosen
+
+
+def configure_logging(level: str, log_file: str | os.PathLike[str] | None = None) -> None:
+    """Send the ``cotrainctl`` loggers' records at ``level`` and above to stderr (and to
+    ``log_file``, appended), one line each: time, level, logger, message.
+
+    Calling it again replaces the handlers it installed before. Records still propagate, so
+    a program that configured the root logger itself sees them too.
+    """
+    logger = logging.getLogger("cotrainctl")
+    for handler in [h for h in logger.handlers if getattr(h, "_cotrainctl_cli", False)]:
+        logger.removeHandler(handler)
+        handler.close()
+    handlers: list[logging.Handler] = [_StderrHandler()]
+    if log_file is not None:
+        handlers.append(logging.FileHandler(log_file, encoding="utf-8"))
+    for handler in handlers:
+        handler.setFormatter(logging.Formatter(LOG_FORMAT))
+        handler._cotrainctl_cli = True  # type: ignore[attr-defined]
+        logger.addHandler(handler)
+    # the default leaves the level to the root logger's (warning unless a program set it)
+    logger.setLevel(logging.NOTSET if level == DEFAULT_LOG_LEVEL else level.upper())
 
 EXIT_OK, EXIT_TASK_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: ``cotrainctl verify``: some published output does not match its checksums
@@ -47,6 +178,12 @@ def _store_fault_exit(exc: BaseException) -> int | None:
     return EXIT_STORE_UNAVAILABLE
 
 
+def _stdout_closed_by_reader() -> bool:
+    """Whether click ended the command because stdout's reader went away: on a broken pipe it
+    wraps ``sys.stdout`` in a ``PacifyFlushWrapper`` and exits 1."""
+    return type(sys.stdout).__name__ == "PacifyFlushWrapper"
+
+
 def handle_errors(app: Any) -> int:
     """Run the typer app; turn project errors into a message and an exit code."""
     if "--debug" in sys.argv:
@@ -63,6 +200,8 @@ def handle_errors(app: Any) -> int:
     except KeyboardInterrupt:
         err.print("interrupted")
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of stdout went away (| head): cli.app.main ends
+        raise
     except OSError as exc:  # a full or read-only disk under the store or a report folder
         if debug_enabled():
             raise
@@ -71,6 +210,8 @@ def handle_errors(app: Any) -> int:
             raise
         return code
     except SystemExit as exc:
+        if _stdout_closed_by_reader():
+            raise BrokenPipeError(32, "Broken pipe") from None
         return int(exc.code or 0)
     except Exception as exc:  # click usage errors and the like
         import click

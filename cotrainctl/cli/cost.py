@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from cotrainctl.cli.common import out
+from cotrainctl.cli.common import out, print_json
 from cotrainctl.cli.run import OverridesArg, RecipeArg, StoreOpt, plan_recipe
 from cotrainctl.errors import UsageError
 from cotrainctl.plan.builder import Plan
@@ -70,6 +70,40 @@ def plan_forecast(plan: Plan, store: str | None, runner: Path | None) -> tuple[F
     return forecast(plan, done, rates, capacity, overrides), source
 
 
+#: the keys of ``cost --json`` (documented in the command's help)
+COST_JSON_HELP = (
+    "Print one JSON object instead: remaining (tasks), cpu_hours, gpu_hours, wall_s, "
+    "capacity {cpus, gpus}, source (what the speeds were fitted on), and rows, one per kind: "
+    "kind, remaining, done, median_s (seconds a remaining task takes, median), measured "
+    "(remaining tasks with a measured speed), cpu_hours, gpu_hours.")
+
+
+def forecast_json(result: Forecast, source: str) -> dict[str, object]:
+    """The forecast as plain numbers and strings (``cost --json``)."""
+    return {
+        "remaining": result.remaining,
+        "cpu_hours": result.cpu_hours,
+        "gpu_hours": result.gpu_hours,
+        "wall_s": result.wall_s,
+        "capacity": {"cpus": result.capacity.cpus, "gpus": result.capacity.gpus},
+        "source": source,
+        "rows": [{"kind": row.kind, "remaining": row.remaining, "done": row.done,
+                  "median_s": row.median_s, "measured": row.measured,
+                  "cpu_hours": row.cpu_hours, "gpu_hours": row.gpu_hours}
+                 for row in result.rows],
+    }
+
+
+def _check_gpu_slots(result: Forecast) -> None:
+    if result.gpu_hours > 0 and result.capacity.gpus == 0:
+        kinds = ", ".join(row.kind for row in result.rows if row.gpu_hours > 0)
+        raise UsageError(
+            f"<command line>: this recipe's {kinds} tasks ask for a GPU (train.device / "
+            "eval.device: cuda) and the runner has no GPU slots, so they cannot run there; "
+            "give a runner with GPUs (--runner runners/slurm.yaml on a cluster) or run on the "
+            "CPU with train.device=cpu eval.device=cpu")
+
+
 def print_forecast(result: Forecast, source: str) -> None:
     table = Table("kind", "left", "done", "each (median)", "measured", "CPU-h", "GPU-h",
                   title="cost forecast", title_justify="left")
@@ -87,25 +121,27 @@ def print_forecast(result: Forecast, source: str) -> None:
               f"{slots}", markup=False, highlight=False)
     out.print(f"({source}; 'measured' counts the remaining tasks whose speed the store has "
               "measured, the rest use the kind's prior)", markup=False, highlight=False)
-    if result.gpu_hours > 0 and result.capacity.gpus == 0:
-        kinds = ", ".join(row.kind for row in result.rows if row.gpu_hours > 0)
-        raise UsageError(
-            f"<command line>: this recipe's {kinds} tasks ask for a GPU (train.device / "
-            "eval.device: cuda) and the runner has no GPU slots, so they cannot run there; "
-            "give a runner with GPUs (--runner runners/slurm.yaml on a cluster) or run on the "
-            "CPU with train.device=cpu eval.device=cpu")
+    _check_gpu_slots(result)
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def cost(recipe: RecipeArg, overrides: OverridesArg = None, runner: RunnerOpt = None,
-             store: StoreOpt = None) -> None:
+             store: StoreOpt = None,
+             as_json: Annotated[bool, typer.Option("--json", help=COST_JSON_HELP)] = False,
+             ) -> None:
         """Forecast what a recipe still costs: CPU- and GPU-hours per kind and the wall time.
 
         Task speeds are fitted from the tasks this store already finished (per kind and per
         preset, observations, device, …); kinds or settings it has not run yet use priors.
         Tasks the store holds as succeeded cost nothing. Reads the store, never changes it.
+        Exit code 2 when GPU tasks meet a runner without GPU slots (with --json: after the
+        document).
         """
         plan = plan_recipe(load_recipe(recipe, overrides or []))
         result, source = plan_forecast(plan, store, runner)
+        if as_json:
+            print_json(forecast_json(result, source))
+            _check_gpu_slots(result)
+            return
         print_forecast(result, source)

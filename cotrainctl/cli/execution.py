@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
@@ -15,6 +16,8 @@ from cotrainctl.cli.common import err
 from cotrainctl.recipe.loader import LoadedRecipe
 from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.store.models import TaskState
+
+log = logging.getLogger(__name__)
 
 
 class RunDisplay(SweepProgress):
@@ -50,6 +53,8 @@ class RunDisplay(SweepProgress):
         """Print what runs and start drawing."""
         err.print(f"sweep [bold]{start.name}[/]: {start.cells} cells, {start.tasks} tasks "
                   f"({start.new_tasks} new) in {start.store_url}")
+        log.info("planned sweep %s: %d cells, %d tasks (%d new) in %s", start.name,
+                 start.cells, start.tasks, start.new_tasks, start.store_url)
         self.progress.update(self.overall, total=start.tasks)
         self.__enter__()
 
@@ -117,3 +122,4 @@ def print_outcome(outcome: SweepOutcome) -> None:
                   f"{outcome.name} --state failed")
     else:
         err.print(f"[green]done[/]: {summary}. Next: cotrainctl report {outcome.name}")
+    log.info("sweep %s ended with exit code %d: %s", outcome.name, outcome.exit_code, summary)

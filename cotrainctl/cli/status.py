@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +14,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
-from cotrainctl.cli.common import EXIT_CORRUPT, EXIT_INTERRUPTED, err, out
+from cotrainctl.cli.common import EXIT_CORRUPT, EXIT_INTERRUPTED, err, out, print_json
 from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
 from cotrainctl.store.models import TaskState
@@ -255,7 +254,12 @@ def register(app: typer.Typer) -> None:
                state: Annotated[str | None, typer.Option(
                    "--state", help=f"Only list tasks in this state ({', '.join(TaskState.ALL)}).")]
                = None,
-               json_out: Annotated[bool, typer.Option("--json", help="Machine-readable output.")]
+               json_out: Annotated[bool, typer.Option("--json", help=(
+                   "Print one JSON list instead, an object per sweep: name, counts "
+                   "{kind: {state: n}}, totals {state: n}, running [{id, kind, label, attempt, "
+                   "started_at, heartbeat_at, progress, external_id, external_state, runner}], "
+                   "failed [{id, kind, label, attempts, error}], updated_at, tags, note "
+                   "(times: Unix seconds)."))]
                = False,
                watch: Annotated[bool, typer.Option(
                    "--watch", help="Refresh until the sweep's tasks are all finished "
@@ -286,7 +290,7 @@ def register(app: typer.Typer) -> None:
             sweeps = [find_sweep(session, sweep)] if sweep else all_sweeps(session)
             statuses = [sweep_status(session, s, state=state) for s in sweeps]
         if json_out:
-            out.print_json(json.dumps([s.to_json() for s in statuses]))
+            print_json([s.to_json() for s in statuses])
             return
         if not statuses:
             out.print("no sweeps in the store yet; start one with: cotrainctl run RECIPE")
@@ -376,7 +380,12 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def verify(sweep: Annotated[str | None, typer.Argument(
                    help="Sweep name (default: the whole store).")] = None,
-               store: StoreOpt = None) -> None:
+               store: StoreOpt = None,
+               as_json: Annotated[bool, typer.Option("--json", help=(
+                   "Print one JSON object instead: sweep (null: the whole store), checked "
+                   "(succeeded tasks verified), corrupt [{id, kind, label, problems [text], "
+                   "retry (the command that re-makes it)}]. The exit code is the same."))]
+               = False) -> None:
         """Check every succeeded task's outputs against their checksums.
 
         The database itself gets SQLite's full integrity check first, whatever its size.
@@ -393,6 +402,14 @@ def register(app: typer.Typer) -> None:
             ids = sweep_task_ids(session, find_sweep(session, sweep).id) if sweep else None
             checked, corrupt = verify_tasks(session, db.layout, ids)
         where = f"sweep {sweep}" if sweep else "the store"
+        if as_json:
+            print_json({"sweep": sweep, "checked": checked, "corrupt": [
+                {"id": task.id, "kind": task.kind, "label": task.label,
+                 "problems": list(task.problems),
+                 "retry": f"cotrainctl retry --force {task.id[:12]}"} for task in corrupt]})
+            if corrupt:
+                raise typer.Exit(EXIT_CORRUPT)
+            return
         if not corrupt:
             out.print(f"{checked} succeeded task(s) of {where} verified: all intact",
                       markup=False, highlight=False)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated
 
 import typer
 from rich.markup import escape
 
-from cotrainctl.cli.common import err, out
+from cotrainctl.cli.common import err, out, print_json
 from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
 
@@ -45,12 +44,22 @@ def init(store: StoreOpt = None) -> None:
 
 
 @store_app.command()
-def info(store: StoreOpt = None) -> None:
+def info(store: StoreOpt = None,
+         as_json: Annotated[bool, typer.Option("--json", help=(
+             "Print one JSON object instead: database (URL, password hidden), schema "
+             "(revision), read_only (why it cannot be written, or null), artifacts, work, logs, "
+             "reports (absolute folders)."))] = False) -> None:
     """Where the store keeps its database, artifacts, work folders, logs and reports."""
-    from cotrainctl.store.db import Store
+    from cotrainctl.store.db import Store, display_url
 
     db = Store.open(store, create=False)
     layout = db.layout
+    if as_json:
+        print_json({"database": display_url(db.url), "schema": db.current_revision(),
+                    "read_only": db.read_only,
+                    **{name: str(getattr(layout, name).resolve())
+                       for name in ("artifacts", "work", "logs", "reports")}})
+        return
     out.print(f"database   {db.url} (schema {db.current_revision()})")
     for name in ("artifacts", "work", "logs", "reports"):
         out.print(f"{name:<10} {getattr(layout, name)}")
@@ -58,7 +67,10 @@ def info(store: StoreOpt = None) -> None:
 
 @store_app.command()
 def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = None,
-       as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead.")] = False,
+       as_json: Annotated[bool, typer.Option("--json", help=(
+           "Print one JSON object instead (sizes in bytes): totals {artifacts, work, logs, "
+           "reports, leftovers, database}, by_kind {kind: {tasks, artifacts, work, logs}}, "
+           "sweeps [{name, tasks, artifacts, work, logs, reports, shared, total}]."))] = False,
        store: StoreOpt = None) -> None:
     """Disk space by kind and by sweep: published artifacts, work folders, logs, reports."""
     from rich.table import Table
@@ -70,7 +82,7 @@ def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = N
     with db.session(readonly=True) as session:
         usage = disk_usage(session, db, sweep)
     if as_json:
-        out.print_json(json.dumps(usage.to_json()))
+        print_json(usage.to_json())
         return
     kinds = Table(title="by kind" + (f" (sweep {escape(sweep)})" if sweep else ""))
     for column in ("kind", "tasks", "artifacts", "work", "logs"):
@@ -99,7 +111,11 @@ def gc(keep: Annotated[str | None, typer.Option(
            "--i-know-the-store-is-empty",
            help="Act although the database has no sweeps while the folder holds outputs.")]
        = False,
-       store: StoreOpt = None) -> None:
+       store: StoreOpt = None,
+       as_json: Annotated[bool, typer.Option("--json", help=(
+           "Print one JSON object instead: dry_run, bytes (what the plan frees), reasons "
+           "[{reason, count, bytes}], prunes [{task, kind, checkpoints, kept}], notes [text]; "
+           "with --yes also freed (bytes), removed, skipped [text]."))] = False) -> None:
     """Reclaim space: work folders of published tasks, leftovers, unchosen checkpoints.
 
     A dry run by default: prints what would go and how many bytes it frees; --yes removes it.
@@ -121,6 +137,9 @@ def gc(keep: Annotated[str | None, typer.Option(
         db.require_writable("store gc --yes")
     with db.session(readonly=True) as session:
         plan = plan_gc(session, db.layout, keep_chosen=keep == "chosen")
+    if as_json:
+        _gc_json(db, plan, yes)
+        return
     for reason, (count, size) in plan.by_reason().items():
         out.print(f"{count:>6} {reason}: {human_bytes(size)}", highlight=False)
     for prune in plan.prunes:
@@ -140,6 +159,25 @@ def gc(keep: Annotated[str | None, typer.Option(
         err.print(f"[yellow]skipped[/] {escape(skipped)}")
     out.print(f"freed {human_bytes(result.freed)} ({result.freed} bytes) in {result.removed} "
               "removals", highlight=False)
+
+
+def _gc_json(db, plan, yes: bool) -> None:  # type: ignore[no-untyped-def]
+    """``store gc --json``: the plan (and with ``yes`` what was removed) as one document."""
+    from cotrainctl.store.lifecycle import apply_gc
+
+    document: dict[str, object] = {
+        "dry_run": not yes, "bytes": plan.bytes,
+        "reasons": [{"reason": reason, "count": count, "bytes": size}
+                    for reason, (count, size) in plan.by_reason().items()],
+        "prunes": [{"task": prune.task_id, "kind": prune.kind,
+                    "checkpoints": list(prune.checkpoints), "kept": list(prune.kept)}
+                   for prune in plan.prunes],
+        "notes": list(plan.notes)}
+    if yes:
+        result = apply_gc(db, plan)
+        document.update(freed=result.freed, removed=result.removed,
+                        skipped=list(result.skipped))
+    print_json(document)
 
 
 def register(app: typer.Typer) -> None:

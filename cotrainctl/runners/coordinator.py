@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import logging
 import os
 import signal
 import socket
@@ -81,6 +82,11 @@ MAX_REMAKES = 3
 #: the longest a failed task waits for its retry, whatever the backoff and the failures (a
 #: recipe caps retry_backoff_s too; a sweep recorded before may hold any number)
 MAX_BACKOFF_S = 86_400.0
+
+#: operators raise it with ``cotrainctl --log-level info|debug``: every note at info (task
+#: started, succeeded, will retry, failed, lease lost, store unavailable), claims and leases
+#: at debug
+log = logging.getLogger(__name__)
 
 @dataclass
 class _Task(TaskRow):
@@ -362,6 +368,9 @@ class Coordinator:
     def run(self) -> RunOutcome:
         self._load()
         self._todo = self._schedule_order()
+        log.info("coordinating %d task(s) on the %s runner (%s) as %s", len(self.tasks),
+                 self.runner.name, f"{self._capacity.cpus} cpus, {self._capacity.gpus} gpus",
+                 self.owner)
         previous = signal.getsignal(signal.SIGTERM)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
@@ -382,9 +391,11 @@ class Coordinator:
                     break
                 if not changed:
                     self.runner.wait(self.poll_s)
+            log.info("coordinator done: %s", _counts_text(self.counts()))
             return RunOutcome(self.counts())
         except KeyboardInterrupt:
             self._interrupt()
+            log.info("coordinator interrupted: %s", _counts_text(self.counts()))
             return RunOutcome(self.counts(), interrupted=True)
         finally:
             self._flush_notes()
@@ -557,6 +568,8 @@ class Coordinator:
                                      dead_owner=dead_owner):
                 continue
             task.lease_epoch += 1
+            log.debug("claimed %s %s (epoch %d, lease until %.0f)", task.kind, task.id[:12],
+                      task.lease_epoch, expires)
             followed = self._reattach(session, task, previous) if previous is not None \
                 else None
             if followed is None:
@@ -871,6 +884,7 @@ class Coordinator:
         held = [(task_id, active.epoch) for task_id, active in self.active.items()]
         with self.store.session() as session:
             if self.leases.renew(session, held, now + self.lease_s) == len(held):
+                log.debug("renewed %d lease(s) until %.0f", len(held), now + self.lease_s)
                 return
             ours = held_leases(session, self.owner, held)
         self._lost([task_id for task_id, _ in held if task_id not in ours])
@@ -903,6 +917,7 @@ class Coordinator:
         repeat = held is not None and held[0] == message and (
             key is not None or self._last_note == message)
         self._last_note = message
+        log.log(logging.DEBUG if repeat else logging.INFO, "%s", message)
         if repeat:
             assert held is not None
             held[1] += 1
@@ -935,6 +950,10 @@ class Coordinator:
             if progress is not None:
                 result[task_id] = progress
         return result
+
+
+def _counts_text(counts: dict[str, int]) -> str:
+    return ", ".join(f"{n} {state}" for state, n in sorted(counts.items())) or "no tasks"
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -20,6 +20,7 @@ recorded folder nor ``--artifacts`` is refused rather than guessed.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -43,6 +44,8 @@ from cotrainctl.workdir import log_name
 
 DEFAULT_STORE = Path("store")
 DB_FILE = "cotrain.db"
+
+log = logging.getLogger(__name__)
 MIGRATIONS = Path(__file__).parent / "migrations"
 BUSY_TIMEOUT_MS = 30_000
 #: the ``settings`` key under which a URL store records where its files live
@@ -276,6 +279,10 @@ class Store:
         self.read_only: str | None = None
         if self._database_file is not None:
             self.read_only = _read_only_reason(self._database_file)
+        log.debug("opening store %s (create=%s, migrate=%s, check=%s)", display_url(url),
+                  create, migrate, check)
+        if self.read_only is not None:
+            log.info("store %s opens read-only: %s", display_url(url), self.read_only)
         if not create:
             pass  # nothing is made: no folder, no file
         elif self.is_sqlite and layout is not None:
@@ -476,6 +483,7 @@ class Store:
         if current is None and migrate:
             if self._layout is None:  # a new URL store without a folder: refused, nothing made
                 self._artifacts_root(record=False)
+            log.info("making a new store at %s (schema %s)", display_url(self.url), head)
             self.upgrade()
             return
         shown = display_url(self.url)
@@ -493,11 +501,13 @@ class Store:
         cfg = self._alembic_config()
         if self._database_file is not None:
             self._database_file.parent.mkdir(parents=True, exist_ok=True)
+        log.info("migrating store %s to schema %s", display_url(self.url), revision)
         with self.engine.begin() as conn:
             if conn.dialect.name == "postgresql":
                 conn.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_SCHEMA_LOCK})")
             cfg.attributes["connection"] = conn
             command.upgrade(cfg, revision)
+        log.debug("store %s migrated", display_url(self.url))
 
     def require_writable(self, command: str) -> None:
         """Raise ReadOnlyStoreError when ``command`` would write a read-only store."""
