@@ -5,6 +5,10 @@
     outcome = run_sweep("recipes/quick.yaml", store="store", overrides=["train.steps=200"])
     print(outcome.counts, outcome.exit_code)
 
+    from cotrainctl.api import results
+
+    frame = results("quick", store="store")    # pandas.DataFrame: `cotrainctl results`' table
+
 :func:`run_sweep` does what ``cotrainctl run`` does — expand and check the recipe, plan it,
 record the plan in the store, run its tasks on the runner a profile names, follow them to the
 end — and returns a :class:`SweepOutcome` instead of printing. The command line is a thin
@@ -21,6 +25,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    import pandas
+
     from cotrainctl.plan.builder import Plan
     from cotrainctl.recipe.loader import LoadedRecipe
     from cotrainctl.recipe.models import Recipe
@@ -273,6 +279,58 @@ def demo_behaviour(db: Store, session: Any, sweep: str) -> dict[str, list[Any]]:
     return curves
 
 
+#: how to get pandas, named when :func:`results` finds it missing
+PANDAS_HINT = "pip install 'cotrainctl[pandas]' (or pip install 'pandas>=2,<3')"
+
+
+def _pandas() -> Any:
+    try:
+        import pandas
+    except ImportError:
+        raise ImportError(f"cotrainctl.api.results returns a pandas DataFrame and pandas is not "
+                          f"installed: {PANDAS_HINT}; without pandas, `cotrainctl results SWEEP "
+                          "-o FILE.csv` writes the same table") from None
+    return pandas
+
+
+def results(sweep: str, *, store: str | Path | Store | None = None) -> pandas.DataFrame:
+    """``cotrainctl results SWEEP`` as a :class:`pandas.DataFrame`, read in this process.
+
+    One row per evaluated policy × checkpoint × evaluation (sim or real), with the same
+    columns, in the same order, as the command's CSV
+    (:func:`cotrainctl.analysis.results.results_rows`): identity (sweep, policy_id, eval_id,
+    eval, checkpoint, step, is_best), the cell (α, |D_T|, |D_S|, strategy, seed, …, the axes
+    as ``axis.<name>``, every ``train.<name>`` / ``eval.<name>`` parameter) and the metrics
+    (n_success, n_trials, success_rate, se = sqrt(p(1−p)/n), action_mse, test_loss and their
+    window SEs). Absent values are NaN in numeric columns and None in the others; lists and
+    dicts are JSON text, as in the CSV.
+
+    Args:
+        sweep: The sweep's name.
+        store: A folder, a database URL or an open :class:`Store` (default ``./store``). The
+            store is only read; one opened here is closed again.
+
+    Raises:
+        ImportError: pandas is not installed (``pip install 'cotrainctl[pandas]'``).
+        NoStoreError: no store there; :class:`UsageError` for an unknown sweep.
+    """
+    pd = _pandas()
+    from cotrainctl.analysis.results import results_columns, results_rows
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.results import load_sweep_results
+
+    db = store if isinstance(store, Store) else Store.open(store, create=False)
+    try:
+        with db.session(readonly=True) as session:
+            loaded = load_sweep_results(session, sweep)
+    finally:
+        if db is not store:
+            db.dispose()
+    rows = results_rows(loaded)
+    columns = results_columns(rows)
+    return pd.DataFrame.from_records(rows, columns=columns)
+
+
 __all__ = ["SweepOutcome", "SweepProgress", "SweepStart", "demo_behaviour", "load", "plan_loaded",
-           "run_sweep"]
+           "results", "run_sweep"]
 

@@ -31,13 +31,22 @@ def standard_error(n_success: int, n_trials: int) -> float:
     return math.sqrt(p * (1.0 - p) / n_trials)
 
 
+def smoothed_rate(n_success: int, n_trials: int) -> float:
+    """The Laplace-smoothed success rate p̃ = (s + 1) / (n + 2) (0.5 without trials).
+
+    The one definition behind :func:`weighting_se`, :func:`rate_variance` and the dashboard's
+    figures.
+    """
+    return (n_success + 1.0) / (n_trials + 2.0)
+
+
 def weighting_se(n_success: int, n_trials: int) -> float:
     """A standard error that is never 0, for weighting: uses p̃ = (s + 1) / (n + 2).
 
     A rate of 0/200 or 200/200 has SE 0 and would get infinite weight in a weighted fit; the
     Laplace-smoothed rate keeps its weight large but finite.
     """
-    p = (n_success + 1.0) / (n_trials + 2.0)
+    p = smoothed_rate(n_success, n_trials)
     return math.sqrt(p * (1.0 - p) / max(n_trials, 1))
 
 
@@ -256,7 +265,7 @@ class Difference:
 
 def rate_variance(n_success: int, n_trials: int) -> float:
     """p̃(1 − p̃) with p̃ = (s + 1)/(n + 2): the per-trial variance used by the separation rule."""
-    smoothed = (n_success + 1.0) / (n_trials + 2.0)
+    smoothed = smoothed_rate(n_success, n_trials)
     return smoothed * (1.0 - smoothed)
 
 

@@ -116,7 +116,11 @@ def results(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
             store: StoreOpt = None) -> None:
     """A study as one table: a row per policy × checkpoint × evaluation with every parameter
     of its cell (α, |D_T|, |D_S|, strategy, seed, preset, steps, …) and its metrics
-    (successes, trials, rate, SE, action MSE, test loss). Load it with pd.read_csv(FILE)."""
+    (successes, trials, rate, SE, action MSE, test loss).
+
+    pandas is optional (cotrainctl's pandas extra, or pip install 'pandas>=2,<3'); with it,
+    pd.read_csv(FILE) loads the CSV, and cotrainctl.api.results(SWEEP, store=STORE) returns
+    the same table as a DataFrame without a file."""
     from cotrainctl.analysis.results import results_columns, results_rows
     from cotrainctl.store.db import Store
     from cotrainctl.store.results import load_sweep_results

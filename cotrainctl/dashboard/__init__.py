@@ -6,7 +6,7 @@ read-only sessions on a connection that SQLite itself keeps read-only (``query_o
 
 - :mod:`cotrainctl.dashboard.config`: the typed settings and the bind rule (loopback, or a token).
 - :mod:`cotrainctl.dashboard.queries`: aggregate SQL views (GROUP BY) the pages render.
-- :mod:`cotrainctl.dashboard.svg`: line charts as inline SVG.
+- :mod:`cotrainctl.dashboard.svg`: line charts and parallel coordinates as inline SVG.
 - :mod:`cotrainctl.dashboard.templates`: the pages' Jinja2 templates, CSS and JS.
 - :mod:`cotrainctl.dashboard.app`: the Starlette app (routes, token check, artifact serving).
 - :mod:`cotrainctl.dashboard.server`: running it under uvicorn until Ctrl-C.

@@ -6,9 +6,14 @@ Routes (all ``GET``; nothing here writes to the store):
 ``/``                              sweeps: counts by state and kind, progress, ETA, failures
 ``/sweeps/<name>``                 the cell grid (state / success), running tasks
 ``/sweeps/<name>/report``          the sweep's report, built from the store on demand
+``/sweeps/<name>/compare``         the curves of selected policies overlaid in one chart
+``/sweeps/<name>/parallel``        the sweep's cells in parallel coordinates
 ``/policies/<task id>``            curves, per-checkpoint MSE and success, videos, trials
 ``/api/overview``                  JSON (+ HTML fragments) the pages poll for live updates
 ``/api/sweeps/<name>``             …
+``/api/sweeps/<name>/overlay.svg`` the overlay chart alone (``?policy=…&cell=…&metric=…``)
+``/api/sweeps/<name>/parallel.svg`` the parallel-coordinates chart alone (``?role=…``)
+``/api/sweeps/<name>/parallel.json`` the cells' figures it draws
 ``/api/policies/<task id>``        …
 ``/artifacts/<task id>/<path>``    a file of a task's outputs, only if its manifest lists it
 ``/static/dashboard.{css,js}``     the page's style and script
@@ -226,24 +231,103 @@ def _tile_label(coords: dict[str, Any], tile: queries.Tile) -> str:
 
 def tiles_html(grid: queries.Grid, indices: list[int]) -> Markup:
     """The tiles of some cells of the grid: one link per policy, coloured by its state (CSS
-    class) and success rate (``--sc``). Built here rather than in the template: a sweep has
-    thousands; every value is escaped."""
+    class) and success rate (``--sc``), showing the rate over s/n ± SE (the report's smoothed
+    SE, :class:`queries.Rate`) and outlined dashed under :data:`queries.LOW_N_TRIALS` trials.
+    Built here rather than in the template: a sweep has thousands; every value is escaped."""
     parts = []
     for index in indices:
         coords = grid.cells[index]
         for tile in grid.tiles[index]:
-            rate = tile.success_rate
+            figure = tile.rate
+            rate = figure.rate
             state = escape(tile.state)
             text = (f"{100 * rate:.0f}%" if rate is not None
                     else SHORT_STATE.get(tile.state, tile.state))
+            title = _tile_label(coords, tile) + (f" — {figure.text}" if rate is not None else "")
             parts.append(
-                f'<a class="tile st-{state}" data-cell="{tile.cell}" '
-                f'data-role="{escape(tile.role)}" data-state="{state}"'
+                f'<a class="tile st-{state}{" low-n" if figure.low_n else ""}" '
+                f'data-cell="{tile.cell}" data-role="{escape(tile.role)}" data-state="{state}"'
                 + (f' style="--sc:{_hue(rate)}"' if rate is not None else "")
-                + f' title="{escape(_tile_label(coords, tile))}"'
+                + f' title="{escape(title)}"'
                 + (f' href="/policies/{escape(tile.policy_id)}"' if tile.policy_id else "")
-                + f">{escape(text)}</a>")
+                + f'><span class="t1">{escape(text)}</span>'
+                f'<span class="t2">{escape(figure.short)}</span></a>')
     return Markup("".join(parts))
+
+
+def _colour(index: int, count: int) -> str:
+    """The palette for a few series; distinct hues (golden angle) for more."""
+    if count <= len(svg.PALETTE):
+        return svg.PALETTE[index % len(svg.PALETTE)]
+    return f"hsl({(index * 137.508) % 360:.0f},70%,40%)"
+
+
+def overlay_chart(curves: list[queries.OverlayCurve], metric: str) -> str:
+    """One SVG chart with the curve of ``metric`` of every selected policy (one polyline per
+    policy that has points; success with ± the report's smoothed SE, dashed under low n)."""
+    success = metric == "success"
+    series = []
+    for index, curve in enumerate(curves):
+        name = f"{curve.label} · {(curve.tile.policy_id or '')[:6]}"
+        series.append(svg.Series(
+            name, curve.points, markers=success or metric == "action_mse",
+            errors=[r.se for r in curve.rates] if success else None,
+            notes=[f"step {step}: {r.text}" for (step, _), r in zip(curve.points, curve.rates,
+                                                                  strict=True)]
+            if success else None,
+            dashed=success and any(r.low_n for r in curve.rates),
+            color=_colour(index, len(curves))))
+    label = queries.OVERLAY_METRICS[metric]
+    return svg.line_chart(
+        series, title=f"{label} of {len(curves)} selected policies"
+        + (" (± SE from p̃ = (s+1)/(n+2); dashed: low n)" if success else ""),
+        x_label="step", y_label=label, width=860, height=380,
+        y_range=(-0.04, 1.04) if success else None, chart_id="chart-overlay",
+        legend_below=True)
+
+
+def _scale(values: list[Any]) -> str:
+    """``log`` for positive numbers spanning more than 10×, else ``linear``."""
+    numbers = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
+    return "log" if numbers and min(numbers) > 0 and max(numbers) / min(numbers) > 10 \
+        else "linear"
+
+
+#: the parallel-coordinates axes: (name, CellFigures.to_json key, scale or None: decided)
+PARALLEL_AXES = (("|D_T|", "target_demos", None), ("|D_S|", "sim_demos", None),
+                 ("α", "alpha", "alpha"), ("seed", "seed", "category"),
+                 ("strategy", "strategy", "category"), ("success", "rate", "rate"),
+                 ("action MSE", "action_mse", None), ("test loss", "test_loss", None))
+
+
+def parallel_svg(cells: list[queries.CellFigures], role: str) -> str:
+    """The sweep's cells in parallel coordinates: one polyline per cell, coloured by its
+    success rate (grey: no trials yet), dashed under low n, linked to its policy."""
+    rows = [c.to_json() for c in cells]
+    axes = []
+    for name, key, scale in PARALLEL_AXES:
+        values = [row.get(key) for row in rows]
+        if scale in ("alpha", "rate"):
+            axes.append(svg.Axis(name, values, "linear", (0.0, 1.0)))
+        elif scale == "category":
+            axes.append(svg.Axis(name, values, "category"))
+        else:
+            axes.append(svg.Axis(name, values, _scale(values)))
+    items = []
+    for cell, row in zip(cells, rows, strict=True):
+        rate = cell.tile.rate
+        metrics = ", ".join(f"{k} {v:.4g}" for k, v in cell.metrics.items() if v is not None)
+        items.append(svg.Item(
+            name=f"cell {cell.cell}", color=_hue(rate.rate) if rate.rate is not None
+            else "#9aa3ad", dashed=rate.low_n,
+            note=f"cell {cell.cell}: {cell.label} — success {rate.text}"
+                 + (f"; {metrics}" if metrics else "")
+                 + (f" (step {row['step']})" if row["step"] is not None else ""),
+            href=f"/policies/{cell.tile.policy_id}" if cell.tile.policy_id else ""))
+    return svg.parallel_chart(
+        axes, items, title=f"{len(cells)} cells ({role} policies)", chart_id="chart-parallel",
+        note=f"colour: success rate (red 0 % → green 100 %; grey: no trials yet); dashed: "
+             f"fewer than {queries.LOW_N_TRIALS} trials; n/a: not recorded")
 
 
 def policy_charts(view: queries.PolicyView) -> list[str]:
@@ -266,10 +350,12 @@ def policy_charts(view: queries.PolicyView) -> list[str]:
     charts.append(svg.line_chart(
         [svg.Series(f"{'real ' if rows[0].real else ''}eval {eval_id[:8]}",
                     [(float(r.step or 0), r.success_rate or 0.0) for r in rows],
-                    errors=[r.success_se for r in rows], markers=True)
+                    errors=[r.success_se for r in rows], markers=True,
+                    notes=[f"step {r.step}: {r.rate.text}" for r in rows],
+                    dashed=any(r.rate.low_n for r in rows))
          for eval_id, rows in by_eval.items()],
-        title="success rate per checkpoint (± SE)", x_label="step", y_label="success",
-        y_range=(-0.04, 1.04), chart_id="chart-success"))
+        title="success rate per checkpoint (± SE, p̃ = (s+1)/(n+2))", x_label="step",
+        y_label="success", y_range=(-0.04, 1.04), chart_id="chart-success"))
     return charts
 
 
@@ -283,7 +369,8 @@ class Dashboard:
         self.store_label = store_label or db.url
         self.env = environment()
         self.env.filters["q"] = lambda value: quote(str(value), safe="")
-        self.env.globals.update(tiles_html=tiles_html)
+        self.env.globals.update(tiles_html=tiles_html, percent=queries.percent,
+                                low_n=queries.LOW_N_TRIALS)
         self.reports = ReportCache()
         self.timings = queries.TimingCache()
         make_read_only(db)
@@ -393,6 +480,93 @@ class Dashboard:
         assert files.html is not None
         return files.html
 
+    # -- comparing policies and cells ------------------------------------------------------------
+    def compare_data(self, name: str, request: Request) -> dict[str, Any] | str | None:
+        """The overlay view's data; None for an unknown sweep, a message for bad input."""
+        metric = request.query_params.get("metric", "train_loss")
+        if metric not in queries.OVERLAY_METRICS:
+            return (f"metric must be one of {', '.join(queries.OVERLAY_METRICS)}, "
+                    f"got {metric!r}")
+        policies = request.query_params.getlist("policy")
+        cells = [int(c) for c in request.query_params.getlist("cell") if c.isdigit()]
+        with self.db.session(readonly=True) as session:
+            sweep_id = queries.find_sweep_id(session, name)
+            if sweep_id is None:
+                return None
+            grid = queries.sweep_grid(session, sweep_id)
+            default = not policies and not cells
+            if default and grid.rows:  # the first row: its α values side by side
+                cells = [i for indices in grid.rows[0].columns.values() for i in indices]
+            chosen = queries.select_tiles(grid, policies, cells)
+            shown = chosen[:queries.MAX_OVERLAY]
+            curves = queries.overlay_curves(session, grid, shown, metric)
+        query = urlencode([("metric", metric)]
+                          + [("policy", t.policy_id or "") for t in shown])
+        return {"name": name, "grid": grid, "metric": metric, "metrics": queries.OVERLAY_METRICS,
+                "curves": curves, "selected": {t.policy_id for t in shown},
+                "left_out": len(chosen) - len(shown), "default": default,
+                "max_overlay": queries.MAX_OVERLAY, "svg_query": query,
+                "chart": overlay_chart(curves, metric)}
+
+    def compare(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        data = self.compare_data(name, request)
+        if data is None:
+            return self.not_found(f"no sweep named {name!r} in the store")
+        if isinstance(data, str):
+            return self.page("error.html", status_code=400, status="400 bad request",
+                             message=data)
+        return self.page("compare.html", policy_label=queries.policy_label, **data)
+
+    def api_overlay_svg(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        data = self.compare_data(name, request)
+        if data is None or isinstance(data, str):
+            return PlainTextResponse(f"{'404 not found' if data is None else data}\n",
+                                     status_code=404 if data is None else 400)
+        return Response(data["chart"], media_type="image/svg+xml", headers=SECURITY_HEADERS)
+
+    def parallel_data(self, name: str, request: Request) -> dict[str, Any] | str | None:
+        role = request.query_params.get("role", "train")
+        if role not in [policy for policy, _ in queries.CELL_ROLES]:
+            return f"role must be train or finetune, got {role!r}"
+        with self.db.session(readonly=True) as session:
+            sweep_id = queries.find_sweep_id(session, name)
+            if sweep_id is None:
+                return None
+            grid = queries.sweep_grid(session, sweep_id)
+            cells = queries.parallel_cells(session, sweep_id, grid, role)
+        roles = sorted({t.role for ts in grid.tiles.values() for t in ts})
+        return {"name": name, "role": role, "roles": roles, "cells": cells,
+                "chart": parallel_svg(cells, role)}
+
+    def parallel(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        data = self.parallel_data(name, request)
+        if data is None:
+            return self.not_found(f"no sweep named {name!r} in the store")
+        if isinstance(data, str):
+            return self.page("error.html", status_code=400, status="400 bad request",
+                             message=data)
+        return self.page("parallel.html", **data)
+
+    def api_parallel_svg(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        data = self.parallel_data(name, request)
+        if data is None or isinstance(data, str):
+            return PlainTextResponse(f"{'404 not found' if data is None else data}\n",
+                                     status_code=404 if data is None else 400)
+        return Response(data["chart"], media_type="image/svg+xml", headers=SECURITY_HEADERS)
+
+    def api_parallel_json(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        data = self.parallel_data(name, request)
+        if data is None:
+            return self.json_error(404, f"no sweep named {name!r} in the store")
+        if isinstance(data, str):
+            return self.json_error(400, data)
+        return self.json({"role": data["role"], "cells": [c.to_json() for c in data["cells"]]})
+
     # -- a policy --------------------------------------------------------------------------------
     def policy_data(self, ref: str) -> dict[str, Any] | None:
         with self.db.session(readonly=True) as session:
@@ -458,8 +632,13 @@ class Dashboard:
         return [
             Route("/", self.index),
             Route("/api/overview", self.api_overview),
+            Route("/api/sweeps/{name:path}/overlay.svg", self.api_overlay_svg),
+            Route("/api/sweeps/{name:path}/parallel.svg", self.api_parallel_svg),
+            Route("/api/sweeps/{name:path}/parallel.json", self.api_parallel_json),
             Route("/api/sweeps/{name:path}", self.api_sweep),
             Route("/sweeps/{name:path}/report", self.report),
+            Route("/sweeps/{name:path}/compare", self.compare),
+            Route("/sweeps/{name:path}/parallel", self.parallel),
             Route("/sweeps/{name:path}/videos/{file}", self.report_video),
             Route("/sweeps/{name:path}", self.sweep),
             Route("/api/policies/{task_id}", self.api_policy),

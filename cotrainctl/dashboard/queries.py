@@ -20,7 +20,9 @@ from typing import Any
 
 from sqlalchemy import Integer, and_, case, func, select
 from sqlalchemy.orm import Session
+from sqlalchemy.sql import Select
 
+from cotrainctl.analysis.stats import smoothed_rate, weighting_se
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
     AttemptModel,
@@ -49,10 +51,77 @@ LOG_TAIL_BYTES = 4000
 TRIALS_SHOWN = 500
 VIDEOS_SHOWN = 24
 TASK_ID = re.compile(r"^[0-9a-f]{6,64}$")
+#: a success figure from fewer trials than this is marked "low n" on every page
+LOW_N_TRIALS = 20
 
 tasks_t, links_t = table(TaskModel), table(SweepTaskModel)
 attempts_t, cells_t, cell_tasks_t = table(AttemptModel), table(CellModel), table(CellTaskModel)
 trials_t, metrics_t, edges_t = table(TrialModel), table(MetricModel), table(EdgeModel)
+
+
+# -- success figures ----------------------------------------------------------------------------
+def percent(value: float) -> str:
+    """``0.375`` → ``37.5%``; one decimal, two below 1 % (a small SE is not shown as 0)."""
+    return f"{100 * value:.2f}%" if 0 < abs(value) < 0.01 else f"{100 * value:.1f}%"
+
+
+@dataclass(frozen=True)
+class Rate:
+    """A success figure as every page shows it: s/n, the observed rate, and its SE.
+
+    The SE is the report's smoothed one (:func:`cotrainctl.analysis.stats.weighting_se`:
+    sqrt(p̃(1 − p̃)/n) with p̃ = (s + 1)/(n + 2), what the report's separation rule uses), so
+    0/2 is not shown as an exact 0 %; p̃ itself (:func:`~cotrainctl.analysis.stats.smoothed_rate`)
+    is given beside the observed rate s/n. Figures from fewer than :data:`LOW_N_TRIALS` trials
+    are ``low_n``.
+    """
+
+    successes: int
+    n_trials: int
+
+    @property
+    def rate(self) -> float | None:
+        """The observed rate s/n (None without trials)."""
+        return self.successes / self.n_trials if self.n_trials else None
+
+    @property
+    def smoothed(self) -> float | None:
+        """p̃ = (s + 1)/(n + 2) (None without trials)."""
+        return smoothed_rate(self.successes, self.n_trials) if self.n_trials else None
+
+    @property
+    def se(self) -> float | None:
+        """sqrt(p̃(1 − p̃)/n), never 0 (None without trials)."""
+        return weighting_se(self.successes, self.n_trials) if self.n_trials else None
+
+    @property
+    def low_n(self) -> bool:
+        return 0 < self.n_trials < LOW_N_TRIALS
+
+    @property
+    def counts(self) -> str:
+        """``3/8``."""
+        return f"{self.successes}/{self.n_trials}"
+
+    @property
+    def short(self) -> str:
+        """What a tile shows on its second line: ``3/8 ±17`` (the SE in percentage points)."""
+        if self.se is None:
+            return ""
+        points = 100 * self.se
+        return f"{self.counts} ±{points:.0f}" if points >= 1 else f"{self.counts} ±{points:.1f}"
+
+    @property
+    def text(self) -> str:
+        """``3/8 = 37.5% ± 17.3% (p̃ = 40.0%)``, with ``, low n`` under :data:`LOW_N_TRIALS`."""
+        if self.rate is None or self.se is None or self.smoothed is None:
+            return "no trials"
+        return (f"{self.counts} = {percent(self.rate)} ± {percent(self.se)} "
+                f"(p̃ = {percent(self.smoothed)}{', low n' if self.low_n else ''})")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"successes": self.successes, "n_trials": self.n_trials, "rate": self.rate,
+                "smoothed_rate": self.smoothed, "se": self.se, "low_n": self.low_n}
 
 
 # -- the sweeps page ----------------------------------------------------------------------------
@@ -298,14 +367,21 @@ class Tile:
     checkpoint: str | None = None
 
     @property
+    def rate(self) -> Rate:
+        return Rate(self.successes, self.n_trials)
+
+    @property
     def success_rate(self) -> float | None:
-        return self.successes / self.n_trials if self.n_trials else None
+        return self.rate.rate
 
     def to_json(self) -> dict[str, Any]:
+        rate = self.rate
         return {"cell": self.cell, "role": self.role, "policy_id": self.policy_id,
                 "eval_id": self.eval_id, "state": self.state, "n_trials": self.n_trials,
                 "successes": self.successes, "checkpoint": self.checkpoint,
-                "success_rate": self.success_rate}
+                "success_rate": self.success_rate, "smoothed_rate": rate.smoothed,
+                "success_se": rate.se, "low_n": rate.low_n, "detail": rate.short,
+                "stats": rate.text}
 
 
 @dataclass
@@ -369,6 +445,19 @@ def row_label(coords: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
+def checkpoint_counts(session: Session, eval_ids: Select[Any] | list[str]
+                      ) -> dict[str, dict[str, tuple[int, int]]]:
+    """eval task id → checkpoint → (trials, successes), in one GROUP BY."""
+    per_checkpoint: dict[str, dict[str, tuple[int, int]]] = defaultdict(dict)
+    for task_id, checkpoint, n, wins in session.execute(
+            select(trials_t.c.task_id, trials_t.c.checkpoint, func.count(),
+                   func.sum(case((trials_t.c.success, 1), else_=0)).cast(Integer))
+            .where(trials_t.c.task_id.in_(eval_ids))
+            .group_by(trials_t.c.task_id, trials_t.c.checkpoint)):
+        per_checkpoint[task_id][checkpoint] = (int(n), int(wins or 0))
+    return per_checkpoint
+
+
 def sweep_grid(session: Session, sweep_id: int) -> Grid:
     """The cell grid of one sweep, with each policy's state and success so far (3 queries)."""
     cells = {int(index): coords for index, coords in session.execute(
@@ -388,13 +477,7 @@ def sweep_grid(session: Session, sweep_id: int) -> Grid:
     eval_ids = select(cell_tasks_t.c.task_id).where(
         cell_tasks_t.c.cell_id.in_(sweep_cells),
         cell_tasks_t.c.role.in_([e for _, e in CELL_ROLES]))
-    per_checkpoint: dict[str, dict[str, tuple[int, int]]] = defaultdict(dict)
-    for task_id, checkpoint, n, wins in session.execute(
-            select(trials_t.c.task_id, trials_t.c.checkpoint, func.count(),
-                   func.sum(case((trials_t.c.success, 1), else_=0)).cast(Integer))
-            .where(trials_t.c.task_id.in_(eval_ids))
-            .group_by(trials_t.c.task_id, trials_t.c.checkpoint)):
-        per_checkpoint[task_id][checkpoint] = (int(n), int(wins or 0))
+    per_checkpoint = checkpoint_counts(session, eval_ids)
     tiles: dict[int, list[Tile]] = {}
     for index in cells:
         cell_roles = roles.get(index, {})
@@ -422,6 +505,146 @@ def sweep_grid(session: Session, sweep_id: int) -> Grid:
             alphas.append(alpha)
         grid_rows.setdefault(label, GridRow(label, {})).columns.setdefault(alpha, []).append(index)
     return Grid(alphas, list(grid_rows.values()), cells, tiles)
+
+
+# -- comparing policies and cells ---------------------------------------------------------------
+#: what the overlay view can draw: metric name → axis label ("success": rate per checkpoint)
+OVERLAY_METRICS = {"train_loss": "training loss", "test_loss": "test loss",
+                   "action_mse": "offline action MSE", "success": "success rate"}
+#: curves drawn at most in one overlay (the first ones selected, in grid order)
+MAX_OVERLAY = 40
+#: the offline metrics the parallel-coordinates view shows per cell
+PARALLEL_METRICS = ("action_mse", "test_loss")
+
+
+def policy_label(coords: dict[str, Any], role: str) -> str:
+    """A short name of a cell's policy: α, then its grid row's label (|D_T|, |D_S| and the
+    other axes the sweep varies), e.g. ``α=0.5 |D_T|=10 |D_S|=100 seed=1``; ``(finetune)``
+    for a finetuned policy."""
+    return (f"α={_alpha_text(coords)} {row_label(coords)}"
+            + (f" ({role})" if role != "train" else ""))
+
+
+def select_tiles(grid: Grid, policies: list[str], cells: list[int]) -> list[Tile]:
+    """The tiles (policies) of the grid whose policy id is one of ``policies`` (full ids or
+    prefixes of at least 6 hex digits) or whose cell is one of ``cells``, in grid order."""
+    refs = [ref for ref in policies if TASK_ID.match(ref)]
+    wanted = set(cells)
+    chosen = []
+    for index in grid.cells:
+        for tile in grid.tiles.get(index, []):
+            if tile.policy_id is None:
+                continue
+            if index in wanted or any(tile.policy_id.startswith(ref) for ref in refs):
+                chosen.append(tile)
+    return chosen
+
+
+def policy_metrics(session: Session, task_ids: Select[Any] | list[str], names: list[str]
+                   ) -> dict[str, dict[str, list[tuple[int, float]]]]:
+    """task id → metric name → (step, value) by step, for some tasks and metrics (1 query)."""
+    result: dict[str, dict[str, list[tuple[int, float]]]] = defaultdict(lambda: defaultdict(list))
+    for task_id, name, step, value in session.execute(
+            select(metrics_t.c.task_id, metrics_t.c.name, metrics_t.c.step, metrics_t.c.value)
+            .where(metrics_t.c.task_id.in_(task_ids), metrics_t.c.name.in_(names))
+            .order_by(metrics_t.c.task_id, metrics_t.c.name, metrics_t.c.step)):
+        result[task_id][name].append((int(step), float(value)))
+    return {task: dict(series) for task, series in result.items()}
+
+
+@dataclass
+class OverlayCurve:
+    """One policy's curve in the overlay view; ``rates`` only for the success metric."""
+
+    tile: Tile
+    label: str
+    points: list[tuple[int, float]]
+    rates: list[Rate] = field(default_factory=list)
+
+
+def overlay_curves(session: Session, grid: Grid, tiles: list[Tile], metric: str
+                   ) -> list[OverlayCurve]:
+    """The curve of ``metric`` of each tile's policy (2 queries at most, whatever the count).
+
+    Loss metrics are the training task's series; ``success`` is the observed rate at each
+    checkpoint its evaluation ran (``latest``: the policy's last recorded step).
+    """
+    ids = [t.policy_id for t in tiles if t.policy_id]
+    if metric == "success":
+        series = policy_metrics(session, ids, [m for m in OVERLAY_METRICS if m != "success"])
+        counts = checkpoint_counts(session, [t.eval_id for t in tiles if t.eval_id])
+    else:
+        series = policy_metrics(session, ids, [metric])
+        counts = {}
+    curves = []
+    for tile in tiles:
+        label = policy_label(grid.cells.get(tile.cell, {}), tile.role)
+        own = series.get(tile.policy_id or "", {})
+        if metric != "success":
+            curves.append(OverlayCurve(tile, label, list(own.get(metric, []))))
+            continue
+        last = max((step for points in own.values() for step, _ in points), default=None)
+        rows = []
+        for checkpoint, (n, wins) in counts.get(tile.eval_id or "", {}).items():
+            step = _checkpoint_step(checkpoint, last)
+            if step is not None and n:
+                rows.append((step, Rate(wins, n)))
+        rows.sort(key=lambda r: r[0])
+        curves.append(OverlayCurve(tile, label, [(s, r.rate or 0.0) for s, r in rows],
+                                   [r for _, r in rows]))
+    return curves
+
+
+@dataclass
+class CellFigures:
+    """One cell in the parallel-coordinates view: its coordinates, its policy's success at the
+    tile's checkpoint and its offline metrics at that checkpoint's step (the last recorded
+    values while no checkpoint is evaluated)."""
+
+    cell: int
+    coords: dict[str, Any]
+    tile: Tile
+    label: str
+    metrics: dict[str, float | None]
+    step: int | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"cell": self.cell, "label": self.label, "policy_id": self.tile.policy_id,
+                "target_demos": self.coords.get("target_demos"),
+                "sim_demos": self.coords.get("sim_demos"), "alpha": self.coords.get("alpha"),
+                "alpha_label": _alpha_text(self.coords), "seed": self.coords.get("seed"),
+                "strategy": self.coords.get("strategy"), "checkpoint": self.tile.checkpoint,
+                "step": self.step, **self.tile.rate.to_json(), **self.metrics}
+
+
+def _at_step(points: list[tuple[int, float]], step: int | None) -> float | None:
+    """The value at ``step`` (None when it was not recorded there); the last value when
+    ``step`` is None (no evaluated checkpoint yet)."""
+    if step is None:
+        return points[-1][1] if points else None
+    return next((value for at, value in points if at == step), None)
+
+
+def parallel_cells(session: Session, sweep_id: int, grid: Grid, role: str = "train"
+                   ) -> list[CellFigures]:
+    """Every cell with a ``role`` policy (``train`` or ``finetune``), for parallel coordinates
+    (1 query besides the grid's)."""
+    sweep_cells = select(cells_t.c.id).where(cells_t.c.sweep_id == sweep_id)
+    policy_ids = select(cell_tasks_t.c.task_id).where(cell_tasks_t.c.cell_id.in_(sweep_cells),
+                                                      cell_tasks_t.c.role == role)
+    series = policy_metrics(session, policy_ids, list(PARALLEL_METRICS))
+    result = []
+    for index, coords in grid.cells.items():
+        tile = next((t for t in grid.tiles.get(index, []) if t.role == role), None)
+        if tile is None or tile.policy_id is None:
+            continue
+        own = series.get(tile.policy_id, {})
+        last = max((step for points in own.values() for step, _ in points), default=None)
+        step = _checkpoint_step(tile.checkpoint, last) if tile.checkpoint else None
+        result.append(CellFigures(index, coords, tile, policy_label(coords, role),
+                                  {m: _at_step(own.get(m, []), step) for m in PARALLEL_METRICS},
+                                  step if step is not None else last))
+    return result
 
 
 @dataclass
@@ -484,16 +707,28 @@ class CheckpointRow:
     real: bool
 
     @property
+    def rate(self) -> Rate:
+        return Rate(self.successes, self.n_trials)
+
+    @property
     def success_rate(self) -> float | None:
-        return self.successes / self.n_trials if self.n_trials else None
+        """The observed rate s/n."""
+        return self.rate.rate
+
+    @property
+    def smoothed_rate(self) -> float | None:
+        """p̃ = (s + 1)/(n + 2)."""
+        return self.rate.smoothed
 
     @property
     def success_se(self) -> float | None:
-        p = self.success_rate
-        return math.sqrt(p * (1 - p) / self.n_trials) if p is not None else None
+        """The report's smoothed SE sqrt(p̃(1 − p̃)/n) (see :class:`Rate`)."""
+        return self.rate.se
 
     def to_json(self) -> dict[str, Any]:
-        return {**asdict(self), "success_rate": self.success_rate, "success_se": self.success_se}
+        return {**asdict(self), "success_rate": self.success_rate,
+                "smoothed_rate": self.smoothed_rate, "success_se": self.success_se,
+                "low_n": self.rate.low_n}
 
 
 @dataclass

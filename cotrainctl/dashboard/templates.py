@@ -40,10 +40,18 @@ pre.log { background:#111827; color:#e5e7eb; padding:8px; border-radius:4px; max
 .st-pending { background:#ced4da; } .st-interrupted { background:#f4a261; }
 .st-cancelled { background:#b5838d; }
 .grid td { vertical-align:top; text-align:left; }
-.tile { display:inline-block; min-width:46px; height:26px; margin:1px; border-radius:3px;
-        color:#fff; font-size:11px; line-height:26px; text-align:center; text-decoration:none;
-        padding:0 3px; }
+.tile { display:inline-block; min-width:54px; height:32px; margin:1px; border-radius:3px;
+        color:#fff; font-size:11px; line-height:14px; text-align:center; text-decoration:none;
+        padding:2px 3px 0; vertical-align:top; }
+.tile .t1 { display:block; font-weight:600; }
+.tile .t2 { display:block; font-size:10px; opacity:.92; white-space:nowrap; }
+.tile.low-n { outline:2px dashed rgba(0,0,0,.55); outline-offset:-2px; }
+.lown { font-size:11px; background:#fde68a; color:#713f12; border-radius:3px; padding:0 4px; }
 .grid.by-success .tile { background:var(--sc, #ced4da); }
+svg.parallel .pc-axis { stroke:#6b7280; stroke-width:1.2; }
+svg.parallel text.tick { paint-order:stroke; stroke:#fff; stroke-width:3px; }
+svg.parallel .pc-line { opacity:.8; } svg.parallel .pc-line:hover { stroke-width:4; opacity:1; }
+.pick label { display:inline-block; margin:1px 6px 1px 0; font-size:12px; white-space:nowrap; }
 .legend span { display:inline-block; padding:0 6px; margin-right:4px; color:#fff;
                border-radius:3px; font-size:12px; }
 button.mode { font-size:12px; } button.mode.on { font-weight:700; }
@@ -78,7 +86,12 @@ JS = """
       el.className = "tile st-" + t.state;
       el.dataset.state = t.state;
       var text = t.success_rate === null ? (SHORT[t.state] || t.state) : Math.round(100 * t.success_rate) + "%";
-      if (el.textContent !== text) { el.textContent = text; }
+      var first = el.querySelector(".t1"), second = el.querySelector(".t2");
+      if (first && first.textContent !== text) { first.textContent = text; }
+      if (second && second.textContent !== t.detail) { second.textContent = t.detail; }
+      el.classList.toggle("low-n", !!t.low_n);
+      var label = el.title.split(" \u2014 ")[0];
+      el.title = t.success_rate === null ? label : label + " \u2014 " + t.stats;
       if (t.success_rate === null) { el.style.removeProperty("--sc"); }
       else { el.style.setProperty("--sc", hue(t.success_rate)); }
     }
@@ -201,15 +214,21 @@ SWEEP = """{% extends "base.html" %}{% import "macros.html" as m %}
 {% block title %}{{ s.name }} · cotrainctl{% endblock %}
 {% block main %}<h1>{{ s.name }} {% for t in s.tags %}<span class="tag">{{ t }}</span>{% endfor %}</h1>
 {% if s.description %}<p class="desc">{{ s.description }}</p>{% endif %}
-<p><a href="/sweeps/{{ s.name | q }}/report">report</a> (built from the store on demand)</p>
+<p><a href="/sweeps/{{ s.name | q }}/report">report</a> (built from the store on demand) ·
+<a href="/sweeps/{{ s.name | q }}/compare">compare curves</a> ·
+<a href="/sweeps/{{ s.name | q }}/parallel">parallel coordinates</a></p>
 <div class="card" id="summary">{% include "sweep_summary.html" %}</div>
 <h2>Cells</h2>
 <p>colour by <button class="mode on" data-mode="by-state">state</button>
 <button class="mode" data-mode="by-success">success rate</button>
 <span class="legend">{% for st in states %}<span class="st-{{ st }}">{{ st }}</span>{% endfor %}</span></p>
+<p class="muted">A tile: the success rate s/n at the evaluation's best checkpoint, then s/n ± SE
+in percentage points (SE = sqrt(p̃(1−p̃)/n), p̃ = (s+1)/(n+2), as the report's separation rule);
+a dashed outline marks fewer than {{ low_n }} trials.</p>
 <div class="card"><table class="grid by-state" id="grid"><tr><th>cell</th>
 {% for a in grid.alphas %}<th>α={{ a }}</th>{% endfor %}</tr>
-{% for row in grid.rows %}<tr><td>{{ row.label }}</td>{% for a in grid.alphas %}<td>
+{% for row in grid.rows %}<tr><td>{{ row.label }}<br><a class="muted" href="/sweeps/{{ s.name | q }}/compare?
+{%- for indices in row.columns.values() %}{% for i in indices %}cell={{ i }}&amp;{% endfor %}{% endfor %}metric=train_loss">overlay curves</a></td>{% for a in grid.alphas %}<td>
 {{ tiles_html(grid, row.columns.get(a, [])) }}</td>{% endfor %}</tr>{% endfor %}
 </table>{% if not grid.rows %}<p class="muted">this sweep has no cells</p>{% endif %}</div>
 <h2>Running</h2><div class="card" id="running">{% include "sweep_running.html" %}</div>
@@ -227,15 +246,20 @@ heartbeat {% if p.running.heartbeat_at %}{{ m.age(now - p.running.heartbeat_at) 
 <div class="charts">{% for chart in charts %}{{ chart | safe }}{% endfor %}</div>
 <h2>Checkpoints</h2>
 {% if p.checkpoints %}<table class="checkpoints"><tr><th>evaluation</th><th>checkpoint</th><th>step</th>
-<th>trials</th><th>success</th><th>± SE</th><th>action MSE</th><th>± SE</th><th>test loss</th></tr>
-{% for c in p.checkpoints %}<tr><td>{{ c.eval_id[:12] }}{% if c.real %} (real){% endif %}</td><td>{{ c.checkpoint }}</td>
-<td class="num">{{ c.step if c.step is not none else '-' }}</td><td class="num">{{ c.n_trials }}</td>
-<td class="num">{{ '%.1f%%' % (100 * c.success_rate) if c.success_rate is not none else '-' }}</td>
-<td class="num">{{ '%.1f%%' % (100 * c.success_se) if c.success_se is not none else '-' }}</td>
+<th>s/n</th><th>success</th><th>p̃</th><th>± SE</th><th>action MSE</th><th>± SE</th><th>test loss</th></tr>
+{% for c in p.checkpoints %}<tr class="checkpoint{{ ' low-n' if c.rate.low_n else '' }}"><td>{{ c.eval_id[:12] }}{% if c.real %} (real){% endif %}</td><td>{{ c.checkpoint }}</td>
+<td class="num">{{ c.step if c.step is not none else '-' }}</td><td class="num">{{ c.rate.counts }}{% if c.rate.low_n %} <span class="lown">low n</span>{% endif %}</td>
+<td class="num">{{ percent(c.success_rate) if c.success_rate is not none else '-' }}</td>
+<td class="num">{{ percent(c.smoothed_rate) if c.smoothed_rate is not none else '-' }}</td>
+<td class="num">{{ percent(c.success_se) if c.success_se is not none else '-' }}</td>
 <td class="num">{{ '%.4g' % c.action_mse if c.action_mse is not none else '-' }}</td>
 <td class="num">{{ '%.2g' % c.action_mse_se if c.action_mse_se is not none else '-' }}</td>
 <td class="num">{{ '%.4g' % c.test_loss if c.test_loss is not none else '-' }}</td></tr>{% endfor %}
-</table>{% else %}<p class="muted">no evaluated checkpoint yet</p>{% endif %}
+</table>
+<p class="muted">success: the observed rate s/n; p̃ = (s+1)/(n+2); ± SE = sqrt(p̃(1−p̃)/n), the
+smoothed SE the report's separation rule uses, never 0 (0/2 is not an exact 0 %); low n: fewer
+than {{ low_n }} trials.</p>
+{% else %}<p class="muted">no evaluated checkpoint yet</p>{% endif %}
 """
 
 POLICY = """{% extends "base.html" %}
@@ -268,6 +292,62 @@ POLICY = """{% extends "base.html" %}
 {% endblock %}
 """
 
+COMPARE = """{% extends "base.html" %}
+{% block title %}{{ name }} · compare · cotrainctl{% endblock %}
+{% block main %}<h1>{{ name }}: curves of several policies</h1>
+<p><a href="/sweeps/{{ name | q }}">cells</a> · <a href="/sweeps/{{ name | q }}/parallel">parallel coordinates</a>
+ · <a href="/sweeps/{{ name | q }}/report">report</a></p>
+<form method="get" action="/sweeps/{{ name | q }}/compare">
+<p>metric <select name="metric">{% for key, label in metrics.items() %}<option value="{{ key }}"{% if key == metric %} selected{% endif %}>{{ label }}</option>{% endfor %}</select>
+<button type="submit">draw</button>
+{% if default %}<span class="muted">(nothing selected: the first row's policies)</span>{% endif %}
+{% if left_out %}<span class="bad">{{ left_out }} more selected policies left out (at most {{ max_overlay }} curves)</span>{% endif %}</p>
+<div class="card">{{ chart | safe }}
+<p class="muted">The chart alone: <a href="/api/sweeps/{{ name | q }}/overlay.svg?{{ svg_query }}">overlay.svg</a>.
+Reload to see new points.</p></div>
+{% if curves %}<table class="overlay"><tr><th>policy</th><th class="text">cell</th><th>points</th><th>last value</th><th>success (best checkpoint)</th></tr>
+{% for c in curves %}<tr><td><a href="/policies/{{ c.tile.policy_id }}">{{ c.tile.policy_id[:12] }}</a></td><td class="text">{{ c.label }}</td>
+<td class="num">{{ c.points | length }}</td><td class="num">{{ '%.4g' % c.points[-1][1] if c.points else '-' }}</td>
+<td class="num">{{ c.tile.rate.text if c.tile.n_trials else '-' }}{% if c.tile.rate.low_n %} <span class="lown">low n</span>{% endif %}</td></tr>{% endfor %}
+</table>{% endif %}
+<h2>Select policies</h2>
+<div class="card pick"><table class="grid"><tr><th>cell</th>{% for a in grid.alphas %}<th>α={{ a }}</th>{% endfor %}</tr>
+{% for row in grid.rows %}<tr><td>{{ row.label }}</td>{% for a in grid.alphas %}<td>
+{% for i in row.columns.get(a, []) %}{% for t in grid.tiles[i] if t.policy_id %}<label><input type="checkbox" name="policy" value="{{ t.policy_id }}"{% if t.policy_id in selected %} checked{% endif %}>
+ {{ t.role }} {{ t.policy_id[:6] }}{% if t.n_trials %} · {{ t.rate.counts }}{% endif %}</label>{% endfor %}{% endfor %}</td>{% endfor %}</tr>{% endfor %}
+</table><p><button type="submit">draw the selected</button></p></div>
+</form>
+{% endblock %}
+"""
+
+PARALLEL = """{% extends "base.html" %}
+{% block title %}{{ name }} · parallel coordinates · cotrainctl{% endblock %}
+{% block main %}<h1>{{ name }}: cells in parallel coordinates</h1>
+<p><a href="/sweeps/{{ name | q }}">cells</a> · <a href="/sweeps/{{ name | q }}/compare">compare curves</a>
+ · <a href="/sweeps/{{ name | q }}/report">report</a>
+{% if roles | length > 1 %} · policies: {% for r in roles %}{% if r == role %}<b>{{ r }}</b>{% else %}<a href="/sweeps/{{ name | q }}/parallel?role={{ r }}">{{ r }}</a>{% endif %} {% endfor %}{% endif %}</p>
+<div class="card">{{ chart | safe }}
+<p class="muted">One line per cell ({{ role }} policy): success is the observed rate s/n at the
+evaluation's best checkpoint (the best so far while it runs); action MSE and test loss are the
+training's offline metrics at that checkpoint's step (the last recorded values while nothing is
+evaluated; n/a when not recorded there). A line links to its policy. The chart alone:
+<a href="/api/sweeps/{{ name | q }}/parallel.svg?role={{ role }}">parallel.svg</a>, its numbers:
+<a href="/api/sweeps/{{ name | q }}/parallel.json?role={{ role }}">parallel.json</a>.</p></div>
+{% if cells %}<table class="cells"><tr><th>cell</th><th class="text">policy</th><th>|D_T|</th><th>|D_S|</th><th>α</th><th>seed</th>
+<th class="text">strategy</th><th>s/n</th><th>success</th><th>± SE</th><th>checkpoint</th><th>action MSE</th><th>test loss</th></tr>
+{% for c in cells %}{% set r = c.tile.rate %}<tr><td class="num">{{ c.cell }}</td><td class="text"><a href="/policies/{{ c.tile.policy_id }}">{{ c.tile.policy_id[:12] }}</a></td>
+<td class="num">{{ c.coords.target_demos }}</td><td class="num">{{ c.coords.sim_demos }}</td>
+<td class="num">{{ c.coords.alpha_label if c.coords.alpha_label is not none else c.coords.alpha }}</td><td class="num">{{ c.coords.seed if c.coords.seed is not none else '-' }}</td>
+<td class="text">{{ c.coords.strategy or '-' }}</td>
+<td class="num">{{ r.counts if c.tile.n_trials else '-' }}{% if r.low_n %} <span class="lown">low n</span>{% endif %}</td>
+<td class="num">{{ percent(r.rate) if r.rate is not none else '-' }}</td><td class="num">{{ percent(r.se) if r.se is not none else '-' }}</td>
+<td class="num">{{ c.tile.checkpoint or '-' }}</td>
+<td class="num">{{ '%.4g' % c.metrics.action_mse if c.metrics.action_mse is not none else '-' }}</td>
+<td class="num">{{ '%.4g' % c.metrics.test_loss if c.metrics.test_loss is not none else '-' }}</td></tr>{% endfor %}
+</table>{% else %}<p class="muted">no cell with a {{ role }} policy</p>{% endif %}
+{% endblock %}
+"""
+
 ERROR = """{% extends "base.html" %}
 {% block main %}<h1>{{ status }}</h1><p>{{ message }}</p><p><a href="/">all sweeps</a></p>{% endblock %}
 """
@@ -283,6 +363,8 @@ TEMPLATES = {
     "sweep_failures.html": SWEEP_FAILURES,
     "policy.html": POLICY,
     "policy_live.html": POLICY_LIVE,
+    "compare.html": COMPARE,
+    "parallel.html": PARALLEL,
     "error.html": ERROR,
 }
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 from urllib.parse import quote
@@ -13,6 +12,7 @@ from PIL import Image
 from sqlalchemy import text
 from starlette.testclient import TestClient
 
+from cotrainctl.analysis.stats import smoothed_rate, weighting_se
 from cotrainctl.dashboard import create_app
 from cotrainctl.dashboard.queries import combined_state, estimate_eta
 from cotrainctl.errors import StoreError
@@ -136,7 +136,9 @@ def test_policy_curves_and_checkpoints_follow_metrics(client: TestClient, store:
     (row,) = data["policy"]["checkpoints"]
     assert row["eval_id"] == evaluation and row["step"] == 30 and row["n_trials"] == 8
     assert row["success_rate"] == pytest.approx(3 / 8)
-    assert row["success_se"] == pytest.approx(math.sqrt(3 / 8 * 5 / 8 / 8))
+    # the report's smoothed SE, not Wald's sqrt(p(1-p)/n)
+    assert row["success_se"] == pytest.approx(weighting_se(3, 8))
+    assert row["smoothed_rate"] == pytest.approx(smoothed_rate(3, 8)) and row["low_n"]
     assert row["action_mse"] == pytest.approx(0.02) and row["action_mse_se"] == 0.004
     live = data["fragments"]["policy-live"]
     assert 'data-series="train_loss"' in live and 'id="chart-success"' in live
@@ -319,7 +321,9 @@ def test_statements_per_page_do_not_grow_with_the_sweep(store: Store) -> None:
         assert client.get(url).status_code == 200
         return len(statements)
 
-    for page in ("/sweeps/{}", "/api/sweeps/{}"):
+    for page in ("/sweeps/{}", "/api/sweeps/{}", "/sweeps/{}/compare?metric=success",
+                 "/api/sweeps/{}/overlay.svg?metric=train_loss&cell=0&cell=1",
+                 "/sweeps/{}/parallel", "/api/sweeps/{}/parallel.svg"):
         assert count(page.format("small")) == count(page.format("large")), page
     assert count(f"/api/policies/{small.train[0]}") == count(f"/api/policies/{large.train[0]}")
     assert len(large.plan.cells) == 6 * len(small.plan.cells)

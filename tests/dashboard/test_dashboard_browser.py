@@ -19,6 +19,7 @@ from urllib.parse import quote
 
 import pytest
 
+from cotrainctl.analysis.stats import weighting_se
 from cotrainctl.store.db import Store
 from tests.dashboard.conftest import FakeSweep, run_tasks
 from tests.dashboard.test_dashboard_app import add_video
@@ -115,8 +116,13 @@ def test_sweep_page_updates_live_and_shows_videos(store: Store, recorded: FakeSw
         assert browser.wait_for(f"{tile_state(1)} === 'ready' && {tile_state(1)}") == "ready"
         assert run_tasks(store, [recorded.eval[1]]) == 0
         assert browser.wait_for(f"{tile_state(1)} === 'succeeded'")
-        text = browser.evaluate("document.querySelector('.tile[data-cell=\"1\"]').textContent")
-        assert text == "100%"
+        tile = "document.querySelector('.tile[data-cell=\"1\"]')"
+        assert browser.evaluate(f"{tile}.querySelector('.t1').textContent") == "100%"
+        # s/n and the report's smoothed SE, in percentage points; 1 trial is low n
+        assert browser.evaluate(f"{tile}.querySelector('.t2').textContent") == \
+            f"1/1 ±{100 * weighting_se(1, 1):.0f}"
+        assert browser.evaluate(f"{tile}.classList.contains('low-n')") is True
+        assert "1/1 = 100.0%" in browser.evaluate(f"{tile}.title")
         assert browser.evaluate("performance.timeOrigin") == loaded_at  # no reload
 
         # the policy page plays the evaluation's trial video

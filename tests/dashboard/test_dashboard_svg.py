@@ -48,3 +48,37 @@ def test_non_finite_values_are_left_out() -> None:
     (line,) = root.findall(f"{NS}polyline")
     assert len(line.get("points", "").split()) == 2
     assert "nan" not in svg.lower() and len(re.findall(r'class="errorbar"', svg)) == 1
+
+
+def test_error_bars_stay_inside_a_fixed_range_and_many_series_get_a_legend_below() -> None:
+    svg = line_chart([Series("0/2", [(10, 0.0)], errors=[0.306])], y_range=(-0.04, 1.04),
+                     height=280)
+    (bar,) = [e for e in ET.fromstring(svg).iter(f"{NS}line") if e.get("class") == "errorbar"]
+    bottom = 28 + (280 - 28 - 40)  # the plot frame's lower edge
+    assert float(bar.get("y1", "0")) <= bottom + 0.1
+    many = line_chart([Series(f"s{i}", [(0, i), (1, i + 1)]) for i in range(9)], height=280)
+    root = ET.fromstring(many)
+    assert int(root.get("height", "0")) > 280  # rows of legend below the plot
+    assert len(root.findall(f"{NS}polyline")) == 9
+
+
+def test_parallel_chart_axes_categories_missing_values_and_escaping() -> None:
+    from cotrainctl.dashboard.svg import Axis, Item, parallel_chart
+
+    svg = parallel_chart(
+        [Axis("|D_S|", [10, 100, 1000], "log"), Axis("strategy", ["vanilla", "<b>x</b>", None],
+                                                     "category"),
+         Axis("success", [0.0, 0.5, None], limits=(0.0, 1.0)), Axis("const", [3, 3, 3])],
+        [Item("a"), Item("b <i>", dashed=True, note="b & more"), Item("c", href="/policies/c")],
+        title="cells <script>")
+    root = ET.fromstring(svg)
+    lines = [e for e in root.iter(f"{NS}polyline") if e.get("class") == "pc-line"]
+    assert [line.get("data-item") for line in lines] == ["a", "b <i>", "c"]
+    assert "<script>" not in svg and "&lt;b&gt;x&lt;/b&gt;" in svg
+    ys = [[float(p.split(",")[1]) for p in line.get("points", "").split()] for line in lines]
+    assert ys[0][0] > ys[1][0] > ys[2][0]  # log |D_S|: larger is higher, evenly by decade
+    assert abs((ys[0][0] - ys[1][0]) - (ys[1][0] - ys[2][0])) < 0.2
+    assert ys[2][1] == ys[2][2] > max(ys[0][1], ys[1][1])  # missing: the n/a mark below
+    assert ys[0][3] == ys[1][3] == ys[2][3]  # one value: one tick, mid-axis
+    assert lines[1].get("stroke-dasharray") and "n/a" in svg
+    assert "no data yet" in parallel_chart([Axis("x", [])], [])
