@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 #: exit code when the store stayed unwritable (locked by another process, disk full): running
 #: work was stopped and nothing finished was lost; the same command resumes
 EXIT_STORE_UNAVAILABLE = 4
@@ -11,12 +13,20 @@ class CotrainError(Exception):
     """Base class of every error cotrainctl raises on purpose."""
 
     exit_code: int = 1
+    #: a task that raises it fails the same way on every attempt: it is failed at once, not
+    #: retried (``tasks.execute.permanent_reason``); False: it may pass on a retry
+    permanent: bool = False
 
 
 class UsageError(CotrainError):
-    """Bad input from the user: a recipe, a flag, a path. The CLI exits with code 2."""
+    """Bad input from the user: a recipe, a flag, a path. The CLI exits with code 2.
+
+    Raised by a task (a missing dataset, a corrupt checkpoint, a bad initial-condition file),
+    it is a permanent failure: the task is not retried.
+    """
 
     exit_code = 2
+    permanent = True
 
 
 class RecipeError(UsageError):
@@ -50,7 +60,51 @@ class StoreDamagedError(StoreError):
 
 
 class TaskError(CotrainError):
-    """A task kind failed while doing its work."""
+    """A task kind failed while doing its work, having found what is wrong with its params or
+    inputs (a missing input, data of the wrong shape, a setting its inputs cannot satisfy).
+
+    Permanent: the task is failed at once, not retried, unless the chain of causes holds an
+    I/O error (``raise TaskError(...) from oserror``), which may pass on a retry. A kind raises
+    a plain exception (``RuntimeError``, ``OSError``, ``TimeoutError``) for a problem a retry
+    may fix.
+    """
+
+    permanent = True
+
+
+class PermanentTaskError(TaskError):
+    """A task failure that no retry can fix: bad configuration, a missing or corrupt input.
+
+    A kind may raise it itself; :func:`cotrainctl.tasks.execute.execute` also raises it, from
+    the original exception, for every failure it classifies as permanent, with a last line
+    made by :func:`permanent_line` (``(task <id>) permanent: not retried (<reason>)``) that the
+    coordinator finds in a failure message from any runner (:func:`permanent_tasks`) and that
+    stays in the task's recorded error (:func:`is_permanent`).
+    """
+
+    def __init__(self, message: str, *, reason: str = "") -> None:
+        self.reason = reason
+        super().__init__(message)
+
+
+#: what marks a failure that was not retried, in failure messages and recorded task errors
+PERMANENT_MARK = "permanent: not retried"
+_PERMANENT_RE = re.compile(r"\(task ([0-9A-Za-z_.-]+)\) " + re.escape(PERMANENT_MARK))
+
+
+def permanent_line(task_id: str, reason: str) -> str:
+    """The line that marks task ``task_id``'s failure as permanent, saying why."""
+    return f"(task {task_id}) {PERMANENT_MARK} ({reason})"
+
+
+def permanent_tasks(message: str | None) -> list[str]:
+    """Task ids that a failure message marks as failed permanently (:func:`permanent_line`)."""
+    return list(dict.fromkeys(_PERMANENT_RE.findall(message or "")))
+
+
+def is_permanent(error: str | None) -> bool:
+    """Whether a task's recorded error marks a permanent failure (one that was not retried)."""
+    return bool(_PERMANENT_RE.search(error or ""))
 
 
 class RunnerError(CotrainError):

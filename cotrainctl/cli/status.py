@@ -74,12 +74,35 @@ def status_parts(status, now: float, bars: bool = False) -> list[RenderableType]
                             *([_progress_bar(done, total)] if bars else []))
         parts.append(running)
     for task in status.failed:
-        # logs and labels are user text: never parsed as markup
-        title = Text.assemble(("failed", "red"), f" {task.kind} {task.id[:12]} after "
-                              f"{task.attempts} attempts: {task.label}")
+        title = failed_title(task)
         parts.append(Panel(Text(task.error[-2000:] or "(no log)"), title=title,
                            title_align="left", border_style="red"))
     return parts
+
+
+def failed_title(task) -> Text:  # type: ignore[no-untyped-def]
+    """A failed task's panel title; a permanent failure (not retried) says so."""
+    from cotrainctl.errors import PERMANENT_MARK, is_permanent
+
+    # logs and labels are user text: never parsed as markup
+    mark = [(f" ({PERMANENT_MARK})", "bold red")] if is_permanent(task.error) else []
+    return Text.assemble(("failed", "red"), *mark, f" {task.kind} {task.id[:12]} after "
+                         f"{task.attempts} attempts: {task.label}")
+
+
+def superseded_line(db) -> str | None:  # type: ignore[no-untyped-def]
+    """The count of superseded tasks (in no sweep's current plan, never succeeded: the
+    failures of a plan a corrected recipe replaced), which no sweep above counts."""
+    from cotrainctl.store.lifecycle import superseded_tasks
+
+    with db.session(readonly=True) as session:
+        found = superseded_tasks(session)
+    if not found:
+        return None
+    failed = sum(1 for _, state in found.values() if state == TaskState.FAILED)
+    return (f"{len(found)} superseded task(s) in this store ({failed} failed) belong to no "
+            "sweep's current plan (a recipe run again after a fix replaced them) and are not "
+            "counted above; `cotrainctl store gc --yes` removes them")
 
 
 def _progress_bar(done: object, total: object) -> RenderableType:
@@ -299,6 +322,8 @@ def register(app: typer.Typer) -> None:
             if (labels := labels_line(s.tags, s.note)) is not None:
                 out.print(f"sweep {s.name} · {labels}", highlight=False)
             render_status(s, now)
+        if statuses and state is None and (line := superseded_line(db)) is not None:
+            out.print(line, style="dim", markup=False, highlight=False)
 
     @app.command()
     def logs(task: Annotated[str, typer.Argument(help="Task id (or a unique prefix).")],

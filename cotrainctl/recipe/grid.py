@@ -26,6 +26,7 @@ from pydantic import BaseModel, ValidationError
 
 from cotrainctl.domains import natural_alpha
 from cotrainctl.errors import RecipeError, UsageError
+from cotrainctl.recipe.checks import Problem, cell_problems, describe
 from cotrainctl.recipe.models import (
     AlphaSearch,
     AnalysisSection,
@@ -328,6 +329,8 @@ def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
     sections = _SectionCache(recipe, source, locs)
     search = alpha_search(recipe, source)
     cells: list[CellConfig] = []
+    checked: dict[tuple[int, ...], list[Problem]] = {}
+    problems: dict[str, None] = {}
     for combo in _combinations(axes, groups):
         if not _keep(combo, recipe):
             continue
@@ -336,8 +339,36 @@ def expand(recipe: Recipe, source: SourceMap | None = None) -> list[CellConfig]:
             section, _, rest = path.partition(".")
             by_section.setdefault(section, []).append((rest, value))
         parts = {name: sections.get(name, by_section.get(name, [])) for name in SECTIONS}
+        # cross-field rules, once per distinct combination of (cached) sections
+        key = tuple(id(parts[name]) for name in ("datasets", "policy", "train", "finetune",
+                                                 "eval"))
+        if key not in checked:
+            checked[key] = cell_problems(parts["datasets"], parts["policy"], parts["train"],
+                                         parts["finetune"], parts["eval"])
+        for problem in checked[key]:
+            problems[_locate(problem, combo, locs, source)] = None
+        if len(problems) >= MAX_PROBLEMS:
+            break
         cells.append(_make_cell(len(cells), parts, combo, source, search))
+    if problems:
+        raise RecipeError(list(problems)[:MAX_PROBLEMS])
     return cells
+
+
+#: the most cross-field problems one expansion reports (a grid repeats each one per cell)
+MAX_PROBLEMS = 20
+
+
+def _locate(problem: Problem, combo: dict[str, Any], locs: dict[str, str],
+            source: SourceMap) -> str:
+    """A cross-field problem of a cell, blaming the sweep axis that set one of its fields
+    (at the line the axis was written), else the field itself."""
+    for path in problem.fields:
+        for axis, value in combo.items():
+            if path == axis or path.startswith(axis + ".") or axis.startswith(path + "."):
+                loc = locs.get(axis, axis)
+                return describe(problem, source.where(loc), (loc, axis, value), source.where)
+    return describe(problem, source.where(problem.path), None, source.where)
 
 
 def _make_cell(index: int, parts: dict[str, Any], combo: dict[str, Any], source: SourceMap,

@@ -148,4 +148,36 @@ def recipe_reference_markdown() -> str:
               "best_to_cap}}`: successive halving over α and Bayesian stopping per cell "
               "([adaptive.md](adaptive.md)) |", "",
               "`alpha: natural` resolves per cell to |D_T| / (|D_T| + |D_S|).", ""]
+    lines += ["## Rules across sections", "",
+              "Checked when the recipe is loaded and for every cell of the grid, so `validate`,",
+              "`run --dry-run` and `run` refuse (exit 2, nothing written) instead of a task",
+              "failing after work started (`cotrainctl/recipe/checks.py`):", "",
+              "- `eval.video_trials` > 0 needs camera images: not with `policy.observations: "
+              "state`.",
+              "- `train.checkpoints` <= `train.steps`; `finetune.checkpoints` <= "
+              "`finetune.steps`.",
+              "- the policy class's config must build from `preset`, `image_size`, `encoder`, "
+              "`crop_size`, `down_dims`, …: e.g. a ResNet18 needs a crop of at least 33 pixels "
+              "(`image_size` >= 38 with the default 7/8 crop; `encoder: convnet` takes smaller "
+              "ones).",
+              "- a generated dataset's `image_size` equals the pixel policy's image size.",
+              "- `strategy` needs `loss_weight` where it has a λ (mmd, adversarial); camera "
+              "settings (`encoder`, `cameras`, `crop_size`, `slider_aux_weight`) need "
+              "`observations: pixels`; `crop_size` <= the image size.", "",
+              "## Overrides", "",
+              "Command-line words after the recipe (`run`, `validate`, `cost`); each is "
+              "reported at `<command line>`:", "",
+              "| form | meaning |", "|---|---|",
+              "| `train.steps=500` | set a field (sections above it are made) |",
+              "| `+finetune.steps=2000` | add a key the recipe file lacks (refused when it has "
+              "it); still checked against the models: an unknown field is refused with the "
+              "allowed names |",
+              "| `~eval.video_trials` | remove a key: the field takes its default (refused when "
+              "the file lacks it) |",
+              "| `sweep.policy.observations=[pixels, state]` | below `sweep` the rest of the path "
+              "is one axis name (except `zip`, `only_if`, `adaptive`) |", "",
+              "Values are YAML, in lists too; scientific notation is a number in files and "
+              "overrides alike (`sweep.alpha=[1e-3, 0.5, 1]`, `train.lr=1e-3`), although YAML "
+              "1.1 reads `1e-3` as text. A malformed override (`a.b`, `=v`, `a..b=1`, "
+              "`~a=1`, `x=[1, 2`) is an error (exit 2).", ""]
     return "\n".join(lines)

@@ -9,6 +9,7 @@ all report through it; it imports none of them.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +37,22 @@ class SourceMap:
                 return f"{self.file}:{line}" if line > 0 else "<command line>"
             probe = probe.rpartition(".")[0]
         return f"{self.file}:1"
+
+
+class RecipeLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading scientific notation as numbers.
+
+    YAML 1.1 (PyYAML) reads a float only with a dot and a signed exponent (``1.0e-3``), so
+    ``1e-3`` and ``1.0e3`` were strings; a recipe file and an override (``train.lr=1e-3``,
+    ``sweep.alpha=[1e-3, 0.5]``) read them as floats, as YAML 1.2 and Python do.
+    """
+
+
+#: a number in scientific notation that YAML 1.1 would leave a string: digits (an optional
+#: dot and fraction, or a leading dot) and an exponent with or without its sign
+SCIENTIFIC = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$")
+RecipeLoader.add_implicit_resolver("tag:yaml.org,2002:float", SCIENTIFIC,
+                                   list("-+0123456789."))
 
 
 #: limits that keep a hostile document from costing more than a moment (a real recipe is far
@@ -107,7 +124,7 @@ class _Walker:
 def _check_depth(text: str, file: str) -> None:
     """Refuse deep nesting before composing (PyYAML's composer recurses per level)."""
     depth = 0
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+    for event in yaml.parse(text, Loader=RecipeLoader):
         if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
             depth += 1
             if depth > MAX_DEPTH:
@@ -137,7 +154,7 @@ def parse_yaml(text: str, file: str) -> tuple[dict[str, Any], SourceMap]:
     source = SourceMap(file)
     try:
         _check_depth(text, file)
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        node = yaml.compose(text, Loader=RecipeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark is not None else 1

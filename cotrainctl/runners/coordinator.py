@@ -16,6 +16,11 @@ stops itself and never publishes (``tasks.execute``).
 
 Retry budget: ``tasks.failures`` counts attempts that failed on their own (the task raised, its
 worker died); interruptions, lost leases, corrupt inputs and "busy" attempts do not count. A
+permanent failure (bad configuration, a missing or corrupt input: the worker's
+``tasks.execute`` marks it, :func:`~cotrainctl.errors.permanent_tasks`; or an input still
+corrupt after :data:`MAX_REMAKES` re-makes) is not retried: the task fails at once, its recorded
+error marked ``permanent: not retried`` (:func:`~cotrainctl.errors.is_permanent`). Every other
+failure (a worker killed for memory, a time limit, a stall, an I/O error) keeps its retries. A
 task whose input fails its checksums goes back to waiting while the input is re-made. Inputs
 are handed to the worker with the checksums the store recorded for them, so an input whose
 files were rewritten together with its ``MANIFEST.json`` is found corrupt too. An attempt that
@@ -46,9 +51,13 @@ from sqlalchemy.exc import OperationalError
 
 from cotrainctl.errors import (
     EXIT_STORE_UNAVAILABLE,
+    PERMANENT_MARK,
     RunnerError,
     RunnerUnavailable,
     StoreError,
+    is_permanent,
+    permanent_line,
+    permanent_tasks,
 )
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.profile import resources_for
@@ -751,9 +760,10 @@ class Coordinator:
             if self._end_attempt(session, task_id, state, TaskState.PENDING, failed=False):
                 self._remake(session, corrupt)
             return
-        final = task.failures + 1 > self.retries
+        why = failure_class(task_id, state.message, corrupt)
+        final = why is not None or task.failures + 1 > self.retries
         self._end_attempt(session, task_id, state, TaskState.FAILED if final else TaskState.READY,
-                          failed=True)
+                          failed=True, permanent=why)
 
     def _remake(self, session: Any, task_ids: list[str]) -> None:
         """Inputs found corrupt: discard their outputs and run them again before their users."""
@@ -770,10 +780,13 @@ class Coordinator:
         self._todo = self._schedule_order()
 
     def _end_attempt(self, session: Any, task_id: str, state: WorkState, new_state: str, *,
-                     failed: bool = False, busy: bool = False) -> bool:
+                     failed: bool = False, busy: bool = False, permanent: str | None = None,
+                     ) -> bool:
         """Record how our attempt ended and move the task to ``new_state``, fenced.
 
         ``failed``: the attempt failed on its own and counts against the retry budget.
+        ``permanent``: why it failed for good (not retried); the recorded error then carries
+        the mark (:func:`~cotrainctl.errors.permanent_line`) wherever the message lacks it.
         ``busy``: it never ran (another execution held the workdir's lock): the attempt is
         closed as interrupted and the task waits for its backoff, nothing counted. Returns
         False (and writes nothing to the task) when the lease was lost meanwhile.
@@ -796,6 +809,8 @@ class Coordinator:
             retry_after = task.retry_after
         elif new_state == TaskState.FAILED:
             error, finished_at = (state.message + "\n" + (tail or "")).strip(), now
+            if permanent is not None and not is_permanent(error):
+                error = permanent_line(task_id, permanent) + "\n" + error
         attempt_state = {TaskState.READY: TaskState.FAILED,
                          TaskState.PENDING: TaskState.FAILED}.get(new_state, new_state)
         if busy:
@@ -824,6 +839,11 @@ class Coordinator:
             verb = "busy, will try again"
         detail = f" ({state.message.splitlines()[-1]})" if state.message and new_state != \
             TaskState.SUCCEEDED else ""
+        if permanent is not None and new_state == TaskState.FAILED:
+            verb = "FAILED (permanent: not retried)"
+            lines = [line for line in state.message.splitlines()
+                     if line.strip() and not permanent_tasks(line)]
+            detail = f" ({lines[-1] if lines else permanent})"
         self._note(f"{verb} {task.kind} {task_id[:12]} {task.label}{detail}",
                    key=f"task:{task_id}")
         return True
@@ -950,6 +970,26 @@ class Coordinator:
             if progress is not None:
                 result[task_id] = progress
         return result
+
+
+def failure_class(task_id: str, message: str, corrupt: list[str] | None = None) -> str | None:
+    """Why a failed attempt of ``task_id`` is permanent (no retry), or None if it is retried.
+
+    The one rule of the coordinator: the worker's execution marked the failure permanent
+    (:func:`~cotrainctl.tasks.execute.permanent_reason` classified the task's exception), or
+    an input is still corrupt after :data:`MAX_REMAKES` re-makes (``corrupt``). A lost worker
+    (killed for memory, a vanished job), a time limit or a stall carries no mark: retried.
+    """
+    if task_id in permanent_tasks(message):
+        lines = [line for line in message.splitlines() if task_id in permanent_tasks(line)]
+        reason = lines[-1].split(PERMANENT_MARK, 1)[1].strip() if lines else ""
+        if reason.startswith("(") and reason.endswith(")"):
+            reason = reason[1:-1]
+        return reason or "permanent"
+    if corrupt:
+        return (f"input {', '.join(t[:12] for t in corrupt)} still corrupt after "
+                f"{MAX_REMAKES} re-makes")
+    return None
 
 
 def _counts_text(counts: dict[str, int]) -> str:

@@ -7,6 +7,10 @@
   outputs, and with ``keep_chosen`` the checkpoints no evaluation chose. :func:`apply_gc`
   removes them, re-checking each one first (a task a coordinator is running or holds a lease
   on is never touched; a work folder whose execution lock is held is skipped).
+* Superseded tasks (:func:`superseded_tasks`): tasks no sweep plans any more that never
+  succeeded — the failed tasks of a plan a corrected recipe replaced, and the tasks that waited
+  on them. ``status`` counts them apart from the sweeps' own tasks; ``gc`` removes their rows,
+  work folders and logs (a sweep that plans them again starts them afresh).
 * A checkpoint removal keeps ``verify`` passing: the store's checksum rows go first, then the
   manifest is rewritten without the files, then the files go; a crash between two steps leaves
   a manifest that still matches every file it lists and every checksum the store recorded.
@@ -61,6 +65,7 @@ from cotrainctl.store.queries import chunks, find_sweep
 from cotrainctl.store.writes import (
     TASK_TABLES,
     delete_sweep_rows,
+    delete_task_rows,
     forget_artifacts,
     insert_archive_rows,
 )
@@ -334,6 +339,36 @@ class GcPlan:
 REASON_PUBLISHED = "work folders of published tasks"
 REASON_UNKNOWN = "folders of tasks not in the store"
 REASON_LEFTOVER = "discarded outputs and interrupted removals"
+REASON_SUPERSEDED = "superseded tasks (in no sweep's plan, never succeeded: rows, work, logs)"
+
+
+def superseded_tasks(session: Session, now: float | None = None) -> dict[str, tuple[str, str]]:
+    """Task id → (kind, state) of the tasks no sweep plans any more that never succeeded.
+
+    A sweep's plan is its ``sweep_tasks`` rows, replaced whenever its recipe is run again, so a
+    failed task of a plan that a corrected recipe replaced is in none: it is superseded, with
+    the unfinished tasks that waited on it. Left out: succeeded tasks (results, re-used when a
+    plan names them again; real-world trials and imports live outside sweeps), tasks a
+    coordinator runs or holds a lease on, and any task that a kept task consumes.
+    """
+    now = time.time() if now is None else now
+    tasks, links = table(TaskModel), table(SweepTaskModel)
+    rows = session.execute(
+        select(tasks.c.id, tasks.c.kind, tasks.c.state, tasks.c.lease_owner,
+               tasks.c.lease_expires)
+        .where(tasks.c.state != TaskState.SUCCEEDED, tasks.c.id.notin_(select(links.c.task_id))))
+    found = {r.id: (r.kind, r.state) for r in rows if not _busy(r, now)}
+    users: dict[str, set[str]] = {}
+    for part in chunks(sorted(found)):
+        for task_id, input_id in session.execute(select(EdgeModel.task_id, EdgeModel.input_id)
+                                                 .where(EdgeModel.input_id.in_(part))):
+            users.setdefault(input_id, set()).add(task_id)
+    while True:  # an input of a task that stays, stays
+        needed = [t for t in found if any(u not in found for u in users.get(t, ()))]
+        if not needed:
+            return dict(sorted(found.items()))
+        for task_id in needed:
+            del found[task_id]
 
 
 def published_intact(session: Session, layout: StoreLayout, task_id: str, kind: str) -> bool:
@@ -377,9 +412,16 @@ def plan_gc(session: Session, layout: StoreLayout, *, keep_chosen: bool = False)
         TaskModel.id, TaskModel.kind, TaskModel.state, TaskModel.lease_owner,
         TaskModel.lease_expires))}
     kept_states: dict[str, int] = {}
+    superseded = superseded_tasks(session, now)
+    for task_id, (kind, _) in superseded.items():
+        size = files.work.get(task_id, 0) + folder_bytes(layout.artifact_dir(kind, task_id)) \
+            + sum(folder_bytes(p) for p in _logs_of(layout, task_id))
+        plan.items.append(GcItem(layout.workdir(task_id), size, REASON_SUPERSEDED, task_id))
     for task_id, size in sorted(files.work.items()):
         task = tasks.get(task_id)
         path = layout.workdir(task_id)
+        if task_id in superseded:
+            continue
         if task is None:
             plan.items.append(GcItem(path, size, REASON_UNKNOWN, task_id))
         elif _busy(task, now):
@@ -507,8 +549,13 @@ def apply_gc(store: Store, plan: GcPlan, progress: Progress | None = None) -> Gc
     result = GcResult()
     total = len(plan.items) + len(plan.prunes)
     layout = store.layout
+    superseded = [i for i in plan.items if i.reason == REASON_SUPERSEDED]
+    if superseded:
+        _remove_superseded(store, superseded, result)
     for done, item in enumerate(plan.items, start=1):
-        if item.reason == REASON_PUBLISHED and item.task_id is not None:
+        if item.reason == REASON_SUPERSEDED:
+            pass  # removed above, in one transaction
+        elif item.reason == REASON_PUBLISHED and item.task_id is not None:
             _remove_published_workdir(store, item, result)
         elif item.reason == REASON_UNKNOWN and item.task_id is not None:
             with store.session(readonly=True) as session:
@@ -530,6 +577,29 @@ def apply_gc(store: Store, plan: GcPlan, progress: Progress | None = None) -> Gc
         if progress is not None:
             progress(done, total)
     return result
+
+
+def _remove_superseded(store: Store, items: list[GcItem], result: GcResult) -> None:
+    """Delete the rows of superseded tasks still superseded now (one transaction), then their
+    files: work folder, any published folder, logs."""
+    with store.session() as session:
+        now_superseded = superseded_tasks(session)
+        gone = {i.task_id: now_superseded[i.task_id] for i in items
+                if i.task_id is not None and i.task_id in now_superseded}
+        delete_task_rows(session, list(gone))
+    layout = store.layout
+    for item in items:
+        if item.task_id not in gone:
+            result.skipped.append(f"task {str(item.task_id)[:12]}: planned or started again "
+                                  "meanwhile")
+            continue
+        kind, _ = gone[item.task_id]
+        _remove_folder(layout.workdir(item.task_id))
+        _remove_folder(layout.artifact_dir(kind, item.task_id))
+        for log in _logs_of(layout, item.task_id):
+            log.unlink(missing_ok=True)
+        result.freed += item.bytes
+        result.removed += 1
 
 
 def _remove_published_workdir(store: Store, item: GcItem, result: GcResult) -> None:

@@ -346,6 +346,18 @@ def delete_sweep_rows(session: Session, sweep_id: int, task_ids: Sequence[str]) 
     session.execute(delete(SweepModel).where(SweepModel.id == sweep_id))
 
 
+def delete_task_rows(session: Session, task_ids: Sequence[str]) -> None:
+    """Delete tasks that no sweep plans, with every row they own (``store gc`` of superseded
+    tasks: the caller checked that no kept task consumes them)."""
+    ids = list(task_ids)
+    for part in chunks(ids):
+        for model in TASK_TABLES:
+            session.execute(delete(model).where(model.task_id.in_(part)))  # type: ignore[attr-defined]
+    for part in chunks(ids):
+        session.execute(delete(TaskModel).where(TaskModel.id.in_(part),
+                                                TaskModel.id.notin_(select(SweepTaskModel.task_id))))
+
+
 def insert_archive_rows(session: Session, rows: dict[str, Any], new_ids: set[str]) -> None:
     """Insert an archived sweep and the rows of its tasks in ``new_ids`` (``sweep restore``).
 

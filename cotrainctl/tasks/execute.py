@@ -18,6 +18,15 @@ coordinator puts them in each input's reference, ``checksums`` and ``finished_at
 needs no store access): a file rewritten together with its manifest is re-made, not consumed.
 See :func:`cotrainctl.workdir.verify_recorded` for what is hashed and when.
 
+Permanent failures: :func:`execute` is the one place where a task's exception is classified.
+One that every attempt would repeat (:func:`permanent_reason`: params the kind refuses, bad
+input — a ``UsageError`` such as a missing dataset or a corrupt checkpoint, a ``TaskError``
+of the kind, a file missing outside the task's workdir) is raised again as a
+:class:`~cotrainctl.errors.PermanentTaskError` whose last line marks it
+(:func:`~cotrainctl.errors.permanent_line`); the coordinator fails such a task at once instead
+of retrying it. Anything else — an I/O error anywhere in the chain of causes, a timeout,
+running out of memory, a plain ``RuntimeError`` — is raised unchanged and keeps its retries.
+
 A :class:`WorkItem` is what a runner hands a worker (JSON). This module belongs to the task
 layer: runners import it, it never imports a runner. File names, manifests and the fence file
 live in :mod:`cotrainctl.workdir` (re-exported here for existing callers).
@@ -37,8 +46,9 @@ from contextlib import ExitStack, contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
+from cotrainctl.errors import CotrainError, PermanentTaskError, UsageError, permanent_line
 from cotrainctl.tasks.base import InputArtifact, Resources, TaskContext
 from cotrainctl.tasks.registry import get_kind
 from cotrainctl.workdir import (  # noqa: F401  (re-exported: the execution's file contract)
@@ -265,6 +275,70 @@ def _exec_lock(item: WorkItem) -> Iterator[None]:
         yield
 
 
+#: errors the coordinator handles by their own rules (never retried as failures, never failed
+#: as permanent): a newer attempt took over, the workdir's lock stayed taken, an input is corrupt
+#: (re-made, then the task runs again)
+_HANDLED_ELSEWHERE = (SupersededError, ExecLockBusyError, CorruptInputError)
+#: errors of a file that is not there: permanent when the file lies outside the task's workdir
+_MISSING = (FileNotFoundError, NotADirectoryError)
+
+
+def _causes(exc: BaseException) -> Iterator[BaseException]:
+    """``exc`` and the exceptions it was raised from or while handling, once each."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        yield current
+        current = current.__cause__ or current.__context__
+
+
+def _inside(path: str, folder: Path) -> bool:
+    try:
+        return Path(os.path.abspath(path)).is_relative_to(os.path.abspath(folder))
+    except (OSError, ValueError):
+        return False
+
+
+def permanent_reason(exc: BaseException, workdir: Path | str | None = None) -> str | None:
+    """Why ``exc`` will fail every attempt of its task the same way; None if a retry may pass.
+
+    Permanent: a :class:`~cotrainctl.errors.PermanentTaskError`; a pydantic ``ValidationError``
+    (params or data the models refuse); a :class:`~cotrainctl.errors.CotrainError` whose class
+    says ``permanent`` (``UsageError`` — a missing dataset, a corrupt or missing checkpoint, a
+    bad initial-condition file — and ``TaskError``); a file that does not exist outside
+    ``workdir`` (a task's own files may be missing after a crash and are made again).
+    Transient: anything with an ``OSError`` other than a missing file among its causes (disk
+    full, a network file system's hiccup, a timeout), ``MemoryError``, and every other
+    exception (``RuntimeError``, CUDA errors, ``ValueError``): they keep today's retries.
+    Superseded executions, busy locks and corrupt inputs are neither (the coordinator has its
+    own rules for them).
+    """
+    if isinstance(exc, _HANDLED_ELSEWHERE):
+        return None
+    if isinstance(exc, PermanentTaskError):
+        return exc.reason or "the task says no retry can fix it"
+    for cause in _causes(exc):
+        if isinstance(cause, MemoryError) or (isinstance(cause, OSError)
+                                              and not isinstance(cause, _MISSING)):
+            return None
+    if isinstance(exc, ValidationError):
+        return "invalid configuration or data"
+    if isinstance(exc, CotrainError) and exc.permanent:
+        return "bad input" if isinstance(exc, UsageError) else "the task refused its params or inputs"
+    if isinstance(exc, _MISSING):
+        name = exc.filename
+        if name is not None and (workdir is None or not _inside(str(name), Path(workdir))):
+            return f"missing file {name}"
+    return None
+
+
+def _permanent(item: WorkItem, exc: Exception, reason: str) -> PermanentTaskError:
+    text = str(exc).strip()
+    cause = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return PermanentTaskError(f"{cause}\n{permanent_line(item.task_id, reason)}", reason=reason)
+
+
 def execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]:
     """Run the task described by ``item``; return its summary. Raises on failure.
 
@@ -272,8 +346,34 @@ def execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]
     one is discarded and the task runs. Only the attempt named in the workdir's fence (when
     there is one) runs and publishes, and only after the previous execution in the workdir
     has ended (:class:`ExecLockBusyError` after waiting :data:`EXEC_LOCK_WAIT_S`); inputs are
-    checked against their recorded checksums first (:class:`CorruptInputError`).
+    checked against their recorded checksums first (:class:`CorruptInputError`). A failure no
+    retry can fix (:func:`permanent_reason`) is raised as a
+    :class:`~cotrainctl.errors.PermanentTaskError` from the original exception, its last line
+    marking the task (:func:`~cotrainctl.errors.permanent_line`); any other is raised as it is.
     """
+    try:
+        return _execute(item, require_manifests=require_manifests)
+    except Exception as exc:
+        if isinstance(exc, ValidationError) and not _params_valid(item):
+            reason: str | None = f"params refused by kind '{item.kind}'"
+        else:
+            reason = permanent_reason(exc, item.workdir)
+        if reason is None:
+            raise
+        raise _permanent(item, exc, reason) from exc
+
+
+def _params_valid(item: WorkItem) -> bool:
+    try:
+        get_kind(item.kind).Params.model_validate(item.params)
+    except Exception:
+        return False
+    return True
+
+
+def _execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]:
+    """:func:`execute` without the classification of failures (``run_inline`` raises the
+    task's own exceptions)."""
     artifact_dir = Path(item.artifact_dir)
     done = read_finished(artifact_dir)
     if done is not None and not verify_manifest(artifact_dir):
@@ -329,7 +429,7 @@ def run_inline(kind: str, params: dict[str, Any], root: Path | str, *, task_id: 
                     artifact_dir=str(root / "artifacts" / kind / task_id),
                     log_path=str(root / "logs" / f"{task_id}.log"),
                     resources=Resources(cpus=cpus))
-    execute(item, require_manifests=False)
+    _execute(item, require_manifests=False)
     return Path(item.artifact_dir)
 
 

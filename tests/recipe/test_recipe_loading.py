@@ -100,5 +100,6 @@ def test_override_applies_and_errors_name_command_line(tmp_path: Path) -> None:
     assert loaded.recipe.train.steps == 7 and loaded.recipe.eval.trials == 3
     found = problems(tmp_path, BASE, ["train.steps=0"])
     assert found == ["<command line>: train.steps: must be greater than 0, got 0"]
-    assert problems(tmp_path, BASE, ["nonsense"]) == [
-        "<command line>:1: override 'nonsense' must look like dotted.field=value"]
+    [malformed] = problems(tmp_path, BASE, ["nonsense"])
+    assert malformed.startswith("<command line>: override 'nonsense': 'nonsense' has no value; "
+                                "forms: dotted.field=value")
