@@ -170,13 +170,30 @@ def _refuse_gpu_tasks_without_gpus(plan: Plan, runner: Runner) -> None:
             "train.device=cpu eval.device=cpu")
 
 
+def run_trackers(trackers: Sequence[str] | None, runner: Runner | None = None) -> list[str]:
+    """The experiment trackers of a run: ``trackers`` (``--tracker``) if given, else
+    ``$COTRAINCTL_TRACKERS`` if set, else the runner profile's ``trackers``; every one known
+    and its package installed, else :class:`~cotrainctl.errors.UsageError` (exit 2)."""
+    import os
+
+    from cotrainctl.errors import UsageError
+    from cotrainctl.train.trackers import TrackerError, resolve_trackers
+
+    profile = getattr(getattr(runner, "profile", None), "trackers", None)
+    try:
+        return resolve_trackers(trackers, os.environ, profile)
+    except TrackerError as error:
+        raise UsageError(f"<command line>: {error}") from None
+
+
 def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
               store: str | Path | Store | None = None,
               profile: str | Path | Runner | None = None,
               overrides: Sequence[str] = (),
               dry_run: bool = False,
               progress: SweepProgress | None = None,
-              lease_s: float | None = None) -> SweepOutcome:
+              lease_s: float | None = None,
+              trackers: Sequence[str] | None = None) -> SweepOutcome:
     """Plan ``recipe``, record it in ``store``, run its tasks on a runner; resume-safe.
 
     ``recipe``: a YAML file, a :class:`Recipe` model or a :class:`LoadedRecipe`; ``overrides``
@@ -184,6 +201,10 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
     :class:`Store` (default ``./store``). ``profile``: a runner profile file (default
     ``runners/local.yaml`` if present, else a local runner), or a :class:`Runner` the caller
     owns (it is not closed here; ``lease_s`` then sets the lease, default 60 s).
+    ``trackers``: experiment trackers of the trainings (``tensorboard``, ``mlflow``,
+    ``wandb``; default ``$COTRAINCTL_TRACKERS``, else the profile's ``trackers``): they reach
+    every task through the runner's task environment and change no task id
+    (``docs/tracking.md``).
 
     Running the same recipe again skips finished tasks and resumes interrupted ones. With
     ``dry_run`` nothing is opened or written: the outcome carries the plan only. Bad input
@@ -194,10 +215,12 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
     from cotrainctl.runners.profile import load_runner
     from cotrainctl.store.db import Store, resolve_store
     from cotrainctl.store.writes import record_plan
+    from cotrainctl.train.trackers import SWEEP_ENV, TRACKERS_ENV
 
     loaded, recipe_path = load(recipe, overrides)
     plan, warnings = plan_loaded(loaded, require_data=not dry_run)
     if dry_run:
+        run_trackers(trackers)
         return SweepOutcome(plan.name, plan, dry_run=True, warnings=warnings)
     progress = progress or SweepProgress()
     # the runner profile is checked before the store is opened: bad input changes nothing
@@ -209,6 +232,9 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
         runner, lease = load_runner(profile, root)
         lease = lease if lease_s is None else lease_s
     try:
+        chosen = run_trackers(trackers, runner)
+        runner.set_task_env({**runner.task_env, TRACKERS_ENV: ",".join(chosen),
+                             SWEEP_ENV: plan.name})
         _refuse_gpu_tasks_without_gpus(plan, runner)
         db, _ = _open_store(store)
         _, new = record_plan(db, plan, recipe_path=recipe_path, recipe_text=loaded.text,
@@ -332,5 +358,5 @@ def results(sweep: str, *, store: str | Path | Store | None = None) -> pandas.Da
 
 
 __all__ = ["SweepOutcome", "SweepProgress", "SweepStart", "demo_behaviour", "load", "plan_loaded",
-           "results", "run_sweep"]
+           "results", "run_sweep", "run_trackers"]
 

@@ -15,3 +15,6 @@ stall_min: 30
 overrides:
   # small models train faster as parallel one-thread jobs than as one two-thread job
   train: {cpus: 1}
+# experiment trackers of the trainings (tensorboard, mlflow, wandb) when neither --tracker nor
+# COTRAINCTL_TRACKERS says; files in each training's work folder (docs/tracking.md)
+# trackers: [tensorboard]

@@ -42,4 +42,7 @@ signal_delay_s: 120
 max_requeues: 3
 
 poll_interval_s: 10     # how often squeue/sacct are asked (the coordinator polls more often)
+# experiment trackers of the trainings when neither --tracker nor COTRAINCTL_TRACKERS says;
+# exported into every job, whose Python needs their packages (docs/tracking.md)
+# trackers: [tensorboard]
 lease_s: 120            # a killed coordinator's tasks are re-attached after this long

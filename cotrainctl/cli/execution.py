@@ -97,10 +97,11 @@ def _fmt(value: Any) -> str:
 
 
 def execute_plan(recipe: Path | LoadedRecipe, *, overrides: list[str],
-                 runner_path: Path | None, store_location: str | None) -> int:
+                 runner_path: Path | None, store_location: str | None,
+                 trackers: list[str] | None = None) -> int:
     """Run a sweep (:func:`run_sweep`) with the live display, print the outcome. Exit code."""
     outcome = run_sweep(recipe, store=store_location, profile=runner_path, overrides=overrides,
-                        progress=RunDisplay())
+                        progress=RunDisplay(), trackers=trackers)
     print_outcome(outcome)
     return outcome.exit_code
 

@@ -137,6 +137,12 @@ def register(app: typer.Typer) -> None:
                 "--dry-run", help="Print cells and task graph, then exit.")] = False,
             resume: Annotated[str | None, typer.Option(
                 "--resume", help="Resume a recorded sweep by name (no recipe needed).")] = None,
+            tracker: Annotated[list[str] | None, typer.Option(
+                "--tracker", help="Experiment tracker the trainings also log to: tensorboard, "
+                "mlflow or wandb (repeat it, or a,b; 'none' for none). Default: "
+                "$COTRAINCTL_TRACKERS, else the runner profile's trackers. Files go to each "
+                "training's work folder; task ids do not change. See docs/tracking.md.",
+                show_default=False)] = None,
             ) -> None:
         """Plan a recipe, record it in the store, run its tasks; resume-safe.
 
@@ -144,13 +150,19 @@ def register(app: typer.Typer) -> None:
         their checkpoints. Exit codes: 0 all succeeded, 1 a task failed, 2 bad input (nothing
         is written), 4 the store stayed locked or its disk full (work stopped; run again to
         resume), 130 interrupted (Ctrl-C).
+
+        Experiment trackers (--tracker tensorboard, mlflow, wandb) are checked first: an
+        unknown name or a tracker whose package is not installed is exit code 2 before
+        anything runs.
         """
-        from cotrainctl.api import run_sweep
+        from cotrainctl.api import run_sweep, run_trackers
         from cotrainctl.cli.execution import execute_plan
         from cotrainctl.store.db import Store
 
         if (recipe is None) == (resume is None):
             raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
+        if tracker:
+            run_trackers(tracker)  # refused before the store is read
         source: Path | LoadedRecipe
         settings = list(overrides or [])
         if recipe is not None:
@@ -168,13 +180,13 @@ def register(app: typer.Typer) -> None:
         if dry_run:
             from cotrainctl.cli.cost import plan_forecast, print_forecast
 
-            outcome = run_sweep(source, overrides=settings, dry_run=True)
+            outcome = run_sweep(source, overrides=settings, dry_run=True, trackers=tracker)
             print_warnings(outcome.warnings)
             print_plan(outcome.plan)
             print_forecast(*plan_forecast(outcome.plan, store, runner))
             raise typer.Exit(0)
         code = execute_plan(source, overrides=settings, runner_path=runner,
-                            store_location=store)
+                            store_location=store, trackers=tracker)
         raise typer.Exit(code)
 
     @app.command()

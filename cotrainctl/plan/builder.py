@@ -329,7 +329,8 @@ class PlanBuilder:
             **({"down_dims": list(policy.down_dims)} if policy.down_dims else {}),
             **policy.vision_overrides(),  # only when set, as above
             "policy_class": policy.policy_class,  # named only when not the default, diffusion
-        }, when_set=("policy_class",), what=f"cell {cell.index}: train")
+            "log_every": train.log_every,  # named only when not the default, 50
+        }, when_set=("policy_class", "log_every"), what=f"cell {cell.index}: train")
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
         """The ``eval`` params of a cell, from the eval kind's params model."""
@@ -417,7 +418,9 @@ class PlanBuilder:
                 # the parent's model (its resources); named when not the default paper/pixels
                 "preset": cell.policy.preset,
                 "observations": cell.policy.observations,
-            }, when_set=("preset", "observations"), what=f"cell {cell.index}: finetune")
+                "log_every": cell.train.log_every,  # named when not the default, 50
+            }, when_set=("preset", "observations", "log_every"),
+                what=f"cell {cell.index}: finetune")
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )

@@ -288,6 +288,11 @@ class TrainSection(Strict):
     warmup_steps: int = Field(500, ge=0, le=MAX_STEPS)
     checkpoints: int = Field(4, gt=0, le=MAX_CHECKPOINTS,
                              description="Evenly spaced checkpoints saved.")
+    log_every: int = Field(50, gt=0, le=MAX_STEPS,
+                           description="Steps between training-loss points (the mean over "
+                                       "those steps) in the store, reports and experiment "
+                                       "trackers; also used by finetuning. Any other value "
+                                       "than 50 is part of the training task ids.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"

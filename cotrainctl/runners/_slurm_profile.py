@@ -83,6 +83,16 @@ class SlurmProfile(BaseModel):
     unknown_grace_s: float = Field(default=120.0, ge=0)
     lease_s: float = Field(default=120.0, gt=0)
     poll_interval_s: float = Field(default=10.0, ge=0)
+    #: experiment trackers of the trainings when neither ``--tracker`` nor
+    #: ``$COTRAINCTL_TRACKERS`` says (``docs/tracking.md``)
+    trackers: tuple[str, ...] | None = None
+
+    @field_validator("trackers", mode="before")
+    @classmethod
+    def _trackers(cls, value: Any) -> Any:
+        from cotrainctl.runners.local import profile_trackers
+
+        return profile_trackers(value)
 
     @field_validator("extra_sbatch", mode="before")
     @classmethod

@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,6 +59,14 @@ class Runner(ABC):
 
     #: free-form description shown by ``cotrainctl status``
     name: str = "runner"
+    #: variables every task's process gets on top of the coordinator's environment: execution
+    #: settings that are no part of a task's identity (the experiment trackers of
+    #: ``cotrainctl run --tracker`` and the sweep's name); see :meth:`set_task_env`
+    task_env: Mapping[str, str] = {}
+
+    def set_task_env(self, env: Mapping[str, str]) -> None:
+        """Set :attr:`task_env` for the work submitted from now on."""
+        self.task_env = dict(env)
 
     @abstractmethod
     def capacity(self) -> Resources:

@@ -20,16 +20,17 @@ import select
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from cotrainctl.runners.base import Handle, Phase, Runner, WorkItem, WorkState
 from cotrainctl.runners.worker import PARENT_PID_ENV
 from cotrainctl.tasks.base import Resources
+from cotrainctl.train.trackers import TrackerError, parse_trackers
 from cotrainctl.workdir import PROGRESS_FILE
 
 #: how often the watchdogs (time limit, heartbeat) look at the busy tasks
@@ -55,6 +56,26 @@ class LocalProfile(BaseModel):
     stall_min: float = Field(
         30.0, ge=0, description="Kill a task whose heartbeat has not moved for this many "
                                 "minutes (0: never).")
+    trackers: tuple[str, ...] | None = Field(
+        None, description="Experiment trackers of the trainings (tensorboard, mlflow, wandb) "
+                          "when neither --tracker nor COTRAINCTL_TRACKERS says.")
+
+    @field_validator("trackers", mode="before")
+    @classmethod
+    def _trackers(cls, value: Any) -> Any:
+        return profile_trackers(value)
+
+
+def profile_trackers(value: Any) -> tuple[str, ...] | None:
+    """A profile's ``trackers:`` (a list or ``"a,b"``) as known names; None when not given."""
+    if value is None:
+        return None
+    if not isinstance(value, (str, list, tuple)):
+        raise ValueError(f"trackers: give a list of names, got {value!r}")
+    try:
+        return tuple(parse_trackers(value))
+    except TrackerError as error:
+        raise ValueError(str(error)) from None
 
 
 def count_gpus() -> int:
@@ -120,8 +141,18 @@ class LocalRunner(Runner):
         return Resources(cpus=self._cpus, gpus=self._gpus, memory_gb=self._memory)
 
     # -- workers ---------------------------------------------------------------------------------
+    def set_task_env(self, env: Mapping[str, str]) -> None:
+        """Tasks get ``env`` from now on; idle pooled workers started with another one are
+        retired (a worker's environment is fixed when it starts)."""
+        if dict(env) != dict(self.task_env):
+            for worker in self._idle:
+                self._stop(worker)
+            self._idle.clear()
+        super().set_task_env(env)
+
     def _spawn(self, gpu_ids: tuple[int, ...] = ()) -> _Worker:
-        env = {**os.environ, "CUDA_VISIBLE_DEVICES": ",".join(str(g) for g in gpu_ids),
+        env = {**os.environ, **self.task_env,
+               "CUDA_VISIBLE_DEVICES": ",".join(str(g) for g in gpu_ids),
                PARENT_PID_ENV: str(os.getpid())}
         proc = subprocess.Popen([sys.executable, "-m", "cotrainctl.runners.worker"],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import socket
 import sys
 import time
@@ -325,13 +326,22 @@ class SlurmRunner(Runner):
             "gres": request.gres(),
         }
         params.update({key: value for key, value in optional.items() if value is not None})
-        if self.profile.setup:
-            params["setup"] = list(self.profile.setup)
+        setup = self.setup_lines()
+        if setup:
+            params["setup"] = setup
         extra = self.profile.sbatch_options()
         if extra:
             params["additional_parameters"] = extra
         executor.update_parameters(**params)
         return executor
+
+    def setup_lines(self) -> list[str]:
+        """The job script's first shell lines: :attr:`task_env` exported (sbatch passes the
+        coordinator's environment on only where the cluster lets it), then the profile's
+        ``setup``."""
+        exports = [f"export {name}={shlex.quote(value)}"
+                   for name, value in sorted(self.task_env.items())]
+        return [*exports, *self.profile.setup]
 
     def _submission_error(self, error: Exception, request: JobRequest) -> RunnerError:
         text = str(error).strip()

@@ -13,6 +13,11 @@ Both checkpoint into the workdir and resume from it. When done, the output folde
     checkpoints/<step>/   config.json, policy.safetensors, checkpoint.json (one per checkpoint)
     checkpoints/latest/   the same for the final step
     policy.json           checkpoint steps, policy config, data task ids, offline metrics
+
+Experiment trackers (``$COTRAINCTL_TRACKERS``, which ``cotrainctl run --tracker`` and the runner
+profile set; :mod:`cotrainctl.train.trackers`) get one run per task, named by its kind, id and
+cell coordinates, writing into the workdir (``tb/``, ``mlruns/``, ``wandb/``). They are an
+execution setting like the device threads: never a param, so never part of the task id.
 """
 
 from __future__ import annotations
@@ -96,6 +101,9 @@ class TrainParams(TaskParams):
     #: the policy class (a name of :mod:`cotrainctl.policy.registry`); planned only when not
     #: ``diffusion``, so that diffusion tasks keep their ids
     policy_class: str = "diffusion"
+    #: steps between ``train_loss`` points (the mean over those steps) in the store and the
+    #: trackers; planned only when not 50, so other tasks keep their ids
+    log_every: int = Field(default=50, gt=0, le=10_000_000)
 
     @field_validator("strategy")
     @classmethod
@@ -140,6 +148,9 @@ class FinetuneParams(TaskParams):
     #: the parent policy's preset and observations (what the finetune asks of a runner)
     preset: Preset = "paper"
     observations: Literal["pixels", "state"] = "pixels"
+    #: steps between ``train_loss`` points (the recipe's ``train.log_every``; planned only
+    #: when not 50)
+    log_every: int = Field(default=50, gt=0, le=10_000_000)
 
 
 def step_seconds(preset: str, device: str, batch_size: int, observations: str = "pixels"
@@ -244,6 +255,62 @@ def _progress_reporter(ctx: TaskContext) -> Any:
         )
 
     return report
+
+
+def _demos(ctx: TaskContext, role: str) -> int | None:
+    """Episodes of an input dataset (|D_T|, |D_S| of the cell), None without that input."""
+    if role not in ctx.inputs:
+        return None
+    try:
+        return int(open_dataset(ctx.input(role)).n_episodes)
+    except (OSError, ValueError):
+        return None
+
+
+def _open_tracker(ctx: TaskContext, params: TaskParams, coords: dict[str, Any]) -> Any:
+    """The trackers ``$COTRAINCTL_TRACKERS`` names, started for this task; None for none.
+
+    The run is named by the kind, the task id and the cell's coordinates; the config holds the
+    task's params and the coordinates, the tags the coordinates, so runs group by α, |D_T|,
+    |D_S|, seed and strategy in every tracker.
+    """
+    from cotrainctl.train.trackers import TrackerError, open_trackers, trackers_from_env
+
+    try:
+        names = trackers_from_env()
+        tracker = open_trackers(names, ctx.workdir)
+    except TrackerError as error:
+        raise TaskError(f"task {ctx.task_id}: {error}") from None
+    if not tracker:
+        return None
+    shown = {"alpha": "a", "target_demos": "DT", "sim_demos": "DS", "seed": "seed"}
+    name = " ".join([f"{ctx.kind}-{ctx.task_id[:12]}",
+                     *(f"{short}={_short(coords[key])}" for key, short in shown.items()
+                       if coords.get(key) is not None),
+                     str(coords.get("strategy", ""))]).strip()
+    tags = {"kind": ctx.kind, "task_id": ctx.task_id,
+            **{key: str(value) for key, value in coords.items() if value is not None}}
+    config = {**params.model_dump(mode="json"), **coords, "task_id": ctx.task_id,
+              "kind": ctx.kind, "attempt": ctx.attempt}
+    tracker.start(name, config, tags)
+    return tracker
+
+
+def _short(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def _run_tracked(trainer: Any, tracker: Any, run: Any) -> Any:
+    """``run()`` with the trainer's tracker finished afterwards, whatever happened."""
+    if tracker is None:
+        return run()
+    try:
+        result = run()
+    except BaseException:
+        tracker.finish(failed=True)
+        raise
+    tracker.finish()
+    return result
 
 
 def runtime_info(device: Any) -> dict[str, Any]:
@@ -362,6 +429,7 @@ class TrainTask(TaskKind):
             device=p.device,
             bf16=p.bf16,
             compile=p.compile,
+            log_every=p.log_every,
         )
         data_ids = {role: ctx.input(role).task_id for role in ("target", "sim", "test")
                     if role in ctx.inputs}
@@ -374,11 +442,17 @@ class TrainTask(TaskKind):
             on_progress=_progress_reporter(ctx),
             on_metric=ctx.metric,
         )
+        trainer.tracker = _open_tracker(ctx, p, {
+            "alpha": p.alpha, "target_demos": _demos(ctx, "target"),
+            "sim_demos": _demos(ctx, "sim"), "seed": p.seed, "strategy": p.strategy,
+            **({"stop_at": p.stop_at} if p.stop_at is not None else {})})
         if p.stop_at is not None and p.stop_at < p.steps:
-            result = adaptive.train_rung(trainer, p.stop_at)
+            stop_at = p.stop_at
+            result = _run_tracked(trainer, trainer.tracker,
+                                  lambda: adaptive.train_rung(trainer, stop_at))
             published = _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
             return adaptive.publish_rung(ctx, published, trainer, p.stop_at)
-        result = trainer.run()
+        result = _run_tracked(trainer, trainer.tracker, trainer.run)
         return _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
 
 
@@ -432,6 +506,7 @@ class FinetuneTask(TaskKind):
             device=p.device,
             bf16=p.bf16,
             compile=p.compile,
+            log_every=p.log_every,
         )
         data_ids = {role: ctx.input(role).task_id for role in ("parent", "target", "test")}
         data_ids["parent_checkpoint"] = parent.name
@@ -445,7 +520,10 @@ class FinetuneTask(TaskKind):
             on_metric=ctx.metric,
             init_from=parent,
         )
-        result = trainer.run()
+        trainer.tracker = _open_tracker(ctx, p, {
+            "alpha": 1.0, "target_demos": _demos(ctx, "target"), "seed": p.seed,
+            "parent": ctx.input("parent").task_id, "parent_checkpoint": parent.name})
+        result = _run_tracked(trainer, trainer.tracker, trainer.run)
         return _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
 
 

@@ -13,6 +13,12 @@ denoising loss and the action MSE (world units², whole predicted chunk) of DDIM
 actions on the held-out target test windows, computed with the EMA weights, each with its
 standard error over the windows, and the action MSE of a pusher that stands still (the
 trivial baseline every policy must beat).
+
+Experiment trackers (:mod:`cotrainctl.train.trackers`), when given, get at every log interval
+``train/loss`` (the same mean as the store's ``train_loss``), ``train/lr`` (the rate of the
+interval's last step), ``train/grad_norm`` (the global L2 norm of that step's gradients,
+measured only when a tracker listens), ``train/steps_per_s`` and ``train/samples_per_s`` (over
+the interval), and at each checkpoint the offline metrics as ``eval/<name>``.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ from cotrainctl.train.state import (
     scheduler_state,
 )
 from cotrainctl.train.strategies import make_strategy
+from cotrainctl.train.trackers import Tracker
 
 #: seed of the fixed noise used by the offline metrics (same for every checkpoint)
 EVAL_SEED = 1234
@@ -149,18 +156,28 @@ class Trainer:
             metrics (``test_loss``, ``action_mse``) at each checkpoint.
         init_from: a checkpoint folder whose EMA weights and normalizer start the run
             (finetuning); its policy config is used instead of ``policy_config``.
+        tracker: an experiment tracker, already started (:mod:`cotrainctl.train.trackers`):
+            gets the training scalars every ``log_every`` steps and the offline metrics at
+            each checkpoint; starting and finishing it is the caller's.
     """
 
     def __init__(self, policy_config: PolicyConfigLike, config: TrainerConfig, data: TrainData,
                  workdir: Path, *, data_ids: dict[str, str] | None = None,
                  on_progress: ProgressCallback | None = None,
-                 on_metric: MetricCallback | None = None, init_from: Path | None = None) -> None:
+                 on_metric: MetricCallback | None = None, init_from: Path | None = None,
+                 tracker: Tracker | None = None) -> None:
         self.config = config.validate()
         self.data = data
         self.root = Path(workdir) / "checkpoints"
         self.data_ids = dict(data_ids or {})
         self.on_progress = on_progress
         self.on_metric = on_metric
+        #: None when no tracker listens (an empty :class:`~cotrainctl.train.trackers.Trackers`
+        #: too), so the step measures no gradient norm for nobody
+        self.tracker = tracker if tracker else None
+        #: the learning rate and gradient norm (a device tensor) of the last logged step
+        self._step_lr = float("nan")
+        self._grad_norm: torch.Tensor | None = None
         self.device = resolve_device(config.device)
         init = read_checkpoint(init_from) if init_from is not None else None
         self.policy_config = (init.config if init else policy_config).validate()
@@ -279,12 +296,19 @@ class Trainer:
         loss, denoising, embedding = self._loss_fn(batch, domains)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.tracker is not None and self.is_log_step(self.step + 1):
+            self._step_lr = float(self.optimizer.param_groups[0]["lr"])
+            self._grad_norm = grad_norm(self.policy.parameters())
         self.optimizer.step()
         self.scheduler.step()
         self.ema.update(self.policy)
         self.strategy.after_step(embedding.float(), domains)
         self.step += 1
         return denoising.detach()
+
+    def is_log_step(self, step: int) -> bool:
+        """Whether ``step`` ends a ``log_every`` interval (the last step always does)."""
+        return step % self.config.log_every == 0 or step == self.config.steps
 
     def train_step(self) -> float:
         """One optimizer step; returns the denoising loss of the batch (read from the device)."""
@@ -308,6 +332,7 @@ class Trainer:
         self.resume()
         milestones = set(self.config.checkpoint_steps())
         started, first_step = time.perf_counter(), self.step
+        interval = (started, self.step)  # when and at which step the log interval began
         end = self.config.steps if until is None else min(until, self.config.steps)
         while self.step < end:
             self._pending_losses.append(self.optimizer_step())
@@ -317,14 +342,23 @@ class Trainer:
                 1e-9, time.perf_counter() - started)
             if self.on_progress is not None:  # the loss shown is the newest one read
                 self.on_progress(Progress(self.step, self.config.steps, self._shown_loss, rate))
-            if self.step % self.config.log_every == 0 or self.step == self.config.steps:
+            if self.is_log_step(self.step):
                 self._read_losses()
-                self._emit("train_loss", float(np.mean(self.loss_window)), self.step)
+                train_loss = float(np.mean(self.loss_window))
+                self._emit("train_loss", train_loss, self.step)
                 self.loss_window = []
+                if self.tracker is not None:
+                    now = time.perf_counter()
+                    self._track_interval(train_loss, self.step - interval[1], now - interval[0])
+                    interval = (now, self.step)
             if self.step in milestones:
                 self.metrics[self.step] = self.evaluate()
                 for name, value in self.metrics[self.step].items():
                     self._emit(name, value, self.step)
+                if self.tracker is not None:
+                    self.tracker.log_scalars(self.step, {
+                        f"eval/{name}": value for name, value in self.metrics[self.step].items()})
+                    interval = (time.perf_counter(), self.step)  # the evaluation is no step
                 self.save(milestone=True)
             elif self.step % self.config.save_every == 0:
                 self.save(milestone=False)
@@ -334,6 +368,18 @@ class Trainer:
     def _emit(self, name: str, value: float, step: int) -> None:
         if self.on_metric is not None:
             self.on_metric(name, value, step)
+
+    def _track_interval(self, train_loss: float, steps: int, seconds: float) -> None:
+        """The tracker's scalars of the log interval that ended at this step."""
+        assert self.tracker is not None
+        values = {"train/loss": train_loss, "train/lr": self._step_lr}
+        if self._grad_norm is not None:
+            values["train/grad_norm"] = float(self._grad_norm)
+            self._grad_norm = None
+        if steps > 0 and seconds > 0:
+            values["train/steps_per_s"] = steps / seconds
+            values["train/samples_per_s"] = steps * self.config.batch_size / seconds
+        self.tracker.log_scalars(self.step, values)
 
     # -- offline metrics -------------------------------------------------------------------
     def evaluation_windows(self) -> np.ndarray:
@@ -459,6 +505,16 @@ def match_state_layouts(optimizer: torch.optim.Optimizer) -> None:
                 if (torch.is_tensor(value) and value.shape == param.shape
                         and value.stride() != param.stride()):
                     state[name] = torch.empty_like(param, dtype=value.dtype).copy_(value)
+
+
+def grad_norm(parameters: Any) -> torch.Tensor | None:
+    """The global L2 norm of the parameters' gradients (a device tensor, not read), or None
+    when no parameter has one."""
+    grads = [p.grad.detach() for p in parameters if p.grad is not None]
+    if not grads:
+        return None
+    norms = torch.stack([torch.linalg.vector_norm(g.float()) for g in grads])
+    return torch.linalg.vector_norm(norms)
 
 
 def stand_still_actions(batch: dict[str, torch.Tensor], horizon: int) -> torch.Tensor:

@@ -79,8 +79,8 @@ def test_bad_alpha_value(tmp_path: Path) -> None:
 def test_unknown_axis(tmp_path: Path) -> None:
     found = problems(tmp_path, BASE + "  train.stepz: [1, 2]\n")
     assert found == [f"{tmp_path / 'r.yaml'}:8: sweep.train.stepz: 'stepz' is not a field of "
-                     "'train' (fields: alpha, batch_size, bf16, checkpoints, compile, device, lr, "
-                     "seed, steps, warmup_steps, weight_decay)"]
+                     "'train' (fields: alpha, batch_size, bf16, checkpoints, compile, device, "
+                     "log_every, lr, seed, steps, warmup_steps, weight_decay)"]
 
 
 def test_zip_lengths_must_match(tmp_path: Path) -> None:
