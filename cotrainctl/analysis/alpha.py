@@ -410,14 +410,19 @@ class Baselines:
         return None
 
 
-def best_over_alpha(policies: Iterable[PolicyResult]) -> AlphaPoint | None:
-    """The best α among the given policies (pooled per α), None without policies."""
+def points_by_alpha(policies: Iterable[PolicyResult]) -> tuple[AlphaPoint, ...]:
+    """One pooled point per α among the given policies (evaluated ones only), ordered by α."""
     by_alpha: dict[float, list[PolicyResult]] = defaultdict(list)
     for policy in policies:
         if policy.n_trials:
             by_alpha[round(policy.alpha, 12)].append(policy)
-    points = [
+    return tuple(
         AlphaPoint(alpha, _label_of(group), any(is_natural(p) for p in group), pool(group))
-        for alpha, group in by_alpha.items()
-    ]
+        for alpha, group in sorted(by_alpha.items())
+    )
+
+
+def best_over_alpha(policies: Iterable[PolicyResult]) -> AlphaPoint | None:
+    """The best α among the given policies (pooled per α), None without policies."""
+    points = points_by_alpha(policies)
     return max(points, key=lambda p: (p.success, -p.alpha)) if points else None

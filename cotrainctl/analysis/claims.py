@@ -22,9 +22,9 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 from cotrainctl.analysis.alpha import AlphaCell, Pooled, alpha_cells, is_plain
+from cotrainctl.analysis.claims_configs import configuration_claims
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.scaling import METRICS, PlateauCurve, plateau_curves, power_law_summary
 from cotrainctl.analysis.stats import (
@@ -35,60 +35,32 @@ from cotrainctl.analysis.stats import (
     plateau_verdict,
     rate_difference,
     rate_variance,
-    trials_to_separate,
+)
+from cotrainctl.analysis.verdicts import (
+    FAILS,
+    HOLDS,
+    NOT_TESTABLE,  # noqa: F401  (re-exported: the verdicts are read from this module too)
+    UNDECIDED,
+    Claim,
+    Evidence,
+    combine,
+    count_text,
+    decided,
+    not_testable,
+    rate_comparison,
+    rate_text,
+    signed,
+    sizes_text,
+    summary,
+    trials_needed,
+    verdict_of,
 )
 
-HOLDS = "holds"
-FAILS = "fails"
-UNDECIDED = "undecided"
-NOT_TESTABLE = "not testable"
 #: A joint power-law fit needs this many points before its interval is read as decisive.
 MIN_POWER_LAW_POINTS = 6
 METRIC_NAMES = {"test_loss": "target test loss", "action_mse": "target action MSE"}
-
-
-@dataclass(frozen=True)
-class Evidence:
-    """One comparison behind a claim.
-
-    Attributes:
-        scope: What is compared, e.g. ``"|D_T|=10, |D_S|=500"``.
-        verdict: :data:`HOLDS`, :data:`FAILS` or :data:`UNDECIDED` for this comparison.
-        text: The numbers, readable.
-        estimate: The compared quantity (difference, slope or exponent).
-        se: Its standard error (for exponents: half the 95% bootstrap interval's width / 1.96).
-        needed: For an undecided comparison, what would decide it; empty otherwise.
-        needed_count: The trials (claims a–c, per policy compared) or fit points (claim d)
-            that would decide it; None when decided or when no amount would.
-    """
-
-    scope: str
-    verdict: str
-    text: str
-    estimate: float
-    se: float
-    needed: str = ""
-    needed_count: int | None = None
-
-
-@dataclass(frozen=True)
-class Claim:
-    """One claim of the paper and what the sweep says about it.
-
-    Attributes:
-        key: ``"a"`` … ``"d"``.
-        statement: The claim.
-        verdict: :data:`HOLDS`, :data:`FAILS`, :data:`UNDECIDED` or :data:`NOT_TESTABLE`.
-        summary: Why this verdict: the comparisons counted by verdict, or, for a claim not
-            testable, what the sweep would need.
-        evidence: The comparisons behind the verdict.
-    """
-
-    key: str
-    statement: str
-    verdict: str
-    summary: str
-    evidence: tuple[Evidence, ...] = ()
+#: The recipe that decides the scaling claims at the paper's scale.
+SCALING_RECIPE = "recipes/paper/sim_sim_scaling.yaml"
 
 
 STATEMENTS = {
@@ -96,96 +68,14 @@ STATEMENTS = {
     "b": "the gain of cotraining over target-only shrinks as |D_T| grows",
     "c": "success plateaus in |D_S| (stops rising)",
     "d": "the power-law exponents of the target metrics in |D_S| and |D_T| are negative",
+    "e": "more target data raises the plateau (best success at the largest |D_S|)",
+    "f": "cotraining is worth more target data than it has (paper: 2–3×): the "
+         "equivalent-target-data multiplier exceeds 1",
 }
 
 
 def _not_testable(key: str, needs: str) -> Claim:
-    return Claim(key, STATEMENTS[key], NOT_TESTABLE, f"not testable in this sweep: needs {needs}")
-
-
-def _combine(evidence: Sequence[Evidence], require_all: bool = False) -> str:
-    """The claim's verdict from its comparisons.
-
-    By default: holds when at least one comparison holds and none fails, fails when at least
-    one fails and none holds, undecided otherwise. With ``require_all``: holds when every
-    comparison holds, fails when any fails, undecided otherwise.
-    """
-    verdicts = [e.verdict for e in evidence]
-    holds, fails = verdicts.count(HOLDS), verdicts.count(FAILS)
-    if require_all:
-        if fails:
-            return FAILS
-        return HOLDS if verdicts and holds == len(verdicts) else UNDECIDED
-    if fails and not holds:
-        return FAILS
-    if holds and not fails:
-        return HOLDS
-    return UNDECIDED
-
-
-def _summary(evidence: Sequence[Evidence]) -> str:
-    """One sentence counting the comparisons by verdict, e.g. ``"3 comparisons: 1 fails,
-    2 undecided"``."""
-    counts = {v: sum(1 for e in evidence if e.verdict == v) for v in (HOLDS, FAILS, UNDECIDED)}
-    parts = [f"{n} {verdict_name}" for verdict_name, n in counts.items() if n]
-    noun = "comparison" if len(evidence) == 1 else "comparisons"
-    return f"{len(evidence)} {noun}: " + ", ".join(parts)
-
-
-def _count_text(count: int) -> str:
-    """A trial count for people: exact below 1000, else two significant digits (≈ 92,000)."""
-    if count < 1000:
-        return str(count)
-    digits = len(str(count)) - 2
-    return f"{round(count, -digits):,}"
-
-
-def _now_text(now: Sequence[int]) -> str:
-    """``"now 200 each"`` or ``"now 200, 120"``."""
-    if len(set(now)) == 1:
-        return f"now {now[0]} each"
-    return "now " + ", ".join(str(n) for n in now)
-
-
-def _sizes(values: Sequence[int]) -> str:
-    return "{" + ", ".join(str(v) for v in sorted(set(values))) + "}"
-
-
-def _rate(pooled: Pooled) -> str:
-    seeds = f"{pooled.n_seeds} seed" + ("" if pooled.n_seeds == 1 else "s")
-    return f"{pooled.success:.3f} ± {pooled.se:.3f} (n={pooled.n_trials}, {seeds})"
-
-
-def _signed(difference: Difference) -> str:
-    return f"{difference.value:+.3f} ± {difference.se:.3f}"
-
-
-def _verdict_of(difference: Difference) -> str:
-    if difference.positive:
-        return HOLDS
-    if difference.negative:
-        return FAILS
-    return UNDECIDED
-
-
-def _trials_needed(
-    verdict: str, variances: Sequence[float], difference: float, now: Sequence[int]
-) -> tuple[str, int | None]:
-    """What would decide an undecided difference of success rates, in trials per policy."""
-    if verdict != UNDECIDED:
-        return "", None
-    needed = trials_to_separate(variances, difference)
-    if needed is None:
-        return (
-            "the observed rates are equal: more trials at these rates cannot decide it "
-            "(the policies need to differ, e.g. more training)",
-            None,
-        )
-    return (
-        f"≈ {_count_text(needed)} trials for each of the {len(now)} rates compared "
-        f"({_now_text(now)}), if the rates stay as observed",
-        needed,
-    )
+    return not_testable(key, STATEMENTS[key], needs, SCALING_RECIPE)
 
 
 # -- the policies the claims use --------------------------------------------------------------
@@ -234,13 +124,13 @@ def _beats_evidence(cell: AlphaCell) -> Evidence:
     best, base = cell.best_cotrained, cell.target_only
     assert best is not None and base is not None
     gain = _gain(cell)
-    verdict = _verdict_of(gain)
-    needed, count = _trials_needed(
+    verdict = verdict_of(gain)
+    needed, count = trials_needed(
         verdict, _gain_variances(cell), gain.value, (best.pooled.n_trials, base.n_trials)
     )
     text = (
-        f"best cotrained α={best.alpha_label}: {_rate(best.pooled)} vs target-only "
-        f"{_rate(base)}; Δ = {_signed(gain)} (2 SE = {SEPARATION_FACTOR * gain.se:.3f})"
+        f"best cotrained α={best.alpha_label}: {rate_text(best.pooled)} vs target-only "
+        f"{rate_text(base)}; Δ = {signed(gain)} (2 SE = {SEPARATION_FACTOR * gain.se:.3f})"
     )
     return Evidence(
         scope=f"|D_T|={cell.target_demos}, |D_S|={cell.sim_demos}",
@@ -262,8 +152,8 @@ def cotraining_beats_target_only(cells: Sequence[AlphaCell]) -> Claim:
         )
     smallest = min(c.target_demos for c in usable)
     evidence = tuple(_beats_evidence(c) for c in usable if c.target_demos == smallest)
-    verdict = _combine(evidence)
-    return Claim("a", STATEMENTS["a"], verdict, _summary(evidence), evidence)
+    verdict = combine(evidence)
+    return Claim("a", STATEMENTS["a"], verdict, summary(evidence), evidence, SCALING_RECIPE)
 
 
 # -- b. the gain shrinks with |D_T| -----------------------------------------------------------
@@ -272,16 +162,16 @@ def _shrink_evidence(small: AlphaCell, large: AlphaCell) -> Evidence:
     shrink = Difference(
         small_gain.value - large_gain.value, difference_se(small_gain.se, large_gain.se)
     )
-    verdict = _verdict_of(shrink)
-    needed, count = _trials_needed(
+    verdict = verdict_of(shrink)
+    needed, count = trials_needed(
         verdict,
         _gain_variances(small) + _gain_variances(large),
         shrink.value,
         _gain_trials(small) + _gain_trials(large),
     )
     text = (
-        f"gain at |D_T|={small.target_demos}: {_signed(small_gain)}; at "
-        f"|D_T|={large.target_demos}: {_signed(large_gain)}; shrinks by {_signed(shrink)} "
+        f"gain at |D_T|={small.target_demos}: {signed(small_gain)}; at "
+        f"|D_T|={large.target_demos}: {signed(large_gain)}; shrinks by {signed(shrink)} "
         f"(2 SE = {SEPARATION_FACTOR * shrink.se:.3f})"
     )
     return Evidence(
@@ -310,11 +200,11 @@ def gain_shrinks_with_target_data(cells: Sequence[AlphaCell]) -> Claim:
         return _not_testable(
             "b",
             "cotrained and target-only policies at two or more |D_T| with the same |D_S| "
-            f"(this sweep has them at |D_T| ∈ {_sizes(present) if present else '{}'})",
+            f"(this sweep has them at |D_T| ∈ {sizes_text(present) if present else '{}'})",
         )
     evidence = tuple(_shrink_evidence(small, large) for small, large in pairs.values())
-    verdict = _combine(evidence)
-    return Claim("b", STATEMENTS["b"], verdict, _summary(evidence), evidence)
+    verdict = combine(evidence)
+    return Claim("b", STATEMENTS["b"], verdict, summary(evidence), evidence, SCALING_RECIPE)
 
 
 # -- c. plateau in |D_S| -----------------------------------------------------------------------
@@ -337,7 +227,7 @@ def _plateau_needed(curve: PlateauCurve) -> tuple[str, int | None]:
     scale = (test.slope_se / max(targets)) ** 2
     needed = int(math.ceil(scale * mean_trials))
     return (
-        f"≈ {_count_text(needed)} trials per |D_S| point (now ≈ {mean_trials:.0f}), if the "
+        f"≈ {count_text(needed)} trials per |D_S| point (now ≈ {mean_trials:.0f}), if the "
         "slope stays as observed",
         needed,
     )
@@ -351,7 +241,7 @@ def _plateau_evidence(curve: PlateauCurve) -> Evidence:
     low = test.slope - SEPARATION_FACTOR * test.slope_se
     high = test.slope + SEPARATION_FACTOR * test.slope_se
     text = (
-        f"|D_S| ∈ {_sizes(test.sizes)}: slope {test.slope:+.3f} ± {test.slope_se:.3f} per decade "
+        f"|D_S| ∈ {sizes_text(test.sizes)}: slope {test.slope:+.3f} ± {test.slope_se:.3f} per decade "
         f"of |D_S|, 2-SE interval [{low:+.3f}, {high:+.3f}] → {reading} (a plateau needs the "
         f"interval below +{PLATEAU_MAX_RISE:g} per decade, rising needs it above 0)"
     )
@@ -375,11 +265,11 @@ def plateau_in_sim_data(cells: Sequence[AlphaCell], policies: list[PolicyResult]
         return _not_testable(
             "c",
             "two or more (better three) |D_S| values at one |D_T| "
-            f"(this sweep has |D_S| ∈ {_sizes(present) if present else '{}'})",
+            f"(this sweep has |D_S| ∈ {sizes_text(present) if present else '{}'})",
         )
     evidence = tuple(_plateau_evidence(c) for c in curves)
-    verdict = _combine(evidence)
-    return Claim("c", STATEMENTS["c"], verdict, _summary(evidence), evidence)
+    verdict = combine(evidence)
+    return Claim("c", STATEMENTS["c"], verdict, summary(evidence), evidence, SCALING_RECIPE)
 
 
 # -- d. negative power-law exponents ----------------------------------------------------------
@@ -417,6 +307,7 @@ def negative_power_laws(
     metrics: Sequence[str] = METRICS,
     n_bootstrap: int = 1000,
     seed: int = 0,
+    all_checkpoints: bool = False,
 ) -> Claim:
     """Claim d: the exponents a (|D_S|) and b (|D_T|) of every fitted metric are below 0.
 
@@ -426,13 +317,14 @@ def negative_power_laws(
     evidence: list[Evidence] = []
     problems: list[str] = []
     for metric in metrics:
-        summary = power_law_summary(policies, metric, n_bootstrap=n_bootstrap, seed=seed)
-        fit = summary.joint
+        fitted = power_law_summary(policies, metric, n_bootstrap=n_bootstrap, seed=seed,
+                                   all_checkpoints=all_checkpoints)
+        fit = fitted.joint
         if fit is None:
-            reason = summary.problem if len(summary.points.values) else "no values recorded"
+            reason = fitted.problem if len(fitted.points.values) else "no values recorded"
             problems.append(f"{METRIC_NAMES[metric]}: {reason or 'no fit'}")
             continue
-        cells = len(set(zip(summary.points.sim_demos, summary.points.target_demos, strict=True)))
+        cells = len(set(zip(fitted.points.sim_demos, fitted.points.target_demos, strict=True)))
         exponents = (("a (|D_S|)", fit.a, fit.a_ci), ("b (|D_T|)", fit.b, fit.b_ci))
         for name, value, interval in exponents:
             evidence.append(_exponent_evidence(metric, name, value, interval, fit.n_points, cells))
@@ -442,15 +334,86 @@ def negative_power_laws(
             "plain cotrained policies with a recorded target test loss or action MSE at two or "
             "more |D_S| and two or more |D_T| (at least 4 points); " + "; ".join(problems),
         )
-    verdict = _combine(evidence, require_all=True)
-    summary_text = _summary(evidence)
+    verdict = combine(evidence, require_all=True)
+    summary_text = summary(evidence)
     if problems:
         summary_text += "; not fitted: " + "; ".join(problems)
-    return Claim("d", STATEMENTS["d"], verdict, summary_text, tuple(evidence))
+    return Claim("d", STATEMENTS["d"], verdict, summary_text, tuple(evidence), SCALING_RECIPE)
+
+
+# -- e. the plateau rises with |D_T| ------------------------------------------------------------
+def plateau_rises_with_target_data(cells: Sequence[AlphaCell], policies: list[PolicyResult]
+                                   ) -> Claim:
+    """Claim e: for consecutive |D_T|, best-α success at the largest |D_S| both have rises."""
+    curves = [c for c in plateau_curves(cells, policies) if c.config == "vanilla"]
+    by_eval: dict[bool, list[PlateauCurve]] = defaultdict(list)
+    for curve in curves:
+        by_eval[curve.real].append(curve)
+    evidence = []
+    for group in by_eval.values():
+        group.sort(key=lambda c: c.target_demos)
+        for small, large in zip(group, group[1:], strict=False):
+            shared = set(small.sim_demos) & set(large.sim_demos)
+            if not shared:
+                continue
+            size = max(shared)
+            low = small.best[small.sim_demos.index(size)]
+            high = large.best[large.sim_demos.index(size)]
+            evidence.append(rate_comparison(
+                f"|D_S|={size}, |D_T| {small.target_demos} → {large.target_demos}",
+                f"best α at |D_T|={large.target_demos}", high,
+                f"at |D_T|={small.target_demos}", low,
+            ))
+    if not evidence:
+        present = [c.target_demos for c in cells]
+        return _not_testable(
+            "e", "cotrained cells at two or more |D_T| sharing a |D_S| "
+                 f"(this sweep has |D_T| ∈ {sizes_text(present) if present else '{}'})")
+    return decided("e", STATEMENTS["e"], evidence, SCALING_RECIPE)
+
+
+# -- f. the equivalent-target-data multiplier -----------------------------------------------------
+def _multiplier_evidence(curve: PlateauCurve) -> Evidence | None:
+    """The multiplier at the curve's largest |D_S| that has one, with its bootstrap interval
+    (None with fewer than two target-only sizes: one size cannot be inverted)."""
+    if sum(1 for p in curve.target_only.values() if p.n_trials) < 2:
+        return None
+    for index in reversed(range(len(curve.sim_demos))):
+        found = curve.equivalent[index]
+        interval = curve.equivalent_interval[index] if curve.equivalent_interval else None
+        if found is None or interval is None or math.isnan(interval[0]):
+            continue
+        low, high = interval
+        verdict = HOLDS if low > 1 else FAILS if high < 1 else UNDECIDED
+        prefix = {"lower": "≥ ", "upper": "≤ "}.get(found.bound, "")
+        upper = "∞)" if math.isinf(high) else f"{high:.2f}]"
+        text = (f"best cotrained success {found.success:.3f} = target-only at "
+                f"|D_T| ≈ {found.equivalent_target_demos:.0f}: multiplier {prefix}"
+                f"{found.multiplier:.2f}, 95% interval [{low:.2f}, {upper} (holds when the "
+                "interval lies above 1)")
+        sizes = sorted(curve.target_only)
+        needed = ""
+        if verdict == UNDECIDED:
+            needed = ("more trials per policy, or target-only arms beyond "
+                      f"|D_T|={sizes[-1]}" if math.isinf(high) else "more trials per policy")
+        return Evidence(f"|D_T|={curve.target_demos}, |D_S|={curve.sim_demos[index]}",
+                        verdict, text, found.multiplier, math.nan, needed)
+    return None
+
+
+def multiplier_above_one(cells: Sequence[AlphaCell], policies: list[PolicyResult]) -> Claim:
+    """Claim f: per |D_T|, at its largest |D_S|, the multiplier's interval lies above 1."""
+    curves = [c for c in plateau_curves(cells, policies) if c.config == "vanilla"]
+    evidence = [e for e in (_multiplier_evidence(c) for c in curves) if e is not None]
+    if not evidence:
+        return _not_testable(
+            "f", "target-only (α = 1) policies at two or more |D_T| beside cotrained cells")
+    return decided("f", STATEMENTS["f"], evidence, SCALING_RECIPE)
 
 
 def check_claims(
-    results: SweepResults, metrics: Sequence[str] = METRICS, n_bootstrap: int = 1000
+    results: SweepResults, metrics: Sequence[str] = METRICS, n_bootstrap: int = 1000,
+    all_checkpoints: bool = False,
 ) -> list[Claim]:
     """The four claims (a–d) on one sweep's results.
 
@@ -458,9 +421,12 @@ def check_claims(
         results: The sweep's results.
         metrics: The offline metrics claim d fits.
         n_bootstrap: Bootstrap resamples of the power-law intervals.
+        all_checkpoints: Fit claim d's power laws over every checkpoint of each policy (as
+            the paper does) instead of the chosen one.
 
     Returns:
-        The claims in order a, b, c, d.
+        The claims in key order: the scaling claims a–f of this module, then the claims about
+        configurations of :mod:`cotrainctl.analysis.claims_configs`.
     """
     plain = [p for p in results.policies if is_plain(p)]
     cells = claim_cells(plain)
@@ -468,5 +434,9 @@ def check_claims(
         cotraining_beats_target_only(cells),
         gain_shrinks_with_target_data(cells),
         plateau_in_sim_data(cells, plain),
-        negative_power_laws(plain, metrics=metrics, n_bootstrap=n_bootstrap),
+        negative_power_laws(plain, metrics=metrics, n_bootstrap=n_bootstrap,
+                            all_checkpoints=all_checkpoints),
+        plateau_rises_with_target_data(cells, plain),
+        multiplier_above_one(cells, plain),
+        *configuration_claims(results.policies),
     ]

@@ -17,6 +17,7 @@ from cotrainctl.analysis.alpha import (
     config_key,
     config_label,
     is_plain,
+    points_by_alpha,
 )
 from cotrainctl.analysis.results import AlphaSearchResult, PolicyResult
 from cotrainctl.sim.scenario import VISUAL_SHIFTS
@@ -133,9 +134,9 @@ def finetune_comparison(policies: list[PolicyResult]) -> Comparison:
             chosen = group
         else:
             continue  # several finetuned α and no cotrained choice among them: no fair pick
-        point = best_over_alpha(chosen)
-        if point is not None:
-            cells[key]["cotrain → finetune"] = point
+        finetuned_best = best_over_alpha(chosen)
+        if finetuned_best is not None:
+            cells[key]["cotrain → finetune"] = finetuned_best
     shared = {key: found for key, found in cells.items() if len(found) >= 2}
     ordered = dict(sorted(shared.items(), key=lambda item: _sort_key((item[0], None))))
     return Comparison(title="Finetuning", arms=arms, cells=ordered)
@@ -145,6 +146,7 @@ def finetune_comparison(policies: list[PolicyResult]) -> Comparison:
 _GAP_REMOVALS: dict[str, dict[str, object]] = {
     "no visual gap": {"visual": "target"},
     "no physics gap": {"physics": "target"},
+    "no gap": {"visual": "target", "physics": "target"},
 }
 
 
@@ -189,6 +191,7 @@ class SweepCurve:
         levels: The setting's values, in display order.
         points: Best-α point per level.
         baseline: Best-α point of the plain configuration in the same cell, if any.
+        alphas: Every α's point per level (the best of each is in ``points``).
     """
 
     name: str
@@ -196,6 +199,7 @@ class SweepCurve:
     levels: tuple[object, ...]
     points: tuple[AlphaPoint, ...]
     baseline: AlphaPoint | None
+    alphas: tuple[tuple[AlphaPoint, ...], ...] = ()
 
 
 def _level_order(level: object) -> tuple:
@@ -258,6 +262,7 @@ def _curves(
                 levels=tuple(lv for lv, _ in kept),
                 points=tuple(pt for _, pt in kept),
                 baseline=baselines.get(cell),
+                alphas=tuple(points_by_alpha(by_level[lv]) for lv, _ in kept),
             )
         )
     return curves

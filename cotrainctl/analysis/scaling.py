@@ -8,12 +8,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cotrainctl.analysis.alpha import AlphaCell, Baselines, Pooled, is_natural, is_plain
+from cotrainctl.analysis.alpha import (
+    AlphaCell,
+    AlphaPoint,
+    Baselines,
+    Pooled,
+    is_natural,
+    is_plain,
+)
 from cotrainctl.analysis.power_laws import LineFit, PowerLawFit, fit_line_loglog, fit_power_law
 from cotrainctl.analysis.results import PolicyResult
 from cotrainctl.analysis.stats import (
     EquivalentData,
     PlateauTest,
+    equivalent_multiplier_interval,
     equivalent_target_data,
     plateau_test,
 )
@@ -49,6 +57,8 @@ class PlateauCurve:
     equivalent: tuple[EquivalentData | None, ...]
     target_only: dict[int, Pooled]
     best_cotrained: tuple[Pooled | None, ...] = ()
+    #: 95% bootstrap interval of each multiplier (None where :attr:`equivalent` is None)
+    equivalent_interval: tuple[tuple[float, float] | None, ...] = ()
 
 
 def plateau_curves(
@@ -89,6 +99,11 @@ def plateau_curves(
             )
             for c in members
         )
+        intervals = tuple(
+            _multiplier_interval(baseline, target_demos, c.best_cotrained)
+            if found is not None else None
+            for c, found in zip(members, equivalent, strict=True)
+        )
         curves.append(
             PlateauCurve(
                 config=config,
@@ -103,6 +118,7 @@ def plateau_curves(
                 best_cotrained=tuple(
                     c.best_cotrained.pooled if c.best_cotrained else None for c in members
                 ),
+                equivalent_interval=intervals,
             )
         )
     return sorted(curves, key=lambda c: (c.config != "vanilla", c.config, c.real, c.target_demos))
@@ -116,6 +132,19 @@ def _equivalent(
         return None
     return equivalent_target_data(
         list(usable), [p.success for p in usable.values()], target_demos, success
+    )
+
+
+def _multiplier_interval(
+    baseline: dict[int, Pooled], target_demos: int, cotrained: AlphaPoint | None
+) -> tuple[float, float] | None:
+    usable = {size: p for size, p in baseline.items() if p.n_trials}
+    if cotrained is None or not usable:
+        return None
+    return equivalent_multiplier_interval(
+        list(usable), [p.n_success for p in usable.values()],
+        [p.n_trials for p in usable.values()], target_demos,
+        cotrained.pooled.n_success, cotrained.pooled.n_trials,
     )
 
 

@@ -204,6 +204,52 @@ def equivalent_target_data(
     )
 
 
+def equivalent_multiplier_interval(
+    target_only_demos: Sequence[int],
+    target_only_successes: Sequence[int],
+    target_only_trials: Sequence[int],
+    target_demos: int,
+    n_success: int,
+    n_trials: int,
+    n_bootstrap: int = 1000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> tuple[float, float]:
+    """A bootstrap interval of the equivalent-target-data multiplier.
+
+    Every success count (the target-only curve's and the cotrained policy's) is redrawn from
+    a binomial with its smoothed rate p̃ = (s + 1)/(n + 2) and its trials, and the multiplier
+    of :func:`equivalent_target_data` is recomputed; the interval holds the central ``level``
+    of the draws. A draw in which the cotrained policy beats every target-only size bounds the
+    multiplier from below only: it counts with that bound for the interval's lower end and as
+    unbounded (``inf``) for its upper end, so an interval ending at ``inf`` says the target-only
+    curve does not reach far enough to bound it.
+
+    Returns:
+        (low, high); (nan, nan) without trials.
+    """
+    trials = np.asarray(target_only_trials, dtype=int)
+    if not n_trials or not len(trials) or (trials <= 0).any():
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    base_p = np.array([smoothed_rate(s, n) for s, n in zip(target_only_successes, trials,
+                                                           strict=True)])
+    policy_p = smoothed_rate(n_success, n_trials)
+    at_least = np.empty(n_bootstrap)  # a beyond-the-curve draw as its lower bound
+    at_most = np.empty(n_bootstrap)  # ... and as unbounded
+    base = rng.binomial(trials, base_p, size=(n_bootstrap, len(trials))) / trials
+    policy = rng.binomial(n_trials, policy_p, size=n_bootstrap) / n_trials
+    for k in range(n_bootstrap):
+        found = equivalent_target_data(list(target_only_demos), list(base[k]), target_demos,
+                                       float(policy[k]))
+        at_least[k] = found.multiplier
+        at_most[k] = math.inf if found.bound == "lower" else found.multiplier
+    tail = (1.0 - level) / 2.0 * 100.0
+    low = np.percentile(at_least, tail, method="lower")
+    high = np.percentile(at_most, 100.0 - tail, method="higher")  # actual draws: inf stays inf
+    return float(low), float(high)
+
+
 def two_proportion_z(s1: int, n1: int, s2: int, n2: int) -> tuple[float, float]:
     """z statistic and two-sided p-value of p1 − p2 (unpooled SE); (nan, nan) without data."""
     if n1 == 0 or n2 == 0:

@@ -13,7 +13,7 @@ from rich.table import Table
 from cotrainctl.cli.common import EXIT_USAGE, err, out
 from cotrainctl.errors import RecipeError, UsageError
 from cotrainctl.plan.builder import PLANNER_SECONDS_PER_DEMO, Plan, shared_by_kind
-from cotrainctl.recipe.loader import LoadedRecipe, load_recipe, load_recipe_text
+from cotrainctl.recipe.loader import LoadedRecipe, is_override, load_recipe, load_recipe_text
 
 RecipeArg = Annotated[Path, typer.Argument(help="Recipe YAML file.", show_default=False)]
 OverridesArg = Annotated[list[str] | None, typer.Argument(
@@ -98,8 +98,8 @@ def register(app: typer.Typer) -> None:
         overrides. Bad input: one line per problem (file:line: field: message, got value), exit
         code 2 after every file was checked.
         """
-        extra = [item for item in overrides or [] if "=" not in item]
-        settings = [item for item in overrides or [] if "=" in item]
+        extra = [item for item in overrides or [] if not is_override(item)]
+        settings = [item for item in overrides or [] if is_override(item)]
         failed: list[str] = []
         summaries = []
         for path in [recipe, *map(Path, extra)]:

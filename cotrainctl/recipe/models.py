@@ -359,6 +359,10 @@ class ReportSection(Strict):
     plateaus: bool = True
     power_laws: list[Literal["test_loss", "action_mse"]] = Field(
         default_factory=lambda: ["test_loss", "action_mse"])  # type: ignore[arg-type]
+    power_law_points: Literal["chosen", "all_checkpoints"] = Field(
+        "chosen", description="Points of the power-law fits (and claim d): one per policy at "
+                              "its chosen checkpoint, or every checkpoint of each policy as "
+                              "the paper fits them (the intervals then resample policies).")
 
 
 class AlphaSearch(Strict):

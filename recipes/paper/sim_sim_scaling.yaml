@@ -37,4 +37,5 @@ sweep:
     - {axis: target_demos, value: 600, when: {alpha: [1], sim_demos: [2000]}}
 eval: {env: target, trials: 200, time_limit_s: 75, checkpoints: all, prune: bayesian,
        rounds: [50, 50, 100], device: cuda}
-report: {best_alpha: true, plateaus: true, power_laws: [test_loss, action_mse]}
+report: {best_alpha: true, plateaus: true, power_laws: [test_loss, action_mse],
+         power_law_points: all_checkpoints}

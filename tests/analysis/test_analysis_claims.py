@@ -112,7 +112,8 @@ def test_claim_b_not_testable_with_one_target_size(make_policy):
     assert claim.verdict == NOT_TESTABLE
     assert claim.summary == (
         "not testable in this sweep: needs cotrained and target-only policies at two or more "
-        "|D_T| with the same |D_S| (this sweep has them at |D_T| ∈ {10})"
+        "|D_T| with the same |D_S| (this sweep has them at |D_T| ∈ {10}) "
+        "(recipes/paper/sim_sim_scaling.yaml has them)"
     )
 
 
@@ -227,10 +228,15 @@ def test_claim_d_not_testable_without_metrics(make_policy):
 # -- all four -----------------------------------------------------------------------------------
 def test_check_claims_uses_plain_vanilla_simulated_policies(make_policy):
     policies = _pair(make_policy, 10, 500, 60, 20)
-    # a one-hot policy and a real-world evaluation do not enter the claims
+    # a one-hot policy and a real-world evaluation do not enter the scaling claims a–f
     policies.append(make_policy(10, 500, 0.5, 0, strategy="one_hot"))
     policies.append(make_policy(10, 500, 0.5, 0, real=True))
     claims = check_claims(SweepResults(name="x", policies=policies), n_bootstrap=10)
-    assert [c.key for c in claims] == ["a", "b", "c", "d"]
-    assert [c.verdict for c in claims] == [HOLDS, NOT_TESTABLE, NOT_TESTABLE, NOT_TESTABLE]
+    assert [c.key for c in claims] == list("abcdefghijklmnopqr")
+    verdicts = {c.key: c.verdict for c in claims}
+    assert verdicts["a"] == HOLDS
     assert claims[0].evidence[0].estimate == pytest.approx(0.4)
+    # the one-hot policy (0/100) is compared with vanilla (60/100) by claim p only
+    assert verdicts["p"] == FAILS
+    assert {k for k, v in verdicts.items() if v == NOT_TESTABLE} == set("bcdefghijklmnoqr")
+    assert all(c.recipe.startswith("recipes/paper/") for c in claims)

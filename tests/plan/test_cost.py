@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -85,18 +84,22 @@ def test_the_forecast_from_a_measured_store_predicts_the_next_run(tmp_path: Path
     with store.session(readonly=True) as session:
         done = succeeded_ids(session, list(plan.tasks))
     predicted = forecast(plan, done, rates, Resources(cpus=2))
-    started = time.perf_counter()
+    (row,) = predicted.rows
+    # each task's forecast is its steps at the measured rate: nothing here depends on how
+    # loaded the machine is (how close the forecast comes to the wall time is a benchmark's
+    # question, bench/bench_plan.py, not a test's)
+    assert sorted(row.seconds) == pytest.approx(
+        sorted(rate.seconds_per_unit * spec.params["steps"] for spec in plan.tasks.values()))
+    costs = [_cost(spec.id, rate.seconds_per_unit * spec.params["steps"],
+                   tuple(spec.inputs.values())) for spec in plan.tasks.values()]
+    assert predicted.wall_s == pytest.approx(schedule_wall_seconds(costs, Resources(cpus=2)))
     _, code = run_plan(store, plan)
-    took = time.perf_counter() - started
     assert code == 0
     with store.session(readonly=True) as session:
         actual = {t.task_id: t.seconds for t in finished_timings(session)}
-    (row,) = predicted.rows
-    per_task = sorted(zip(sorted(row.seconds), sorted(actual[s.id] for s in plan.tasks.values()),
-                          strict=True))
-    for forecast_s, actual_s in per_task:
-        assert forecast_s == pytest.approx(actual_s, rel=0.35)
-    assert predicted.wall_s == pytest.approx(took, rel=0.5)
+    # a task sleeps step_s per step, so it never takes less (a bound that holds under load)
+    for spec in plan.tasks.values():
+        assert actual[spec.id] >= spec.params["steps"] * spec.params["step_s"]
     # everything is done now: nothing is left to forecast
     with store.session(readonly=True) as session:
         done = succeeded_ids(session, list(plan.tasks))

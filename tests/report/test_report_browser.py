@@ -18,7 +18,7 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None, reason="headless Chromium not installed (apt-get install chromium)"
 )
-WINDOW = (1280, 5000)
+WINDOW = (1280, 10000)  # tall enough to reach the first figures below the tables
 
 
 def screenshot(page: Path, out: Path, profile: Path) -> np.ndarray:

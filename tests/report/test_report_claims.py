@@ -140,7 +140,7 @@ def test_claims_section_in_markdown_html_csv_and_terminal(tmp_path):
     assert by_claim["b"][0]["claim_verdict"] == "holds"  # gain 0.33 at 10 vs 0.10 at 50
     assert by_claim["c"][0]["claim_verdict"] == "not testable"
     assert by_claim["c"][0]["summary"].startswith("not testable in this sweep: needs")
-    assert any("claim c" in m for m in files.missing["claims"])
+    assert any(m.startswith("claims c, ") for m in files.missing["claims"])
     console = Console(file=io.StringIO(), width=300, record=True)
     for table in headline_tables(results):
         console.print(table)
@@ -150,7 +150,8 @@ def test_claims_section_in_markdown_html_csv_and_terminal(tmp_path):
 def test_claims_section_collapses_when_nothing_is_testable():
     results = SweepResults(name="one", policies=[_policy(0, 10, 500, 0.5, 3)])
     section = _sections(results)["claims"]
-    assert section.absent and len(section.missing) == 4
+    assert section.absent and len(section.missing) == 1
+    assert section.missing[0].startswith("claims a, b, c, d, e, f, g, ")
 
 
 def test_reproducibility_section_records_report_and_training_environment(tmp_path):

@@ -50,7 +50,8 @@ def _turned_off(section_id: str, title: str, flag: str) -> Section:
 
 
 def report_options(results: SweepResults) -> dict[str, object]:
-    """The recipe's ``report:`` block with defaults: best_alpha, plateaus, power_laws."""
+    """The recipe's ``report:`` block with defaults: best_alpha, plateaus, power_laws and
+    ``all_checkpoints`` (from ``power_law_points``)."""
     options = dict(results.recipe.get("report") or {})
     metrics = options.get("power_laws", list(METRICS))
     unknown = [m for m in metrics if m not in METRICS]
@@ -58,10 +59,16 @@ def report_options(results: SweepResults) -> dict[str, object]:
         raise ValueError(
             f"recipe report.power_laws must list metrics of {', '.join(METRICS)}, got {unknown}"
         )
+    points = options.get("power_law_points", "chosen")
+    if points not in ("chosen", "all_checkpoints"):
+        raise ValueError(
+            f"recipe report.power_law_points must be chosen or all_checkpoints, got {points!r}"
+        )
     return {
         "best_alpha": bool(options.get("best_alpha", True)),
         "plateaus": bool(options.get("plateaus", True)),
         "power_laws": list(metrics),
+        "all_checkpoints": points == "all_checkpoints",
     }
 
 
@@ -85,15 +92,18 @@ def build_sections(
     every_cell = alpha_cells(results.policies)
     cells = alpha_cells(results.policies, where=is_primary)
     metrics: list[str] = options["power_laws"]  # type: ignore[assignment]
+    all_checkpoints = bool(options["all_checkpoints"])
 
     def power_laws() -> Section:
         if not metrics:
             return _turned_off("power-laws", "Power laws", "power_laws")
-        return power_laws_section(results, n_bootstrap=n_bootstrap, metrics=metrics)
+        return power_laws_section(results, n_bootstrap=n_bootstrap, metrics=metrics,
+                                  all_checkpoints=all_checkpoints)
 
     builders: list[Callable[[], Section]] = [
         lambda: overview_section(results),
-        lambda: claims_section(results, metrics=metrics, n_bootstrap=n_bootstrap),
+        lambda: claims_section(results, metrics=metrics, n_bootstrap=n_bootstrap,
+                               all_checkpoints=all_checkpoints),
         lambda: (
             best_alpha_section(results, cells, every_cell)
             if options["best_alpha"]

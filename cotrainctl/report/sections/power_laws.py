@@ -18,7 +18,8 @@ def _ci(interval: tuple[float, float]) -> str:
 
 
 def power_laws_section(
-    results: SweepResults, n_bootstrap: int = 1000, metrics: Sequence[str] = METRICS
+    results: SweepResults, n_bootstrap: int = 1000, metrics: Sequence[str] = METRICS,
+    all_checkpoints: bool = False,
 ) -> Section:
     """Target test loss and action MSE vs |D_S| (log–log) and the joint fit L = c·|D_S|^a·|D_T|^b."""
     section = Section(
@@ -27,10 +28,19 @@ def power_laws_section(
         text=[
             "Least squares on log L = log c + a·log|D_S| + b·log|D_T| for the target test loss and "
             "action MSE of plain cotrained policies (natural α where present, as in the paper), "
-            "R² in log space and 95% bootstrap intervals of the exponents."
+            "R² in log space and 95% bootstrap intervals of the exponents. The points are "
+            + ("every checkpoint of each policy, as the paper fits them (the bootstrap "
+               "resamples policies, so one policy's checkpoints do not count as independent)."
+               if all_checkpoints else
+               "each policy's chosen checkpoint (`report.power_law_points: all_checkpoints` "
+               "fits every checkpoint, as the paper does).")
         ],
     )
-    summaries = [power_law_summary(results.policies, m, n_bootstrap=n_bootstrap) for m in metrics]
+    summaries = [
+        power_law_summary(results.policies, m, n_bootstrap=n_bootstrap,
+                          all_checkpoints=all_checkpoints)
+        for m in metrics
+    ]
     fit_rows, line_rows = [], []
     for summary in summaries:
         metric = summary.points.metric

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 
@@ -27,6 +28,14 @@ def _support_text(curve: PlateauCurve, sizes: Sequence[int]) -> str:
     return ", ".join(f"{by_size[s].n_trials} ({by_size[s].n_seeds})" for s in sizes)
 
 
+def multiplier_interval_text(interval: tuple[float, float] | None) -> str | None:
+    """``[1.4, 3.2]``, ``[1.4, ∞)``, or None without an interval."""
+    if interval is None or math.isnan(interval[0]):
+        return None
+    low, high = interval
+    return f"[{low:.2f}, ∞)" if math.isinf(high) else f"[{low:.2f}, {high:.2f}]"
+
+
 def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
     """The plateau-test table and the equivalent-target-data table."""
     plateau_rows = []
@@ -49,8 +58,9 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
     equivalent_rows = []
     for curve in curves:
         cotrained_points = curve.best_cotrained or (None,) * len(curve.sim_demos)
-        for sim_demos, equivalent, cotrained in zip(
-            curve.sim_demos, curve.equivalent, cotrained_points, strict=True
+        intervals = curve.equivalent_interval or (None,) * len(curve.sim_demos)
+        for sim_demos, equivalent, cotrained, interval in zip(
+            curve.sim_demos, curve.equivalent, cotrained_points, intervals, strict=True
         ):
             if equivalent is None:
                 continue
@@ -64,6 +74,7 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
                     pooled_measure(cotrained) if cotrained else equivalent.success,
                     equivalent.equivalent_target_demos,
                     f"{prefix}{equivalent.multiplier:.2f}",
+                    multiplier_interval_text(interval),
                     equivalent.bound,
                 ]
             )
@@ -100,13 +111,17 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
             "best cotrained success",
             "equivalent |D_T| (target-only)",
             "multiplier ×",
+            "95% interval",
             "bound",
         ],
         rows=equivalent_rows,
         notes=[
             "The target-only curve (α = 1, made non-decreasing) is interpolated linearly in "
             "log |D_T|. 'lower': the cotrained policy beats every target-only size, so the "
-            "multiplier is at least the value shown."
+            "multiplier is at least the value shown.",
+            "95% interval: parametric bootstrap (1,000 draws) redrawing every success count "
+            "from its smoothed rate (s+1)/(n+2); an upper end of ∞ means the target-only curve "
+            "does not reach far enough to bound the multiplier.",
         ],
     )
     return plateau, equivalent_table
