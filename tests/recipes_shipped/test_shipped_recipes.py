@@ -18,7 +18,6 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # 1 |D_T| × 3 |D_S| × 3 α, one training each (every α of a cell normalizes over both
     # datasets); 4 sim shards (400 / 100) + 1 target shard + 2 test shards; 5 views
     "quickstart.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
-    # the pixel version: 2 |D_T| × 1 |D_S| × 3 α
     # the quickstart with ACT; ACT beside diffusion (class as a sweep axis) at α ∈ {0.5, 1}
     "quickstart_act.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
     "quickstart_act_vs_diffusion.yaml": (4, {"train": 4, "eval": 4, "dataset": 3,
@@ -26,7 +25,11 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # α search: the α = 0 / 1 baselines + 4 asked trials in 2 batches of 2, one summary
     "quickstart_alpha_search.yaml": (1, {"train": 6, "eval": 6, "alpha_ask": 2,
                                          "alpha_search": 1, "dataset": 3, "datagen": 5}),
-    "quickstart_pixels.yaml": (6, {"train": 6, "eval": 6, "dataset": 4, "datagen": 8}),
+    # the pixel version: 1 |D_T| × 1 |D_S| × 3 α × 2 seeds
+    "quickstart_pixels.yaml": (6, {"train": 6, "eval": 6, "dataset": 3, "datagen": 6}),
+    # 3 |D_T| × 3 |D_S| × 2 cotrained α × 2 seeds, α = 1 once per |D_T| and seed (beside
+    # |D_S| = 25), and target-only arms at |D_T| = 16 and 32
+    "cpu_scaling.yaml": (46, {"train": 46, "eval": 46, "dataset": 9, "datagen": 10}),
     # 3 |D_S| × 2 seeds × 3 α: a rung and the last training per cotrained α, one training of
     # the α = 1 baseline, 1 select per family, 3 evaluation rounds per α and 2 stop gates per
     # family (docs/adaptive.md); its twin is the plain grid
