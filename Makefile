@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 STORE ?= store
 
-.PHONY: install quickstart test test-slow test-hour lint bench docs clean-store
+.PHONY: install quickstart test test-slow test-hour lint bench docs docs-figures clean-store
 
 install: .venv/.installed
 
@@ -39,3 +39,13 @@ bench: install
 
 docs: install
 	.venv/bin/cotrainctl schema -o docs/recipe.schema.json --docs docs/recipe-reference.md
+
+## Rerun every study README and docs quote (hours on 2 cores: the quickstart ~25 min, the state
+## check, the pixel check ~40 min, the pixel quickstart ~1.5 h, the CPU-scale study ~2 h) into
+## one store, then rewrite the generated figure blocks with the commit they ran on.
+DOCS_STORE ?= store-docs
+DOCS_RECIPES ?= recipes/quickstart.yaml recipes/checks/state_learning.yaml \
+	recipes/checks/pixel_learning.yaml recipes/quickstart_pixels.yaml recipes/cpu_scaling.yaml
+docs-figures: install
+	for r in $(DOCS_RECIPES); do .venv/bin/cotrainctl run $$r --store $(DOCS_STORE) || exit 1; done
+	$(PY) scripts/docs_figures.py --store $(DOCS_STORE)

@@ -8,17 +8,18 @@
 # physics gap. State observations (pusher pose, slider pose, goal): no visual gap, and the
 # action gap (teleop) is left out. Two training seeds; 24 trials per seed, so every point pools
 # 48 trials. About 2 h on 2 idle cores (`cotrainctl cost recipes/cpu_scaling.yaml` forecasts it
-# from what the store has measured); resume-safe.
+# from what the store has measured); resume-safe. The quickstart (recipes/quickstart.yaml) is
+# its |D_T| = 4, seed-0 row task for task: run in one store, the two share those tasks.
 #
 #   cotrainctl run recipes/cpu_scaling.yaml    then    cotrainctl report cpu-scaling
 name: cpu-scaling
 description: Sim-sim scaling at CPU scale, |D_T| 2-8 x |D_S| 25-400, two seeds, state policies.
 policy: {preset: tiny, observations: state, down_dims: [32, 64, 128]}
-train: {steps: 3000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100, checkpoints: 3, device: cpu}
+train: {steps: 3000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100, checkpoints: 1, device: cpu}
 datasets:
-  target: {env: target, expert: planner, demos: [2, 4, 8, 16, 32], shard_size: 8}
+  target: {env: target, expert: planner, demos: [2, 4, 8, 16, 32], shard_size: 4}
   sim: {env: sim, expert: planner, demos: [25, 100, 400], shard_size: 100}
-  test: {demos: 10}
+  test: {demos: 5}
 sweep:
   alpha: [natural, 0.5, 1]
   seed: [0, 1]
@@ -29,5 +30,4 @@ sweep:
     # target-only arms for the equivalent-data multiplier: α = 1 only, one |D_S|
     - {axis: target_demos, value: 16, when: {alpha: [1], sim_demos: [25]}}
     - {axis: target_demos, value: 32, when: {alpha: [1], sim_demos: [25]}}
-report: {power_law_points: all_checkpoints}
 eval: {env: target, trials: 24, time_limit_s: 40, checkpoints: latest, prune: none, n_envs: 1}

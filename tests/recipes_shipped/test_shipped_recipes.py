@@ -28,8 +28,9 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # the pixel version: 1 |D_T| × 1 |D_S| × 3 α × 2 seeds
     "quickstart_pixels.yaml": (6, {"train": 6, "eval": 6, "dataset": 3, "datagen": 6}),
     # 3 |D_T| × 3 |D_S| × 2 cotrained α × 2 seeds, α = 1 once per |D_T| and seed (beside
-    # |D_S| = 25), and target-only arms at |D_T| = 16 and 32
-    "cpu_scaling.yaml": (46, {"train": 46, "eval": 46, "dataset": 9, "datagen": 10}),
+    # |D_S| = 25), and target-only arms at |D_T| = 16 and 32; 8 target shards of 4, 4 sim
+    # shards of 100, 2 test shards
+    "cpu_scaling.yaml": (46, {"train": 46, "eval": 46, "dataset": 9, "datagen": 14}),
     # 3 |D_S| × 2 seeds × 3 α: a rung and the last training per cotrained α, one training of
     # the α = 1 baseline, 1 select per family, 3 evaluation rounds per α and 2 stop gates per
     # family (docs/adaptive.md); its twin is the plain grid
@@ -216,3 +217,17 @@ def test_paper_recipes_train_and_evaluate_on_gpus() -> None:
         devices = {(t.kind, t.params["device"]) for t in plan.tasks.values()
                    if t.kind in ("train", "finetune", "eval")}
         assert devices and all(device == "cuda" for _, device in devices), (name, devices)
+
+
+def test_the_quickstart_is_the_cpu_studys_row_task_for_task():
+    """Run in one store, the CPU-scale study reuses the quickstart's tasks but for its α = 1
+    policies beside |D_S| = 100 and 400 (the study trains α = 1 once per |D_T| and seed)."""
+    def plan(name: str):
+        loaded = load_recipe(RECIPES / name)
+        return build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+
+    quickstart, study = plan("quickstart.yaml"), plan("cpu_scaling.yaml")
+    only_quickstart = set(quickstart.tasks) - set(study.tasks)
+    assert Counter(quickstart.tasks[t].kind for t in only_quickstart) == {"train": 2, "eval": 2}
+    assert all(quickstart.tasks[t].params.get("alpha", 1.0) == 1.0 for t in only_quickstart
+               if quickstart.tasks[t].kind == "train")
