@@ -3,7 +3,7 @@
 __version__ = "0.1.0"
 
 #: the library API, imported on first use so that ``import cotrainctl`` stays cheap
-_API = ("run_sweep", "SweepOutcome", "SweepProgress")
+_API = ("run_sweep", "results", "SweepOutcome", "SweepProgress")
 
 
 def __getattr__(name: str):  # type: ignore[no-untyped-def]

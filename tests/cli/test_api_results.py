@@ -45,6 +45,10 @@ def test_frame_equals_the_csv_of_the_command(store: Store, store_dir: Path, monk
         for (_, line), row in zip(frame.iterrows(), rows, strict=True):
             for column in frame.columns:
                 assert same(line[column], row[column]), (column, line[column], row[column])
+    # the same function at the package's top level, imported on first use
+    import cotrainctl
+
+    assert cotrainctl.results is api.results
     # numbers are numbers: a notebook can compute with the columns at once
     assert frame["n_trials"].dtype.kind == "i" and frame["success_rate"].dtype.kind == "f"
     assert frame["is_best"].dtype == bool
