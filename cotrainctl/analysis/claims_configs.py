@@ -82,6 +82,15 @@ def _compare(scope: str, first: tuple[str, AlphaPoint], second: tuple[str, Alpha
     )
 
 
+def _arm_pairs(cells: dict[SizeKey, dict[str, AlphaPoint]], first: str, second: str,
+               prefix: str = "", no_gain: bool = False) -> list[Evidence]:
+    """``first`` vs ``second`` in every cell of a :class:`Comparison` that has both arms."""
+    return [
+        _compare(prefix + _scope(key), (first, arms[first]), (second, arms[second]), no_gain)
+        for key, arms in cells.items() if first in arms and second in arms
+    ]
+
+
 # -- g. the real world ---------------------------------------------------------------------------
 def real_world_cotraining(policies: Sequence[PolicyResult]) -> Claim:
     """Claim g: per real cell, the best cotrained α beats the real-only (α = 1) baseline."""
@@ -105,24 +114,15 @@ def real_world_cotraining(policies: Sequence[PolicyResult]) -> Claim:
 # -- h, i. finetuning ----------------------------------------------------------------------------
 def mixing_beats_pretraining(policies: list[PolicyResult]) -> Claim:
     """Claim h: per cell, cotraining (best α) beats sim-only pretraining + finetuning."""
-    cells = finetune_comparison(policies).cells
-    evidence = [
-        _compare(_scope(key), ("cotrain", arms["cotrain"]),
-                 ("sim-only → finetune", arms["sim-only → finetune"]))
-        for key, arms in cells.items() if "cotrain" in arms and "sim-only → finetune" in arms
-    ]
+    evidence = _arm_pairs(finetune_comparison(policies).cells, "cotrain", "sim-only → finetune")
     return _claim("h", evidence, FINETUNE_RECIPE,
                   "cotrained and sim-only-pretrained-then-finetuned policies of the same cells")
 
 
 def finetuning_cotrained_no_gain(policies: list[PolicyResult]) -> Claim:
     """Claim i: per cell, finetuning the cotrained policy gains nothing (no-gain rule)."""
-    cells = finetune_comparison(policies).cells
-    evidence = [
-        _compare(_scope(key), ("cotrain → finetune", arms["cotrain → finetune"]),
-                 ("cotrain", arms["cotrain"]), no_gain=True)
-        for key, arms in cells.items() if "cotrain" in arms and "cotrain → finetune" in arms
-    ]
+    evidence = _arm_pairs(finetune_comparison(policies).cells, "cotrain → finetune", "cotrain",
+                          no_gain=True)
     return _claim("i", evidence, FINETUNE_RECIPE,
                   "cotrained policies and the same policies finetuned on the target data")
 
@@ -234,11 +234,8 @@ def physics_gap_matters(policies: list[PolicyResult]) -> Claim:
             if level == "no_physics_gap":
                 evidence.append(_compare(f"shift study, {_scope(curve.cell)}",
                                          ("no physics gap", point), ("level 1", curve.baseline)))
-    for key, arms in onehot_comparison(policies).cells.items():
-        if "vanilla, no physics gap" in arms and "vanilla" in arms:
-            evidence.append(_compare(f"one-hot study, {_scope(key)}",
-                                     ("no physics gap", arms["vanilla, no physics gap"]),
-                                     ("sim as it is", arms["vanilla"])))
+    evidence += _arm_pairs(onehot_comparison(policies).cells, "vanilla, no physics gap",
+                           "vanilla", prefix="one-hot study, ")
     return _claim("m", evidence, SHIFTS_RECIPE,
                   f"sim data without the physics gap beside the plain sim data ({ONE_HOT_RECIPE} "
                   "also has them)")
@@ -247,18 +244,13 @@ def physics_gap_matters(policies: list[PolicyResult]) -> Claim:
 def visual_gap_with_physics_gap(policies: list[PolicyResult]) -> Claim:
     """Claim n: vanilla beats vanilla without the visual gap; one-hot without the visual gap
     beats vanilla without it."""
-    evidence = []
-    for key, arms in onehot_comparison(policies).cells.items():
-        if "vanilla, no visual gap" not in arms:
-            continue
-        blind = ("vanilla, no visual gap", arms["vanilla, no visual gap"])
-        if "vanilla" in arms:
-            evidence.append(_compare(f"removing the visual gap, {_scope(key)}",
-                                     ("vanilla", arms["vanilla"]), blind))
-        if "one-hot, no visual gap" in arms:
-            evidence.append(_compare(f"one-hot recovers, {_scope(key)}",
-                                     ("one-hot, no visual gap", arms["one-hot, no visual gap"]),
-                                     blind))
+    cells = onehot_comparison(policies).cells
+    evidence = [
+        *_arm_pairs(cells, "vanilla", "vanilla, no visual gap",
+                    prefix="removing the visual gap, "),
+        *_arm_pairs(cells, "one-hot, no visual gap", "vanilla, no visual gap",
+                    prefix="one-hot recovers, "),
+    ]
     return _claim("n", evidence, ONE_HOT_RECIPE,
                   "vanilla and one-hot policies on sim data with and without the visual gap")
 
@@ -266,12 +258,8 @@ def visual_gap_with_physics_gap(policies: list[PolicyResult]) -> Claim:
 def visual_gap_without_physics_gap(policies: list[PolicyResult]) -> Claim:
     """Claim o: without a physics gap, vanilla on neither gap beats vanilla with the visual
     gap."""
-    evidence = [
-        _compare(f"no physics gap, {_scope(key)}", ("no gap", arms["vanilla, no gap"]),
-                 ("visual gap only", arms["vanilla, no physics gap"]))
-        for key, arms in onehot_comparison(policies).cells.items()
-        if "vanilla, no gap" in arms and "vanilla, no physics gap" in arms
-    ]
+    evidence = _arm_pairs(onehot_comparison(policies).cells, "vanilla, no gap",
+                          "vanilla, no physics gap", prefix="no physics gap, ")
     return _claim("o", evidence, ONE_HOT_RECIPE,
                   "sim data without the physics gap, with and without the visual gap")
 
@@ -283,12 +271,8 @@ def _zero(level: object) -> bool:
 
 def one_hot_improves(policies: list[PolicyResult]) -> Claim:
     """Claim p: one-hot beats vanilla per cell (and CFG at w = 0 beats vanilla)."""
-    evidence = [
-        _compare(f"one-hot, {_scope(key)}", ("one-hot", arms["one-hot"]),
-                 ("vanilla", arms["vanilla"]))
-        for key, arms in onehot_comparison(policies).cells.items()
-        if "one-hot" in arms and "vanilla" in arms
-    ]
+    evidence = _arm_pairs(onehot_comparison(policies).cells, "one-hot", "vanilla",
+                          prefix="one-hot, ")
     for curve in cfg_curves(policies):
         for level, point in zip(curve.levels, curve.points, strict=True):
             if _zero(level) and curve.baseline is not None:
@@ -316,12 +300,9 @@ def cfg_no_gain(policies: list[PolicyResult]) -> Claim:
 
 def losses_no_gain(policies: list[PolicyResult]) -> Claim:
     """Claim r: MMD and adversarial (best over α and λ) gain nothing over vanilla, per cell."""
-    evidence = [
-        _compare(f"{arm}, {_scope(key)}", (arm, arms[arm]), ("vanilla", arms["vanilla"]),
-                 no_gain=True)
-        for key, arms in loss_comparison(policies).cells.items() if "vanilla" in arms
-        for arm in ("MMD", "adversarial") if arm in arms
-    ]
+    cells = loss_comparison(policies).cells
+    evidence = [e for arm in ("MMD", "adversarial")
+                for e in _arm_pairs(cells, arm, "vanilla", prefix=f"{arm}, ", no_gain=True)]
     return _claim("r", evidence, LOSSES_RECIPE,
                   "MMD or adversarial policies and vanilla policies of the same cells")
 

@@ -62,7 +62,8 @@ def cache_path() -> Path | None:
     return Path(value) if value else None
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), else what platform knows."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -73,7 +74,7 @@ def _cpu_model() -> str:
 
 
 def _disk_key(key: tuple[Any, ...]) -> str:
-    return json.dumps([repr(key), torch.__version__, _cpu_model()])
+    return json.dumps([repr(key), torch.__version__, cpu_model()])
 
 
 def _disk() -> dict[str, str]:
