@@ -73,6 +73,7 @@ COMMAND_MODULES: list[str] = [
     "status",
     "results_cmd",
     "results_export",
+    "sync_cmd",
     "store_cmd",
     "sweep_cmd",
     "dashboard",

@@ -209,7 +209,28 @@ class EvalTask(TaskKind):
         if log.path.exists():
             shutil.copyfile(log.path, ctx.output_dir / TRIAL_LOG)
         ctx.progress(total, total)
+        _log_to_trackers(ctx, summary, policy_input.task_id)
         return TaskResult(summary)
+
+
+def _log_to_trackers(ctx: TaskContext, summary: dict[str, Any], policy_id: str) -> None:
+    """Success ± SE per checkpoint into the runs the policy's training opened with the trackers
+    of ``$COTRAINCTL_TRACKERS`` (:func:`cotrainctl.train.trackers.log_evaluation`). The store
+    holds the results whatever happens here: a tracker that fails is a warning, not a failed
+    evaluation (``cotrainctl sync`` writes them later)."""
+    import logging
+
+    from cotrainctl.train.trackers import eval_videos, log_evaluation, trackers_from_env
+
+    try:
+        names = trackers_from_env()
+        if names:
+            log_evaluation(names, ctx.workdir.parent / policy_id, summary["per_checkpoint"],
+                           videos=eval_videos(ctx.output_dir),
+                           best_checkpoint=summary.get("best_checkpoint"))
+    except Exception as error:  # noqa: BLE001 - the evaluation itself succeeded
+        logging.getLogger(__name__).warning("task %s: evaluation not logged to the trackers: "
+                                            "%s", ctx.task_id, error)
 
 
 def _loader(kind: EvalTask, folder: Path, device: str) -> Any:

@@ -30,6 +30,16 @@ TRAIN_TAGS = {"train/loss", "train/lr", "train/grad_norm", "train/steps_per_s",
 EVAL_TAGS = {"eval/test_loss", "eval/action_mse", "eval/stand_still_mse", "eval/test_loss_se"}
 
 
+@pytest.fixture(autouse=True)
+def _offline(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """No tracker writes into the user's home or reaches the network (W&B offline; MLflow
+    writes into each work folder unless MLFLOW_TRACKING_URI, which is cleared, says else)."""
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    for var in ("MLFLOW_TRACKING_URI", "WANDB_MODE", "WANDB_API_KEY"):
+        monkeypatch.delenv(var, raising=False)
+
+
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):  # type: ignore[no-untyped-def]
     return training_inputs(tmp_path_factory.mktemp("datasets"), 8)
@@ -324,3 +334,92 @@ def test_a_resumed_training_continues_its_curves_and_its_weights(
     assert [step for step, _ in scalars["eval/test_loss"]] == [4, 8]
     weights, again = straight.ema.averaged.state_dict(), resumed.ema.averaged.state_dict()
     assert all(torch.equal(weights[k], again[k]) for k in weights)
+
+
+# -- an evaluation's results reach the policy's live run --------------------------------------
+PER_CHECKPOINT = {"3": {"n": 4, "successes": 1}, "6": {"n": 4, "successes": 3}}
+
+
+def _live_run(tracker_class, workdir: Path) -> None:  # type: ignore[no-untyped-def]
+    """What a training leaves in its work folder: a run with a loss curve, finished."""
+    tracker = tracker_class(workdir)
+    tracker.start("train-abc a=0.5", {"alpha": 0.5}, {"task_id": "abc", "kind": "train"})
+    for step in (2, 4, 6):
+        tracker.log_scalars(step, {"train/loss": 1.0 / step})
+    tracker.finish()
+
+
+def _gif(path: Path) -> Path:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = [Image.new("RGB", (8, 8), (i * 40, 0, 0)) for i in range(3)]
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=100)
+    return path
+
+
+def test_an_evaluation_logs_success_and_se_into_the_training_run(
+        tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """TensorBoard: an extra event file in the training's run, replaced when the evaluation
+    runs again (a retry), the training's curve untouched."""
+    pytest.importorskip("tensorboard")
+    from cotrainctl.train.trackers import TensorBoardTracker, log_evaluation
+
+    work = tmp_path / "work" / "abc"
+    _live_run(TensorBoardTracker, work)
+    for _ in range(2):
+        assert log_evaluation(["tensorboard"], work, PER_CHECKPOINT) == ["tensorboard"]
+    scalars = _scalars(work / "tb")
+    assert [step for step, _ in scalars["train/loss"]] == [2, 4, 6]
+    assert scalars["eval/success_rate"] == [(3, 0.25), (6, 0.75)]
+    se = dict(scalars["eval/success_se"])
+    assert se[3] == pytest.approx((0.25 * 0.75 / 4) ** 0.5) == se[6]
+    # no live run of that tracker (trained without it, or its work folder deleted): left out
+    assert log_evaluation(["tensorboard"], tmp_path / "work" / "other", PER_CHECKPOINT) == []
+
+
+def test_an_evaluation_logs_into_the_mlflow_run_of_its_training(
+        tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    pytest.importorskip("mlflow")
+    from mlflow.tracking import MlflowClient
+
+    from cotrainctl.train.trackers import MlflowTracker, VideoFile, log_evaluation
+
+    for var in ("MLFLOW_TRACKING_URI", "MLFLOW_EXPERIMENT_NAME"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    work = tmp_path / "work" / "abc"
+    _live_run(MlflowTracker, work)
+    video = VideoFile(6, "6", 0, _gif(tmp_path / "eval" / "videos" / "6" / "trial_0000.gif"))
+    for _ in range(2):  # a retried evaluation logs no point twice
+        assert log_evaluation(["mlflow"], work, PER_CHECKPOINT, videos=[video],
+                              best_checkpoint=6) == ["mlflow"]
+    client = MlflowClient(tracking_uri=f"sqlite:///{work / 'mlruns' / 'mlflow.db'}")
+    run_id = (work / "mlruns" / "run_id").read_text()
+    history = [(m.step, m.value) for m in client.get_metric_history(run_id, "eval/success_rate")]
+    assert sorted(history) == [(3, 0.25), (6, 0.75)]
+    assert len(client.get_metric_history(run_id, "eval/success_se")) == 2
+    assert client.get_run(run_id).data.tags["summary.best_checkpoint"] == "6"
+    assert [a.path for a in client.list_artifacts(run_id, "videos/6")] == [
+        "videos/6/trial_0000.gif"]
+
+
+def test_an_evaluation_resumes_the_wandb_run_of_its_training(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Offline, the resumed run is a second folder of the training's run id, which ``wandb
+    sync`` uploads after the first (W&B's resumed runs)."""
+    pytest.importorskip("wandb")
+    from cotrainctl.train.trackers import WandbTracker, log_evaluation
+
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    work = tmp_path / "work" / "abc"
+    _live_run(WandbTracker, work)
+    (trained,) = (work / "wandb").glob("offline-run-*")
+    assert log_evaluation(["wandb"], work, PER_CHECKPOINT) == ["wandb"]
+    folders = sorted((work / "wandb").glob("offline-run-*"))
+    assert len(folders) == 2
+    run_id = trained.name.split("-", 3)[3]
+    assert all(f.name.endswith(f"-{run_id}") for f in folders)
+    resumed = next(f for f in folders if f != trained)
+    assert list(resumed.glob(f"run-{run_id}.wandb"))
