@@ -137,7 +137,16 @@ def _bootstrap_ci(
     design: np.ndarray, log_metric: np.ndarray, n_bootstrap: int, confidence: float, seed: int,
     labels: np.ndarray,
 ) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Percentile bootstrap intervals of the two exponents, resampling clusters of points."""
+    """Percentile bootstrap intervals of the two exponents, resampling clusters of points.
+
+    Written by hand rather than with ``scipy.stats.bootstrap`` (scipy 1.17): scipy resamples
+    observations, not clusters, but given the cluster indices as its data and this refit as
+    its statistic it draws these very resamples and gives these intervals (to an ulp) in the
+    same time. It cannot skip a resample, though: a rank-deficient one (a draw that misses
+    every policy of one |D_S| or |D_T|, frequent with a handful of policies) can only return
+    NaN, and one NaN makes scipy's interval NaN where this one drops the draw
+    (``tests/analysis/test_bootstrap_library.py``).
+    """
     nan_pair = (float("nan"), float("nan"))
     if n_bootstrap <= 0:
         return nan_pair, nan_pair

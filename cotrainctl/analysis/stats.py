@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as scipy_stats
 
+from cotrainctl.evaluate.pruning import standard_error as _standard_error
+
 
 def standard_error(n_success: int, n_trials: int) -> float:
     """Standard error sqrt(p(1-p)/n) of a success rate p = n_success / n_trials.
@@ -18,17 +20,10 @@ def standard_error(n_success: int, n_trials: int) -> float:
         n_trials: All trials; NaN is returned when it is 0.
 
     Returns:
-        The standard error.
+        The standard error (:func:`cotrainctl.evaluate.pruning.standard_error`, the one
+        definition, with NaN for no trials).
     """
-    if n_trials < 0 or not 0 <= n_success <= n_trials:
-        raise ValueError(
-            f"n_success must be in [0, n_trials] and n_trials >= 0, got "
-            f"n_success={n_success}, n_trials={n_trials}"
-        )
-    if n_trials == 0:
-        return math.nan
-    p = n_success / n_trials
-    return math.sqrt(p * (1.0 - p) / n_trials)
+    return _standard_error(n_success, n_trials, no_trials=math.nan)
 
 
 def smoothed_rate(n_success: int, n_trials: int) -> float:

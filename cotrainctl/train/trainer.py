@@ -33,6 +33,7 @@ from typing import Any, cast
 
 import numpy as np
 import torch
+from diffusers.optimization import get_cosine_schedule_with_warmup
 
 from cotrainctl.data.mixture import MixtureSampler
 from cotrainctl.data.normalizer import Normalizer
@@ -130,16 +131,24 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def lr_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int, total_steps: int
+                ) -> torch.optim.lr_scheduler.LambdaLR:
+    """The trainer's LR schedule: diffusers' ``get_cosine_schedule_with_warmup``.
+
+    Linear warm-up to 1, then half a cosine down to 0 at ``total_steps``: the same multiplier,
+    bit for bit, as the formula this project wrote by hand before, at every step a run takes
+    (0 … ``total_steps``; tests/train/test_library_equivalence.py). Past ``total_steps``
+    diffusers' cosine rises again where the old one stayed at 0; no run steps past it. A
+    ``LambdaLR`` either way, so resumable scheduler states (``last_epoch``, ``base_lrs``) of
+    either load into the other.
+    """
+    return get_cosine_schedule_with_warmup(optimizer, warmup_steps, total_steps)
+
+
 def cosine_with_warmup(warmup_steps: int, total_steps: int) -> Callable[[int], float]:
-    """LR multiplier: linear warm-up to 1, then half a cosine down to 0 at ``total_steps``."""
-
-    def factor(step: int) -> float:
-        if step < warmup_steps:
-            return step / max(1, warmup_steps)
-        progress = (step - warmup_steps) / max(1, total_steps - warmup_steps)
-        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
-
-    return factor
+    """The LR multiplier of :func:`lr_schedule` per step (for plots and checks)."""
+    probe = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0)
+    return lr_schedule(probe, warmup_steps, total_steps).lr_lambdas[0]
 
 
 class Trainer:
@@ -199,8 +208,7 @@ class Trainer:
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.lr,
                                            betas=config.betas, weight_decay=config.weight_decay,
                                            **OPTIMIZER_KERNEL)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, cosine_with_warmup(config.warmup_steps, config.steps))
+        self.scheduler = lr_schedule(self.optimizer, config.warmup_steps, config.steps)
         self.generator = torch.Generator().manual_seed(config.seed + 1)
         self.step = 0
         self.loss_window: list[float] = []
