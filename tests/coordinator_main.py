@@ -19,7 +19,8 @@ from cotrainctl.plan.spec import TaskSpec  # noqa: E402
 from cotrainctl.runners.coordinator import Coordinator  # noqa: E402
 from cotrainctl.runners.local import LocalProfile, LocalRunner  # noqa: E402
 from cotrainctl.store.db import Store  # noqa: E402
-from cotrainctl.store.repo import record_plan, sweep_task_ids  # noqa: E402
+from cotrainctl.store.queries import sweep_task_ids  # noqa: E402
+from cotrainctl.store.writes import record_plan  # noqa: E402
 
 
 def make_plan(n_tasks: int, steps: int, step_s: float) -> Plan:

@@ -6,6 +6,8 @@
   ``registry``, ``domains``, ``workdir``, …) import no package at all.
 * ``tasks`` never imports ``runners``; ``store`` never imports ``tasks``, ``runners`` or ``cli``.
 * No import cycles between packages (a package is a sub-package or a top-level module).
+* No module imports a private name (``_name``) of another module: a helper that other modules
+  use gets a public name where it is defined.
 
 Every import counts — at the top of a module or inside a function — except those under
 ``if TYPE_CHECKING:`` (they never run). The checker is tested on a small fake package too, so a
@@ -104,6 +106,31 @@ def package_edges(root: Path, name: str | None = None) -> list[Edge]:
     return edges
 
 
+def private_imports(root: Path, name: str | None = None) -> list[str]:
+    """Every ``from <module> import _name`` in the package at ``root`` where ``<module>`` is
+    another of its modules (dunder names such as ``__version__`` aside; under
+    ``if TYPE_CHECKING:`` too), one line each."""
+    name = name or root.name
+    found: list[str] = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        parts = rel.with_suffix("").parts
+        is_package = parts[-1] == "__init__"
+        module = ".".join((name, *(parts[:-1] if is_package else parts)))
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            target = _imported_modules(node, module, is_package)[0]
+            inside = target == name or target.startswith(f"{name}.")
+            if not inside or target == module:
+                continue
+            for alias in node.names:
+                if alias.name.startswith("_") and not alias.name.startswith("__"):
+                    found.append(f"{root.name}/{rel}:{node.lineno}: imports private "
+                                 f"'{alias.name}' from {target}")
+    return found
+
+
 def packages(root: Path) -> set[str]:
     names = {p.name for p in root.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     return names | {p.stem for p in root.glob("*.py") if p.stem != "__init__"}
@@ -180,6 +207,10 @@ def test_the_project_follows_the_dependency_rule() -> None:
     assert violations(ROOT, allowed=KNOWN_EXCEPTIONS) == []
 
 
+def test_no_module_imports_another_modules_private_names() -> None:
+    assert private_imports(ROOT) == []
+
+
 def test_every_known_exception_is_still_needed() -> None:
     """An exception whose import is gone must leave the list (so the rule tightens)."""
     edges = {(e.importer, e.imported): e.where for e in package_edges(ROOT)}
@@ -191,7 +222,8 @@ def test_every_known_exception_is_still_needed() -> None:
 def test_the_rule_names_every_package() -> None:
     """A new package must be placed: domain, platform or neutral on purpose."""
     neutral = packages(ROOT) - DOMAIN - PLATFORM
-    assert neutral <= {"errors", "registry", "domains", "workdir", "fsutil", "__main__"}, neutral
+    assert neutral <= {"errors", "registry", "domains", "workdir", "fsutil", "version",
+                       "__main__"}, neutral
 
 
 # -- the checker itself, on a fake package -----------------------------------------------------
@@ -251,6 +283,18 @@ def test_type_checking_imports_do_not_count(tmp_path: Path) -> None:
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
         "    from fakepkg.store.db import Store\n")})
     assert violations(root) == []
+
+
+def test_a_planted_private_import_is_found(tmp_path: Path) -> None:
+    root = _fake(tmp_path, {**CLEAN,
+                            "sim/helpers.py": "def _helper():\n    pass\n",
+                            "sim/env.py": "from fakepkg.sim.helpers import _helper\n",
+                            "data/load.py": "from ..sim.helpers import _helper as h\n",
+                            "data/own.py": "import fakepkg\nfrom fakepkg import __version__\n"})
+    assert private_imports(root) == [
+        "fakepkg/data/load.py:1: imports private '_helper' from fakepkg.sim.helpers",
+        "fakepkg/sim/env.py:1: imports private '_helper' from fakepkg.sim.helpers"]
+    assert private_imports(_fake(tmp_path / "clean", CLEAN)) == []
 
 
 def test_an_allowed_edge_is_not_reported(tmp_path: Path) -> None:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cotrainctl.evaluate.pruning import CheckpointStats, prob_greater, prune, round_boundaries
+from cotrainctl.evaluate.pruning import CheckpointStats, prune, round_boundaries
 
 BASELINES = (0.0, 1.0)
 
@@ -133,12 +133,6 @@ def stop_round(counts: Mapping[float, CheckpointStats], *, after_trials: int,
         stopped[best] = max(others, default=0.0)
         go_on = []
     return StopDecision(after_trials, best, go_on, stopped, prob, decided)
-
-
-def prob_best(counts: Mapping[Any, CheckpointStats], key: Any) -> float:
-    """An upper bound of P(``key`` is the best): min over the others of P(p_key > p_other)."""
-    others = [prob_greater(counts[key], c) for k, c in counts.items() if k != key]
-    return min(others, default=1.0)
 
 
 # -- simulation ---------------------------------------------------------------------------

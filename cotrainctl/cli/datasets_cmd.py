@@ -25,7 +25,7 @@ def _open_source(source: str, store: str | None) -> tuple[Any, str]:
         return EpisodeDataset.open(path), str(path)
     from cotrainctl.store.db import Store
     from cotrainctl.store.models import TaskState
-    from cotrainctl.store.repo import find_task
+    from cotrainctl.store.queries import find_task
     from cotrainctl.tasks.base import InputArtifact
     from cotrainctl.tasks.dataset_view import open_dataset
 

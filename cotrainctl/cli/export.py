@@ -19,7 +19,7 @@ def _policy_folder(policy: str, store: str | None) -> Path:
         return path
     from cotrainctl.store.db import Store
     from cotrainctl.store.models import TaskState
-    from cotrainctl.store.repo import find_task
+    from cotrainctl.store.queries import find_task
 
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:

@@ -145,8 +145,8 @@ def import_dataset(path: Annotated[Path, typer.Argument(
     converted into the store (``--map``/``--mapping`` name its features); so is a zarr store
     with ``--image-size``. The same source and settings are the same import task.
     """
-    from cotrainctl.plan.builder import kind_version
     from cotrainctl.store.db import Store
+    from cotrainctl.tasks.registry import kind_version
 
     params, summary = _import_params(path, copy, maps or [], mapping_file, image_size)
     db = Store.open(store)  # like run, an import may start a store (it adds, never removes)

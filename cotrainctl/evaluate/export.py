@@ -382,7 +382,8 @@ def _fixed_schedule(policy: Any) -> Iterator[None]:
 
 
 def _bundle_info(folder: Path, checkpoint: Path, config: dict[str, Any]) -> dict[str, Any]:
-    from cotrainctl.train.checkpoint import INFO_FILE, code_version, read_json
+    from cotrainctl.train.checkpoint import INFO_FILE, read_json
+    from cotrainctl.version import code_version
 
     policy = config.get("policy", {})
     info = read_json(checkpoint / INFO_FILE)

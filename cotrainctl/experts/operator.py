@@ -31,12 +31,12 @@ from cotrainctl.experts.planner import (
     ANGLE_SCALE_RAD,
     POSITION_SCALE_M,
     Roadmap,
-    _rotate,
-    _to_world,
     home_waypoints,
     noisy_goal,
     pose_cost,
+    rotate,
     stroke_waypoints,
+    to_world,
 )
 from cotrainctl.sim.quasi_static import QuasiStaticModel, wrap_angle
 
@@ -168,8 +168,8 @@ class OperatorExpert:
         """(start points (B, 2), directions (B, 2), levers (B,), step) of a phase's pushes."""
         s = self.settings
         points, normals = self.model.shape.boundary_samples(s.contact_spacing_m)
-        contact = _to_world(slider, points)
-        inward = -_rotate(slider, normals)
+        contact = to_world(slider, points)
+        inward = -rotate(slider, normals)
         if phase == "translate":
             to_goal = self.goal[:2] - slider[:2]
             direction = np.broadcast_to(to_goal / max(float(np.linalg.norm(to_goal)), 1e-9),

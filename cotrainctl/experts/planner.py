@@ -82,12 +82,14 @@ def at_goal(pose: np.ndarray, goal: np.ndarray, settings: PlannerSettings) -> bo
     return position <= settings.goal_position_tol_m and angle <= settings.goal_angle_tol_rad
 
 
-def _to_world(slider: np.ndarray, points: np.ndarray) -> np.ndarray:
+def to_world(slider: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Body-frame points (..., 2) of one slider pose (3,) in the world frame."""
     cos, sin = math.cos(slider[2]), math.sin(slider[2])
     return points @ np.array([[cos, sin], [-sin, cos]]) + slider[:2]
 
 
-def _rotate(slider: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+def rotate(slider: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Body-frame vectors (..., 2) of one slider pose (3,) in the world frame (no offset)."""
     cos, sin = math.cos(slider[2]), math.sin(slider[2])
     return vectors @ np.array([[cos, sin], [-sin, cos]])
 
@@ -205,8 +207,8 @@ def candidate_pushes(model: QuasiStaticModel, slider: np.ndarray, settings: Plan
     contact = np.repeat(points, len(angles), axis=0)
     normal = np.repeat(normals, len(angles), axis=0)
     start_body = contact + normal * (model.pusher_radius + 0.002)
-    start = _to_world(slider, start_body)
-    direction = _rotate(slider, dirs)
+    start = to_world(slider, start_body)
+    direction = rotate(slider, dirs)
     n_steps = int(math.ceil(settings.max_push_m / step))
     offsets = np.arange(n_steps + 1)[None, :, None] * step
     paths = start[:, None] + offsets * direction[:, None]

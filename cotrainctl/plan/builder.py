@@ -26,21 +26,7 @@ from cotrainctl.recipe.grid import alpha_label, env_limit
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
 from cotrainctl.sim.scenario import canonical_shifts, split_visual
 from cotrainctl.tasks.base import TaskKind
-from cotrainctl.tasks.registry import kind_class
-
-
-def kind_version(kind: str) -> int:
-    """The version of a task kind, part of every task id: the kind class's own ``version``
-    in the task-kind registry (the one place it is written; bump it when the kind's outputs
-    for the same params change). Importing the shipped kinds is cheap: their modules import
-    torch and Drake only to run."""
-    version = _KIND_VERSIONS.get(kind)
-    if version is None:
-        version = _KIND_VERSIONS[kind] = int(kind_class(kind).version)
-    return version
-
-
-_KIND_VERSIONS: dict[str, int] = {}  # a cache of the kinds' own versions
+from cotrainctl.tasks.registry import kind_class, kind_version
 
 
 def kind_params(kind: str, values: dict[str, Any], *, when_set: tuple[str, ...] = (),

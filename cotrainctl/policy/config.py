@@ -26,7 +26,7 @@ the strategies and the checkpoints; their presets set the U-Net only:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar, Literal, Self
 
 # domain labels used throughout training and evaluation (defined in cotrainctl.domains)
@@ -208,10 +208,6 @@ class _ChunkPolicyConfig(ABC):
     @abstractmethod
     def _preset_values(cls, preset: str, observations: str) -> dict[str, Any]:
         """The fields a preset sets for an observation mode."""
-
-    def with_strategy(self, strategy: StrategyConfig) -> Self:
-        """A copy with another strategy."""
-        return replace(self, strategy=strategy).validate()  # type: ignore[type-var]
 
     # -- derived sizes -----------------------------------------------------------------------
     @property

@@ -111,7 +111,9 @@ class _Task(TaskRow):
 
 
 @dataclass
-class _Active:
+class ActiveTask:
+    """A task this coordinator runs: its runner handle and the lease it holds."""
+
     handle: Handle
     resources: Resources
     started: float
@@ -290,7 +292,7 @@ class Coordinator:
         self._paths = _ResolvedLayout.of(store.layout)
         self.tasks: dict[str, _Task] = {}
         self.order: list[str] = list(dict.fromkeys(task_ids))
-        self.active: dict[str, _Active] = {}
+        self.active: dict[str, ActiveTask] = {}
         self.events: list[str] = []  # human-readable log of transitions, newest last
         self._last_renew = 0.0
         self._last_refresh = 0.0
@@ -447,10 +449,10 @@ class Coordinator:
                 raise
             self.active.clear()
 
-    def _snapshot(self, task_ids: list[str]) -> tuple[dict[str, _Task], dict[str, _Active]]:
+    def _snapshot(self, task_ids: list[str]) -> tuple[dict[str, _Task], dict[str, ActiveTask]]:
         return ({t: dataclasses.replace(self.tasks[t]) for t in task_ids}, dict(self.active))
 
-    def _restore(self, saved: tuple[dict[str, _Task], dict[str, _Active]]) -> None:
+    def _restore(self, saved: tuple[dict[str, _Task], dict[str, ActiveTask]]) -> None:
         """Undo what a rolled-back transaction did to our copy of the tasks."""
         tasks, active = saved
         self.tasks.update(tasks)
@@ -644,7 +646,7 @@ class Coordinator:
             attempt = claim.handle.attempt if claim.handle else task.attempts
             write_fence(layout.workdir(task.id), attempt, task.lease_epoch, self.owner)
             if claim.handle is not None:
-                self.active[task.id] = _Active(
+                self.active[task.id] = ActiveTask(
                     claim.handle, claim.resources, now,
                     str(layout.log_path(task.id, claim.handle.attempt)), claim.attempt_id,
                     task.lease_epoch)
@@ -665,8 +667,8 @@ class Coordinator:
             task = claim.task
             rows.append({"attempt": claim.attempt_id, "pid": handle.data.get("pid"),
                          "external": handle.external_id or None, "data": handle.data or None})
-            self.active[task.id] = _Active(handle, claim.resources, now, item.log_path,
-                                           claim.attempt_id, task.lease_epoch)
+            self.active[task.id] = ActiveTask(handle, claim.resources, now, item.log_path,
+                                              claim.attempt_id, task.lease_epoch)
             self._note(f"started {task.kind} {task.id[:12]} {task.label}")
         with self.store.session() as session:
             self.leases.attempts_started(session, rows)
@@ -857,7 +859,7 @@ class Coordinator:
                 if active is not None:
                     self._close_lost(session, task_id, active, time.time())
 
-    def _close_lost(self, session: Any, task_id: str, active: _Active, now: float) -> None:
+    def _close_lost(self, session: Any, task_id: str, active: ActiveTask, now: float) -> None:
         """Stop the worker of a lease we lost, unless its new holder follows the same job."""
         task = self.tasks[task_id]
         still_ours = self.leases.end_attempt(

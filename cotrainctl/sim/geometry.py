@@ -84,10 +84,6 @@ class SliderShape:
         normal = np.where(out_len > 1e-12, normal_out, normal_in)
         return dist, normal
 
-    def contains(self, points: np.ndarray) -> np.ndarray:
-        """Whether body-frame points lie inside the footprint."""
-        return self.signed_distance(points)[0] < 0.0
-
     def boundary_samples(self, spacing: float = 0.01, corner_clearance: float = 0.006,
                          ) -> tuple[np.ndarray, np.ndarray]:
         """Points on the footprint's outer boundary with their outward normals.

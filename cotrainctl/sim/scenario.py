@@ -182,14 +182,6 @@ def preset_names() -> list[str]:
     return ENVIRONMENTS.names()
 
 
-def check_environment(value: str) -> str:
-    """``value`` if it names an environment or a scenario YAML file (``.yaml``/``.yml``; read
-    when planned), else ``ValueError`` listing the known names (for recipe validators)."""
-    if value in ENVIRONMENTS or Path(value).suffix in (".yaml", ".yml"):
-        return value
-    raise ValueError(f"{ENVIRONMENTS.unknown(value)}, or a path to a .yaml file")
-
-
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
         raw = yaml.safe_load(path.read_text())

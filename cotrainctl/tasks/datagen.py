@@ -161,7 +161,10 @@ def episode_stream(seed: int, stream: int, episode: int, attempt: int = 0) -> li
 
 
 def provenance(params: DatagenParams, scenario_name: str) -> dict[str, Any]:
-    """The attributes every generated store carries."""
+    """The attributes every generated store carries; ``code_version`` is the package version
+    and git commit (:mod:`cotrainctl.version`, imported here so that planning runs no git)."""
+    from cotrainctl.version import code_version
+
     first = params.shard * params.shard_size
     return {"env": params.env, "scenario": scenario_name, "shifts": dict(params.shifts),
             "expert": params.expert, "seed": params.seed,
@@ -169,16 +172,6 @@ def provenance(params: DatagenParams, scenario_name: str) -> dict[str, Any]:
             "shard_size": params.shard_size, "episodes": [first, first + params.shard_size],
             "image_size": params.image_size, "code_version": code_version(),
             "generator": f"datagen/v{DatagenTask.version}"}
-
-
-def code_version() -> str:
-    """The installed cotrainctl version (recorded in every dataset's provenance)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("cotrainctl")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def summarize(state: dict[str, Any], params: DatagenParams) -> dict[str, Any]:

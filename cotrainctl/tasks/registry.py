@@ -109,5 +109,8 @@ def kind_class(name: str) -> type[TaskKind]:
 
 
 def kind_version(name: str) -> int:
-    """The version of kind ``name`` (part of every task id), from its class."""
+    """The version of kind ``name``, part of every task id: the kind class's own ``version``
+    (the one place it is written; bump it when the kind's outputs for the same params
+    change). Importing the shipped kinds is cheap: their modules import torch and Drake only
+    to run."""
     return int(kind_class(name).version)

@@ -42,7 +42,6 @@ from cotrainctl.tasks.datagen import (
     STATS_FILE,
     STORE_NAME,
     GeneratorParams,
-    code_version,
     episode_stream,
     stream_key,
 )
@@ -145,6 +144,8 @@ def replay_reset(scenario: Any, seed: int, stream: int, episode: int,
 
 def provenance(params: RenderParams, scenario_name: str, source_id: str) -> dict[str, Any]:
     """The attributes of a rendered store: a datagen store's, plus where its states came from."""
+    from cotrainctl.version import code_version
+
     first = params.shard * params.shard_size
     return {"env": params.env, "scenario": scenario_name, "shifts": dict(params.shifts),
             "expert": params.expert, "seed": params.seed,

@@ -329,7 +329,8 @@ def runtime_info(device: Any) -> dict[str, Any]:
 def _publish(
     ctx: TaskContext, result: Any, policy_config: Any, data_ids: dict[str, str], device: Any
 ) -> TaskResult:
-    from cotrainctl.train.checkpoint import code_version, publish_checkpoint
+    from cotrainctl.train.checkpoint import publish_checkpoint
+    from cotrainctl.version import code_version
 
     out = ctx.output_dir / "checkpoints"
     for step in result.checkpoint_steps:

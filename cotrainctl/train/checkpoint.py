@@ -24,16 +24,13 @@ import math
 import os
 import shutil
 import struct
-import subprocess
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
 
-import cotrainctl
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.errors import CotrainError, UsageError
 from cotrainctl.policy.base import Policy, PolicyConfigLike
@@ -43,6 +40,7 @@ from cotrainctl.policy.registry import (
     class_name_of,
     config_from_dict,
 )
+from cotrainctl.version import code_version  # noqa: F401  (the trainer imports it from here)
 
 CONFIG_FILE = "config.json"
 POLICY_WEIGHTS = "policy.safetensors"
@@ -74,38 +72,6 @@ class CheckpointMissingError(CheckpointError, FileNotFoundError):
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else ""
-
-
-def _read_code_version() -> str:
-    """Package version plus the git commit of the source tree when there is one (``+dirty``
-    when tracked files differ from it)."""
-    try:
-        version = metadata.version("cotrainctl")
-    except metadata.PackageNotFoundError:
-        version = getattr(cotrainctl, "__version__", "unknown")
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
-                                capture_output=True, text=True, timeout=5,
-                                check=True).stdout.strip()
-        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
-                                  "--", str(here.parent)], cwd=here, capture_output=True,
-                                 text=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return version
-    if not commit:
-        return version
-    return f"{version}+g{commit}" + (".dirty" if changed else "")
-
-
-#: Read once, when the process first imports this module: the code that runs is the code
-#: imported then, whatever the source tree's HEAD is by the time a long training publishes.
-_CODE_VERSION = _read_code_version()
-
-
-def code_version() -> str:
-    """The version of the code this process runs (see :func:`_read_code_version`)."""
-    return _CODE_VERSION
 
 
 @dataclass

@@ -147,7 +147,7 @@ def test_status_says_what_each_running_task_is(monkeypatch, capsys, tmp_path: Pa
     from cotrainctl.recipe.loader import load_recipe_text
     from cotrainctl.store.db import Store
     from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
-    from cotrainctl.store.repo import record_plan
+    from cotrainctl.store.writes import record_plan
 
     store = Store.open(tmp_path / "store")
     loaded = load_recipe_text(RECIPE, "r.yaml")

@@ -15,7 +15,7 @@ import pytest
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
-from cotrainctl.store.repo import record_plan
+from cotrainctl.store.writes import record_plan
 from tests.cli.test_cli_core import RECIPE, cli
 
 REPO = Path(__file__).resolve().parents[2]

@@ -36,7 +36,7 @@ def store(tmp_path: Path) -> Path:
     from cotrainctl.cli.run import plan_recipe
     from cotrainctl.recipe.loader import load_recipe
     from cotrainctl.store.db import Store
-    from cotrainctl.store.repo import record_plan
+    from cotrainctl.store.writes import record_plan
 
     recipe = tmp_path / "r.yaml"
     recipe.write_text(RECIPE)

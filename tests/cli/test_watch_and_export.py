@@ -20,7 +20,8 @@ from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskModel, TaskState, TrialModel
-from cotrainctl.store.repo import find_sweep, record_plan
+from cotrainctl.store.queries import find_sweep
+from cotrainctl.store.writes import record_plan
 from tests.cli.test_cli_core import cli, digest
 from tests.coordinator_main import make_plan
 from tests.report.fabricate import FILMED, fabricate
@@ -122,7 +123,8 @@ FLAKY = textwrap.dedent("""
     from cotrainctl.runners.coordinator import Coordinator
     from cotrainctl.runners.local import LocalProfile, LocalRunner
     from cotrainctl.store.db import Store
-    from cotrainctl.store.repo import record_plan, sweep_task_ids
+    from cotrainctl.store.queries import sweep_task_ids
+    from cotrainctl.store.writes import record_plan
 
     store = Store.open(sys.argv[1])
     task = TaskSpec("steps", 1, {"steps": 3, "step_s": 1.0, "fail_attempts": 1}, {}, "flaky")

@@ -23,7 +23,7 @@ from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import Base
-from cotrainctl.store.repo import record_plan
+from cotrainctl.store.writes import record_plan
 
 SWEEP = "grid <b>sweep</b>"
 DESCRIPTION = "Cotraining <script>alert(1)</script> & friends"

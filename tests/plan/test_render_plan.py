@@ -81,8 +81,7 @@ def test_the_shift_study_shares_its_planner_work() -> None:
 
 
 def test_planned_kind_versions_are_the_kinds_own() -> None:
-    from cotrainctl.plan.builder import kind_version
-    from cotrainctl.tasks.registry import SHIPPED_KINDS, get_kind
+    from cotrainctl.tasks.registry import SHIPPED_KINDS, get_kind, kind_version
 
     for kind in SHIPPED_KINDS:
         assert kind_version(kind) == get_kind(kind).version

@@ -246,7 +246,8 @@ def test_a_retry_after_a_nan_backoff_runs_at_once(store) -> None:  # type: ignor
     from cotrainctl.plan.spec import TaskSpec
     from cotrainctl.runners.coordinator import Coordinator
     from cotrainctl.runners.local import LocalProfile, LocalRunner
-    from cotrainctl.store.repo import record_plan, sweep_task_ids
+    from cotrainctl.store.queries import sweep_task_ids
+    from cotrainctl.store.writes import record_plan
 
     flaky = TaskSpec("steps", 1, {"steps": 1, "step_s": 0.0, "fail_attempts": 1}, {}, "flaky")
     sweep_id, _ = record_plan(store, Plan("nan-backoff", [], {flaky.id: flaky}))

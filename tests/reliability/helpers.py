@@ -17,7 +17,8 @@ from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
-from cotrainctl.store.repo import record_plan, sweep_task_ids
+from cotrainctl.store.queries import sweep_task_ids
+from cotrainctl.store.writes import record_plan
 from cotrainctl.testing.kinds import PLUGINS
 
 REPO = Path(__file__).resolve().parents[2]

@@ -25,7 +25,7 @@ from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.runners.worker import parent_gone
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
-from cotrainctl.store.repo import record_plan
+from cotrainctl.store.writes import record_plan
 from cotrainctl.tasks.execute import SupersededError, execute, write_fence
 from cotrainctl.testing.conformance.runner import make_item
 from tests.reliability.helpers import (

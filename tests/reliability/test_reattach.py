@@ -10,7 +10,8 @@ from cotrainctl.runners.base import Handle
 from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
-from cotrainctl.store.repo import record_plan, sweep_task_ids
+from cotrainctl.store.queries import sweep_task_ids
+from cotrainctl.store.writes import record_plan
 from tests.coordinator_main import make_plan
 from tests.runners.test_coordinator import _check_all_done_once, _coordinator, _wait_started
 

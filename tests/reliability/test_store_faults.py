@@ -24,7 +24,8 @@ from cotrainctl.runners.coordinator import Coordinator, store_fault_advice
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskModel
-from cotrainctl.store.repo import record_plan, sweep_task_ids
+from cotrainctl.store.queries import sweep_task_ids
+from cotrainctl.store.writes import record_plan
 
 
 def _plan(n: int = 3, steps: int = 20, step_s: float = 0.05) -> Plan:

@@ -19,7 +19,7 @@ from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, MetricModel, TaskModel, TaskState, TrialModel
-from cotrainctl.store.repo import record_plan
+from cotrainctl.store.writes import record_plan
 from tests.coordinator_main import make_plan
 from tests.reliability.helpers import run_plan
 

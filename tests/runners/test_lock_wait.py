@@ -25,7 +25,8 @@ from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
-from cotrainctl.store.repo import record_plan, sweep_task_ids
+from cotrainctl.store.queries import sweep_task_ids
+from cotrainctl.store.writes import record_plan
 from cotrainctl.tasks import execute as execute_module
 from cotrainctl.tasks.base import Resources
 from cotrainctl.tasks.execute import EXEC_LOCK, ExecLockBusyError, busy_tasks, execute

@@ -25,7 +25,8 @@ from cotrainctl.runners.profile import load_runner  # noqa: E402
 from cotrainctl.runners.worker import PARENT_PID_ENV  # noqa: E402
 from cotrainctl.store.db import Store  # noqa: E402
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState  # noqa: E402
-from cotrainctl.store.repo import record_plan, sweep_task_ids  # noqa: E402
+from cotrainctl.store.queries import sweep_task_ids  # noqa: E402
+from cotrainctl.store.writes import record_plan  # noqa: E402
 from tests.coordinator_main import make_plan  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]

@@ -12,7 +12,7 @@ from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import ingest_events
 from cotrainctl.store.models import MetricModel, RecordModel
-from cotrainctl.store.repo import record_plan
+from cotrainctl.store.writes import record_plan
 from cotrainctl.tasks.base import EVENTS_FILE
 
 

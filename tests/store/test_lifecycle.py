@@ -60,7 +60,7 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A store with sweep ``tiny`` run to the end and sweep ``other`` sharing its datasets."""
     from cotrainctl.cli.run import plan_recipe
     from cotrainctl.recipe.loader import load_recipe
-    from cotrainctl.store.repo import record_plan
+    from cotrainctl.store.writes import record_plan
 
     root = tmp_path_factory.mktemp("lifecycle")
     store = root / "store"

@@ -9,7 +9,7 @@ import pytest
 from cotrainctl.errors import UsageError
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskModel
-from cotrainctl.store.repo import find_task
+from cotrainctl.store.queries import find_task
 
 
 def _add(store: Store, *ids: str) -> None:

@@ -12,8 +12,8 @@ from cotrainctl.recipe.loader import load_recipe_text
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_metrics, upsert_trials
 from cotrainctl.store.models import TaskModel, TaskState
-from cotrainctl.store.repo import record_plan
 from cotrainctl.store.results import load_sweep_results
+from cotrainctl.store.writes import record_plan
 
 RECIPE = """\
 name: fab

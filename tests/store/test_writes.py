@@ -62,11 +62,10 @@ def test_cancel_then_retry(tmp_path: Path) -> None:
 
 
 def test_old_import_paths_still_name_the_writes() -> None:
-    from cotrainctl.store import queries, repo, writes
+    from cotrainctl.store import queries, writes
 
     assert queries.reset_for_retry is writes.reset_for_retry
     assert queries.cancel_tasks is writes.cancel_tasks
-    assert repo.record_plan is writes.record_plan and repo.find_task is queries.find_task
     with pytest.raises(AttributeError):
         queries.no_such_name  # noqa: B018
 

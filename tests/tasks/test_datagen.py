@@ -11,6 +11,7 @@ from cotrainctl.tasks.base import InputArtifact, Resources
 from cotrainctl.tasks.datagen import DatagenParams, DatagenTask
 from cotrainctl.tasks.dataset_view import store_path
 from cotrainctl.tasks.execute import build_context, run_inline
+from cotrainctl.version import code_version
 
 PARAMS = {"env": "sim", "expert": "planner", "seed": 4, "image_size": 16}
 
@@ -25,7 +26,7 @@ def test_datagen_writes_store_stats_and_provenance(tmp_path) -> None:
     data = EpisodeDataset.open(art / "episodes.zarr")
     assert data.n_episodes == 2
     assert data.attrs["expert"] == "planner" and data.attrs["seed"] == 4
-    assert data.attrs["episodes"] == [0, 2] and "code_version" in data.attrs
+    assert data.attrs["episodes"] == [0, 2] and data.attrs["code_version"] == code_version()
     stats = json.loads((art / "stats.json").read_text())
     assert stats["episodes"] == 2 and stats["planned"] == 2 + stats["rejected"]
     assert stats["mean_length"] == pytest.approx(data.episode_lengths.mean())

@@ -9,12 +9,11 @@ what the sweep lacks for it, so the report always has the same outline.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 
 from cotrainctl.analysis.alpha import alpha_cells, is_primary
 from cotrainctl.analysis.results import SweepResults
 from cotrainctl.analysis.scaling import METRICS
-from cotrainctl.analysis.table import Table
 from cotrainctl.report.section import Section
 from cotrainctl.report.sections.adaptive import compute_section
 from cotrainctl.report.sections.alpha import alpha_curves_section, best_alpha_section
@@ -134,8 +133,3 @@ def build_sections(
         lambda: recipe_section(results),
     ]
     return [build() for build in builders]
-
-
-def all_tables(sections: Sequence[Section]) -> list[Table]:
-    """Every table of the sections, in order."""
-    return [table for section in sections for table in section.tables]

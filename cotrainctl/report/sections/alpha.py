@@ -15,13 +15,13 @@ from cotrainctl.report.sections.common import (
     NO_SIGNAL_NOTE,
     SE_NOTE,
     TIE_NOTE,
-    _alpha_columns,
-    _baseline_measure,
-    _eval_name,
-    _measure,
-    _sizes_text,
-    _slug,
+    alpha_columns,
+    baseline_measure,
     best_alpha_text,
+    eval_name,
+    measure,
+    sizes_text,
+    slug,
 )
 
 
@@ -34,20 +34,20 @@ def _alpha_row(cell: AlphaCell, columns: list[str]) -> list[object]:
         markers = ("★" if best is not None and point is best else "") + (
             "■" if point is not None and point.natural else ""
         )
-        values.append(_measure(point, markers) if point else None)
+        values.append(measure(point, markers) if point else None)
     natural = cell.natural
     target = cell.target_only
     sim = cell.sim_only
     return [
         cell.config,
-        _eval_name(cell.real),
+        eval_name(cell.real),
         cell.target_demos,
         cell.sim_demos,
         natural.alpha if natural else cell.target_demos / (cell.target_demos + cell.sim_demos),
         *values,
         best_alpha_text(cell),
-        _baseline_measure(target),
-        _baseline_measure(sim),
+        baseline_measure(target),
+        baseline_measure(sim),
         cell.improvement if cell.rankable else None,
     ]
 
@@ -57,7 +57,7 @@ def alpha_points_table(cells: Sequence[AlphaCell]) -> Table:
     rows = [
         [
             cell.config,
-            _eval_name(cell.real),
+            eval_name(cell.real),
             cell.target_demos,
             cell.sim_demos,
             point.alpha_label,
@@ -98,7 +98,7 @@ def alpha_points_table(cells: Sequence[AlphaCell]) -> Table:
 
 def best_alpha_table(cells: Sequence[AlphaCell]) -> Table:
     """The best-α table: success ± SE per α, ★ best, ■ natural, baselines, improvement."""
-    columns = _alpha_columns(cells)
+    columns = alpha_columns(cells)
     notes = [
         "★ best α of the cell; ■ natural α = |D_T|/(|D_T|+|D_S|). " + SE_NOTE,
         TIE_NOTE,
@@ -131,15 +131,15 @@ def _missing_baselines(cells: Sequence[AlphaCell]) -> list[str]:
     """One line per (configuration, eval, baseline) listing the |D_T| or |D_S| without it."""
     lacking: dict[tuple[str, str], list[int]] = defaultdict(list)
     for cell in cells:
-        group = f"{cell.config} ({_eval_name(cell.real)})"
+        group = f"{cell.config} ({eval_name(cell.real)})"
         if cell.target_only is None:
             lacking[(group, "target")].append(cell.target_demos)
         if cell.sim_only is None:
             lacking[(group, "sim")].append(cell.sim_demos)
     return [
-        f"{group}: no target-only (α = 1) policy for |D_T| ∈ {_sizes_text(sizes)}"
+        f"{group}: no target-only (α = 1) policy for |D_T| ∈ {sizes_text(sizes)}"
         if kind == "target"
-        else f"{group}: no sim-only (α = 0) policy for |D_S| ∈ {_sizes_text(sizes)}"
+        else f"{group}: no sim-only (α = 0) policy for |D_S| ∈ {sizes_text(sizes)}"
         for (group, kind), sizes in lacking.items()
     ]
 
@@ -199,10 +199,10 @@ def alpha_curves_section(cells: list[AlphaCell]) -> Section:
                 f"{len(groups) - MAX_GROUP_FIGURES} more configurations not drawn"
             )
             break
-        title = f"{config} ({_eval_name(real)})"
+        title = f"{config} ({eval_name(real)})"
         section.figures.append(
             FigureItem(
-                name=f"alpha_curves_{_slug(config)}_{_eval_name(real)}",
+                name=f"alpha_curves_{slug(config)}_{eval_name(real)}",
                 caption=f"Success vs α: {title}",
                 figure=figures.alpha_curves_figure(members, title),
             )

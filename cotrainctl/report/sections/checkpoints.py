@@ -9,7 +9,7 @@ from cotrainctl.analysis.alpha import config_label
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.table import Table
 from cotrainctl.report.section import FigureItem, Section
-from cotrainctl.report.sections.common import _eval_name
+from cotrainctl.report.sections.common import eval_name
 
 #: at most this many evaluations get rows and a curve (``cotrainctl results`` has them all)
 MAX_CURVES = 12
@@ -29,7 +29,7 @@ def _label(policy: PolicyResult) -> str:
     seed = policy.train_params.get("seed", policy.cell.get("seed"))
     return (f"{config_label(policy)} α={alpha} |D_T|={policy.target_demos} "
             f"|D_S|={policy.sim_demos if policy.sim_demos is not None else '-'} seed {seed} "
-            f"({_eval_name(policy.real)})")
+            f"({eval_name(policy.real)})")
 
 
 def checkpoint_success_section(results: SweepResults) -> Section:

@@ -47,11 +47,12 @@ def pooled_measure(pooled: Pooled | None, markers: str = "") -> Measure:
     )
 
 
-def _measure(point: AlphaPoint | None, markers: str = "") -> Measure:
+def measure(point: AlphaPoint | None, markers: str = "") -> Measure:
+    """An α point's pooled success as a table measure (NaN without a point or trials)."""
     return pooled_measure(None if point is None else point.pooled, markers)
 
 
-def _baseline_measure(pooled: Pooled | None) -> Measure | None:
+def baseline_measure(pooled: Pooled | None) -> Measure | None:
     """A baseline's measure, None (shown as —) when there is no baseline with trials."""
     return pooled_measure(pooled) if pooled is not None and pooled.n_trials else None
 
@@ -64,11 +65,13 @@ def best_alpha_text(cell: AlphaCell) -> str:
     return TIE_TEXT if cell.verdict == VERDICT_TIE else "—"
 
 
-def _eval_name(real: bool) -> str:
+def eval_name(real: bool) -> str:
+    """Where a policy was evaluated: ``"real"`` or ``"sim"``."""
     return "real" if real else "sim"
 
 
-def _slug(text: str) -> str:
+def slug(text: str) -> str:
+    """``text`` as a file-name part: lower-case ASCII letters and digits joined by ``_``."""
     cleaned = "".join(ch if ch.isascii() and ch.isalnum() else "_" for ch in text.lower())
     return "_".join(part for part in cleaned.split("_") if part) or "x"
 
@@ -84,7 +87,8 @@ def policy_name(results: SweepResults, policy_id: str) -> str:
     )
 
 
-def _alpha_columns(cells: Sequence[AlphaCell] | Sequence[OfflineCell]) -> list[str]:
+def alpha_columns(cells: Sequence[AlphaCell] | Sequence[OfflineCell]) -> list[str]:
+    """The α labels of the cells' points in increasing α, ``natural`` before the first α > 0."""
     labels: dict[str, float] = {}
     for cell in cells:
         for point in cell.points:
@@ -97,5 +101,6 @@ def _alpha_columns(cells: Sequence[AlphaCell] | Sequence[OfflineCell]) -> list[s
     return ordered
 
 
-def _sizes_text(values: Sequence[int]) -> str:
+def sizes_text(values: Sequence[int]) -> str:
+    """Distinct sizes as a sorted set, e.g. ``{10, 50}``."""
     return "{" + ", ".join(str(v) for v in sorted(set(values))) + "}"

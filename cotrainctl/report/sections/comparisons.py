@@ -27,9 +27,9 @@ from cotrainctl.report.sections.common import (
     MAX_GROUP_FIGURES,
     SE_NOTE,
     TIE_NOTE,
-    _eval_name,
-    _measure,
     best_alpha_text,
+    eval_name,
+    measure,
 )
 
 
@@ -38,10 +38,10 @@ def comparison_table(comparison: Comparison, name: str) -> Table:
     rows = []
     for (real, target, sim), arms in comparison.cells.items():
         values = [
-            _measure(arms.get(arm), f"(α={arms[arm].alpha_label})") if arm in arms else None
+            measure(arms.get(arm), f"(α={arms[arm].alpha_label})") if arm in arms else None
             for arm in comparison.arms
         ]
-        rows.append([_eval_name(real), target, sim, *values])
+        rows.append([eval_name(real), target, sim, *values])
     return Table(
         name=name,
         title=comparison.title,
@@ -118,12 +118,12 @@ def sweep_curve_table(curves: Sequence[SweepCurve], name: str, title: str, level
                 [
                     curve.name,
                     _level_text(value),
-                    _eval_name(real),
+                    eval_name(real),
                     target,
                     sim,
                     point.alpha_label,
-                    _measure(point),
-                    _measure(curve.baseline),
+                    measure(point),
+                    measure(curve.baseline),
                 ]
             )
     return Table(
@@ -241,8 +241,8 @@ def real_vs_sim_section(results: SweepResults) -> Section:
                     p.target_demos,
                     p.sim_demos,
                     p.alpha_label,
-                    _measure(p.sim),
-                    _measure(p.real),
+                    measure(p.sim),
+                    measure(p.real),
                 ]
                 for p in pairs
             ],
@@ -295,7 +295,7 @@ def alpha_search_section(results: SweepResults, cells: list[AlphaCell]) -> Secti
                 best.alpha if best else None,
                 _search_measure(best),
                 best_alpha_text(grid) if grid else None,
-                _measure(grid.best) if grid else None,
+                measure(grid.best) if grid else None,
                 comparison.alpha_gap,
                 comparison.success_gap,
             ]

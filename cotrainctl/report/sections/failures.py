@@ -8,7 +8,7 @@ from cotrainctl.analysis.alpha import config_label
 from cotrainctl.analysis.results import SweepResults
 from cotrainctl.analysis.table import Table
 from cotrainctl.report.section import Section
-from cotrainctl.report.sections.common import _eval_name
+from cotrainctl.report.sections.common import eval_name
 
 
 def failures_section(results: SweepResults) -> Section:
@@ -29,7 +29,7 @@ def failures_section(results: SweepResults) -> Section:
     totals: dict[tuple, list[int]] = {}
     seeds: dict[tuple, set[str]] = defaultdict(set)
     for policy in {p.eval_id: p for p in with_reasons}.values():
-        key = (config_label(policy), _eval_name(policy.real), policy.target_demos, policy.sim_demos)
+        key = (config_label(policy), eval_name(policy.real), policy.target_demos, policy.sim_demos)
         row = totals.setdefault(key, [0, 0] + [0] * len(reasons))
         row[0] += policy.n_trials
         row[1] += policy.n_success

@@ -29,9 +29,9 @@ from cotrainctl.report.sections.common import (
     OFFLINE_NAMES,
     OFFLINE_SPEC,
     TIE_TEXT,
-    _alpha_columns,
-    _sizes_text,
-    _slug,
+    alpha_columns,
+    sizes_text,
+    slug,
 )
 
 #: Marker of an α whose action MSE is not below the stand-still baseline by more than 2 SE.
@@ -167,7 +167,7 @@ def _offline_row(cell: OfflineCell, columns: list[str], compact: bool = False) -
 def offline_table(cells: Sequence[OfflineCell], metric: str) -> Table:
     """One row per cell: the metric of each α at the last checkpoint ± SE, ★ lowest, ratio;
     for the action MSE the stand-still baseline and the α values no better than it."""
-    columns = _alpha_columns(cells)
+    columns = alpha_columns(cells)
     name = OFFLINE_NAMES[metric]
     mse = metric == "action_mse"
     notes = [
@@ -205,7 +205,7 @@ def offline_table(cells: Sequence[OfflineCell], metric: str) -> Table:
 def offline_headline_table(cells: Sequence[OfflineCell]) -> Table:
     """The compact action-MSE table printed in the terminal: |D_T|, |D_S|, MSE ± SE per α,
     best α, the stand-still baseline, ratio and what the ± are over."""
-    columns = _alpha_columns(cells)
+    columns = alpha_columns(cells)
     several = len({cell.config for cell in cells}) > 1
     rows = [
         ([cell.config] if several else []) + _offline_row(cell, columns, compact=True)
@@ -293,7 +293,7 @@ def _offline_missing(by_metric: Mapping[str, list[OfflineCell]]) -> list[str]:
         if cell.target_only is None:
             lacking[cell.config].append(cell.target_demos)
     missing.extend(
-        f"{config}: no target-only (α = 1) policy for |D_T| ∈ {_sizes_text(sizes)}, no "
+        f"{config}: no target-only (α = 1) policy for |D_T| ∈ {sizes_text(sizes)}, no "
         "cotrained / target-only ratio"
         for config, sizes in lacking.items()
     )
@@ -401,7 +401,7 @@ def offline_section(results: SweepResults) -> Section:
             break
         section.figures.append(
             FigureItem(
-                name=f"offline_action_mse_{_slug(config)}",
+                name=f"offline_action_mse_{slug(config)}",
                 caption=f"Target action MSE vs α at the last checkpoint: {config}",
                 figure=figures.offline_alpha_figure(members, config, "target action MSE"),
             )

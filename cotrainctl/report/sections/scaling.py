@@ -15,10 +15,10 @@ from cotrainctl.report import figures
 from cotrainctl.report.section import FigureItem, Section
 from cotrainctl.report.sections.common import (
     MAX_GROUP_FIGURES,
-    _eval_name,
-    _sizes_text,
-    _slug,
+    eval_name,
     pooled_measure,
+    sizes_text,
+    slug,
 )
 
 
@@ -44,7 +44,7 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
         plateau_rows.append(
             [
                 curve.config,
-                _eval_name(curve.real),
+                eval_name(curve.real),
                 curve.target_demos,
                 ", ".join(str(s) for s in test.sizes)
                 if test
@@ -68,7 +68,7 @@ def plateau_tables(curves: Sequence[PlateauCurve]) -> tuple[Table, Table]:
             equivalent_rows.append(
                 [
                     curve.config,
-                    _eval_name(curve.real),
+                    eval_name(curve.real),
                     curve.target_demos,
                     sim_demos,
                     pooled_measure(cotrained) if cotrained else equivalent.success,
@@ -145,14 +145,14 @@ def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
     single = defaultdict(list)
     for curve in curves:
         if len(curve.sim_demos) < 2:
-            single[f"{curve.config} ({_eval_name(curve.real)})"].append(curve.target_demos)
+            single[f"{curve.config} ({eval_name(curve.real)})"].append(curve.target_demos)
         elif len(curve.sim_demos) < 3:
             section.missing.append(
-                f"{curve.config} ({_eval_name(curve.real)}), |D_T|={curve.target_demos}: only 2 "
+                f"{curve.config} ({eval_name(curve.real)}), |D_T|={curve.target_demos}: only 2 "
                 "|D_S| values; the plateau test uses the 3 largest when there are more"
             )
     section.missing.extend(
-        f"{group}: one |D_S| only for |D_T| ∈ {_sizes_text(sizes)}, no curve to test"
+        f"{group}: one |D_S| only for |D_T| ∈ {sizes_text(sizes)}, no curve to test"
         for group, sizes in single.items()
     )
     curves = [c for c in curves if len(c.sim_demos) >= 2]
@@ -164,10 +164,10 @@ def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
     for curve in curves:
         groups[(curve.config, curve.real)].append(curve)
     for (config, real), members in list(groups.items())[:MAX_GROUP_FIGURES]:
-        title = f"{config} ({_eval_name(real)})"
+        title = f"{config} ({eval_name(real)})"
         section.figures.append(
             FigureItem(
-                name=f"plateaus_{_slug(config)}_{_eval_name(real)}",
+                name=f"plateaus_{slug(config)}_{eval_name(real)}",
                 caption=f"Best-α success vs |D_S|: {title}",
                 figure=figures.plateau_figure(members, title),
             )
@@ -175,7 +175,7 @@ def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
         if any(e is not None for c in members for e in c.equivalent):
             section.figures.append(
                 FigureItem(
-                    name=f"equivalent_{_slug(config)}_{_eval_name(real)}",
+                    name=f"equivalent_{slug(config)}_{eval_name(real)}",
                     caption=f"Equivalent target data: {title}",
                     figure=figures.equivalent_data_figure(members, title),
                 )

@@ -40,7 +40,7 @@ from cotrainctl.errors import StoreError, UsageError
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.runners.base import Handle, Phase, WorkState
-from cotrainctl.runners.coordinator import Coordinator, _Active
+from cotrainctl.runners.coordinator import ActiveTask, Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import ARTIFACTS_SETTING, Store, StoreLocation
 from cotrainctl.store.events import upsert_metrics, upsert_trials
@@ -53,7 +53,8 @@ from cotrainctl.store.models import (
     TaskState,
     TrialModel,
 )
-from cotrainctl.store.repo import record_plan, sweep_task_ids
+from cotrainctl.store.queries import sweep_task_ids
+from cotrainctl.store.writes import record_plan
 from cotrainctl.tasks.base import Resources
 from cotrainctl.testing.kinds import plugins_env, use_test_kinds
 
@@ -332,8 +333,8 @@ def check_fencing_rejects_the_loser(make: StoreFactory) -> None:
         now = time.time()
         with first.store.session() as session:
             [claim] = first._claim(session, [(first.tasks[task_id], Resources())], now)
-        first.active[task_id] = _Active(Handle(task_id, 1, "", {}), Resources(), now, "",
-                                        claim.attempt_id, claim.task.epoch)
+        first.active[task_id] = ActiveTask(Handle(task_id, 1, "", {}), Resources(), now,
+                                           "", claim.attempt_id, claim.task.epoch)
         time.sleep(0.3)  # the first lease expires in the store
         second._load()
         assert second._claimable(second.tasks[task_id], time.time())
@@ -345,8 +346,8 @@ def check_fencing_rejects_the_loser(make: StoreFactory) -> None:
         assert task_id not in first.active
         assert any("lost the lease" in note for note in first.events)
         with first.store.session() as session:  # a late end of the loser writes nothing
-            first.active[task_id] = _Active(Handle(task_id, 1, "", {}), Resources(), now, "",
-                                            claim.attempt_id, 1)
+            first.active[task_id] = ActiveTask(Handle(task_id, 1, "", {}), Resources(), now,
+                                               "", claim.attempt_id, 1)
             assert not first._end_attempt(session, task_id, WorkState(Phase.SUCCEEDED, 0),
                                           TaskState.SUCCEEDED)
         with stores[1].session(readonly=True) as session:
