@@ -7,61 +7,31 @@ import logging
 import os
 import signal
 import sys
-from typing import Any
-
-from rich.console import Console, Group
-from rich.markup import escape
-from rich.measure import Measurement
-from rich.table import Table
+from typing import TYPE_CHECKING, Any
 
 from cotrainctl.errors import EXIT_STORE_UNAVAILABLE, CotrainError
 
-
-class CliConsole(Console):
-    """A console that stays readable off a terminal (``| tee log``, ``| less``, a file).
-
-    On a terminal, tables fit the window as usual. Elsewhere a table is printed at its natural
-    width (the width its cells need), so no cell is cut to ``…`` or wrapped at 80 columns;
-    other output keeps the console's width (``$COLUMNS`` if set, else 80), and lines are never
-    wrapped (``soft_wrap``). A closed pipe (``| head``) raises :class:`BrokenPipeError` for
-    :func:`cotrainctl.cli.app.main` to end quietly.
-    """
-
-    #: no table is printed wider than this, whatever its cells hold
-    MAX_TABLE_WIDTH = 100_000
-
-    def _natural_width(self, objects: Any) -> int:
-        """The widest natural width of the tables among ``objects`` (and in their groups)."""
-        options = self.options.update_width(self.MAX_TABLE_WIDTH)
-        widths = [0]
-        for item in objects:
-            if isinstance(item, Table):
-                widths.append(Measurement.get(self, options, item).maximum)
-            elif isinstance(item, Group):
-                widths.append(self._natural_width(item.renderables))
-        return max(widths)
-
-    def print(self, *objects: Any, **kwargs: Any) -> None:
-        wide = 0 if self.is_terminal or kwargs.get("width") else self._natural_width(objects)
-        if wide <= self.width:
-            super().print(*objects, **kwargs)
-            return
-        with self._lock:  # the width of this one print only
-            saved = self._width
-            self._width = wide
-            try:
-                super().print(*objects, **kwargs)
-            finally:
-                self._width = saved
-
-    def on_broken_pipe(self) -> None:
-        self.quiet = True
-        raise BrokenPipeError(32, "Broken pipe")
+if TYPE_CHECKING:  # at run time from __getattr__, below
+    from cotrainctl.cli.console import CliConsole as CliConsole
+    from cotrainctl.cli.console import err as err
+    from cotrainctl.cli.console import out as out
 
 
-#: data goes to stdout, diagnostics to stderr
-out = CliConsole(soft_wrap=True)
-err = CliConsole(stderr=True, soft_wrap=True)
+#: the consoles (data goes to stdout ``out``, diagnostics to stderr ``err``) and their class
+#: live in :mod:`cotrainctl.cli.console`, imported on first use (:func:`__getattr__`) so that
+#: importing the app, ``--help`` of the root and shell completion do without rich's console
+_CONSOLE_NAMES = ("CliConsole", "out", "err")
+
+
+def __getattr__(name: str) -> Any:
+    """``out``, ``err`` and ``CliConsole``, from :mod:`cotrainctl.cli.console` (made once)."""
+    if name in _CONSOLE_NAMES:
+        from cotrainctl.cli import console
+
+        for each in _CONSOLE_NAMES:
+            globals()[each] = getattr(console, each)
+        return getattr(console, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def print_json(data: Any) -> None:
@@ -69,6 +39,8 @@ def print_json(data: Any) -> None:
 
     What ``--json`` prints: plain numbers, strings, lists and objects, never console markup.
     """
+    from cotrainctl.cli.console import out
+
     text = json.dumps(_finite(data), indent=2, ensure_ascii=False, allow_nan=False)
     if out.is_terminal:
         out.print_json(text)
@@ -167,6 +139,7 @@ def debug_enabled() -> bool:
 
 def _store_fault_exit(exc: BaseException) -> int | None:
     """For a locked store or a full disk: print the fix and return exit code 4, else None."""
+    from cotrainctl.cli.console import err
     from cotrainctl.runners.coordinator import store_fault, store_fault_advice
 
     cause = store_fault(exc)
@@ -195,9 +168,15 @@ def handle_errors(app: Any) -> int:
     except CotrainError as exc:
         if debug_enabled():
             raise
+        from rich.markup import escape
+
+        from cotrainctl.cli.console import err
+
         err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, markup=True)
         return _store_fault_exit(exc) or exc.exit_code
     except KeyboardInterrupt:
+        from cotrainctl.cli.console import err
+
         err.print("interrupted")
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # the reader of stdout went away (| head): cli.app.main ends
@@ -225,6 +204,8 @@ def handle_errors(app: Any) -> int:
             exc.show()
             return EXIT_USAGE
         if isinstance(exc, (click.exceptions.Abort, typer.Abort)):
+            from cotrainctl.cli.console import err
+
             err.print("aborted")
             return EXIT_INTERRUPTED
         raise
@@ -260,8 +241,6 @@ def _with_artifacts_option(command: Any) -> Any:
 
     import typer
 
-    from cotrainctl.store.db import StoreLocation
-
     signature = inspect.signature(command, eval_str=True)
     if "store" not in signature.parameters or "artifacts" in signature.parameters:
         return command
@@ -279,6 +258,8 @@ def _with_artifacts_option(command: Any) -> Any:
     def with_artifacts(*args: Any, **kwargs: Any) -> Any:
         artifacts = kwargs.pop("artifacts", None)
         if artifacts is not None:
+            from cotrainctl.store.db import StoreLocation  # SQLAlchemy: not to build --help
+
             kwargs["store"] = StoreLocation(kwargs.get("store"), artifacts)
         return command(*args, **kwargs)
 

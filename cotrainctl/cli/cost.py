@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -11,9 +11,10 @@ from rich.table import Table
 from cotrainctl.cli.common import out, print_json
 from cotrainctl.cli.run import OverridesArg, RecipeArg, StoreOpt, plan_recipe
 from cotrainctl.errors import UsageError
-from cotrainctl.plan.builder import Plan
-from cotrainctl.plan.cost import Forecast, fit_rates, forecast
-from cotrainctl.recipe.loader import load_recipe
+
+if TYPE_CHECKING:  # imported where used: --help and completion do without them
+    from cotrainctl.plan.builder import Plan
+    from cotrainctl.plan.cost import Forecast
 
 RunnerOpt = Annotated[Path | None, typer.Option(
     "--runner", help="Runner profile whose slots the wall time is scheduled on (default: "
@@ -34,6 +35,7 @@ def plan_forecast(plan: Plan, store: str | None, runner: Path | None) -> tuple[F
     Reads the store if it exists (never creates or changes it); without one, every rate is the
     task kinds' prior.
     """
+    from cotrainctl.plan.cost import fit_rates, forecast
     from cotrainctl.runners.profile import load_runner
     from cotrainctl.store.db import DB_FILE, DEFAULT_STORE, Store
 
@@ -138,6 +140,8 @@ def register(app: typer.Typer) -> None:
         Exit code 2 when GPU tasks meet a runner without GPU slots (with --json: after the
         document).
         """
+        from cotrainctl.recipe.loader import load_recipe
+
         plan = plan_recipe(load_recipe(recipe, overrides or []))
         result, source = plan_forecast(plan, store, runner)
         if as_json:

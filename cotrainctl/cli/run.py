@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
@@ -12,8 +12,10 @@ from rich.table import Table
 
 from cotrainctl.cli.common import EXIT_USAGE, err, out
 from cotrainctl.errors import RecipeError, UsageError
-from cotrainctl.plan.builder import PLANNER_SECONDS_PER_DEMO, Plan, shared_by_kind
-from cotrainctl.recipe.loader import LoadedRecipe, is_override, load_recipe, load_recipe_text
+
+if TYPE_CHECKING:  # imported where used: --help and completion do without them
+    from cotrainctl.plan.builder import Plan
+    from cotrainctl.recipe.loader import LoadedRecipe
 
 RecipeArg = Annotated[Path, typer.Argument(help="Recipe YAML file.", show_default=False)]
 OverridesArg = Annotated[list[str] | None, typer.Argument(
@@ -43,6 +45,8 @@ def print_warnings(lines: list[str]) -> None:
 
 def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
     """The dry-run view: cells, task counts per kind, what is shared, dataset prefix views."""
+    from cotrainctl.plan.builder import PLANNER_SECONDS_PER_DEMO, shared_by_kind
+
     out.print(f"[bold]sweep[/] {escape(plan.name)}: {len(plan.cells)} cells, "
               f"{len(plan.tasks)} tasks")
     if cells and plan.cells:
@@ -98,6 +102,8 @@ def register(app: typer.Typer) -> None:
         overrides. Bad input: one line per problem (file:line: field: message, got value), exit
         code 2 after every file was checked.
         """
+        from cotrainctl.recipe.loader import is_override, load_recipe
+
         extra = [item for item in overrides or [] if not is_override(item)]
         settings = [item for item in overrides or [] if is_override(item)]
         failed: list[str] = []
@@ -157,6 +163,7 @@ def register(app: typer.Typer) -> None:
         """
         from cotrainctl.api import run_sweep, run_trackers
         from cotrainctl.cli.execution import execute_plan
+        from cotrainctl.recipe.loader import load_recipe_text
         from cotrainctl.store.db import Store
 
         if (recipe is None) == (resume is None):

@@ -17,11 +17,13 @@ from rich.text import Text
 from cotrainctl.cli.common import EXIT_CORRUPT, EXIT_INTERRUPTED, err, out, print_json
 from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
-from cotrainctl.store.models import TaskState
 
-STATE_STYLE = {TaskState.SUCCEEDED: "green", TaskState.FAILED: "red", TaskState.RUNNING: "cyan",
-               TaskState.INTERRUPTED: "yellow", TaskState.CANCELLED: "magenta",
-               TaskState.READY: "blue", TaskState.PENDING: "dim"}
+#: ``cotrainctl.store.models.TaskState.ALL``, the task states in their order, without importing
+#: SQLAlchemy for ``--help`` (tests/cli/test_startup.py checks that the two agree); the
+#: functions below import ``TaskState`` where they run
+TASK_STATES = ("pending", "ready", "running", "succeeded", "failed", "interrupted", "cancelled")
+STATE_STYLE = {"succeeded": "green", "failed": "red", "running": "cyan", "interrupted": "yellow",
+               "cancelled": "magenta", "ready": "blue", "pending": "dim"}
 
 
 def _age(seconds: float | None) -> str:
@@ -45,13 +47,13 @@ def status_parts(status, now: float, bars: bool = False) -> list[RenderableType]
     progress bar each when ``bars``), failed tasks with the end of their log."""
     parts: list[RenderableType] = []
     totals = status.totals()
-    table = Table("kind", *[f"[{STATE_STYLE[s]}]{s}[/]" for s in TaskState.ALL], "total",
+    table = Table("kind", *[f"[{STATE_STYLE[s]}]{s}[/]" for s in TASK_STATES], "total",
                   title=Text(f"sweep {status.name}"), title_justify="left")
     for kind in sorted(status.counts):
         states = status.counts[kind]
-        table.add_row(kind, *[str(states.get(s, "")) for s in TaskState.ALL],
+        table.add_row(kind, *[str(states.get(s, "")) for s in TASK_STATES],
                       str(sum(states.values())))
-    table.add_row("[bold]all[/]", *[f"[bold]{totals.get(s, '')}[/]" for s in TaskState.ALL],
+    table.add_row("[bold]all[/]", *[f"[bold]{totals.get(s, '')}[/]" for s in TASK_STATES],
                   f"[bold]{sum(totals.values())}[/]")
     parts.append(table)
     if status.running:
@@ -94,6 +96,7 @@ def superseded_line(db) -> str | None:  # type: ignore[no-untyped-def]
     """The count of superseded tasks (in no sweep's current plan, never succeeded: the
     failures of a plan a corrected recipe replaced), which no sweep above counts."""
     from cotrainctl.store.lifecycle import superseded_tasks
+    from cotrainctl.store.models import TaskState
 
     with db.session(readonly=True) as session:
         found = superseded_tasks(session)
@@ -128,6 +131,7 @@ class SweepEnd:
 
 def sweep_end(session, sweep) -> SweepEnd:  # type: ignore[no-untyped-def]
     """Count a sweep's tasks that may still run (not finished, not blocked by a failed input)."""
+    from cotrainctl.store.models import TaskState
     from cotrainctl.store.queries import sweep_graph
 
     states, inputs = sweep_graph(session, sweep.id)
@@ -207,6 +211,7 @@ def follow_log(db, task_id: str, attempt: int | None, tail: int | None,  # type:
 
 def _follow(db, task_id: str, attempt: int | None, tail: int | None,  # type: ignore[no-untyped-def]
             interval: float) -> None:
+    from cotrainctl.store.models import TaskState
     from cotrainctl.store.queries import latest_attempt, task_state
 
     number, offset, path, waiting = None, 0, None, False
@@ -275,7 +280,7 @@ def register(app: typer.Typer) -> None:
     def status(sweep: Annotated[str | None, typer.Argument(help="Sweep name (default: all).")]
                = None,
                state: Annotated[str | None, typer.Option(
-                   "--state", help=f"Only list tasks in this state ({', '.join(TaskState.ALL)}).")]
+                   "--state", help=f"Only list tasks in this state ({', '.join(TASK_STATES)}).")]
                = None,
                json_out: Annotated[bool, typer.Option("--json", help=(
                    "Print one JSON list instead, an object per sweep: name, counts "
@@ -296,8 +301,8 @@ def register(app: typer.Typer) -> None:
         from cotrainctl.store.db import Store
         from cotrainctl.store.queries import all_sweeps, find_sweep, sweep_status
 
-        if state is not None and state not in TaskState.ALL:
-            raise UsageError(f"--state must be one of {', '.join(TaskState.ALL)}, got '{state}'")
+        if state is not None and state not in TASK_STATES:
+            raise UsageError(f"--state must be one of {', '.join(TASK_STATES)}, got '{state}'")
         if watch and (json_out or state is not None):
             raise UsageError("<command line>: --watch shows the whole live view; it does not "
                              "combine with --json or --state")
@@ -374,6 +379,7 @@ def register(app: typer.Typer) -> None:
         they are made again (refused while one of them runs).
         """
         from cotrainctl.store.db import Store
+        from cotrainctl.store.models import TaskState
         from cotrainctl.store.queries import failed_task_ids, find_sweep, find_task
         from cotrainctl.store.writes import force_retry, reset_for_retry
 

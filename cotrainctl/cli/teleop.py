@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 from typing import Annotated, Literal
 
-import numpy as np
 import typer
 
 from cotrainctl.cli.common import err, out
@@ -76,6 +75,8 @@ def _pick_frontend(frontend: str) -> Literal["pygame", "terminal"]:
 
 
 def _status(session) -> str:  # noqa: ANN001
+    import numpy as np  # here, not at the top: `teleop --help` does without it
+
     info = session.last_info
     if info is None:
         return f"episode {session.saved + session.dropped}: ready"
@@ -132,6 +133,7 @@ def _heading(name: str) -> tuple[float, float]:
 
 
 def _write_view(session, path: Path) -> None:  # noqa: ANN001
+    import numpy as np
     from PIL import Image
 
     frame = np.concatenate([session.obs["overhead_camera"], session.obs["wrist_camera"]], 1)
@@ -140,6 +142,7 @@ def _write_view(session, path: Path) -> None:  # noqa: ANN001
 
 
 def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
+    import numpy as np
     import pygame
 
     from cotrainctl.experts.human import direction_from_keys
@@ -181,6 +184,8 @@ def _run_pygame(session, episodes: int) -> None:  # noqa: ANN001
 
 def _stick(pad, deadzone: float = 0.15) -> tuple[float, float]:  # noqa: ANN001
     """Left-stick direction of a gamepad (screen y points down, world y up)."""
+    import numpy as np
+
     x, y = pad.get_axis(0), -pad.get_axis(1)
     if np.hypot(x, y) < deadzone:
         return (0.0, 0.0)
