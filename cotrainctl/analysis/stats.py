@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as scipy_stats
 
-from cotrainctl.evaluate.pruning import standard_error as _standard_error
+from cotrainctl.rates import smoothed_rate, weighting_se  # noqa: F401  (the analyses' names)
+from cotrainctl.rates import standard_error as _standard_error
 
 
 def standard_error(n_success: int, n_trials: int) -> float:
@@ -20,29 +21,10 @@ def standard_error(n_success: int, n_trials: int) -> float:
         n_trials: All trials; NaN is returned when it is 0.
 
     Returns:
-        The standard error (:func:`cotrainctl.evaluate.pruning.standard_error`, the one
-        definition, with NaN for no trials).
+        The standard error (:func:`cotrainctl.rates.standard_error`, the one definition,
+        with NaN for no trials).
     """
     return _standard_error(n_success, n_trials, no_trials=math.nan)
-
-
-def smoothed_rate(n_success: int, n_trials: int) -> float:
-    """The Laplace-smoothed success rate p̃ = (s + 1) / (n + 2) (0.5 without trials).
-
-    The one definition behind :func:`weighting_se`, :func:`rate_variance` and the dashboard's
-    figures.
-    """
-    return (n_success + 1.0) / (n_trials + 2.0)
-
-
-def weighting_se(n_success: int, n_trials: int) -> float:
-    """A standard error that is never 0, for weighting: uses p̃ = (s + 1) / (n + 2).
-
-    A rate of 0/200 or 200/200 has SE 0 and would get infinite weight in a weighted fit; the
-    Laplace-smoothed rate keeps its weight large but finite.
-    """
-    p = smoothed_rate(n_success, n_trials)
-    return math.sqrt(p * (1.0 - p) / max(n_trials, 1))
 
 
 @dataclass(frozen=True)

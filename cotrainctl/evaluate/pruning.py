@@ -11,12 +11,13 @@ Everything here is a pure function of counts.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import special
+
+from cotrainctl.rates import standard_error
 
 DEFAULT_ROUNDS: tuple[int, ...] = (50, 50, 100)
 DEFAULT_THRESHOLD = 0.05
@@ -64,25 +65,6 @@ class PruneDecision:
                 "dropped": list(self.dropped),
                 "prob_better": {k: round(v, 6) for k, v in self.prob_better.items()}}
 
-
-def standard_error(successes: int, trials: int, *, no_trials: float = 0.0) -> float:
-    """sqrt(p(1 − p)/n) with p = successes/trials; ``no_trials`` (0) for no trials.
-
-    The one definition of a success rate's standard error: ``analysis.stats.standard_error``
-    is this one with NaN for no trials (``analysis`` imports ``evaluate``, not the reverse).
-
-    Raises:
-        ValueError: for counts that no trials give (successes outside [0, trials]).
-    """
-    if trials < 0 or not 0 <= successes <= trials:
-        raise ValueError(
-            f"n_success must be in [0, n_trials] and n_trials >= 0, got "
-            f"n_success={successes}, n_trials={trials}"
-        )
-    if trials == 0:
-        return no_trials
-    p = successes / trials
-    return math.sqrt(p * (1.0 - p) / trials)
 
 
 def round_boundaries(trials: int, rounds: Sequence[int] = DEFAULT_ROUNDS) -> list[int]:

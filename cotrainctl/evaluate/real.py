@@ -22,7 +22,7 @@ from typing import Any
 from cotrainctl.errors import UsageError
 from cotrainctl.evaluate.criteria import REAL_TIME_LIMIT_S
 from cotrainctl.evaluate.initial_conditions import initial_condition_set
-from cotrainctl.evaluate.pruning import standard_error
+from cotrainctl.rates import standard_error
 
 REAL_WORLD_SET = "real20"
 CSV_COLUMNS: tuple[str, ...] = ("trial", "success", "note")

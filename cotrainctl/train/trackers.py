@@ -443,7 +443,7 @@ def success_scalars(per_checkpoint: Mapping[str, Mapping[str, Any]],
                     prefix: str = "eval") -> dict[int, dict[str, float]]:
     """Step → ``<prefix>/success_rate``, ``…_se`` (sqrt(p(1-p)/n), as the report's Success per
     checkpoint), ``…/successes``, ``…/trials`` for every numbered checkpoint with trials."""
-    from cotrainctl.analysis.stats import standard_error
+    from cotrainctl.rates import standard_error
 
     rows: dict[int, dict[str, float]] = {}
     for name, entry in per_checkpoint.items():
