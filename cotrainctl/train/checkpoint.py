@@ -40,7 +40,6 @@ from cotrainctl.policy.registry import (
     class_name_of,
     config_from_dict,
 )
-from cotrainctl.version import code_version  # noqa: F401  (the trainer imports it from here)
 
 CONFIG_FILE = "config.json"
 POLICY_WEIGHTS = "policy.safetensors"

@@ -42,7 +42,7 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 #: the trackers a task logs to (comma-separated names); set by the runner from ``--tracker``,
 #: the coordinator's own environment or the runner profile
@@ -336,7 +336,7 @@ class WandbTracker:
             group=os.environ.get(SWEEP_ENV) or None,
             job_type=str(tags.get("kind", "train")),
             config=dict(config), tags=[f"{k}={v}"[:64] for k, v in tags.items()],
-            dir=str(self.root), mode=os.environ.get("WANDB_MODE") or "offline",
+            dir=str(self.root), mode=_wandb_mode(),
             settings=wandb.Settings(console="off"),
         )
 
@@ -495,7 +495,7 @@ def _write_events(logdir: Path, scalars: Mapping[int, Mapping[str, float]], *,
             flat = {k: v for k, v in hparams_of[0].items()
                     if isinstance(v, (int, float, str, bool))}
             for summary in hparams(flat, {tag: 0.0 for tag in hparams_of[1]}):
-                writer.file_writer.add_summary(summary)
+                writer.file_writer.add_summary(summary)  # type: ignore[attr-defined]
         for tag, text in (texts or {}).items():
             writer.add_text(tag, text, 0)
         for step in sorted(scalars):
@@ -602,8 +602,14 @@ def wandb_run_id(sweep: str, policy_id: str) -> str:
     return f"{policy_id[:16]}-{where}"
 
 
-def _wandb_mode() -> str:
-    return os.environ.get("WANDB_MODE") or "offline"
+WandbMode = Literal["online", "offline", "disabled", "shared"]
+
+
+def _wandb_mode() -> WandbMode:
+    """``$WANDB_MODE`` when it names a mode W&B knows, else offline (never online by
+    accident)."""
+    mode = os.environ.get("WANDB_MODE") or "offline"
+    return mode if mode in get_args(WandbMode) else "offline"  # type: ignore[return-value]
 
 
 def _wandb_define_success(run: Any) -> None:

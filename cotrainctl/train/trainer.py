@@ -45,7 +45,6 @@ from cotrainctl.policy.model import needs_slider_state, normalized_fields
 from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import (
     CheckpointContents,
-    code_version,
     latest_checkpoint,
     read_checkpoint,
     strip_training_state,
@@ -62,6 +61,7 @@ from cotrainctl.train.state import (
 )
 from cotrainctl.train.strategies import make_strategy
 from cotrainctl.train.trackers import Tracker
+from cotrainctl.version import code_version
 
 #: seed of the fixed noise used by the offline metrics (same for every checkpoint)
 EVAL_SEED = 1234

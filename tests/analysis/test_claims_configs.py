@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from cotrainctl.analysis.alpha import Pooled
 from cotrainctl.analysis.claims import (
     check_claims,
     claim_cells,
@@ -37,7 +38,6 @@ from cotrainctl.analysis.verdicts import (
     combine,
     rate_comparison,
 )
-from cotrainctl.analysis.alpha import Pooled
 
 
 def _evidence(*verdicts: str) -> list[Evidence]:

@@ -146,7 +146,8 @@ def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Stor
     with store.session(readonly=True) as session:
         results = load_sweep_results(session, "fab")
     assert results.recipe["report"] == {"best_alpha": True, "plateaus": False,
-                                        "power_laws": ["test_loss"]}
+                                        "power_laws": ["test_loss"],
+                                        "power_law_points": "chosen"}
     sections = {s.id: s for s in build_sections(results, n_bootstrap=10)}
     assert sections["plateaus"].missing == ["turned off by the recipe (`report.plateaus: false`)"]
     assert not sections["plateaus"].tables
