@@ -106,7 +106,16 @@ class StepsTask(TaskKind):
         p: StepsParams = params  # type: ignore[assignment]
         counter = ctx.workdir / "count"
         done = int(counter.read_text()) if counter.exists() else 0
-        with open(ctx.workdir / "executed_steps", "a") as log:
+        executed = ctx.workdir / "executed_steps"
+        # executed_steps lists the committed steps: a step is committed when its count is
+        # written, so an attempt first drops lines past the count (a step whose count write
+        # failed, e.g. on a full disk, is redone and listed once; two attempts running at once
+        # still list their steps twice)
+        if executed.exists():
+            lines = executed.read_text().split()
+            if len(lines) > done:
+                executed.write_text("".join(f"{line}\n" for line in lines[:done]))
+        with open(executed, "a") as log:
             while done < p.steps:
                 time.sleep(p.step_s)
                 done += 1

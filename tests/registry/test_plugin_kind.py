@@ -146,7 +146,7 @@ def test_the_plan_wires_the_extra_task_by_role(tally_registered: None) -> None:
     from cotrainctl.recipe.grid import expand
     from cotrainctl.recipe.loader import load_recipe_text
 
-    text = RECIPE.replace("eval: null\n", "finetune: {steps: 2, variants: [sim_only]}\n"
+    text = RECIPE.replace("eval: null\n", "finetune: {steps: 2, checkpoints: 1, variants: [sim_only]}\n"
                                            "sweep: {alpha: [0, 1]}\n").replace(
         "  test: {demos: 1}\n", "  test: {demos: 1}\n  sim: {env: sim, demos: 2, shard_size: 2}\n"
     ) + ("  - {kind: tally, as: tally_ft, params: {scale: 2.0}, "
