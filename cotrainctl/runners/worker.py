@@ -65,6 +65,10 @@ def serve() -> None:
     answers = os.fdopen(os.dup(1), "w", buffering=1)
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
+    # the code version is read now, once: a worker imports a task's modules at its first task
+    # of that kind and keeps them, so what it records is the tree it started from (a tree
+    # edited under a running study is not what its workers run)
+    import cotrainctl.version  # noqa: F401
     from cotrainctl.tasks.execute import WorkItem, execute
     from cotrainctl.tasks.registry import load_plugins
 
