@@ -1,5 +1,5 @@
 # Pixel quickstart: does cotraining help a pixel policy, at the scale a 2-core CPU affords?
-# (≈ 1.5 h on 2 idle cores; docs/quickstart.md has the figures.)
+# (111 min measured on 2 cores loaded by other work; docs/quickstart.md has the figures.)
 #
 # The policy is the pixel learning check's (recipes/checks/pixel_learning.yaml, which reaches
 # 96 % in sim): both cameras at 64 px, pusher pose and goal, the CPU-sized convnet encoder and
