@@ -49,6 +49,7 @@ def machine() -> dict[str, Any]:
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "python": platform.python_version(),
         "cotrainctl": _version("cotrainctl"),
+        "code": _code_version(),
         "torch": _version("torch"),
         "drake": _version("drake"),
     }
@@ -60,11 +61,19 @@ def machine() -> dict[str, Any]:
     return info
 
 
+def _code_version() -> str:
+    from cotrainctl.version import code_version
+
+    return code_version()
+
+
 def machine_line(info: dict[str, Any] | None = None) -> str:
+    """One line: date, commit, cores, load, versions (a figure names the code it measured)."""
     info = info or machine()
     load = "/".join(f"{x:.2f}" for x in info["load_average"])
-    parts = [info["date"], f"{info['cores']} cores", f"load {load} (1/5/15 min)",
-             f"python {info['python']}"]
+    code = info.get("code") or "commit not recorded (measured before 2026-12-24)"
+    parts = [info["date"], f"code {code}" if info.get("code") else code,
+             f"{info['cores']} cores", f"load {load} (1/5/15 min)", f"python {info['python']}"]
     for key in ("torch", "drake"):
         if info.get(key):
             parts.append(f"{key} {info[key]}")
