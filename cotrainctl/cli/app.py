@@ -221,11 +221,14 @@ def _root(version: Annotated[bool, typer.Option(
           verbose: Annotated[int, typer.Option(
               "--verbose", "-v", count=True, show_default=False,
               help="Log more: -v info, -vv debug (--log-level overrides it).")] = 0,
+          quiet: Annotated[bool, typer.Option(
+              "--quiet", "-q", show_default=False,
+              help="Log less: errors only (--log-level overrides it).")] = False,
           log_file: Annotated[Path | None, typer.Option(
               "--log-file", metavar="PATH", show_default=False, dir_okay=False,
               help="Also append the log lines to this file.")] = None) -> None:
     """Declarative experiments for sim-and-real cotraining of diffusion policies."""
-    configure_logging(log_level(level.value if level is not None else None, verbose),
+    configure_logging(log_level(level.value if level is not None else None, verbose, quiet),
                       log_file)
 
 

@@ -83,9 +83,15 @@ class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
         pass
 
 
-def log_level(level: str | None, verbose: int = 0) -> str:
+def log_level(level: str | None, verbose: int = 0, quiet: bool = False) -> str:
     """The level to log at: ``level`` (--log-level), else one step down per ``-v`` from the
-    default, else ``$COTRAINCTL_LOG_LEVEL``, else warning."""
+    default (error with ``-q``), else ``$COTRAINCTL_LOG_LEVEL``, else warning."""
+    if level is None and quiet:
+        if verbose:
+            from cotrainctl.errors import UsageError
+
+            raise UsageError("<command line>: -q/--quiet and -v/--verbose: give one of them")
+        return "error"
     if level is None and verbose:
         return LOG_LEVELS[max(0, LOG_LEVELS.index(DEFAULT_LOG_LEVEL) - verbose)]
     chosen = (level or os.environ.get(LOG_ENV) or DEFAULT_LOG_LEVEL).strip().lower()

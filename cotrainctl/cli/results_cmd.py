@@ -16,6 +16,11 @@ from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
 
 FORMATS = ("md", "html", "csv")
+#: the keys of ``report --json`` (documented in the command's help)
+REPORT_JSON_HELP = (
+    "Print one JSON object instead of the tables: sweep (or compare, the two names), folder, "
+    "tables (the headline tables, each with title, columns, rows of the printed cells and "
+    "notes), files {markdown, html, csv, figures, videos} (the paths written) and missing.")
 
 
 def _formats(text: str) -> tuple[str, ...]:
@@ -36,7 +41,9 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
                "--compare", help="Two sweeps side by side: --compare A B.")] = None,
            open_it: Annotated[bool, typer.Option("--open", help="Open the HTML report.")]
            = False,
-           store: StoreOpt = None) -> None:
+           store: StoreOpt = None,
+           as_json: Annotated[bool, typer.Option("--json", help=REPORT_JSON_HELP)] = False,
+           ) -> None:
     """Best-α tables, α curves, plateaus, power laws, … from the store alone (never changes it).
 
     Writes Markdown, a self-contained HTML page, PNG figures and CSVs of every table, and prints
@@ -59,14 +66,28 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
         loaded = [load_sweep_results(session, name) for name in names]
         if sweep is not None:
             loaded[0].dataset_behaviour = demo_behaviour(db, session, sweep)
+    tables = []
     if compare is not None:
         folder = output or db.layout.reports / f"{compare[0]}-vs-{compare[1]}"
         files = compare_reports(loaded[0], loaded[1], folder, chosen)
     else:
         folder = output or db.layout.reports / str(sweep)
-        for table in headline_tables(loaded[0]):
-            out.print(table)
+        tables = headline_tables(loaded[0])
+        if not as_json:
+            for table in tables:
+                out.print(table)
         files = build_report(loaded[0], folder, chosen)
+    if as_json:
+        from cotrainctl.cli.common import print_json
+
+        print_json({
+            "sweep": sweep, "compare": list(compare) if compare is not None else None,
+            "folder": str(folder), "tables": [_table_json(table) for table in tables],
+            "files": {"markdown": _path(files.markdown), "html": _path(files.html),
+                      "csv": [str(p) for p in files.csv],
+                      "figures": [str(p) for p in files.figures],
+                      "videos": [str(p) for p in files.videos]},
+            "missing": list(loaded[0].missing)})
     for note in loaded[0].missing:
         err.print(f"[yellow]missing[/]: {escape(note)}")
     written = [p for p in (files.markdown, files.html) if p is not None]
@@ -75,6 +96,19 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
               f"{len(files.figures)} figures)")
     if open_it and files.html is not None:
         webbrowser.open(files.html.resolve().as_uri())
+
+
+def _path(path: Path | None) -> str | None:
+    return None if path is None else str(path)
+
+
+def _table_json(table: Any) -> dict[str, Any]:
+    """A printed (rich) table as plain values: title, columns, rows of its cells, notes."""
+    columns = [str(column.header) for column in table.columns]
+    cells = [[str(cell) for cell in column._cells] for column in table.columns]
+    rows = [list(row) for row in zip(*cells, strict=True)] if cells else []
+    return {"title": None if table.title is None else str(table.title), "columns": columns,
+            "rows": rows, "notes": None if table.caption is None else str(table.caption)}
 
 
 def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (or prefix).")],

@@ -89,6 +89,23 @@ def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
                   markup=False, highlight=False)
 
 
+def plan_json(plan: Plan, forecast: dict[str, object]) -> dict[str, object]:
+    """``run --dry-run --json``: the cells, task counts by kind and the cost forecast."""
+
+    def plain(value: object) -> object:
+        if isinstance(value, dict):
+            return {str(k): plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return value if value is None or isinstance(value, (bool, int, float, str)) \
+            else str(value)
+
+    return {"name": plan.name,
+            "cells": [{"cell": cell.index, **plain(dict(cell.coords))}  # type: ignore[dict-item]
+                      for cell in plan.cells],
+            "tasks": dict(sorted(plan.counts().items())), "forecast": forecast}
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def validate(recipe: RecipeArg, overrides: Annotated[list[str] | None, typer.Argument(
@@ -141,6 +158,11 @@ def register(app: typer.Typer) -> None:
             store: StoreOpt = None,
             dry_run: Annotated[bool, typer.Option(
                 "--dry-run", help="Print cells and task graph, then exit.")] = False,
+            as_json: Annotated[bool, typer.Option(
+                "--json", help="With --dry-run: print one JSON object instead: name, cells "
+                "(each with cell and its coordinates: target_demos, sim_demos, alpha, "
+                "alpha_label, strategy, seed, axes, …), tasks (counts by kind) and forecast "
+                "(as cost --json prints it).")] = False,
             resume: Annotated[str | None, typer.Option(
                 "--resume", help="Resume a recorded sweep by name (no recipe needed).")] = None,
             tracker: Annotated[list[str] | None, typer.Option(
@@ -168,6 +190,8 @@ def register(app: typer.Typer) -> None:
 
         if (recipe is None) == (resume is None):
             raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
+        if as_json and not dry_run:
+            raise UsageError("<command line>: --json goes with --dry-run")
         if tracker:
             run_trackers(tracker)  # refused before the store is read
         source: Path | LoadedRecipe
@@ -189,6 +213,14 @@ def register(app: typer.Typer) -> None:
 
             outcome = run_sweep(source, overrides=settings, dry_run=True, trackers=tracker)
             print_warnings(outcome.warnings)
+            if as_json:
+                from cotrainctl.cli.common import print_json
+                from cotrainctl.cli.cost import _check_gpu_slots, forecast_json
+
+                forecast = plan_forecast(outcome.plan, store, runner)
+                print_json(plan_json(outcome.plan, forecast_json(*forecast)))
+                _check_gpu_slots(forecast[0])
+                raise typer.Exit(0)
             print_plan(outcome.plan)
             print_forecast(*plan_forecast(outcome.plan, store, runner))
             raise typer.Exit(0)
@@ -216,4 +248,4 @@ def register(app: typer.Typer) -> None:
             err.print(f"wrote {docs}")
 
 
-__all__ = ["register", "plan_recipe", "print_plan", "EXIT_USAGE"]
+__all__ = ["register", "plan_recipe", "print_plan", "plan_json", "EXIT_USAGE"]

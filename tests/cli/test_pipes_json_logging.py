@@ -170,6 +170,62 @@ def test_status_and_du_json_are_plain_documents(two_sweeps) -> None:  # type: ig
     assert "\x1b[" not in status.stdout + du.stdout  # no colour codes off a terminal
 
 
+def test_run_dry_run_json_shows_cells_tasks_and_forecast(monkeypatch, capsys,  # type: ignore[no-untyped-def]
+                                                         tmp_path: Path) -> None:
+    code, out, _ = cli(monkeypatch, capsys, "run", str(REPO / "recipes" / "quickstart.yaml"),
+                       "--dry-run", "--json", "--store", str(tmp_path / "none"))
+    assert code == 0
+    document = json.loads(out)  # nothing else on stdout
+    assert set(document) == {"name", "cells", "tasks", "forecast"}
+    assert document["name"] == "quickstart" and len(document["cells"]) == 9
+    assert [cell["cell"] for cell in document["cells"]] == list(range(9))
+    assert set(document["cells"][0]) >= {"target_demos", "sim_demos", "alpha", "alpha_label",
+                                         "strategy", "seed", "axes"}
+    assert set(document["tasks"]) >= {"train", "eval"} and document["tasks"]["train"] == 9
+    forecast = document["forecast"]
+    assert set(forecast) == {"remaining", "cpu_hours", "gpu_hours", "wall_s", "capacity",
+                             "source", "rows"}
+    assert {row["kind"]: row["remaining"] for row in forecast["rows"]} == document["tasks"]
+    assert not (tmp_path / "none").exists()
+    code, plain, _ = cli(monkeypatch, capsys, "run", str(REPO / "recipes" / "quickstart.yaml"),
+                         "--dry-run", "--store", str(tmp_path / "none"))
+    assert code == 0 and "task graph" in plain and "cost forecast" in plain  # unchanged
+    code, _, err = cli(monkeypatch, capsys, "run", str(REPO / "recipes" / "quickstart.yaml"),
+                       "--json", "--store", str(tmp_path / "none"))
+    assert code == 2 and "--json goes with --dry-run" in err
+    assert not (tmp_path / "none").exists()
+
+
+def test_report_json_has_the_headline_tables_and_the_files(monkeypatch, capsys,  # type: ignore[no-untyped-def]
+                                                          store: Store, tmp_path: Path) -> None:
+    from tests.report.fabricate import fabricate
+
+    fabricate(store, videos=False)
+    folder = tmp_path / "report"
+    code, out, _ = cli(monkeypatch, capsys, "report", "fab", "--json", "--format", "md,csv",
+                       "-o", str(folder), "--store", str(store.layout.root))
+    assert code == 0
+    document = json.loads(out)  # nothing else on stdout
+    assert set(document) == {"sweep", "compare", "folder", "tables", "files", "missing"}
+    assert document["sweep"] == "fab" and document["compare"] is None
+    assert document["folder"] == str(folder)
+    assert document["tables"]
+    for table in document["tables"]:
+        assert set(table) == {"title", "columns", "rows", "notes"}
+        assert table["columns"] and all(isinstance(c, str) for c in table["columns"])
+        assert all(len(row) == len(table["columns"]) for row in table["rows"])
+        assert all(isinstance(v, str) for row in table["rows"] for v in row)
+    assert any(table["rows"] for table in document["tables"])
+    files = document["files"]
+    assert set(files) == {"markdown", "html", "csv", "figures", "videos"}
+    assert files["html"] is None and Path(files["markdown"]).is_file()
+    assert files["csv"] and all(Path(p).is_file() for p in files["csv"] + files["figures"])
+    code, plain, _ = cli(monkeypatch, capsys, "report", "fab", "--format", "csv",
+                         "-o", str(tmp_path / "again"), "--store", str(store.layout.root))
+    assert code == 0 and not plain.lstrip().startswith("{")
+    assert document["tables"][0]["title"] in plain  # the default output: the tables
+
+
 # -- logging ------------------------------------------------------------------------------------
 @pytest.fixture
 def zarr_dataset(tmp_path: Path) -> Path:
@@ -232,6 +288,30 @@ def test_bad_log_level_is_a_usage_error(monkeypatch, capsys) -> None:  # type: i
     code, _, err = cli(monkeypatch, capsys, "--log-level", "loud", "status")
     assert code == 2 and "--log-level" in err
     logging.getLogger("cotrainctl").setLevel(logging.NOTSET)
+
+
+def test_quiet_logs_errors_only(monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+    from cotrainctl.cli.common import log_level
+    from cotrainctl.errors import UsageError
+
+    monkeypatch.setenv("COTRAINCTL_LOG_LEVEL", "debug")
+    assert log_level(None, quiet=True) == "error"  # -q wins over the environment
+    assert log_level("info", quiet=True) == "info"  # --log-level wins over -q
+    with pytest.raises(UsageError, match="-q/--quiet and -v/--verbose"):
+        log_level(None, 1, quiet=True)
+    monkeypatch.delenv("COTRAINCTL_LOG_LEVEL")
+    try:
+        for flag in ("-q", "--quiet"):
+            logging.getLogger("cotrainctl").setLevel(logging.NOTSET)
+            code, _, _ = cli(monkeypatch, capsys, flag, "validate", str(REPO / "recipes" /
+                                                                         "quickstart.yaml"))
+            assert code == 0
+            assert logging.getLogger("cotrainctl").level == logging.ERROR
+        code, _, err = cli(monkeypatch, capsys, "-q", "-v", "validate",
+                           str(REPO / "recipes" / "quickstart.yaml"))
+        assert code == 2 and "-q/--quiet and -v/--verbose" in err
+    finally:
+        logging.getLogger("cotrainctl").setLevel(logging.NOTSET)
 
 
 # -- completion ---------------------------------------------------------------------------------
