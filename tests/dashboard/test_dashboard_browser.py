@@ -1,12 +1,16 @@
-"""The dashboard in headless Chromium against a real server: live grid updates, videos.
+"""The dashboard in headless Chromium against a real server: live grid updates, videos, the
+compare (overlay) and parallel-coordinates charts drawn.
 
 Chromium is driven over the DevTools protocol (its remote-debugging websocket): the sweep page
 stays open while a task finishes in the store, and the test reads the page's DOM until the
-cell's tile shows it. Needs the Debian package ``chromium``; skipped when it is not installed.
+cell's tile shows it; the chart pages are screenshotted. Needs the Debian package
+``chromium``; skipped when it is not installed.
 """
 
 from __future__ import annotations
 
+import base64
+import io
 import itertools
 import json
 import shutil
@@ -17,13 +21,17 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+import numpy as np
 import pytest
+from PIL import Image
 
 from cotrainctl.analysis.stats import weighting_se
 from cotrainctl.store.db import Store
 from tests.dashboard.conftest import FakeSweep, run_tasks
 from tests.dashboard.test_dashboard_app import add_video
 from tests.dashboard.test_dashboard_cli import start
+from tests.report.fabricate import fabricate
+from tests.report.test_report_browser import colourful_fraction
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(
@@ -58,16 +66,34 @@ class DevTools:
                                               suppress_origin=True)
         self.ids = itertools.count(1)
 
-    def evaluate(self, expression: str) -> Any:
-        """The value of a JavaScript expression in the page."""
+    def call(self, method: str, params: dict[str, Any]) -> dict[str, Any]:
+        """The result of one DevTools-protocol method."""
         call_id = next(self.ids)
-        self.ws.send(json.dumps({"id": call_id, "method": "Runtime.evaluate",
-                                 "params": {"expression": expression, "returnByValue": True,
-                                            "awaitPromise": True}}))
+        self.ws.send(json.dumps({"id": call_id, "method": method, "params": params}))
         while True:
             message = json.loads(self.ws.recv())
             if message.get("id") == call_id:
-                return message.get("result", {}).get("result", {}).get("value")
+                return dict(message.get("result", {}))
+
+    def evaluate(self, expression: str) -> Any:
+        """The value of a JavaScript expression in the page."""
+        result = self.call("Runtime.evaluate", {"expression": expression,
+                                                "returnByValue": True, "awaitPromise": True})
+        return result.get("result", {}).get("value")
+
+    def screenshot(self, selector: str) -> np.ndarray:
+        """The element ``selector`` as drawn, as an RGB array (a screenshot of its box)."""
+        box = self.evaluate(
+            f"(function () {{ var r = document.querySelector({json.dumps(selector)})"
+            ".getBoundingClientRect(); return [r.left + window.scrollX, r.top + window.scrollY,"
+            " r.width, r.height]; })()")
+        x, y, width, height = box
+        assert width > 100 and height > 100, f"{selector} is drawn {width}×{height}"
+        shot = self.call("Page.captureScreenshot", {
+            "format": "png", "captureBeyondViewport": True,
+            "clip": {"x": x, "y": y, "width": width, "height": height, "scale": 1}})
+        with Image.open(io.BytesIO(base64.b64decode(shot["data"]))) as image:
+            return np.asarray(image.convert("RGB")).astype(int)
 
     def wait_for(self, expression: str, timeout: float = 40.0) -> Any:
         """Evaluate until the expression is truthy; its last value otherwise (a failure)."""
@@ -132,6 +158,45 @@ def test_sweep_page_updates_live_and_shows_videos(store: Store, recorded: FakeSw
                                 " [v.naturalWidth, v.naturalHeight] : null; })()")
         assert size == [64, 48]
         assert browser.evaluate("document.querySelectorAll('svg.chart').length") == 3
+    finally:
+        if browser is not None:
+            browser.close()
+        server.terminate()
+        server.wait(timeout=20)
+
+
+def chart_drawn(browser: DevTools, lines: str, expected: int) -> None:
+    """The page's chart has ``expected`` polylines (``lines``, a CSS selector) and they are
+    what colours it: the screenshot of the chart is not blank, and hiding them removes most
+    of its colour."""
+    assert browser.wait_for(f"document.querySelectorAll({json.dumps(lines)}).length") == \
+        expected
+    assert browser.evaluate("document.querySelectorAll('svg.chart').length") == 1
+    drawn = browser.screenshot("svg.chart")
+    non_white = float((drawn.min(axis=2) < 240).mean())
+    assert non_white > 0.02, f"chart looks blank: {non_white:.3f} non-white"
+    assert colourful_fraction(drawn) > 0.005, colourful_fraction(drawn)
+    browser.evaluate(f"document.querySelectorAll({json.dumps(lines)})"
+                     ".forEach(function (e) { e.style.display = 'none'; }); true")
+    without = browser.screenshot("svg.chart")
+    assert colourful_fraction(drawn) > 2 * colourful_fraction(without), (
+        colourful_fraction(drawn), colourful_fraction(without))
+
+
+def test_compare_and_parallel_charts_are_drawn(store: Store, tmp_path: Path) -> None:
+    fabricate(store, videos=False)  # sweep fab: 6 cells with curves and trials
+    server, url = start("--store", str(store.layout.root), "--port", "0")
+    browser = None
+    try:
+        # the overlay: by default the first grid row (|D_S|=100), its three α side by side
+        browser = DevTools(tmp_path / "profile", f"{url}sweeps/fab/compare")
+        chart_drawn(browser, "svg.chart polyline.series", 3)
+        every = "&".join(f"cell={i}" for i in range(6))
+        browser.navigate(f"{url}sweeps/fab/compare?metric=train_loss&{every}")
+        chart_drawn(browser, "svg.chart polyline.series", 6)
+        # parallel coordinates: one line per cell
+        browser.navigate(f"{url}sweeps/fab/parallel")
+        chart_drawn(browser, "svg.chart polyline.pc-line", 6)
     finally:
         if browser is not None:
             browser.close()
