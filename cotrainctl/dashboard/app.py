@@ -508,23 +508,31 @@ class Dashboard:
                 "max_overlay": queries.MAX_OVERLAY, "svg_query": query,
                 "chart": overlay_chart(curves, metric)}
 
-    def compare(self, request: Request) -> Response:
-        name = request.path_params["name"]
-        data = self.compare_data(name, request)
+    def chart_page(self, name: str, data: dict[str, Any] | str | None, template: str,
+                   **extra: Any) -> Response:
+        """A chart view's page: 404 for an unknown sweep, 400 for a bad query."""
         if data is None:
             return self.not_found(f"no sweep named {name!r} in the store")
         if isinstance(data, str):
             return self.page("error.html", status_code=400, status="400 bad request",
                              message=data)
-        return self.page("compare.html", policy_label=queries.policy_label, **data)
+        return self.page(template, **extra, **data)
 
-    def api_overlay_svg(self, request: Request) -> Response:
-        name = request.path_params["name"]
-        data = self.compare_data(name, request)
+    @staticmethod
+    def chart_svg(data: dict[str, Any] | str | None) -> Response:
+        """A chart view's SVG alone: 404 for an unknown sweep, 400 for a bad query."""
         if data is None or isinstance(data, str):
             return PlainTextResponse(f"{'404 not found' if data is None else data}\n",
                                      status_code=404 if data is None else 400)
         return Response(data["chart"], media_type="image/svg+xml", headers=SECURITY_HEADERS)
+
+    def compare(self, request: Request) -> Response:
+        name = request.path_params["name"]
+        return self.chart_page(name, self.compare_data(name, request), "compare.html",
+                               policy_label=queries.policy_label)
+
+    def api_overlay_svg(self, request: Request) -> Response:
+        return self.chart_svg(self.compare_data(request.path_params["name"], request))
 
     def parallel_data(self, name: str, request: Request) -> dict[str, Any] | str | None:
         role = request.query_params.get("role", "train")
@@ -542,21 +550,10 @@ class Dashboard:
 
     def parallel(self, request: Request) -> Response:
         name = request.path_params["name"]
-        data = self.parallel_data(name, request)
-        if data is None:
-            return self.not_found(f"no sweep named {name!r} in the store")
-        if isinstance(data, str):
-            return self.page("error.html", status_code=400, status="400 bad request",
-                             message=data)
-        return self.page("parallel.html", **data)
+        return self.chart_page(name, self.parallel_data(name, request), "parallel.html")
 
     def api_parallel_svg(self, request: Request) -> Response:
-        name = request.path_params["name"]
-        data = self.parallel_data(name, request)
-        if data is None or isinstance(data, str):
-            return PlainTextResponse(f"{'404 not found' if data is None else data}\n",
-                                     status_code=404 if data is None else 400)
-        return Response(data["chart"], media_type="image/svg+xml", headers=SECURITY_HEADERS)
+        return self.chart_svg(self.parallel_data(request.path_params["name"], request))
 
     def api_parallel_json(self, request: Request) -> Response:
         name = request.path_params["name"]
