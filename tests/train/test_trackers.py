@@ -203,6 +203,32 @@ def test_the_local_runner_hands_the_choice_to_its_workers(tmp_path, recipe, monk
     assert [step for step, _ in scalars["eval/test_loss"]] == [2, 4]
 
 
+def test_a_tiny_sweep_with_all_three_trackers_writes_runs_each_library_reads_back(
+        tmp_path, recipe, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The three trackers at once on a real sweep (local runner, real training tasks)."""
+    for package in ("tensorboard", "mlflow", "wandb"):
+        pytest.importorskip(package)
+    from mlflow.tracking import MlflowClient
+
+    from cotrainctl import run_sweep
+
+    monkeypatch.delenv(TRACKERS_ENV, raising=False)
+    profile = tmp_path / "runner.yaml"
+    profile.write_text("type: local\ncpus: 1\ntrackers: [tensorboard, mlflow, wandb]\n")
+    outcome = run_sweep(recipe, store=tmp_path / "store", profile=profile,
+                        overrides=["train.log_every=2"])
+    assert outcome.exit_code == 0, outcome.events
+    (train,) = [s.id for s in outcome.plan.tasks.values() if s.kind == "train"]
+    workdir = tmp_path / "store" / "work" / train
+    assert [step for step, _ in _scalars(workdir / "tb")["train/loss"]] == [2, 4]
+    client = MlflowClient(tracking_uri=f"sqlite:///{workdir / 'mlruns' / 'mlflow.db'}")
+    run = client.get_run((workdir / "mlruns" / "run_id").read_text())
+    assert run.info.status == "FINISHED"
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "train/loss")] == [2, 4]
+    (offline,) = (workdir / "wandb").glob("offline-run-*")
+    assert list(offline.glob("run-*.wandb"))
+
+
 def test_the_slurm_runner_exports_the_choice_into_its_jobs(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from cotrainctl.runners.slurm import SlurmRunner
 
