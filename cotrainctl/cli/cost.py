@@ -96,7 +96,7 @@ def forecast_json(result: Forecast, source: str) -> dict[str, object]:
     }
 
 
-def _check_gpu_slots(result: Forecast) -> None:
+def check_gpu_slots(result: Forecast) -> None:
     if result.gpu_hours > 0 and result.capacity.gpus == 0:
         kinds = ", ".join(row.kind for row in result.rows if row.gpu_hours > 0)
         raise UsageError(
@@ -123,7 +123,7 @@ def print_forecast(result: Forecast, source: str) -> None:
               f"{slots}", markup=False, highlight=False)
     out.print(f"({source}; 'measured' counts the remaining tasks whose speed the store has "
               "measured, the rest use the kind's prior)", markup=False, highlight=False)
-    _check_gpu_slots(result)
+    check_gpu_slots(result)
 
 
 def register(app: typer.Typer) -> None:
@@ -146,6 +146,6 @@ def register(app: typer.Typer) -> None:
         result, source = plan_forecast(plan, store, runner)
         if as_json:
             print_json(forecast_json(result, source))
-            _check_gpu_slots(result)
+            check_gpu_slots(result)
             return
         print_forecast(result, source)

@@ -215,11 +215,11 @@ def register(app: typer.Typer) -> None:
             print_warnings(outcome.warnings)
             if as_json:
                 from cotrainctl.cli.common import print_json
-                from cotrainctl.cli.cost import _check_gpu_slots, forecast_json
+                from cotrainctl.cli.cost import check_gpu_slots, forecast_json
 
                 forecast = plan_forecast(outcome.plan, store, runner)
                 print_json(plan_json(outcome.plan, forecast_json(*forecast)))
-                _check_gpu_slots(forecast[0])
+                check_gpu_slots(forecast[0])
                 raise typer.Exit(0)
             print_plan(outcome.plan)
             print_forecast(*plan_forecast(outcome.plan, store, runner))
