@@ -7,8 +7,8 @@
 # SAP, hydroelastic contact), sim demos from the same planner on the quasi-static model: the
 # physics gap. State observations (pusher pose, slider pose, goal): no visual gap, and the
 # action gap (teleop) is left out. Two training seeds; 24 trials per seed, so every point pools
-# 48 trials. Forecast (not yet measured): about 2 h on 2 idle cores, from the quickstart's task
-# times (46 trainings of about 200 s and 46 evaluations of about 75 s, one core each);
+# 48 trials. Forecast (the whole run not yet measured): about 70 min on 2 cores — its first
+# trainings took 103 s each on one core (commit 164d5ea, AMD EPYC), evaluations about 75 s;
 # `cotrainctl cost recipes/cpu_scaling.yaml` forecasts it from what a store has measured.
 # Resume-safe. The quickstart (recipes/quickstart.yaml) is
 # its |D_T| = 4, seed-0 row task for task: run in one store, the two share those tasks.
