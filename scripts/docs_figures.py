@@ -33,6 +33,7 @@ from cotrainctl.analysis.claims import check_claims
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.errors import UsageError
 from cotrainctl.policy.tuning import cpu_model
+from cotrainctl.rates import standard_error
 from cotrainctl.store.db import Store
 from cotrainctl.store.results import load_sweep_results
 
@@ -54,9 +55,8 @@ def _commits(store: Path, policies: Iterable[PolicyResult]) -> str:
 
 
 def _rate(pooled: Pooled) -> str:
-    p = pooled.success
-    se = math.sqrt(p * (1 - p) / pooled.n_trials) if pooled.n_trials else math.nan
-    return f"{pooled.n_success} / {pooled.n_trials} = {p:.2f} ± {se:.2f}"
+    se = standard_error(pooled.n_success, pooled.n_trials, no_trials=math.nan)
+    return f"{pooled.n_success} / {pooled.n_trials} = {pooled.success:.2f} ± {se:.2f}"
 
 
 def _alpha(policy: PolicyResult) -> str:

@@ -257,9 +257,17 @@ def _plateau_evidence(curve: PlateauCurve) -> Evidence:
     )
 
 
-def plateau_in_sim_data(cells: Sequence[AlphaCell], policies: list[PolicyResult]) -> Claim:
+def _curves(cells: Sequence[AlphaCell], policies: list[PolicyResult],
+            curves: Sequence[PlateauCurve] | None) -> Sequence[PlateauCurve]:
+    """The sweep's plateau curves: ``curves`` when the caller computed them (each curve holds
+    bootstrap intervals, so :func:`check_claims` computes them once for claims c, e and f)."""
+    return plateau_curves(cells, policies) if curves is None else curves
+
+
+def plateau_in_sim_data(cells: Sequence[AlphaCell], policies: list[PolicyResult],
+                        curves: Sequence[PlateauCurve] | None = None) -> Claim:
     """Claim c: per |D_T|, best-α success vs log |D_S| over the largest sizes stops rising."""
-    curves = [c for c in plateau_curves(cells, policies) if c.test is not None]
+    curves = [c for c in _curves(cells, policies, curves) if c.test is not None]
     if not curves:
         present = [c.sim_demos for c in cells]
         return _not_testable(
@@ -342,10 +350,10 @@ def negative_power_laws(
 
 
 # -- e. the plateau rises with |D_T| ------------------------------------------------------------
-def plateau_rises_with_target_data(cells: Sequence[AlphaCell], policies: list[PolicyResult]
-                                   ) -> Claim:
+def plateau_rises_with_target_data(cells: Sequence[AlphaCell], policies: list[PolicyResult],
+                                   curves: Sequence[PlateauCurve] | None = None) -> Claim:
     """Claim e: for consecutive |D_T|, best-α success at the largest |D_S| both have rises."""
-    curves = [c for c in plateau_curves(cells, policies) if c.config == "vanilla"]
+    curves = [c for c in _curves(cells, policies, curves) if c.config == "vanilla"]
     by_eval: dict[bool, list[PlateauCurve]] = defaultdict(list)
     for curve in curves:
         by_eval[curve.real].append(curve)
@@ -401,9 +409,10 @@ def _multiplier_evidence(curve: PlateauCurve) -> Evidence | None:
     return None
 
 
-def multiplier_above_one(cells: Sequence[AlphaCell], policies: list[PolicyResult]) -> Claim:
+def multiplier_above_one(cells: Sequence[AlphaCell], policies: list[PolicyResult],
+                         curves: Sequence[PlateauCurve] | None = None) -> Claim:
     """Claim f: per |D_T|, at its largest |D_S|, the multiplier's interval lies above 1."""
-    curves = [c for c in plateau_curves(cells, policies) if c.config == "vanilla"]
+    curves = [c for c in _curves(cells, policies, curves) if c.config == "vanilla"]
     evidence = [e for e in (_multiplier_evidence(c) for c in curves) if e is not None]
     if not evidence:
         return _not_testable(
@@ -430,13 +439,14 @@ def check_claims(
     """
     plain = [p for p in results.policies if is_plain(p)]
     cells = claim_cells(plain)
+    curves = plateau_curves(cells, plain)
     return [
         cotraining_beats_target_only(cells),
         gain_shrinks_with_target_data(cells),
-        plateau_in_sim_data(cells, plain),
+        plateau_in_sim_data(cells, plain, curves),
         negative_power_laws(plain, metrics=metrics, n_bootstrap=n_bootstrap,
                             all_checkpoints=all_checkpoints),
-        plateau_rises_with_target_data(cells, plain),
-        multiplier_above_one(cells, plain),
+        plateau_rises_with_target_data(cells, plain, curves),
+        multiplier_above_one(cells, plain, curves),
         *configuration_claims(results.policies),
     ]
