@@ -7,10 +7,9 @@
 # SAP, hydroelastic contact), sim demos from the same planner on the quasi-static model: the
 # physics gap. State observations (pusher pose, slider pose, goal): no visual gap, and the
 # action gap (teleop) is left out. Two training seeds; 24 trials per seed, so every point pools
-# 48 trials. Forecast (the whole run not yet measured): about 70 min on 2 cores — its first
-# trainings took 103 s each on one core (commit 164d5ea, AMD EPYC), evaluations about 75 s;
-# `cotrainctl cost recipes/cpu_scaling.yaml` forecasts it from what a store has measured.
-# Resume-safe. The quickstart (recipes/quickstart.yaml) is
+# 48 trials. Measured: 63 min from an empty store on 2 cores (commit 2f83c52, AMD EPYC, other
+# work beside it); `cotrainctl cost recipes/cpu_scaling.yaml` forecasts it from what a store
+# has measured. Its figures beside the paper's: docs/cpu-study.md. Resume-safe. The quickstart (recipes/quickstart.yaml) is
 # its |D_T| = 4, seed-0 row task for task: run in one store, the two share those tasks.
 #
 #   cotrainctl run recipes/cpu_scaling.yaml    then    cotrainctl report cpu-scaling

@@ -28,9 +28,11 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from cotrainctl.analysis.alpha import Pooled, pool
+from cotrainctl.analysis.alpha import Pooled, alpha_cells, pool
 from cotrainctl.analysis.claims import check_claims
 from cotrainctl.analysis.results import PolicyResult, SweepResults
+from cotrainctl.analysis.scaling import METRICS, plateau_curves, power_law_summary
+from cotrainctl.analysis.stats import EquivalentData, plateau_verdict
 from cotrainctl.errors import UsageError
 from cotrainctl.policy.tuning import cpu_model
 from cotrainctl.rates import standard_error
@@ -121,11 +123,68 @@ def checkpoint_table(store: Path, results: SweepResults) -> str:
     return _stamp(store, results) + "\n" + "\n".join(lines) + "\n"
 
 
+def _multiplier(curve_equivalent: EquivalentData | None,
+                interval: tuple[float, float] | None) -> str:
+    if curve_equivalent is None:
+        return "—"
+    bound = {"lower": "≥ ", "upper": "≤ "}.get(curve_equivalent.bound, "")
+    text = f"{bound}{curve_equivalent.multiplier:.2f}×"
+    if interval is not None:
+        low, high = (f"{v:.2f}" if math.isfinite(v) else "∞" for v in interval)
+        text += f" (95 % CI {low}–{high})"
+    return text
+
+
+def scaling_lines(store: Path, results: SweepResults) -> str:
+    """Best α, plateau test and equivalent-target-data multiplier per (|D_T|, |D_S|), then both
+    power-law fits with their bootstrap intervals and R²."""
+    curves = plateau_curves(alpha_cells(results.policies), results.policies)
+    lines = ["| \\|D_T\\| | \\|D_S\\| | best α | best success | best cotrained | "
+             "target only | equivalent-data multiplier |", "|---|---|---|---|---|---|---|"]
+    plateaus = []
+    for curve in curves:
+        own = curve.target_only.get(curve.target_demos)
+        for index, sim in enumerate(curve.sim_demos):
+            cotrained = curve.best_cotrained[index] if curve.best_cotrained else None
+            interval = (curve.equivalent_interval[index] if curve.equivalent_interval
+                        else None)
+            lines.append(
+                f"| {curve.target_demos} | {sim} | {curve.best_alpha[index]:.3g} | "
+                f"{_rate(curve.best[index])} | "
+                f"{_rate(cotrained) if cotrained else '—'} | {_rate(own) if own else '—'} | "
+                f"{_multiplier(curve.equivalent[index], interval)} |")
+        if curve.test is not None:
+            test = curve.test
+            plateaus.append(
+                f"- |D_T| = {curve.target_demos}, |D_S| {', '.join(map(str, test.sizes))}: "
+                f"best success {test.slope:+.3f} ± {test.slope_se:.3f} per decade of |D_S| → "
+                f"**{plateau_verdict(test)}**")
+    fits = []
+    for metric in METRICS:
+        summary = power_law_summary(results.policies, metric, n_bootstrap=1000)
+        name = {"test_loss": "test loss", "action_mse": "action MSE"}[metric]
+        if summary.joint is None:
+            fits.append(f"- {name}: no fit ({summary.problem})")
+            continue
+        fit = summary.joint
+        fits.append(
+            f"- {name} ∝ |D_S|^{fit.a:.3f} · |D_T|^{fit.b:.3f}, R² = {fit.r2:.3f}; "
+            f"{fit.confidence:.0%} bootstrap CI of the |D_S| exponent "
+            f"[{fit.a_ci[0]:.3f}, {fit.a_ci[1]:.3f}], of the |D_T| exponent "
+            f"[{fit.b_ci[0]:.3f}, {fit.b_ci[1]:.3f}]; {fit.n_points} points "
+            f"({summary.points.selection})")
+    body = "\n".join(lines) + "\n\nPlateau tests (the largest sizes of each curve):\n\n"
+    body += "\n".join(plateaus or ["- none (fewer than two |D_S| per |D_T|)"])
+    body += "\n\nPower laws:\n\n" + "\n".join(fits)
+    return _stamp(store, results) + "\n" + body + "\n"
+
+
 #: block renderer name → renderer
 RENDERERS: dict[str, Callable[[Path, SweepResults], str]] = {
     "success-table": success_table,
     "claims": claims_lines,
     "checkpoints": checkpoint_table,
+    "scaling": scaling_lines,
 }
 
 

@@ -44,6 +44,23 @@ def test_blocks_are_rebuilt_from_the_store_and_checked(store: Store, store_dir: 
     assert _run(store_dir, "--check", str(page)).returncode == 0  # now current
 
 
+def test_the_scaling_block_has_multiplier_plateaus_and_power_laws(store: Store, store_dir: Path,
+                                                                 tmp_path: Path) -> None:
+    fabricate(store, videos=False)
+    page = tmp_path / "page.md"
+    page.write_text("<!-- figures:scaling:fab -->\n<!-- /figures:scaling:fab -->\n")
+    done = _run(store_dir, str(page))
+    assert done.returncode == 0, done.stderr
+    text = page.read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| 10 |")]
+    assert [row.split(" | ")[1] for row in rows] == ["100", "400"]  # one row per |D_S|
+    assert "equivalent-data multiplier" in text
+    assert "- |D_T| = 10, |D_S| 100, 400: best success" in text
+    assert "per decade of |D_S| → **" in text
+    # one |D_T| only: the joint fit cannot separate the exponents and says why
+    assert "- test loss" in text and "- action MSE" in text
+
+
 def test_an_unknown_block_is_refused(store: Store, store_dir: Path, tmp_path: Path) -> None:
     fabricate(store, videos=False)
     page = tmp_path / "page.md"
