@@ -282,6 +282,7 @@ def equivalent_data_figure(curves: Sequence[PlateauCurve], title: str) -> Figure
             label=f"best cotrained, |D_T|={curve.target_demos}: {prefix}×{best.multiplier:.1f}",
         )
     axis.set_xscale("log")
+    _label_sizes(axis, sorted({*sizes, *(c.target_demos for c in curves)}))
     axis.set_xlabel("|D_T| (target demos)")
     axis.set_ylabel("success rate")
     axis.set_ylim(-0.02, 1.02)
@@ -436,6 +437,7 @@ def power_law_figure(summaries: Sequence[PowerLawSummary]) -> Figure:
                 )
         axis.set_xscale("log")
         axis.set_yscale("log")
+        _label_sizes(axis, sorted(set(points.sim_demos.astype(int).tolist())))
         axis.set_xlabel("|D_S|")
         axis.set_ylabel(summary.points.metric.replace("_", " "))
         if summary.joint is not None:
