@@ -10,6 +10,10 @@
   Beta-posterior rule of checkpoint pruning (:func:`cotrainctl.evaluate.pruning.prune`)
   applied to the α of a cell; an α with P(p_α > p_best) below the threshold runs no more
   trials, and when only the best is left the cell is decided.
+* :func:`stop_round_sequential` — the anytime-valid alternative
+  (:mod:`cotrainctl.analysis.sequential`): the best is compared with each other α by a
+  mixture e-process on the paired trials, an α stops when its comparison is decided against it
+  or cannot be decided by the cap, with a stated family-wise error per cell.
 * :func:`simulate_family` — the two rules on synthetic success curves, for the stopping
   rule's coverage test and ``bench/sim_adaptive.py``; :func:`oracle_cost` — the floor of what
   any rule of this design spends.
@@ -26,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from cotrainctl.evaluate.pruning import CheckpointStats, prune, round_boundaries
+from cotrainctl.analysis import sequential
+from cotrainctl.evaluate.pruning import CheckpointStats, prob_greater, prune, round_boundaries
 
 BASELINES = (0.0, 1.0)
 
@@ -90,6 +95,26 @@ def promote(candidates: Sequence[Candidate], *, keep: str = "eta", eta: float = 
 
 
 @dataclass(frozen=True)
+class Comparison:
+    """The sequential rule's comparison of a cell's best with one other α."""
+
+    alpha: float
+    #: e-values against "p_best ≤ p_α" (evidence for the best) and "p_α ≤ p_best"
+    e_best: float
+    e_alpha: float
+    #: the largest each could still reach by the cap
+    reachable_best: float
+    reachable_alpha: float
+    verdict: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "e_best": _rounded(self.e_best),
+                "e_alpha": _rounded(self.e_alpha),
+                "reachable_best": _rounded(self.reachable_best),
+                "reachable_alpha": _rounded(self.reachable_alpha), "verdict": self.verdict}
+
+
+@dataclass(frozen=True)
 class StopDecision:
     """A cell's evaluation after a round: who goes on, who stopped with P(p_α > p_best)."""
 
@@ -101,13 +126,29 @@ class StopDecision:
     prob_better: dict[float, float] = field(default_factory=dict)
     #: only the best is left: no other α runs more trials
     decided: bool = False
+    #: ``bayesian`` (:func:`stop_round`) or ``sequential`` (:func:`stop_round_sequential`)
+    rule: str = "bayesian"
+    #: the sequential rule: the family-wise error per cell, each one-sided test's level, the
+    #: comparisons of the best with the other α
+    error: float | None = None
+    level: float | None = None
+    comparisons: list[Comparison] = field(default_factory=list)
+    #: why each stopped α stopped (the sequential rule)
+    reasons: dict[float, str] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"after_trials": self.after_trials, "best": self.best, "go_on": self.go_on,
-                "decided": self.decided,
-                "stopped": [{"alpha": a, "p": round(p, 6)} for a, p in self.stopped.items()],
-                "prob_better": [{"alpha": a, "p": round(p, 6)}
-                                for a, p in self.prob_better.items()]}
+        out = {"after_trials": self.after_trials, "best": self.best, "go_on": self.go_on,
+               "decided": self.decided, "rule": self.rule,
+               "stopped": [{"alpha": a, "p": round(p, 6),
+                            **({"reason": self.reasons[a]} if a in self.reasons else {})}
+                           for a, p in self.stopped.items()],
+               "prob_better": [{"alpha": a, "p": round(p, 6)}
+                               for a, p in self.prob_better.items()]}
+        if self.rule == "sequential":
+            out.update({"error": self.error, "level": self.level,
+                        "e_threshold": _rounded(1 / self.level) if self.level else None,
+                        "comparisons": [c.to_json() for c in self.comparisons]})
+        return out
 
 
 def stop_round(counts: Mapping[float, CheckpointStats], *, after_trials: int,
@@ -133,6 +174,67 @@ def stop_round(counts: Mapping[float, CheckpointStats], *, after_trials: int,
         stopped[best] = max(others, default=0.0)
         go_on = []
     return StopDecision(after_trials, best, go_on, stopped, prob, decided)
+
+
+#: e-values are written up to e^690 (about 1e300), within what a JSON float holds
+_LOG_E_MAX = 690.0
+
+
+def stop_round_sequential(counts: Mapping[float, CheckpointStats], *, after_trials: int,
+                          cap: int, error: float, n_alphas: int | None = None,
+                          best_to_cap: bool = True) -> StopDecision:
+    """Stop the α whose comparison with the cell's best is decided against it or cannot be
+    decided by ``cap`` trials (:mod:`cotrainctl.analysis.sequential`); the cell is decided
+    once the best is alone, as in :func:`stop_round`.
+
+    ``counts``: α → successes and trials of the α still running, all after the same
+    ``after_trials`` trials of the same evaluation set. ``error``: the family-wise error per
+    cell, split over the comparisons of ``n_alphas`` α (default: those in ``counts``; give
+    every α of the cell that is evaluated, so that the split stays the same round after
+    round). ``p`` of a stopped α is its posterior P(p_α > p_best), for the reports.
+    """
+    if not counts:
+        return StopDecision(after_trials, None, [], {}, rule="sequential", error=error)
+    if any(c.trials != after_trials for c in counts.values()):
+        raise ValueError(f"every running α must have {after_trials} trials, got "
+                         f"{ {a: c.trials for a, c in counts.items()} }")
+    level = sequential.level_per_test(error, max(2, n_alphas or len(counts)))
+    best = _best(counts)
+    prob = {a: 0.5 if a == best else prob_greater(c, counts[best]) for a, c in counts.items()}
+    comparisons, stopped, reasons = [], {}, {}
+    for alpha, stats in counts.items():
+        if alpha == best:
+            continue
+        found = sequential.decide(counts[best].successes, stats.successes, after_trials,
+                                  cap=cap, level=level)
+        verdict = int(found.verdict)
+        comparisons.append(Comparison(
+            alpha, _exp(found.log_e_first), _exp(found.log_e_second),
+            _exp(found.reachable_first), _exp(found.reachable_second),
+            {sequential.FIRST: "best better", sequential.SECOND: "α better",
+             sequential.UNDECIDABLE: "undecidable", sequential.OPEN: "open"}[verdict]))
+        if verdict in (sequential.FIRST, sequential.UNDECIDABLE):
+            stopped[alpha] = prob[alpha]
+            reasons[alpha] = (f"decided: the best α ({best:g}) is better (e ≥ {1 / level:.4g})"
+                              if verdict == sequential.FIRST else
+                              f"cannot be decided within the cap of {cap} trials")
+    go_on = [a for a in counts if a not in stopped]
+    decided = go_on == [best]
+    if decided and not best_to_cap:
+        stopped[best] = max((p for a, p in prob.items() if a != best), default=0.0)
+        reasons[best] = "the cell is decided"
+        go_on = []
+    return StopDecision(after_trials, best, go_on, stopped, prob, decided, rule="sequential",
+                        error=error, level=level, comparisons=comparisons, reasons=reasons)
+
+
+def _exp(log_value: Any) -> float:
+    return math.exp(min(float(log_value), _LOG_E_MAX))
+
+
+def _rounded(value: float) -> float:
+    return float(f"{value:.6g}")
+
 
 
 # -- simulation ---------------------------------------------------------------------------

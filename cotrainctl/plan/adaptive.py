@@ -14,10 +14,11 @@ natural α when the report fits power laws, whose points are the natural-α poli
 ranked and always train to the end, so each is one plain ``train`` task — the full grid's task,
 with its id.
 
-Per cell, the evaluation runs in rounds (``stop.rounds`` scaled to ``eval.trials``): round k
-is an ``eval`` task with ``upto`` = the round's cumulative trials, inputs ``policy`` (the
-α's last rung), ``previous`` (round k − 1) and ``gate`` (the ``stop`` task over every α's
-round k − 1). The cell's ``train`` and ``eval`` roles name the last rung and the last round, so
+Per cell, the evaluation runs in rounds (``stop.rounds`` scaled to ``eval.trials``; eight
+equal rounds by default for ``stop.rule: sequential``): round k is an ``eval`` task with
+``upto`` = the round's cumulative trials, inputs ``policy`` (the α's last rung), ``previous``
+(round k − 1) and ``gate`` (the ``stop`` task over every α's round k − 1, with the rule's
+params: ``threshold``, or ``rule``, ``error`` and ``cap``). The cell's ``train`` and ``eval`` roles name the last rung and the last round, so
 the results loader reads one policy and one evaluation per cell as for a plain sweep.
 """
 
@@ -31,7 +32,7 @@ from cotrainctl.evaluate.pruning import round_boundaries
 from cotrainctl.plan.builder import Cell, PlanBuilder
 from cotrainctl.plan.spec import canonical_json
 from cotrainctl.recipe.grid import canonical_axis
-from cotrainctl.recipe.models import AdaptiveSection, CellConfig
+from cotrainctl.recipe.models import AdaptiveSection, AdaptiveStop, CellConfig
 
 ALPHA_AXIS = "train.alpha"
 
@@ -139,7 +140,8 @@ class _Family:
         assert cell.eval is not None  # the recipe model refuses sweep.adaptive without eval
         params = self.builder.eval_params(cell, cell.policy.resolved_image_size())
         stop = self.section.stop
-        ends = round_boundaries(params["trials"], stop.rounds) if stop else [params["trials"]]
+        ends = (round_boundaries(params["trials"], stop.round_weights()) if stop
+                else [params["trials"]])
         last: dict[float, str] = {}
         gate: str | None = None
         for k, end in enumerate(ends):
@@ -154,7 +156,7 @@ class _Family:
                     f"eval {params['env']}{what} ← {self.label(self.first[alpha])}")
             if stop is not None and k < len(ends) - 1:
                 gate = self.builder._add(
-                    "stop", {"round": k, "after_trials": end, "threshold": stop.threshold,
+                    "stop", {"round": k, "after_trials": end, **_stop_rule(stop, params),
                              "best_to_cap": stop.best_to_cap, "alphas": list(self.alphas)},
                     {f"a{i}": last[a] for i, a in enumerate(self.alphas)},
                     f"stop α after {end} trials ← {self.label(cell)}")
@@ -171,6 +173,14 @@ class _Family:
             planned.append(Cell(cell.index, coords, {"train": policies[cell.alpha_value],
                                                      "eval": evals[cell.alpha_value]}))
         return planned
+
+
+def _stop_rule(stop: AdaptiveStop, params: dict[str, Any]) -> dict[str, Any]:
+    """The stop gate's rule params: the threshold (bayesian, as planned before the sequential
+    rule existed, so those gates keep their ids), or the rule, error and cap (sequential)."""
+    if stop.rule == "bayesian":
+        return {"threshold": stop.threshold}
+    return {"rule": "sequential", "error": stop.error, "cap": params["trials"]}
 
 
 def _demos(spec: Any) -> int | None:

@@ -53,6 +53,9 @@ MAX_NAME_LENGTH = 100
 Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 Demos = Annotated[int, Field(gt=0, le=MAX_DEMOS)]
 Trials = Annotated[int, Field(gt=0, le=MAX_TRIALS)]
+#: the rounds of ``sweep.adaptive.stop`` with rule sequential when the recipe gives none: eight
+#: equal rounds (an anytime-valid test may look as often as it likes; each look is a task)
+SEQUENTIAL_ROUNDS = (1, 1, 1, 1, 1, 1, 1, 1)
 Alpha = float | Literal["natural"]
 ShiftValue = (Annotated[float, Field(ge=-MAX_SHIFT, le=MAX_SHIFT, allow_inf_nan=False)]
               | Annotated[int, Field(ge=-MAX_SHIFT, le=MAX_SHIFT)] | str)
@@ -395,17 +398,44 @@ class AlphaCondition(Strict):
 class AdaptiveStop(Strict):
     """``sweep.adaptive.stop``: evaluate in rounds and stop the α that cannot be a cell's best."""
 
+    rule: Literal["bayesian", "sequential"] = Field(
+        "bayesian",
+        description="bayesian: stop an α whose P(p_α > p_best) falls below `threshold`; "
+                    "sequential: an anytime-valid test of the best against each other α, "
+                    "stopping an α once its comparison is decided against it or cannot be "
+                    "decided by the cap, with family-wise error `error` per cell "
+                    "(docs/adaptive.md).")
     threshold: float = Field(
         0.02, gt=0, lt=0.5, allow_inf_nan=False,
-        description="An α whose posterior probability of beating the cell's best, P(p_α > "
-                    "p_best), falls below this after a round runs no more trials; a cell whose "
-                    "best is alone is decided.")
+        description="rule bayesian: an α whose posterior probability of beating the cell's "
+                    "best, P(p_α > p_best), falls below this after a round runs no more "
+                    "trials; a cell whose best is alone is decided.")
+    error: float = Field(
+        0.05, gt=0, lt=0.5, allow_inf_nan=False,
+        description="rule sequential: the probability, per cell, that any comparison of the "
+                    "truly best α with another goes wrong (the worse declared better, or "
+                    "either at equal rates).")
     rounds: list[Trials] = Field(
         default_factory=lambda: [25, 25, 50],
-        description="Trials per round, scaled to eval.trials (the cap), as eval.rounds are.")
+        description="Trials per round, scaled to eval.trials (the cap), as eval.rounds are. "
+                    "Default [25, 25, 50]; for rule sequential eight equal rounds.")
     best_to_cap: bool = Field(
         True, description="A decided cell's best α runs on to the cap (its rate keeps the "
                           "full grid's precision for plateau verdicts); false stops it too.")
+
+    @model_validator(mode="after")
+    def _rule_fields(self) -> AdaptiveStop:
+        unused = {"bayesian": "error", "sequential": "threshold"}[self.rule]
+        if unused in self.model_fields_set:
+            raise ValueError(f"'{unused}' does not apply to rule '{self.rule}' "
+                             f"(bayesian takes 'threshold', sequential takes 'error')")
+        return self
+
+    def round_weights(self) -> list[int]:
+        """:attr:`rounds`, or :data:`SEQUENTIAL_ROUNDS` for rule sequential without them."""
+        if self.rule == "sequential" and "rounds" not in self.model_fields_set:
+            return list(SEQUENTIAL_ROUNDS)
+        return list(self.rounds)
 
 
 class AdaptiveSection(Strict):

@@ -9,15 +9,17 @@ The plan stays a static task graph; the decisions are the gates' *outputs* (docs
 * ``stop`` reads every α's evaluation round of one cell (inputs ``a0``, …: ``eval`` tasks with
   ``upto`` trials) and writes which α run the next round and which stopped, with their
   posterior probability of beating the cell's best
-  (:func:`cotrainctl.analysis.adaptive.stop_round`).
+  (:func:`cotrainctl.analysis.adaptive.stop_round`) or, for rule ``sequential``, the
+  e-values of the best against each other α and each stopped α's reason
+  (:func:`cotrainctl.analysis.adaptive.stop_round_sequential`).
 
 A ``train`` task with a ``gate`` input whose α was not promoted publishes its ``parent``'s
 checkpoints with ``pruned: {at_step, reason}`` in ``policy.json`` (:func:`publish_passthrough`);
 otherwise it continues the parent's resumable state (:func:`seed_from_parent`) and trains on
 the full run's schedule to ``stop_at`` (:func:`train_rung`, :func:`publish_rung`). An ``eval``
 task with a ``gate`` input whose α stopped passes the previous round's results through with
-``stopped: {after_trials, p}``; an eval of a pruned policy passes ``pruned`` through and runs
-no trial. Gates are cheap and import no torch.
+``stopped: {after_trials, p}`` (and the sequential rule's ``reason``); an eval of a pruned
+policy passes ``pruned`` through and runs no trial. Gates are cheap and import no torch.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from cotrainctl.errors import TaskError
 from cotrainctl.tasks.base import (
@@ -63,14 +65,25 @@ class SelectParams(TaskParams):
 
 
 class StopParams(TaskParams):
-    """One evaluation round's stopping rule."""
+    """One evaluation round's stopping rule: ``bayesian`` (``threshold``) or ``sequential``
+    (``error``, with ``cap``, the evaluation's trials)."""
 
     round: int = Field(ge=0, le=1_000_000)
     after_trials: int = Field(gt=0, le=1_000_000)
     #: the α of inputs ``a0``, ``a1``, … in order
     alphas: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(min_length=1)
+    rule: Literal["bayesian", "sequential"] = "bayesian"
     threshold: float = Field(0.02, gt=0, lt=0.5, allow_inf_nan=False)
+    error: float = Field(0.05, gt=0, lt=0.5, allow_inf_nan=False)
+    cap: int | None = Field(None, gt=0, le=1_000_000)
     best_to_cap: bool = True
+
+    @model_validator(mode="after")
+    def _cap(self) -> StopParams:
+        if self.rule == "sequential" and (self.cap is None or self.cap < self.after_trials):
+            raise ValueError(f"rule 'sequential' needs cap (the evaluation's trials) >= "
+                             f"after_trials ({self.after_trials}), got {self.cap}")
+        return self
 
 
 class _GateTask(TaskKind):
@@ -122,29 +135,42 @@ class SelectTask(_GateTask):
 
 
 class StopTask(_GateTask):
-    """Stop the evaluation of the α of a cell that cannot be its best (Bayesian stopping)."""
+    """Stop the evaluation of the α of a cell that cannot be its best (Bayesian or sequential
+    stopping)."""
 
     name = "stop"
     version = 1
     Params = StopParams
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        from cotrainctl.analysis.adaptive import stop_round
+        from cotrainctl.analysis.adaptive import stop_round, stop_round_sequential
         from cotrainctl.evaluate.pruning import CheckpointStats
 
         assert isinstance(params, StopParams)
         counts: dict[float, CheckpointStats] = {}
+        evaluated = 0  # α of the cell not pruned at a rung: the sequential rule's comparisons
         for role in sorted(ctx.inputs):
             artifact = ctx.input(role)
             results = _read_json(artifact.path / RESULTS_FILE, role)
-            if results.get("pruned") or results.get("stopped"):
+            if results.get("pruned"):
+                continue
+            evaluated += 1
+            if results.get("stopped"):
                 continue
             alpha = float(params.alphas[int(role[1:])])
             best = results["per_checkpoint"][str(results["best_checkpoint"])]
             counts[alpha] = CheckpointStats(int(best["successes"]), int(best["n"]))
-        decision = stop_round(counts, after_trials=params.after_trials,
-                              threshold=params.threshold, best_to_cap=params.best_to_cap)
-        out = {"round": params.round, "threshold": params.threshold, **decision.to_json()}
+        if params.rule == "sequential":
+            assert params.cap is not None  # StopParams requires it
+            decision = stop_round_sequential(
+                counts, after_trials=params.after_trials, cap=params.cap, error=params.error,
+                n_alphas=evaluated, best_to_cap=params.best_to_cap)
+            rule = {"error": params.error, "cap": params.cap}
+        else:
+            decision = stop_round(counts, after_trials=params.after_trials,
+                                  threshold=params.threshold, best_to_cap=params.best_to_cap)
+            rule = {"threshold": params.threshold}
+        out = {"round": params.round, **rule, **decision.to_json()}
         (ctx.output_dir / DECISION_FILE).write_text(json.dumps(out, indent=1))
         return TaskResult({"round": params.round, "go_on": decision.go_on,
                            "decided": decision.decided})
@@ -290,7 +316,9 @@ def eval_passthrough(ctx: TaskContext, alpha: float) -> TaskResult | None:
         return None
     stopped = before.get("stopped") or {"after_trials": int(entry["gate"]["after_trials"]),
                                         "p": float(entry["p"]),
-                                        "round": int(entry["gate"]["round"])}
+                                        "round": int(entry["gate"]["round"]),
+                                        **({"reason": str(entry["reason"])}
+                                           if "reason" in entry else {})}
     results = {**before, "stopped": stopped}
     (ctx.output_dir / RESULTS_FILE).write_text(json.dumps(results, indent=1))
     if (previous.path / TRIAL_LOG).exists():
