@@ -136,3 +136,61 @@ def test_the_oracle_floor_trains_baselines_protected_and_best_to_the_end() -> No
     # no rung: everything trains to the end
     assert oracle_cost(alphas, final, steps=900, rung_fractions=[], trials=200,
                        rounds=[50, 50, 100])[0] == 5 * 900
+
+
+def test_the_sequential_rule_stops_the_decided_and_the_undecidable() -> None:
+    from cotrainctl.analysis.adaptive import stop_round_sequential
+
+    counts = {0.25: CheckpointStats(40, 48), 0.5: CheckpointStats(38, 48),
+              1.0: CheckpointStats(5, 48)}
+    early = stop_round_sequential(counts, after_trials=48, cap=200, error=0.05)
+    # α = 1 is decided against; α = 0.5 is open with 152 trials to go
+    assert early.best == 0.25 and early.go_on == [0.25, 0.5] and list(early.stopped) == [1.0]
+    assert "decided" in early.reasons[1.0] and not early.decided
+    verdicts = {c.alpha: c.verdict for c in early.comparisons}
+    assert verdicts == {0.5: "open", 1.0: "best better"}
+    # K = 3: each one-sided test at 0.05 / 4; the decided comparison's e-value is past 1/level
+    assert early.level == pytest.approx(0.0125)
+    assert next(c for c in early.comparisons if c.alpha == 1.0).e_best >= 80
+    late = {0.25: CheckpointStats(160, 192), 0.5: CheckpointStats(158, 192)}
+    near_cap = stop_round_sequential(late, after_trials=192, cap=200, error=0.05, n_alphas=3)
+    assert near_cap.decided and near_cap.go_on == [0.25]
+    assert "cannot be decided" in near_cap.reasons[0.5]
+    json_out = near_cap.to_json()
+    assert json_out["rule"] == "sequential" and json_out["error"] == 0.05
+    assert json_out["comparisons"][0]["verdict"] == "undecidable"
+    with pytest.raises(ValueError, match="192 trials"):
+        stop_round_sequential({0.25: CheckpointStats(1, 191), 0.5: CheckpointStats(1, 192)},
+                              after_trials=192, cap=200, error=0.05)
+
+
+def _eval_outputs(tmp_path, rows) -> dict:
+    inputs = {}
+    for i, row in enumerate(rows):
+        folder = tmp_path / f"eval{i}"
+        folder.mkdir()
+        results = row if isinstance(row, dict) else {
+            "best_checkpoint": "latest",
+            "per_checkpoint": {"latest": {"n": row[1], "successes": row[0]}}}
+        (folder / "results.json").write_text(json.dumps(results))
+        inputs[f"a{i}"] = input_ref("eval", f"e{i}", folder, {})
+    return inputs
+
+
+def test_stop_kind_with_the_sequential_rule_records_rule_evalues_and_error(tmp_path) -> None:
+    # the α pruned at a rung takes no part and no share of the error budget
+    inputs = _eval_outputs(tmp_path, [(22, 24), (2, 24), {"pruned": {"at_step": 9}}])
+    out = run_inline("stop", {"round": 0, "after_trials": 24, "rule": "sequential",
+                              "error": 0.05, "cap": 48, "alphas": [0.25, 0.5, 1.0]},
+                     tmp_path, task_id="seq", inputs=inputs)
+    decision = json.loads((out / "decision.json").read_text())
+    assert decision["rule"] == "sequential" and decision["error"] == 0.05
+    assert decision["cap"] == 48 and decision["level"] == 0.025
+    assert decision["decided"] and decision["go_on"] == [0.25]
+    (stopped,) = decision["stopped"]
+    assert stopped["alpha"] == 0.5 and "decided" in stopped["reason"]
+    (comparison,) = decision["comparisons"]
+    assert comparison["e_best"] >= decision["e_threshold"] == 40
+    with pytest.raises(Exception, match="cap"):
+        run_inline("stop", {"round": 0, "after_trials": 24, "rule": "sequential",
+                            "alphas": [0.25, 0.5]}, tmp_path, task_id="nocap", inputs=inputs)

@@ -139,3 +139,34 @@ def test_the_full_twins_seed_0_is_the_quickstart_itself() -> None:
     quickstart = _plan(REPO / "recipes" / "quickstart.yaml")
     seed0 = {t for c in twin.cells if c.coords["seed"] == 0 for t in c.tasks.values()}
     assert seed0 == {t for c in quickstart.cells for t in c.tasks.values()}
+
+
+SEQUENTIAL = PROTECT % (", stop: {rule: sequential, error: 0.1}", "")
+
+
+def test_the_sequential_rule_plans_eight_rounds_with_its_params() -> None:
+    loaded = load_recipe_text(SEQUENTIAL, "r.yaml")
+    plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+    gates = [t for t in plan.tasks.values() if t.kind == "stop"]
+    # one cell family, eval.trials 8 in eight rounds of 1: seven gates
+    assert sorted(g.params["after_trials"] for g in gates) == list(range(1, 8))
+    assert all(g.params["rule"] == "sequential" and g.params["error"] == 0.1
+               and g.params["cap"] == 8 and "threshold" not in g.params for g in gates)
+    bayesian = load_recipe_text(PROTECT % ("", ""), "r.yaml")
+    plain = build_plan(bayesian.recipe, expand(bayesian.recipe, bayesian.source))
+    # the Bayesian gates are planned as before (no rule key: their ids do not change)
+    assert all("rule" not in t.params and t.params["threshold"] == 0.02
+               for t in plain.tasks.values() if t.kind == "stop")
+
+
+def test_a_setting_of_the_other_rule_is_a_located_usage_error() -> None:
+    import pytest
+
+    from cotrainctl.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"r\.yaml:6: sweep\.adaptive\.stop.*'error' does not "
+                                         r"apply to rule 'bayesian'"):
+        load_recipe_text(PROTECT % (", stop: {error: 0.1}", ""), "r.yaml")
+    with pytest.raises(UsageError, match=r"'threshold' does not apply to rule 'sequential'"):
+        load_recipe_text(PROTECT % (", stop: {rule: sequential, threshold: 0.1}", ""),
+                         "r.yaml")
