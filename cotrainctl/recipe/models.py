@@ -439,8 +439,8 @@ class AdaptiveStop(Strict):
 
 
 class AdaptiveSection(Strict):
-    """``sweep.adaptive``: successive halving over α per family and Bayesian stopping per cell
-    (docs/adaptive.md)."""
+    """``sweep.adaptive``: successive halving over α per family and Bayesian or sequential
+    stopping per cell (docs/adaptive.md)."""
 
     rungs: list[Annotated[float, Field(gt=0, le=MAX_STEPS, allow_inf_nan=False)]] = Field(
         min_length=1,
@@ -458,8 +458,9 @@ class AdaptiveSection(Strict):
         "action_mse", description="Rank signal (lower is better) on the cell's shared "
                                   "normalizer and test windows; α = 0 and 1 are always kept.")
     stop: AdaptiveStop | None = Field(
-        default_factory=AdaptiveStop, description="Bayesian stopping of evaluations per cell; "
-                                                  "null evaluates every α with every trial.")
+        default_factory=AdaptiveStop, description="Stopping of evaluations per cell (Bayesian or "
+                                                  "sequential); null evaluates every α with "
+                                                  "every trial.")
     protect: list[Literal["natural"] | float] | None = Field(
         None, description="α that are never ranked and train to the end, like α = 0 and 1: "
                           "'natural' and/or values. Default: [natural] when the report fits "
@@ -510,7 +511,8 @@ class SweepSection(BaseModel):
     only_if: list[AlphaCondition] = Field(
         default_factory=list, description="Per-axis conditionals.")
     adaptive: AdaptiveSection | None = Field(
-        None, description="Successive halving over α and Bayesian stopping (docs/adaptive.md).")
+        None, description="Successive halving over α and Bayesian or sequential stopping "
+                          "(docs/adaptive.md).")
 
     def axes(self) -> dict[str, list[Any]]:
         return dict(self.model_extra or {})

@@ -144,9 +144,9 @@ def recipe_reference_markdown() -> str:
               "| `only_if` | list of `{axis, value, when: {axis: [allowed values]}}`: keep that "
               "value only in matching cells (on any axis: `{axis: target_demos, value: 600, "
               "when: {alpha: [1], sim_demos: [2000]}}` adds one target-only arm) |",
-              "| `adaptive` | `{rungs, keep, eta, margin, signal, stop: {threshold, rounds, "
-              "best_to_cap}}`: successive halving over α and Bayesian stopping per cell "
-              "([adaptive.md](adaptive.md)) |", "",
+              "| `adaptive` | `{rungs, keep, eta, margin, signal, stop: {rule, threshold, error, "
+              "rounds, best_to_cap}}`: successive halving over α and Bayesian or sequential "
+              "stopping per cell ([adaptive.md](adaptive.md)) |", "",
               "`alpha: natural` resolves per cell to |D_T| / (|D_T| + |D_S|).", ""]
     lines += ["## Rules across sections", "",
               "Checked when the recipe is loaded and for every cell of the grid, so `validate`,",

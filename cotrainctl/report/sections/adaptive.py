@@ -43,7 +43,7 @@ def compute_section(results: SweepResults) -> Section:
     section.text.append(
         f"{len(summary.pruned)} of {summary.policies} policies stopped training at a rung "
         f"(successive halving on the offline signal; never evaluated) and "
-        f"{len(summary.stopped)} evaluations stopped before their cap (Bayesian stopping). "
+        f"{len(summary.stopped)} evaluations stopped before their cap (Bayesian or sequential stopping). "
         + (f"**{len(summary.could_change)} stopped evaluations had a posterior probability "
            f"above {CHANGE_P:.0%} of beating their cell's best**: running their trials could "
            "change that cell's best α." if summary.could_change else
