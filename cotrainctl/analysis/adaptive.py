@@ -176,6 +176,9 @@ def stop_round(counts: Mapping[float, CheckpointStats], *, after_trials: int,
     return StopDecision(after_trials, best, go_on, stopped, prob, decided)
 
 
+#: the sequential verdicts of a comparison (the best first), as the decision records them
+_VERDICTS = {sequential.FIRST: "best better", sequential.SECOND: "α better",
+             sequential.UNDECIDABLE: "undecidable", sequential.OPEN: "open"}
 #: e-values are written up to e^690 (about 1e300), within what a JSON float holds
 _LOG_E_MAX = 690.0
 
@@ -210,9 +213,7 @@ def stop_round_sequential(counts: Mapping[float, CheckpointStats], *, after_tria
         verdict = int(found.verdict)
         comparisons.append(Comparison(
             alpha, _exp(found.log_e_first), _exp(found.log_e_second),
-            _exp(found.reachable_first), _exp(found.reachable_second),
-            {sequential.FIRST: "best better", sequential.SECOND: "α better",
-             sequential.UNDECIDABLE: "undecidable", sequential.OPEN: "open"}[verdict]))
+            _exp(found.reachable_first), _exp(found.reachable_second), _VERDICTS[verdict]))
         if verdict in (sequential.FIRST, sequential.UNDECIDABLE):
             stopped[alpha] = prob[alpha]
             reasons[alpha] = (f"decided: the best α ({best:g}) is better (e ≥ {1 / level:.4g})"

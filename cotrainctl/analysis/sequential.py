@@ -65,8 +65,6 @@ from scipy import special
 GRID = 20
 #: verdicts of :func:`decide`
 OPEN, FIRST, SECOND, UNDECIDABLE = 0, 1, 2, 3
-VERDICTS = {OPEN: "open", FIRST: "first better", SECOND: "second better",
-            UNDECIDABLE: "undecidable"}
 
 
 @cache
