@@ -194,3 +194,21 @@ def test_stop_kind_with_the_sequential_rule_records_rule_evalues_and_error(tmp_p
     with pytest.raises(Exception, match="cap"):
         run_inline("stop", {"round": 0, "after_trials": 24, "rule": "sequential",
                             "alphas": [0.25, 0.5]}, tmp_path, task_id="nocap", inputs=inputs)
+
+
+def test_an_alpha_the_sequential_gate_stopped_passes_its_round_through_with_the_reason(
+        tmp_path) -> None:
+    inputs = _eval_outputs(tmp_path, [(22, 24), (2, 24)])
+    gate = run_inline("stop", {"round": 0, "after_trials": 24, "rule": "sequential",
+                               "cap": 48, "alphas": [0.25, 0.5]}, tmp_path, task_id="gate",
+                      inputs=inputs)
+    policy = tmp_path / "policy"
+    policy.mkdir()
+    (policy / "policy.json").write_text(json.dumps({"latest": 10, "checkpoints": [10]}))
+    out = run_inline("eval", {"trials": 48, "upto": 30, "prune": "none",
+                              "checkpoints": "latest"}, tmp_path, task_id="round1",
+                     inputs={"policy": input_ref("train", "p", policy, {"alpha": 0.5}),
+                             "previous": inputs["a1"], "gate": input_ref("stop", "gate", gate)})
+    stopped = json.loads((out / "results.json").read_text())["stopped"]
+    assert stopped["after_trials"] == 24 and stopped["round"] == 0
+    assert stopped["reason"].startswith("decided: the best α (0.25) is better")
