@@ -38,6 +38,7 @@ from _common import Row, emit  # noqa: E402
 from cotrainctl.analysis.adaptive import simulate_family  # noqa: E402
 from cotrainctl.analysis.stats import plateau_test, plateau_verdict  # noqa: E402
 from cotrainctl.evaluate.pruning import CheckpointStats  # noqa: E402
+from cotrainctl.recipe.models import SEQUENTIAL_ROUNDS  # noqa: E402
 from cotrainctl.tasks.train import step_seconds  # noqa: E402
 
 TARGET = (10, 50, 150)
@@ -47,6 +48,8 @@ RUNGS = (1 / 9, 1 / 3)
 ETA = 1.5
 ROUNDS = (50, 50, 100)
 THRESHOLD = 0.02
+#: the family-wise error per cell of ``--rule sequential`` (in its default eight rounds)
+ERROR = 0.05
 #: the eval kind's prior seconds per rendered trial (EvalTask.estimate)
 TRIAL_S = 30.0
 
@@ -100,7 +103,7 @@ def plateau_reading(best: dict[int, CheckpointStats]) -> str:
 
 def study(rng: np.random.Generator, best_to_cap: bool, *, keep: str = "eta", eta: float = ETA,
           margin: float = 2.0, protect_natural: bool = True,
-          rungs: tuple[float, ...] = RUNGS) -> dict[str, object]:
+          rungs: tuple[float, ...] = RUNGS, rule: str = "bayesian") -> dict[str, object]:
     """One simulated study: every cell under the full grid and the adaptive plan."""
     steps = {"full": 0, "adaptive": 0, "oracle": 0}
     trials = {"full": 0, "adaptive": 0, "oracle": 0}
@@ -115,9 +118,11 @@ def study(rng: np.random.Generator, best_to_cap: bool, *, keep: str = "eta", eta
             # protects the natural α (sweep.adaptive.protect's default)
             natural = [n_target / (n_target + n_sim)] if protect_natural else []
             out = simulate_family(alphas(n_target, n_sim), success, signal, rng, steps=STEPS,
-                                  rung_fractions=rungs, trials=TRIALS, rounds=ROUNDS,
+                                  rung_fractions=rungs, trials=TRIALS,
+                                  rounds=ROUNDS if rule == "bayesian" else SEQUENTIAL_ROUNDS,
                                   threshold=THRESHOLD, keep=keep, eta=eta, margin=margin,
-                                  best_to_cap=best_to_cap, protected=natural)
+                                  best_to_cap=best_to_cap, protected=natural, rule=rule,
+                                  error=ERROR)
             cells += 1
             steps["full"] += out.full_steps
             steps["adaptive"] += out.adaptive_steps
@@ -178,13 +183,15 @@ def main() -> None:
                              "power-law points are then no longer all trained to the end")
     parser.add_argument("--best-stops", action="store_true",
                         help="stop a decided cell's best α too (stop.best_to_cap: false)")
+    parser.add_argument("--rule", choices=["bayesian", "sequential"], default="bayesian",
+                        help=f"stop.rule (sequential: error {ERROR} in eight equal rounds)")
     args = parser.parse_args()
     totals: Counter[str] = Counter()
     readings: Counter[tuple[str, str]] = Counter()
     for k in range(args.studies):
         result = study(np.random.default_rng([args.seed, k]), not args.best_stops,
                        keep=args.keep, eta=args.eta, margin=args.margin,
-                       protect_natural=not args.no_protect, rungs=args.rungs)
+                       protect_natural=not args.no_protect, rungs=args.rungs, rule=args.rule)
         for plan in ("full", "adaptive", "oracle"):
             totals[f"steps_{plan}"] += result["steps"][plan]
             totals[f"trials_{plan}"] += result["trials"][plan]
@@ -224,7 +231,9 @@ def main() -> None:
     rule = f"eta {args.eta:g}" if args.keep == "eta" else f"can_be_best, margin {args.margin:g}"
     notes = (f"{n} simulated studies (seed {args.seed}), {totals['cells'] // n} cells each; "
              f"rungs {[round(r, 3) for r in args.rungs]} of {STEPS} steps, {rule}, stopping "
-             f"threshold {THRESHOLD} in rounds {list(ROUNDS)} of {TRIALS} trials, best α "
+             + (f"threshold {THRESHOLD} in rounds {list(ROUNDS)}" if args.rule == "bayesian"
+                else f"rule sequential, error {ERROR} in {len(SEQUENTIAL_ROUNDS)} equal rounds")
+             + f" of {TRIALS} trials, best α "
              f"{'stops when decided' if args.best_stops else 'runs to the cap'}, natural α "
              f"{'ranked' if args.no_protect else 'protected (trains to the end)'}. Row 4 is the "
              "floor of any promotion and stopping rule of this design: the baselines, the "
@@ -240,8 +249,8 @@ def main() -> None:
         f"_{args.keep}{args.eta:g}" if args.keep == "eta" else f"_margin{args.margin:g}")
     emit("sim_adaptive" + suffix + ("_best_stops" if args.best_stops else "")
          + ("_unprotected" if args.no_protect else "")
-         + ("" if args.rungs == RUNGS else "_rungs" + "-".join(f"{r:g}" for r in args.rungs)),
-         rows, notes)
+         + ("" if args.rungs == RUNGS else "_rungs" + "-".join(f"{r:g}" for r in args.rungs))
+         + ("" if args.rule == "bayesian" else "_sequential"), rows, notes)
 
 
 if __name__ == "__main__":

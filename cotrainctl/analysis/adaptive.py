@@ -282,6 +282,7 @@ def simulate_family(
     rng: np.random.Generator, *, steps: int, rung_fractions: Sequence[float], trials: int,
     rounds: Sequence[int], threshold: float, keep: str = "eta", eta: float = 2.0,
     margin: float = 2.0, best_to_cap: bool = True, protected: Sequence[float] = (),
+    rule: str = "bayesian", error: float = 0.05,
 ) -> FamilyOutcome:
     """One family under both plans.
 
@@ -299,6 +300,8 @@ def simulate_family(
         best_to_cap: Whether a decided cell's best runs on to the cap (:func:`stop_round`).
         protected: α besides the baselines that are never ranked and train to the end
             (``sweep.adaptive.protect``).
+        rule, error: The stopping rule, ``bayesian`` (:func:`stop_round`, ``threshold``) or
+            ``sequential`` (:func:`stop_round_sequential`, ``error``).
     """
     final = {a: success(a, 1.0) for a in alphas}
     outcomes = {a: rng.random(trials) < final[a] for a in alphas}
@@ -325,8 +328,13 @@ def simulate_family(
         for a in running:
             done[a] = end
         counts = {a: CheckpointStats(int(outcomes[a][:end].sum()), end) for a in running}
-        decision = stop_round(counts, after_trials=end, threshold=threshold,
-                              best_to_cap=best_to_cap)
+        if rule == "sequential":
+            decision = stop_round_sequential(counts, after_trials=end, cap=trials,
+                                             error=error, n_alphas=len(alive),
+                                             best_to_cap=best_to_cap)
+        else:
+            decision = stop_round(counts, after_trials=end, threshold=threshold,
+                                  best_to_cap=best_to_cap)
         beaten |= {a for a in decision.stopped if a != decision.best}
         running = decision.go_on
         if not running:
