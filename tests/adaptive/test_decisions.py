@@ -212,3 +212,26 @@ def test_an_alpha_the_sequential_gate_stopped_passes_its_round_through_with_the_
     stopped = json.loads((out / "results.json").read_text())["stopped"]
     assert stopped["after_trials"] == 24 and stopped["round"] == 0
     assert stopped["reason"].startswith("decided: the best α (0.25) is better")
+
+
+def test_simulated_cells_under_the_sequential_rule_save_trials_and_keep_the_answer() -> None:
+    rng = np.random.default_rng(1224)
+    close, saved = [], []
+    for _ in range(100):
+        best = float(rng.choice([0.1, 0.25, 0.5, 0.75]))
+
+        def success(a: float, f: float, best: float = best) -> float:
+            return _curve(a, f, best)
+
+        def signal(a: float, f: float, g: np.random.Generator) -> tuple:
+            return (1.0 - success(a, f) + g.normal(0, 0.03), 0.03)
+
+        out = simulate_family(ALPHAS, success, signal, rng, steps=1000, rung_fractions=[],
+                              trials=200, rounds=[1] * 8, threshold=0.02, rule="sequential",
+                              error=0.05)
+        full, adaptive = out.full_counts, out.adaptive_counts
+        # the adaptive answer's rate is within 2 SE of the full grid's best
+        close.append(full.rate - adaptive.rate <= 2 * float(np.hypot(full.se, adaptive.se)))
+        saved.append(out.adaptive_trials / out.full_trials)
+    assert np.mean(close) >= 0.95
+    assert np.mean(saved) < 0.9
