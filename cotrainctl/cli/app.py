@@ -49,6 +49,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                       "reference."),
     "cost": ("cost", "Forecast what a recipe still costs: CPU- and GPU-hours per kind and the "
                      "wall time."),
+    "tune": ("tune_cmd", "Measure the fastest kernels of the policies of recipes (or of the "
+                         "presets) once on this machine, and write them to the tuning cache "
+                         "that trainings read."),
     "status": ("status", "Counts by state and kind per sweep, running tasks with age and "
                          "heartbeat, failed tasks with the last lines of their log. With --watch: "
                          "a live view of the same, with each running task's progress, until "

@@ -140,14 +140,16 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
         batch["action"] = torch.zeros(batch_size, self.horizon, config.action_dim, device=device)
         return batch
 
-    def tune(self, batch_size: int, *, training: bool = True) -> dict[str, str]:
+    def tune(self, batch_size: int, *, training: bool = True, **options: Any) -> dict[str, str]:
         """Pick the fastest memory format / kernel of every tunable layer for this batch size.
 
-        Times forward + backward (``training``) or forward only (inference) per layer shape
-        (:func:`cotrainctl.policy.tuning.tune`); the weights and the numbers the model computes
-        are unchanged beyond float rounding. Returns the choices by layer name.
+        Times forward + backward (``training``) or forward only (inference) per layer shape, or
+        guesses, as ``$COTRAINCTL_TUNING`` says (:func:`cotrainctl.policy.tuning.tune`); the
+        weights and the numbers the model computes are unchanged beyond float rounding.
+        ``options`` go to :func:`~cotrainctl.policy.tuning.tune` (``mode``, ``budget_s``,
+        ``progress``, …). Returns the choices by layer name.
         """
-        batch = self.sample_batch(batch_size)
+        batch = self.sample_batch(1)  # the layer shapes of one sample, scaled to batch_size
         code_dim = self.config.domain_code_dim
 
         def forward() -> None:
@@ -155,13 +157,14 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
             self.train(training)
             try:
                 embedding = self.embed(batch, torch.Generator().manual_seed(0))
-                code = torch.zeros(batch_size, code_dim, device=embedding.device)
+                code = torch.zeros(1, code_dim, device=embedding.device)
                 cond = self.conditioning(embedding, code if code_dim else None)
                 self.denoising_loss(batch, cond, torch.Generator().manual_seed(0))
             finally:
                 self.train(was_training)
 
-        return tuning.tune(self, forward, device=self.device, backward=training)
+        return tuning.tune(self, forward, device=self.device, backward=training,
+                           batch_scale=batch_size, **options)
 
     # -- training --------------------------------------------------------------------------
     def auxiliary_loss(self, embedding: torch.Tensor, batch: Batch) -> torch.Tensor:

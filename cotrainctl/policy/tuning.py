@@ -1,4 +1,4 @@
-"""Per-layer-shape kernel choices, measured once per process at start-up.
+"""Per-layer-shape kernel choices: measured once per machine, guessed, or the defaults.
 
 Two choices are equivalent in their numbers (float rounding apart) but not in their speed,
 and which one is faster depends on the layer's shape, the thread count and the machine:
@@ -7,26 +7,41 @@ and which one is faster depends on the layer's shape, the thread count and the m
   NHWC (``channels_last``). On oneDNN CPUs NHWC wins for narrow layers and loses for wide
   layers on small images;
 * the kernel of a 1-D convolution (:class:`TunedConv1d`): PyTorch's ``native`` convolution or
-  ``gemm``, one im2col matrix product, which is faster for the wide, short convolutions at the
-  bottom of the temporal U-Net (1024 channels over 4 time steps).
+  ``gemm``, one im2col matrix product, which is faster for some shapes (the 1×1 projections
+  onto a few channels; on some machines the wide, short convolutions at the bottom of the
+  temporal U-Net).
 
 :func:`tune` runs a module once on sample inputs to record the input shape of each tunable
-layer, then times every option of every distinct (layer, input shape) on random inputs of that
-shape, forward and backward alternately, and keeps the fastest (an alternative must beat the
-layer's default by :data:`MARGIN`, so that noise does not flip choices). Results are cached per
-process by layer signature, shape, thread count and device, so every model with the same layers
-in one process gets the same choices, and on disk (:data:`CACHE_ENV`, default
-``~/.cache/cotrainctl/tuning.json``, keyed also by the torch version and the CPU model), so a
-rerun on the same machine computes with the same kernels as the first run — and so gives the
-same numbers — instead of re-measuring under whatever load it meets. :func:`choices` and
-:func:`apply` read and restore them (the trainer stores them with its resumable state, so that
-a resumed run computes with the kernels it started with, on any machine).
+layer, then picks an option per distinct (layer, input shape). What it does for a shape that
+neither cache knows depends on :func:`tuning_mode` (``$COTRAINCTL_TUNING``):
+
+* ``measure`` (the default): shapes with at least :data:`MIN_TIMED_WORK` multiply-adds are
+  timed, largest first, forward and backward in one run, by :func:`race`: one warm-up run per
+  option, then up to :data:`ROUNDS` alternating runs, an option out of the race as soon as its
+  best time is :data:`DROP` over the leader's; an alternative must beat the layer's default by
+  :data:`MARGIN`, so that noise does not flip choices. Timing stops once it has taken
+  :data:`BUDGET_S` seconds of one call; smaller shapes and those past the budget get the
+  layer's :meth:`~Tunable.guess`;
+* ``defaults``: no timing at all: each shape gets its layer's :meth:`~Tunable.guess` (a fixed
+  rule by shape), unless the disk cache already holds a measured choice
+  (``cotrainctl tune`` writes them);
+* ``off``: every layer keeps its default (NHWC, PyTorch's conv1d); the caches are not read.
+
+Choices are cached per process by layer signature, shape, thread count and device, so every
+model with the same layers in one process gets the same choices, and measured ones on disk
+(:data:`CACHE_ENV`, default ``~/.cache/cotrainctl/tuning.json``, keyed also by the torch
+version and the CPU model), so a rerun on the same machine computes with the same kernels as
+the first run — and so gives the same numbers — instead of re-measuring under whatever load it
+meets. :func:`choices` and :func:`apply` read and restore them (the trainer stores them with
+its resumable state and in every checkpoint, and a loaded policy applies the ones recorded,
+never the caches').
 """
 
 from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 import platform
 import time
@@ -38,12 +53,23 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from cotrainctl.errors import UsageError
 from cotrainctl.fsutil import atomic_write_text
 
 #: an alternative must be this much faster than the default to be chosen
 MARGIN = 0.05
-#: timed runs per option (after one warm-up run), alternating between the options
-REPEATS = 3
+#: timed rounds at most (after one warm-up run per option), each running every option still in
+#: the race once
+ROUNDS = 3
+#: after a round, an option whose best time is this much over the leader's leaves the race
+DROP = 0.25
+#: shapes with fewer multiply-adds per forward call are not timed (their layer's guess): the
+#: options differ by microseconds there, and a timed run costs a scheduler slice on a loaded
+#: machine whatever its size
+MIN_TIMED_WORK = 20_000_000
+#: seconds of timing one :func:`tune` call may spend in ``measure`` mode before the remaining
+#: shapes get their guess (None: no limit, as ``cotrainctl tune`` measures)
+BUDGET_S: float | None = 3.0
 #: at most this many images per tuning batch of a vision stage. Smaller batches mislead: at
 #: 56² crops, width 64, 32 images favour NHWC for the first stages and 128 favour NCHW
 MAX_TUNING_IMAGES = 256
@@ -52,6 +78,24 @@ _CACHE: dict[tuple[Any, ...], str] = {}
 #: environment variable naming the on-disk cache of choices (empty: no disk cache)
 CACHE_ENV = "COTRAINCTL_TUNING_CACHE"
 _DISK: dict[str, str] | None = None
+#: environment variable choosing what :func:`tune` does for a shape no cache knows
+MODE_ENV = "COTRAINCTL_TUNING"
+#: the values of :data:`MODE_ENV` (the first is the default)
+MODES: tuple[str, ...] = ("measure", "defaults", "off")
+
+
+def tuning_mode() -> str:
+    """``$COTRAINCTL_TUNING``: ``measure`` (unset or empty), ``defaults`` or ``off``."""
+    value = os.environ.get(MODE_ENV, "").strip().lower() or MODES[0]
+    if value not in MODES:
+        raise UsageError(f"${MODE_ENV} must be one of {', '.join(MODES)}; "
+                         f"got {os.environ[MODE_ENV]!r}")
+    return value
+
+
+def now() -> float:
+    """The clock the tuning times its runs with (seconds)."""
+    return time.perf_counter()
 
 
 def cache_path() -> Path | None:
@@ -123,6 +167,14 @@ class Tunable(Protocol):
 
     def signature(self) -> tuple[Any, ...]: ...
 
+    def work(self, shape: tuple[int, ...]) -> float:
+        """Multiply-adds of one forward call on an input of ``shape`` (an estimate)."""
+        ...
+
+    def guess(self, shape: tuple[int, ...]) -> str:
+        """The option to use for ``shape`` without timing it."""
+        ...
+
 
 class MemoryFormatted(nn.Sequential):
     """An ``nn.Sequential`` that runs in one memory format (same parameters and state keys).
@@ -150,6 +202,15 @@ class MemoryFormatted(nn.Sequential):
 
     def signature(self) -> tuple[Any, ...]:
         return ("stage", *(tuple(p.shape) for p in self.parameters()))
+
+    def work(self, shape: tuple[int, ...]) -> float:
+        """Each 4-D weight applied at every input pixel (an upper bound: strides ignored)."""
+        pixels = math.prod(shape[:1] + shape[2:])
+        return float(sum(p.numel() for p in self.parameters() if p.ndim == 4) * pixels)
+
+    def guess(self, shape: tuple[int, ...]) -> str:
+        """NHWC: it won every stage of the tiny ResNet18 at 42² crops (AMD EPYC, one thread)."""
+        return self.options[0]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return super().forward(x.contiguous(memory_format=MEMORY_FORMATS[self.choice]))
@@ -182,6 +243,10 @@ def gemm_conv1d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None
                          padding).contiguous()
 
 
+#: :meth:`TunedConv1d.guess` picks ``gemm`` for 1×1 convolutions with at most this many outputs
+GEMM_GUESS_MAX_OUT = 4
+
+
 class TunedConv1d(nn.Conv1d):
     """``nn.Conv1d`` (same parameters and state keys) with a ``native`` or ``gemm`` kernel."""
 
@@ -203,6 +268,21 @@ class TunedConv1d(nn.Conv1d):
     def signature(self) -> tuple[Any, ...]:
         return ("conv1d", self.in_channels, self.out_channels, self.kernel_size, self.stride,
                 self.padding)
+
+    def work(self, shape: tuple[int, ...]) -> float:
+        size, stride = self.kernel_size[0], self.stride[0]
+        padding = int(self.padding[0]) if isinstance(self.padding, tuple) else 0
+        steps = max(1, (shape[-1] + 2 * padding - size) // stride + 1)
+        return float(shape[0] * steps * self.out_channels * self.in_channels * size)
+
+    def guess(self, shape: tuple[int, ...]) -> str:
+        """``gemm`` for a 1×1 projection onto at most :data:`GEMM_GUESS_MAX_OUT` channels (the
+        U-Net's last layer: 0.6–0.95× PyTorch's time at batch 64, AMD EPYC, one thread),
+        PyTorch's kernel elsewhere (1.1–3.6× faster there on the same machine)."""
+        if "gemm" in self.options and self.kernel_size == (1,) \
+                and self.out_channels <= GEMM_GUESS_MAX_OUT:
+            return "gemm"
+        return "native"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.choice == "gemm":
@@ -232,9 +312,45 @@ def apply(root: nn.Module, chosen: dict[str, str]) -> None:
         layers[name].set_choice(choice)
 
 
+def race(options: tuple[str, ...], run: Callable[[], None], select: Callable[[str], None],
+         *, rounds: int = ROUNDS, drop: float = DROP, deadline: float = math.inf
+         ) -> dict[str, float]:
+    """The best time of each option: ``run()`` once per option (``select(option)`` before, not
+    timed) as a warm-up, then rounds that time every option still in the race once, alternating.
+
+    After each round, an option whose best time is over ``(1 + drop)`` × the leader's leaves
+    the race (its best so far is returned); the race ends with one option left, after
+    ``rounds`` rounds, or after the first round that ends past ``deadline`` (a :func:`now`
+    time). An option never timed (``rounds`` 0) has an infinite time.
+    """
+    for option in options:  # allocations and kernel selection
+        select(option)
+        run()
+    best = {option: math.inf for option in options}
+    racing = list(options)
+    for _ in range(rounds):
+        for option in racing:
+            select(option)
+            start = now()
+            run()
+            best[option] = min(best[option], now() - start)
+        leader = min(best[option] for option in racing)
+        racing = [option for option in racing if best[option] <= (1.0 + drop) * leader]
+        if len(racing) == 1 or now() >= deadline:
+            break
+    return best
+
+
+def pick(times: dict[str, float], default: str) -> str:
+    """The fastest option when it beats ``default`` by :data:`MARGIN`, else ``default``."""
+    fastest = min(times, key=times.__getitem__)
+    return fastest if times[fastest] < (1.0 - MARGIN) * times[default] else default
+
+
 def _time_options(layer: Tunable, shape: tuple[int, ...], device: torch.device,
-                  backward: bool) -> dict[str, float]:
-    """Best time of each option of ``layer`` on a random input of ``shape``."""
+                  backward: bool, *, rounds: int, drop: float, deadline: float
+                  ) -> dict[str, float]:
+    """:func:`race` of the options of ``layer`` on a random input of ``shape``."""
     probe = copy.deepcopy(layer)
     assert isinstance(probe, nn.Module)
     probe.train(backward)
@@ -243,7 +359,7 @@ def _time_options(layer: Tunable, shape: tuple[int, ...], device: torch.device,
     x.requires_grad_(backward)
 
     def run() -> None:
-        if backward:
+        if backward:  # forward and backward in one timed run: what a training step costs
             probe.zero_grad(set_to_none=True)
             probe(x).sum().backward()
         else:
@@ -252,29 +368,22 @@ def _time_options(layer: Tunable, shape: tuple[int, ...], device: torch.device,
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 
-    best = {option: float("inf") for option in layer.options}
-    for option in layer.options:  # warm-up: allocations and kernel selection
-        probe.set_choice(option)
-        run()
-    for _ in range(REPEATS):
-        for option in layer.options:
-            probe.set_choice(option)
-            start = time.perf_counter()
-            run()
-            best[option] = min(best[option], time.perf_counter() - start)
-    return best
+    return race(layer.options, run, probe.set_choice, rounds=rounds, drop=drop,
+                deadline=deadline)
 
 
-def _input_shapes(layers: dict[str, Tunable], sample: Callable[[], Any]
+def _input_shapes(layers: dict[str, Tunable], sample: Callable[[], Any], batch_scale: int
                   ) -> dict[str, tuple[int, ...]]:
-    """The first input shape of each layer while ``sample`` runs."""
+    """The first input shape of each layer while ``sample`` runs, its first dimension
+    multiplied by ``batch_scale``."""
     shapes: dict[str, tuple[int, ...]] = {}
     hooks = []
     for name, layer in layers.items():
         assert isinstance(layer, nn.Module)
 
         def record(_module: nn.Module, args: tuple[Any, ...], name: str = name) -> None:
-            shapes.setdefault(name, tuple(args[0].shape))
+            shape = tuple(args[0].shape)
+            shapes.setdefault(name, (shape[0] * batch_scale, *shape[1:]))
 
         hooks.append(layer.register_forward_pre_hook(record))
     try:
@@ -287,8 +396,13 @@ def _input_shapes(layers: dict[str, Tunable], sample: Callable[[], Any]
 
 
 def tune(root: nn.Module, sample: Callable[[], Any], *, device: torch.device,
-         backward: bool = True, max_images: int = MAX_TUNING_IMAGES) -> dict[str, str]:
-    """Measure and set the fastest option of every tunable layer of ``root``; returns them.
+         backward: bool = True, max_images: int = MAX_TUNING_IMAGES, batch_scale: int = 1,
+         mode: str | None = None,
+         rounds: int = ROUNDS, drop: float = DROP, min_work: float = MIN_TIMED_WORK,
+         budget_s: float | None = BUDGET_S,
+         progress: Callable[[int, int], None] | None = None) -> dict[str, str]:
+    """Set an option for every tunable layer of ``root`` (see the module docstring); returns
+    the choices by layer name.
 
     Args:
         root: the model (its tunable layers are changed in place; nothing else is).
@@ -297,27 +411,52 @@ def tune(root: nn.Module, sample: Callable[[], Any], *, device: torch.device,
         device: where the layers run.
         backward: time forward + backward (training) rather than forward only (inference).
         max_images: the batch of 4-D (image) inputs is cut to this many for the timing.
+        batch_scale: ``sample`` runs a batch this many times smaller than the one to tune for
+            (every tunable layer's first dimension is proportional to the batch): the shapes
+            it records are scaled up, so recording them costs a fraction of a forward pass.
+        mode: ``measure``, ``defaults`` or ``off`` (None: :func:`tuning_mode`).
+        rounds, drop: of :func:`race`.
+        min_work: shapes with fewer multiply-adds per forward call get their guess untimed.
+        budget_s: seconds of timing after which the remaining shapes get their guess (None:
+            no limit).
+        progress: called with (shapes done, shapes) after each distinct shape.
     """
+    mode = tuning_mode() if mode is None else mode
     layers = dict(tunables(root))
-    shapes = _input_shapes(layers, sample)
+    if mode == "off":
+        for layer in layers.values():
+            layer.set_choice(layer.options[0])
+        return choices(root)
+    shapes = _input_shapes(layers, sample, batch_scale)
     threads = torch.get_num_threads()
-    measured: dict[str, str] = {}
+    keyed: dict[tuple[Any, ...], tuple[Tunable, tuple[int, ...], list[str]]] = {}
     for name, shape in shapes.items():
         layer = layers[name]
         if len(shape) == 4:
             shape = (min(shape[0], max_images), *shape[1:])
         key = (layer.signature(), shape, threads, str(device), backward)
+        keyed.setdefault(key, (layer, shape, []))[2].append(name)
+    deadline = math.inf if budget_s is None else now() + budget_s
+    measured: dict[str, str] = {}
+    # the costliest shapes first: a budget spent goes where the choice matters most
+    order = sorted(keyed, key=lambda k: -keyed[k][0].work(keyed[k][1]))
+    for done, key in enumerate(order, start=1):
+        layer, shape, names = keyed[key]
         known = _disk().get(_disk_key(key))
         if key not in _CACHE and known in layer.options:
             _CACHE[key] = known
         if key not in _CACHE:
-            times = _time_options(layer, shape, device, backward)
-            default = layer.options[0]
-            fastest = min(times, key=times.__getitem__)
-            _CACHE[key] = (fastest if times[fastest] < (1.0 - MARGIN) * times[default]
-                           else default)
-            measured[_disk_key(key)] = _CACHE[key]
-        layer.set_choice(_CACHE[key])
+            if mode == "measure" and layer.work(shape) >= min_work and now() < deadline:
+                times = _time_options(layer, shape, device, backward, rounds=rounds,
+                                      drop=drop, deadline=deadline)
+                _CACHE[key] = pick(times, layer.options[0])
+                measured[_disk_key(key)] = _CACHE[key]
+            else:
+                _CACHE[key] = layer.guess(shape)
+        for name in names:
+            layers[name].set_choice(_CACHE[key])
+        if progress is not None:
+            progress(done, len(order))
     if measured:
         _save(measured)
     return choices(root)

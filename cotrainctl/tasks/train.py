@@ -166,6 +166,12 @@ def _estimate(preset: str, device: str, steps: int, batch_size: int, observation
                         prior_s=step_seconds(preset, device, batch_size, observations))
 
 
+def training_cpus(observations: str) -> int:
+    """The cpus (and so the torch threads) a training asks for: one for a state policy, two
+    for a pixel policy (see :func:`_resources`)."""
+    return 1 if observations == "state" else 2
+
+
 def _resources(preset: str, device: str, steps: int, batch_size: int,
                observations: str = "pixels") -> Resources:
     """The request of one training. A state policy's small convolutions gain little from a
@@ -173,7 +179,7 @@ def _resources(preset: str, device: str, steps: int, batch_size: int,
     state = observations == "state"
     per_step = step_seconds(preset, device, batch_size, observations)
     return Resources(
-        cpus=1 if state else 2,
+        cpus=training_cpus(observations),
         gpus=1 if device == "cuda" else 0,
         memory_gb=2.0 if state else _MEMORY_GB[preset],
         time_min=max(30, int(steps * per_step / 60 * 1.5) + 10),
@@ -360,6 +366,33 @@ def _publish(
     )
 
 
+def policy_config_of(p: TrainParams, image_size: int | None) -> Any:
+    """The policy config a training with params ``p`` builds (``image_size``: its datasets'
+    image side, None for a state policy). Raises :class:`TaskError` for sizes that do not fit.
+    """
+    from cotrainctl.policy.config import StrategyConfig
+    from cotrainctl.policy.registry import policy_class
+
+    strategy = StrategyConfig(
+        name=p.strategy,
+        cfg_drop_prob=p.cfg_drop_prob,
+        cfg_weight=p.cfg_weight,
+        mmd_lambda=p.mmd_lambda,
+        mmd_bandwidths=tuple(p.mmd_bandwidths),
+        adversarial_lambda=p.adversarial_lambda,
+    )
+    overrides: dict[str, Any] = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
+    overrides.update({name: value for name, value in (
+        ("encoder", p.encoder), ("cameras", p.cameras), ("crop_size", p.crop_size),
+        ("slider_aux_weight", p.slider_aux_weight)) if value is not None})
+    try:
+        return policy_class(p.policy_class).config_from_preset(
+            p.preset, image_size=image_size, strategy=strategy, observations=p.observations,
+            **overrides)
+    except ValueError as error:
+        raise TaskError(str(error)) from None
+
+
 class TrainTask(TaskKind):
     """Cotrain a diffusion policy from target and sim datasets."""
 
@@ -384,8 +417,6 @@ class TrainTask(TaskKind):
         return work
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        from cotrainctl.policy.config import StrategyConfig
-        from cotrainctl.policy.registry import policy_class
         from cotrainctl.tasks import select as adaptive
         from cotrainctl.train.config import TrainerConfig
         from cotrainctl.train.trainer import Trainer
@@ -396,27 +427,9 @@ class TrainTask(TaskKind):
             return adaptive.publish_passthrough(ctx, pruned)
         roles = _check_roles(ctx, p.alpha)
         adaptive.seed_from_parent(ctx)
-        strategy = StrategyConfig(
-            name=p.strategy,
-            cfg_drop_prob=p.cfg_drop_prob,
-            cfg_weight=p.cfg_weight,
-            mmd_lambda=p.mmd_lambda,
-            mmd_bandwidths=tuple(p.mmd_bandwidths),
-            adversarial_lambda=p.adversarial_lambda,
-        )
         pixels = p.observations == "pixels"
-        image_size = (p.image_size or _image_size(ctx, roles)) if pixels else None
-        overrides: dict[str, Any] = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
-        overrides.update({name: value for name, value in (
-            ("encoder", p.encoder), ("cameras", p.cameras), ("crop_size", p.crop_size),
-            ("slider_aux_weight", p.slider_aux_weight)) if value is not None})
-        try:
-            policy_config = policy_class(p.policy_class).config_from_preset(
-                p.preset, image_size=image_size, strategy=strategy,
-                observations=p.observations, **overrides
-            )
-        except ValueError as error:
-            raise TaskError(str(error)) from None
+        policy_config = policy_config_of(
+            p, (p.image_size or _image_size(ctx, roles)) if pixels else None)
         data = _load_training_data(ctx, roles, policy_config)
         config = TrainerConfig(
             steps=p.steps,

@@ -4,7 +4,7 @@ A checkpoint is a folder::
 
     config.json          policy class, policy config + normalizer (enough to rebuild it)
     policy.safetensors   EMA weights (the weights that are evaluated)
-    checkpoint.json      step, code version, data ids, offline metrics
+    checkpoint.json      step, code version, data ids, offline metrics, kernel choices
     model.safetensors    raw (non-EMA) weights            ┐ resumable checkpoints only
     state.safetensors    optimizer / strategy / RNG tensors │
     state.json           scheduler, sampler, EMA step, …   ┘
@@ -15,6 +15,12 @@ half-written checkpoint. Nothing is unpickled when loading.
 ``config.json`` names the policy class (``"class"``, a name of
 :mod:`cotrainctl.policy.registry`) unless it is ``diffusion``, so that diffusion checkpoints
 keep the format they always had; loading builds the class the file names.
+
+``checkpoint.json`` → ``policy_tuning`` holds the memory format / kernel of every tunable layer
+(:mod:`cotrainctl.policy.tuning`) the saved weights computed with in the trainer; loading
+applies them, whatever this machine's tuning cache says, so that a loaded policy computes the
+trainer's numbers. A checkpoint without it (written before it was recorded) computed with the
+layers' defaults, which loading then keeps.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from safetensors.torch import load_file, save_file
 
 from cotrainctl.data.normalizer import Normalizer
 from cotrainctl.errors import CotrainError, UsageError
+from cotrainctl.policy import tuning
 from cotrainctl.policy.base import Policy, PolicyConfigLike
 from cotrainctl.policy.registry import (
     DEFAULT_POLICY_CLASS,
@@ -48,6 +55,8 @@ MODEL_WEIGHTS = "model.safetensors"
 STATE_TENSORS = "state.safetensors"
 STATE_FILE = "state.json"
 LATEST_POINTER = "LATEST"
+#: the key of ``checkpoint.json`` holding the saved weights' kernel choices (layer → choice)
+POLICY_TUNING = "policy_tuning"
 #: files a published (evaluation-only) checkpoint keeps
 PUBLISHED_FILES: tuple[str, ...] = (CONFIG_FILE, POLICY_WEIGHTS, INFO_FILE)
 
@@ -328,7 +337,7 @@ def load_weights(module: Policy, weights: dict[str, torch.Tensor], path: Path) -
 
 def load_policy(checkpoint_dir: Path, device: str = "cpu") -> Policy:
     """The EMA policy of a checkpoint folder (of the class it names), in evaluation mode on
-    ``device``, its parameters frozen.
+    ``device``, its parameters frozen, its layers on the kernels the checkpoint records.
 
     Frozen as the trainer's EMA model is: PyTorch picks some inference kernels by whether a
     parameter requires grad, even under ``no_grad`` (seen on AMD EPYC: actions 7e-8 apart with
@@ -337,9 +346,26 @@ def load_policy(checkpoint_dir: Path, device: str = "cpu") -> Policy:
     """
     contents = read_checkpoint(Path(checkpoint_dir))
     policy = build_policy(contents.config, contents.normalizer)
+    apply_recorded_tuning(policy, contents.info, Path(checkpoint_dir) / INFO_FILE)
     load_weights(policy, contents.ema_weights, Path(checkpoint_dir) / POLICY_WEIGHTS)
     policy.requires_grad_(False)
     return policy.to(device).eval()
+
+
+def apply_recorded_tuning(policy: torch.nn.Module, info: dict[str, Any], path: Path) -> None:
+    """Set the kernel choices ``info`` (a ``checkpoint.json`` read from ``path``) records under
+    :data:`POLICY_TUNING`; none recorded: the layers' defaults stay."""
+    recorded = info.get(POLICY_TUNING)
+    if recorded is None:
+        return
+    if not isinstance(recorded, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in recorded.items()):
+        raise CheckpointError(f"{path}: '{POLICY_TUNING}' must map layer names to choices, "
+                              f"got {recorded!r}")
+    try:
+        tuning.apply(policy, recorded)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: '{POLICY_TUNING}': {exc}") from None
 
 
 def publish_checkpoint(source: Path, destination: Path) -> Path:

@@ -44,6 +44,7 @@ from cotrainctl.policy.config import SIM_DOMAIN, TARGET_DOMAIN
 from cotrainctl.policy.model import needs_slider_state, normalized_fields
 from cotrainctl.policy.registry import build_policy
 from cotrainctl.train.checkpoint import (
+    POLICY_TUNING,
     CheckpointContents,
     latest_checkpoint,
     read_checkpoint,
@@ -198,12 +199,12 @@ class Trainer:
         if init is not None:
             self.policy.load_state_dict(init.ema_weights)
         self.policy.to(self.device).train()
-        self.ema = EMA(self.policy, config.ema_power, config.ema_max_decay)
-        #: memory format / kernel per tunable layer of the trained policy. The EMA copy, the
-        #: evaluated one, keeps the defaults, so that a loaded checkpoint computes its numbers.
+        #: memory format / kernel per tunable layer of the trained policy and of its EMA copy
+        #: (made after the tuning), recorded in every checkpoint: a loaded policy applies them
         self.tuning: dict[str, str] = {}
         if config.tune and hasattr(self.policy, "tune"):
             self.tuning = self.policy.tune(config.batch_size)
+        self.ema = EMA(self.policy, config.ema_power, config.ema_max_decay)
         self.strategy = make_strategy(self.policy).to(self.device)
         self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.lr,
                                            betas=config.betas, weight_decay=config.weight_decay,
@@ -429,7 +430,7 @@ class Trainer:
         return {"step": self.step, "steps": self.config.steps, "code_version": code_version(),
                 "data": self.data_ids, "metrics": self.metrics.get(self.step, {}),
                 "trainer": self.config.to_dict(), "tuning": self.tuning,
-                "written_at": time.time()}
+                POLICY_TUNING: tuning.choices(self.ema.averaged), "written_at": time.time()}
 
     def save(self, *, milestone: bool) -> Path:
         """Write the resumable state at the current step and point LATEST at it."""
@@ -475,6 +476,7 @@ class Trainer:
         if state.get("tuning") and hasattr(self.policy, "tune"):
             self.tuning = dict(state["tuning"])  # compute with the kernels the run started with
             tuning.apply(self.policy, self.tuning)
+            tuning.apply(self.ema.averaged, self.tuning)
         self.policy.load_state_dict(contents.model_weights or {})
         self.ema.averaged.load_state_dict(contents.ema_weights)
         self.ema.step_count = int(state["ema_step"])
