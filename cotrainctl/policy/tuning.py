@@ -436,7 +436,7 @@ def tune(root: nn.Module, sample: Callable[[], Any], *, device: torch.device,
             shape = (min(shape[0], max_images), *shape[1:])
         key = (layer.signature(), shape, threads, str(device), backward)
         keyed.setdefault(key, (layer, shape, []))[2].append(name)
-    deadline = math.inf if budget_s is None else now() + budget_s
+    deadline = math.inf if budget_s is None or mode != "measure" else now() + budget_s
     measured: dict[str, str] = {}
     # the costliest shapes first: a budget spent goes where the choice matters most
     order = sorted(keyed, key=lambda k: -keyed[k][0].work(keyed[k][1]))

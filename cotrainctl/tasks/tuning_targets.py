@@ -107,7 +107,7 @@ def tune_target(target: TuningTarget, progress: Callable[[int, int], None] | Non
         device = resolve_device(target.device)
     except ValueError as error:
         return TuningResult(target, {}, 0.0, skipped=str(error))
-    policy = build_policy(target.config, _shape_only_normalizer(target.config))
+    policy = build_policy(target.config, shape_only_normalizer(target.config))
     if not hasattr(policy, "tune"):
         return TuningResult(target, {}, 0.0, skipped="its policy class has no tunable kernels")
     previous = torch.get_num_threads()
@@ -122,7 +122,7 @@ def tune_target(target: TuningTarget, progress: Callable[[int, int], None] | Non
         torch.set_num_threads(previous)
 
 
-def _shape_only_normalizer(config: Any) -> Any:
+def shape_only_normalizer(config: Any) -> Any:
     """A normalizer of the fields a policy reads, fitted on made-up values: the tuning needs
     the layer shapes only."""
     import numpy as np

@@ -27,9 +27,10 @@ class TrainerConfig:
         device: ``auto`` (CUDA if available), ``cpu`` or ``cuda``.
         bf16: bfloat16 autocast of the forward pass.
         compile: ``torch.compile`` the loss computation.
-        tune: measure, at start-up, the fastest memory format / convolution kernel per layer
-            shape of the policy (:mod:`cotrainctl.policy.tuning`; a few seconds, cached per
-            process); off, every layer keeps its default (NHWC vision stages, PyTorch's conv1d).
+        tune: pick, at start-up, the memory format / convolution kernel per layer shape of
+            the policy (:mod:`cotrainctl.policy.tuning`: measured, at most a few seconds, or
+            guessed, as ``$COTRAINCTL_TUNING`` says; cached per process and machine); off,
+            every layer keeps its default (NHWC vision stages, PyTorch's conv1d).
         ema_power: EMA warm-up power.
         ema_max_decay: EMA maximum decay.
         log_every: steps between ``train_loss`` metrics (mean over those steps).

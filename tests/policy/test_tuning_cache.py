@@ -17,8 +17,9 @@ def _model() -> nn.Module:
 
 
 def _run(model: nn.Module) -> dict[str, str]:
-    x = torch.randn(4, 64, 8)
-    return tuning.tune(model, lambda: model(x), device=torch.device("cpu"))
+    x = torch.randn(4, 64, 8)  # small: timed only with min_work=0
+    return tuning.tune(model, lambda: model(x), device=torch.device("cpu"), mode="measure",
+                       min_work=0)
 
 
 @pytest.fixture

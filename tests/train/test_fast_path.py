@@ -105,21 +105,21 @@ def test_tune_measures_each_shape_once(normalizer, micro_config, monkeypatch) ->
     timed: list[tuple] = []
     measure = tuning._time_options
 
-    def counting(layer, shape, device, backward):
+    def counting(layer, shape, device, backward, **options):
         timed.append((layer.signature(), shape))
-        return measure(layer, shape, device, backward)
+        return measure(layer, shape, device, backward, **options)
 
     monkeypatch.setattr(tuning, "_CACHE", {})
     monkeypatch.setattr(tuning, "_time_options", counting)
     first = DiffusionPolicy(micro_config(), normalizer)
-    chosen = first.tune(4)
+    chosen = first.tune(4, mode="measure", min_work=0, budget_s=None)  # every shape timed
     layers = dict(tuning.tunables(first))
     assert chosen.keys() == layers.keys() and len(chosen) > 10
     assert all(choice in layers[name].options for name, choice in chosen.items())
-    assert len(timed) == len(set(timed)) < len(chosen)  # the two cameras share their shapes
+    assert 0 < len(timed) == len(set(timed)) < len(chosen)  # the two cameras share shapes
     count = len(timed)
     second = DiffusionPolicy(micro_config(), normalizer)
-    assert second.tune(4) == chosen and len(timed) == count  # all from the cache
+    assert second.tune(4, mode="measure", min_work=0) == chosen and len(timed) == count  # cached
     with pytest.raises(ValueError, match="lacks: nowhere"):
         tuning.apply(second, {"nowhere": "gemm"})
     with pytest.raises(ValueError, match="must be one of native, gemm; got 'fast'"):
@@ -172,5 +172,8 @@ def test_losses_are_read_at_logging_and_the_choices_saved(tmp_path, micro_config
     assert result.final_loss == losses[-1]
     state = json.loads((tmp_path / "a" / "checkpoints" / str(STEPS) / "state.json").read_text())
     assert state["tuning"] == trainer.tuning
-    # the evaluated EMA copy keeps the default kernels (a loaded checkpoint computes alike)
-    assert set(tuning.choices(trainer.ema.averaged).values()) <= {"channels_last", "native"}
+    # the evaluated EMA copy computes with the same kernels, which its checkpoint records
+    assert tuning.choices(trainer.ema.averaged) == trainer.tuning
+    info = json.loads((tmp_path / "a" / "checkpoints" / str(STEPS) / "checkpoint.json")
+                      .read_text())
+    assert info["policy_tuning"] == trainer.tuning
