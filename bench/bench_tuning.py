@@ -102,10 +102,10 @@ def first_start(setup: Setup, *, before: bool = False, **options: object
             cond = policy.conditioning(embedding, code if code_dim else None)
             policy.denoising_loss(batch, cond, torch.Generator().manual_seed(0))
 
-        tuning.tune(policy, forward, device=torch.device("cpu"), **BEFORE)  # type: ignore[arg-type]
+        tuning.tune(policy, forward, device=torch.device("cpu"), mode="measure",
+                    **BEFORE)  # type: ignore[arg-type]
     else:
-        os.environ[tuning.MODE_ENV] = str(options.get("mode", "measure"))
-        policy.tune(setup.batch_size)
+        policy.tune(setup.batch_size, mode=options.get("mode", "measure"))
     return time.perf_counter() - start, policy
 
 
