@@ -61,7 +61,18 @@ def _tune_all(targets: list[TuningTarget]) -> list[TuningResult]:
     return results
 
 
-def _print(results: list[TuningResult], cache: Path) -> None:
+def _entries(cache: Path) -> int:
+    """How many choices the cache file holds (0 when absent or unreadable)."""
+    import json
+
+    try:
+        data = json.loads(cache.read_text())
+    except (OSError, ValueError):
+        return 0
+    return len(data) if isinstance(data, dict) else 0
+
+
+def _print(results: list[TuningResult], cache: Path, before: int) -> None:
     from rich.markup import escape
     from rich.table import Table
 
@@ -79,7 +90,13 @@ def _print(results: list[TuningResult], cache: Path) -> None:
         table.add_row(escape(result.target.label), str(len(result.choices)), summary,
                       f"{result.seconds:.1f}")
     out.print(table)
-    out.print(f"written to {escape(str(cache))}")
+    after = _entries(cache)
+    if after > before:
+        out.print(f"{after - before} measured choices written to {escape(str(cache))} "
+                  f"({after} in all)", soft_wrap=True)
+    else:
+        out.print(f"nothing new to write: {escape(str(cache))} holds {after} measured choices "
+                  "(shapes under the size worth timing take a fixed rule)", soft_wrap=True)
 
 
 def tune(
@@ -134,7 +151,8 @@ def tune(
     if not targets:
         raise UsageError("nothing to tune: the recipes train no policy whose shapes are known "
                          "before it runs")
-    _print(_tune_all(targets), cache)
+    before = _entries(cache)
+    _print(_tune_all(targets), cache, before)
 
 
 def register(app: typer.Typer) -> None:

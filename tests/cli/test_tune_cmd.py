@@ -48,8 +48,9 @@ def test_tune_writes_the_cache_a_training_then_reads(cache: Path, tmp_path: Path
     recipe.write_text(RECIPE)
     code, out, _ = cli(monkeypatch, capsys, "tune", "--recipe", str(recipe))
     assert code == 0, out
-    assert "tiny state U-Net 32/64/128, batch 64, 1 thread" in out and str(cache) in out
+    assert "tiny state U-Net 32/64/128, batch 64, 1 thread" in out
     saved = json.loads(cache.read_text())
+    assert f"{len(saved)} measured choices written to {cache}" in out
     assert saved and set(saved.values()) <= {"native", "gemm"}
     # every entry is for the thread count the training task asks for (one: a state policy)
     assert all(", 1, 'cpu', True)" in json.loads(key)[0] for key in saved)
