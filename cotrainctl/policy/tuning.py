@@ -422,6 +422,8 @@ def tune(root: nn.Module, sample: Callable[[], Any], *, device: torch.device,
         progress: called with (shapes done, shapes) after each distinct shape.
     """
     mode = tuning_mode() if mode is None else mode
+    if mode not in MODES:
+        raise ValueError(f"tuning mode must be one of {', '.join(MODES)}; got {mode!r}")
     layers = dict(tunables(root))
     if mode == "off":
         for layer in layers.values():

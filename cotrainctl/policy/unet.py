@@ -4,7 +4,8 @@ The U-Net runs over the action chunk's time axis. Every residual block is modula
 (per-channel scale and bias) computed from the diffusion-step embedding concatenated with the
 global conditioning (observation features, plus a domain code for one-hot/CFG cotraining).
 Its convolutions are :class:`~cotrainctl.policy.tuning.TunedConv1d` (PyTorch's kernel until
-:func:`cotrainctl.policy.tuning.tune` measures an im2col matrix product faster for a shape).
+:func:`cotrainctl.policy.tuning.tune` measures, or guesses, an im2col matrix product faster for
+a shape).
 """
 
 from __future__ import annotations

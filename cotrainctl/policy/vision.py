@@ -14,7 +14,7 @@ replaced by a spatial softmax that returns the expected (x, y) of learned keypoi
 
 The stem and each stage are :class:`~cotrainctl.policy.tuning.MemoryFormatted`: each runs in
 the memory format (NHWC or NCHW) that :func:`cotrainctl.policy.tuning.tune` measured fastest
-for its shape (NHWC until tuned). Crops index the whole batch at once.
+for its shape, or guessed (NHWC until tuned). Crops index the whole batch at once.
 """
 
 from __future__ import annotations

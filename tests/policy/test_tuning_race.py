@@ -165,6 +165,8 @@ def test_an_unknown_mode_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
         tuning.tuning_mode()
     monkeypatch.setenv(tuning.MODE_ENV, "")
     assert tuning.tuning_mode() == "measure"
+    with pytest.raises(ValueError, match="tuning mode must be one of measure, defaults, off"):
+        _tune(_model(), mode="fast")
 
 
 def test_the_disk_key_holds_the_cpu_torch_and_threads(fresh: Path, timed: list,  # type: ignore[type-arg]
