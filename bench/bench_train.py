@@ -122,7 +122,7 @@ def latency_rows(trainer: Trainer, one: dict[str, np.ndarray], reference: Callab
     EMA policy (what the offline metrics and rollouts call), then a copy tuned for batch 1."""
     ema = trainer.ema.averaged.eval()
     tuned = copy.deepcopy(ema)
-    tuned.tune(1, training=False)
+    tuned.tune(1, training=False, mode="measure", min_work=0, budget_s=None)  # every shape
     generator = torch.Generator()
     rows = []
     for what, policy in (("1 observation", ema), ("tuned for batch 1", tuned)):
