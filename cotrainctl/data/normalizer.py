@@ -1,13 +1,17 @@
-"""Min/max normalization of low-dimensional fields to [-1, 1], fitted over several datasets.
+"""Min/max normalization of low-dimensional fields to [-1, 1], fitted over several datasets or
+fixed by known bounds.
 
 The paper's code fits one normalizer over all training data (target and sim together), so both
-domains share one action and state scale. A field whose range is (almost) zero maps to 0.
+domains share one action and state scale (:meth:`Normalizer.fit`). :meth:`Normalizer.from_bounds`
+fixes the minimum and maximum instead (a scenario's workspace), so that the scale does not
+depend on the datasets at all. A field whose range is (almost) zero maps to 0; values outside
+the range extrapolate linearly.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,6 +67,27 @@ class Normalizer:
             if not lows[key]:
                 raise ValueError(f"normalizer: no frames to fit field '{key}'")
             stats[key] = FieldStats(np.min(lows[key], axis=0), np.max(highs[key], axis=0))
+        return cls(stats)
+
+    @classmethod
+    def from_bounds(cls, bounds: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+                    keys: Iterable[str]) -> Normalizer:
+        """The normalizer of fixed per-dimension bounds, field → ``(min, max)``, for ``keys``.
+
+        Raises:
+            ValueError: a key without bounds, or bounds whose min and max differ in length or
+                whose min exceeds the max.
+        """
+        stats = {}
+        for key in keys:
+            if key not in bounds:
+                raise ValueError(f"normalizer: no bounds for field '{key}' "
+                                 f"(bounds: {', '.join(sorted(bounds)) or 'none'})")
+            low, high = (np.asarray(v, dtype=np.float64) for v in bounds[key])
+            if low.shape != high.shape or np.any(low > high):
+                raise ValueError(f"normalizer: bounds of field '{key}' need min <= max of one "
+                                 f"length; got min {low.tolist()}, max {high.tolist()}")
+            stats[key] = FieldStats(low, high)
         return cls(stats)
 
     def _field(self, key: str) -> FieldStats:

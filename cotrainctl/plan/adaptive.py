@@ -12,7 +12,8 @@ training, evaluation and other axes). Per family and rung r (``AdaptiveSection.r
 The baselines α = 0 and α = 1 and the protected α (``sweep.adaptive.protect``; by default the
 natural α when the report fits power laws, whose points are the natural-α policies) are never
 ranked and always train to the end, so each is one plain ``train`` task — the full grid's task,
-with its id.
+with its id and its inputs (with ``train.normalizer: workspace`` a baseline gets only the
+dataset it samples, :meth:`PlanBuilder.train_inputs`).
 
 Per cell, the evaluation runs in rounds (``stop.rounds`` scaled to ``eval.trials``): round k
 is an ``eval`` task with ``upto`` = the round's cumulative trials, inputs ``policy`` (the
@@ -28,7 +29,7 @@ from typing import Any
 
 from cotrainctl.analysis.adaptive import BASELINES
 from cotrainctl.evaluate.pruning import round_boundaries
-from cotrainctl.plan.builder import Cell, PlanBuilder
+from cotrainctl.plan.builder import Cell, PlanBuilder, demos_label
 from cotrainctl.plan.spec import canonical_json
 from cotrainctl.recipe.grid import canonical_axis
 from cotrainctl.recipe.models import AdaptiveSection, CellConfig
@@ -89,8 +90,9 @@ class _Family:
         alpha = f"α={cell.alpha_label}" + (
             f"({cell.alpha_value:.3g})" if cell.alpha_label == "natural" else "")
         sim = cell.datasets.sim
-        return (f"train {cell.policy.strategy} {alpha} |D_T|={_demos(cell.datasets.target)} "
-                f"|D_S|={_demos(sim) if sim is not None else '-'} seed {cell.train.seed}")
+        demos = demos_label(self.builder.train_inputs(cell, self.inputs(cell)),
+                            _demos(cell.datasets.target), _demos(sim) if sim is not None else None)
+        return f"train {cell.policy.strategy} {alpha} {demos} seed {cell.train.seed}"
 
     def protected(self) -> list[float]:
         """The α that are not ranked: the baselines and ``sweep.adaptive.protect``."""
@@ -109,8 +111,9 @@ class _Family:
         protected = self.protected()
         for alpha in protected:
             cell = self.first[alpha]
-            last[alpha] = self.builder._add("train", self.builder.train_params(cell),
-                                            self.inputs(cell), self.label(cell))
+            last[alpha] = self.builder._add(
+                "train", self.builder.train_params(cell),
+                self.builder.train_inputs(cell, self.inputs(cell)), self.label(cell))
         ranked = [a for a in self.alphas if a not in protected]
         gate: str | None = None
         for r, stop_at in enumerate(rungs):

@@ -3,10 +3,14 @@
 Per cell: dataset shards (``datagen``; ``render`` of the unshifted shards when a dataset's
 shifts are appearance-only, :data:`VISUAL_SHIFTS`) or an ``import`` → a ``dataset`` view of
 the first N episodes → ``train`` → optional ``finetune`` → ``eval`` of each policy (→ analysis tasks).
-Every train task of a cell gets both the cell's target and sim datasets, even at α = 0 or 1:
-its normalizer is fitted on their union, so every α of a cell (and its finetunes) shares one
-action and state scale and the offline metrics compare across α (the paper's code does the
-same). The target-only baseline is therefore one task per (|D_T|, |D_S|).
+With ``train.normalizer: cell`` (the default) every train task of a cell gets both the cell's
+target and sim datasets, even at α = 0 or 1: its normalizer is fitted on their union, so every
+α of a cell (and its finetunes) shares one action and state scale and the offline metrics
+compare across α (the paper's code does the same). The target-only baseline is therefore one
+task per (|D_T|, |D_S|). With ``train.normalizer: workspace`` the normalizer's bounds are the
+workspace of the cell's scenarios (:func:`cotrainctl.sim.workspace.workspace_bounds`), a train
+param, and an α = 1 (α = 0) task gets only the target (sim) dataset and the test set: one
+target-only task per |D_T| and one sim-only task per |D_S| serve every cell.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from cotrainctl.plan.spec import TaskSpec, canonical_json
 from cotrainctl.policy.config import LOSS_WEIGHT_FIELDS, STRATEGIES
 from cotrainctl.recipe.grid import alpha_label, env_limit
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
-from cotrainctl.sim.scenario import canonical_shifts, split_visual
+from cotrainctl.sim.scenario import canonical_shifts, load_scenario, split_visual
+from cotrainctl.sim.workspace import Bounds, union_bounds, workspace_bounds
 from cotrainctl.tasks.base import TaskKind
 from cotrainctl.tasks.registry import kind_class, kind_version
 
@@ -138,6 +143,7 @@ class PlanBuilder:
         # cells share validated sections: params (and their JSON) are computed once per section
         self._params: dict[tuple[Any, ...], tuple[Any, dict[str, Any], str]] = {}
         self._shifts: dict[tuple[str, str], dict[str, Any]] = {}
+        self._bounds: dict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = {}
         self.max_tasks = max_tasks()
         self._at_cell: int | None = None  # the cell being planned, for the cap's message
 
@@ -282,6 +288,41 @@ class PlanBuilder:
         _, params, text = self._params[key]
         return params, text
 
+    def normalizer_bounds(self, cell: CellConfig) -> dict[str, Any] | None:
+        """``train.normalizer: workspace``: field → ``{"min", "max"}``, the union of the
+        workspace bounds of every scenario the cell's policy sees (its datasets' and its
+        evaluation's environments); None for the cell normalizer."""
+        if cell.train.normalizer != "workspace":
+            return None
+        key = (id(cell.datasets), id(cell.eval))
+        if key not in self._bounds:
+            self._bounds[key] = ((cell.datasets, cell.eval), self._workspace(cell))
+        return self._bounds[key][1]
+
+    def _workspace(self, cell: CellConfig) -> dict[str, Any]:
+        sources = [(spec.env, dict(spec.shifts)) for spec in (cell.datasets.target,
+                                                               cell.datasets.sim)
+                   if spec is not None]
+        if cell.eval is not None:
+            sources.append((cell.eval.env, dict(cell.eval.shifts)))
+        try:
+            parts: list[Bounds] = [workspace_bounds(load_scenario(env, self.shifts(env, shifts)))
+                                   for env, shifts in sources]
+        except UsageError as error:
+            raise UsageError(f"cell {cell.index}: train.normalizer: workspace: {error}") from None
+        return {key: {"min": list(low), "max": list(high)}
+                for key, (low, high) in union_bounds(parts).items()}
+
+    def train_inputs(self, cell: CellConfig, inputs: dict[str, str]) -> dict[str, str]:
+        """The inputs of a cell's train task: every dataset of the cell for the cell
+        normalizer (it is fitted on their union); with the workspace normalizer an α = 1 task
+        does without the sim dataset and an α = 0 task without the target dataset, so that it
+        does not depend on the other's size."""
+        unused = None
+        if cell.train.normalizer == "workspace":
+            unused = {1.0: "sim", 0.0: "target"}.get(float(cell.alpha_value))
+        return {role: task for role, task in inputs.items() if role != unused}
+
     def train_params(self, cell: CellConfig) -> dict[str, Any]:
         """The ``train`` params of a cell, from the train kind's params model. Every train task
         names the strategy knobs (``cfg_drop_prob`` and the λ fields); those its strategy does
@@ -316,7 +357,9 @@ class PlanBuilder:
             **policy.vision_overrides(),  # only when set, as above
             "policy_class": policy.policy_class,  # named only when not the default, diffusion
             "log_every": train.log_every,  # named only when not the default, 50
-        }, when_set=("policy_class", "log_every"), what=f"cell {cell.index}: train")
+            "normalizer_bounds": self.normalizer_bounds(cell),  # named only with workspace
+        }, when_set=("policy_class", "log_every", "normalizer_bounds"),
+            what=f"cell {cell.index}: train")
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
         """The ``eval`` params of a cell, from the eval kind's params model."""
@@ -350,7 +393,7 @@ class PlanBuilder:
         roles: dict[str, str] = {}
         images = cell.policy.observations == "pixels"
         inputs: dict[str, str] = {"test": self.test_set(cell, image_size)}
-        # both datasets whatever α: the cell's normalizer is fitted on their union
+        # both datasets whatever α; train_inputs keeps those a train task needs
         inputs["target"] = self.dataset(
             target_spec, n_target, target_spec.image_size or image_size, "target", images
         )
@@ -365,14 +408,17 @@ class PlanBuilder:
         label = f"α={cell.alpha_label}" + (
             f"({cell.alpha_value:.3g})" if cell.alpha_label == "natural" else ""
         )
+        train_inputs = self.train_inputs(cell, inputs)
         train_label = (
-            f"train {cell.policy.strategy} {label} |D_T|="
-            f"{n_target} |D_S|={n_sim if sim_spec is not None else '-'} seed {cell.train.seed}"
+            f"train {cell.policy.strategy} {label} "
+            f"{demos_label(train_inputs, n_target, n_sim)} seed {cell.train.seed}"
         )
+        bounds = self.normalizer_bounds(cell)
         train_params, train_json = self._cached(
-            (id(cell.policy), id(cell.train), cell.alpha_value), (cell.policy, cell.train),
-            lambda: self.train_params(cell))
-        roles["train"] = self._add("train", train_params, inputs, train_label, train_json)
+            (id(cell.policy), id(cell.train), cell.alpha_value,
+             None if bounds is None else canonical_json(bounds)),
+            (cell.policy, cell.train), lambda: self.train_params(cell))
+        roles["train"] = self._add("train", train_params, train_inputs, train_label, train_json)
         ev = cell.eval
         eval_params, eval_json = (None, "") if ev is None else self._cached(
             (id(ev), id(cell.policy), image_size), (ev, cell.policy),
@@ -466,10 +512,11 @@ class PlanBuilder:
         for baseline, alpha in (("alpha0", 0.0), ("alpha1", 1.0)):
             grid = replace(cell, alpha_label=alpha_label(alpha), alpha_value=alpha,
                            alpha_search=None)
-            label = (f"train {cell.policy.strategy} α={grid.alpha_label} {cells} "
-                     f"seed {cell.train.seed}")
+            baseline_inputs = self.train_inputs(grid, inputs)
+            label = (f"train {cell.policy.strategy} α={grid.alpha_label} "
+                     f"{demos_label(baseline_inputs, n_target, n_sim)} seed {cell.train.seed}")
             roles[f"{baseline}_train"] = trial_inputs[f"policy_{baseline}"] = self._add(
-                "train", self.train_params(grid), inputs, label)
+                "train", self.train_params(grid), baseline_inputs, label)
             roles[f"{baseline}_eval"] = trial_inputs[f"eval_{baseline}"] = self._add(
                 "eval", eval_params, {"policy": roles[f"{baseline}_train"]},
                 f"eval {eval_params['env']} ← {label}")
@@ -543,6 +590,13 @@ class PlanBuilder:
                 {"policy": roles["train"], **data},
                 f"knn ← {self.tasks[roles['train']].label}",
             )
+
+
+def demos_label(inputs: dict[str, str], n_target: int | None, n_sim: int | None) -> str:
+    """``|D_T|=… |D_S|=…`` of a train task's label: ``-`` for a dataset it does not get."""
+    target = n_target if "target" in inputs else "-"
+    sim = n_sim if "sim" in inputs else "-"
+    return f"|D_T|={target} |D_S|={sim}"
 
 
 def _extra_label(extra: ExtraTask, tasks: dict[str, TaskSpec], inputs: dict[str, str]) -> str:

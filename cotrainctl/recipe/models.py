@@ -294,6 +294,12 @@ class TrainSection(Strict):
                                        "trackers; also used by finetuning. Any other value "
                                        "than 50 is part of the training task ids.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
+    normalizer: Literal["cell", "workspace"] = Field(
+        "cell", description="cell: min/max fitted on the cell's target and sim data (every α "
+                            "of a cell trains on both); workspace: fixed by the table and "
+                            "angle range of the datasets' scenarios, the same for every cell, "
+                            "so one α = 1 policy per |D_T| and one α = 0 policy per |D_S| "
+                            "serve every cell. workspace is part of the training task ids.")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"
     bf16: bool = False
@@ -425,8 +431,9 @@ class AdaptiveSection(Strict):
     margin: float = Field(2.0, gt=0, le=MAX_FACTOR, allow_inf_nan=False,
                           description="Standard errors of the can_be_best rule.")
     signal: Literal["action_mse", "test_loss"] = Field(
-        "action_mse", description="Rank signal (lower is better) on the cell's shared "
-                                  "normalizer and test windows; α = 0 and 1 are always kept.")
+        "action_mse", description="Rank signal (lower is better) on the cell's test windows "
+                                  "(action_mse in m², test_loss on the normalizer every α of "
+                                  "the cell shares); α = 0 and 1 are always kept.")
     stop: AdaptiveStop | None = Field(
         default_factory=AdaptiveStop, description="Bayesian stopping of evaluations per cell; "
                                                   "null evaluates every α with every trial.")

@@ -3,9 +3,11 @@
 ``train`` cotrains a policy on a target and a sim dataset mixed with probability α (α is
 already resolved by the planner; ``natural`` becomes |D_T| / (|D_T| + |D_S|)). Inputs by role:
 ``target``, ``sim`` (absent in a target-only study) and ``test`` (the held-out target test
-dataset). Both training datasets are given whatever α is: the normalizer is fitted on their
-union (one normalizer per cell), and at α = 0 or 1 the unused one contributes only its
-low-dimensional fields to that fit. ``finetune`` continues a ``train`` task's latest EMA weights on
+dataset). The normalizer is either fitted on the union of the training datasets given (one
+normalizer per cell: the planner gives both whatever α is, and at α = 0 or 1 the unused one
+contributes only its low-dimensional fields to that fit), or, with ``normalizer_bounds``, fixed
+by those bounds (a scenario's workspace: the same for every cell, so an α = 0 or 1 task needs
+only the dataset it samples). ``finetune`` continues a ``train`` task's latest EMA weights on
 the target data only (the planner passes the parent's lr × 0.1).
 
 Both checkpoint into the workdir and resume from it. When done, the output folder holds::
@@ -58,6 +60,23 @@ _STATE_STEP_SECONDS: dict[str, tuple[float, float]] = {
 }
 
 
+class FieldBounds(TaskParams):
+    """The fixed minimum and maximum of one normalized field, per dimension."""
+
+    min: tuple[Annotated[float, Field(allow_inf_nan=False)], ...] = Field(min_length=1,
+                                                                          max_length=64)
+    max: tuple[Annotated[float, Field(allow_inf_nan=False)], ...] = Field(min_length=1,
+                                                                          max_length=64)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> FieldBounds:
+        if len(self.min) != len(self.max) or any(
+                low > high for low, high in zip(self.min, self.max, strict=True)):
+            raise ValueError(f"bounds need min <= max of one length; got min {list(self.min)}, "
+                             f"max {list(self.max)}")
+        return self
+
+
 class TrainParams(TaskParams):
     """Params of one cotraining run (one cell of a sweep, one seed)."""
 
@@ -104,6 +123,9 @@ class TrainParams(TaskParams):
     #: steps between ``train_loss`` points (the mean over those steps) in the store and the
     #: trackers; planned only when not 50, so other tasks keep their ids
     log_every: int = Field(default=50, gt=0, le=10_000_000)
+    #: field → fixed bounds of the normalizer (``train.normalizer: workspace``); None fits it
+    #: on the training datasets given. Planned only when set, so other tasks keep their ids
+    normalizer_bounds: dict[str, FieldBounds] | None = Field(default=None, max_length=16)
 
     @field_validator("strategy")
     @classmethod
@@ -191,7 +213,8 @@ def _load_windows(ctx: TaskContext, role: str, keys: list[str]) -> Any:
 
 
 def _load_training_data(ctx: TaskContext, roles: list[str], policy_config: Any) -> Any:
-    """Test, target and sim windows; a dataset α does not sample only joins the normalizer."""
+    """Test, target and sim windows; a dataset α does not sample only joins the normalizer
+    (the planner gives none with fixed normalizer bounds)."""
     from cotrainctl.policy.model import normalized_fields
     from cotrainctl.train.trainer import TrainData, data_keys
 
@@ -204,6 +227,21 @@ def _load_training_data(ctx: TaskContext, roles: list[str], policy_config: Any) 
             fields = list(normalized_fields(policy_config))
             data.normalizer_only.append(_load_windows(ctx, role, fields))
     return data
+
+
+def fixed_normalizer(bounds: Mapping[str, FieldBounds] | None, policy_config: Any) -> Any:
+    """The normalizer of fixed ``bounds`` over the fields the policy normalizes; None without
+    bounds (the trainer then fits one on its datasets)."""
+    if bounds is None:
+        return None
+    from cotrainctl.data.normalizer import Normalizer
+    from cotrainctl.policy.model import normalized_fields
+
+    try:
+        return Normalizer.from_bounds({key: (b.min, b.max) for key, b in bounds.items()},
+                                      normalized_fields(policy_config))
+    except ValueError as error:
+        raise TaskError(f"normalizer_bounds: {error}") from None
 
 
 def _image_size(ctx: TaskContext, roles: list[str]) -> int:
@@ -442,6 +480,7 @@ class TrainTask(TaskKind):
             data_ids=data_ids,
             on_progress=_progress_reporter(ctx),
             on_metric=ctx.metric,
+            normalizer=fixed_normalizer(p.normalizer_bounds, policy_config),
         )
         trainer.tracker = _open_tracker(ctx, p, {
             "alpha": p.alpha, "target_demos": _demos(ctx, "target"),

@@ -95,7 +95,7 @@ class TrainData:
 
     ``normalizer_only`` holds datasets of the cell that α does not sample (the sim data of an
     α = 1 policy, the target data of an α = 0 one): they join the normalizer's fit only, so
-    every α of a cell shares one normalizer.
+    every α of a cell shares one normalizer (none are needed with a fixed normalizer).
     """
 
     test: WindowData
@@ -165,6 +165,8 @@ class Trainer:
             metrics (``test_loss``, ``action_mse``) at each checkpoint.
         init_from: a checkpoint folder whose EMA weights and normalizer start the run
             (finetuning); its policy config is used instead of ``policy_config``.
+        normalizer: a fixed normalizer (a scenario's workspace bounds) instead of one fitted
+            on the training datasets; ignored with ``init_from``.
         tracker: an experiment tracker, already started (:mod:`cotrainctl.train.trackers`):
             gets the training scalars every ``log_every`` steps and the offline metrics at
             each checkpoint; starting and finishing it is the caller's.
@@ -174,7 +176,7 @@ class Trainer:
                  workdir: Path, *, data_ids: dict[str, str] | None = None,
                  on_progress: ProgressCallback | None = None,
                  on_metric: MetricCallback | None = None, init_from: Path | None = None,
-                 tracker: Tracker | None = None) -> None:
+                 tracker: Tracker | None = None, normalizer: Normalizer | None = None) -> None:
         self.config = config.validate()
         self.data = data
         self.root = Path(workdir) / "checkpoints"
@@ -191,7 +193,8 @@ class Trainer:
         init = read_checkpoint(init_from) if init_from is not None else None
         self.policy_config = (init.config if init else policy_config).validate()
         self._check_images(self.policy_config)
-        self.normalizer = init.normalizer if init else self._fit_normalizer()
+        self.normalizer = (init.normalizer if init is not None
+                           else normalizer if normalizer is not None else self._fit_normalizer())
         self._build_samplers()
         torch.manual_seed(config.seed)
         self.policy = build_policy(self.policy_config, self.normalizer)  # its registered class
@@ -535,7 +538,8 @@ def offline_metrics(losses: torch.Tensor, errors: torch.Tensor, still: torch.Ten
                     ) -> dict[str, float]:
     """Means over the test windows with their standard errors, and the stand-still baseline.
 
-    ``test_loss`` (ε-MSE, normalized units shared by every α of a cell), ``action_mse`` (m²,
+    ``test_loss`` (ε-MSE in the policy's normalized units: shared by every α of a cell, and
+    by every policy with the workspace normalizer), ``action_mse`` (m²,
     whole chunk) and ``stand_still_mse`` (the same error for a pusher that does not move);
     ``*_se`` is the standard error of the mean over the windows (what a bootstrap over test
     windows estimates). The windows and the noise are the same for every policy of a cell.
