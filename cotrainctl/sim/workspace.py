@@ -2,11 +2,13 @@
 
 Every pose an episode records lies on the scenario's table: the slider's centre (an episode
 whose slider leaves the table ends as a failure, and only successful demos are kept), the goal,
-and the pusher, which pushes the slider from beside it and starts and ends at home. Angles are
-wrapped to (−π, π]. :func:`workspace_bounds` gives these bounds per field, in the layout the
-environment records (``state`` = pusher x, y, 0; ``target`` = goal x, y, θ; ``action`` = next
-pusher x, y; ``slider_state`` = slider x, y, θ), so that a normalizer fixed by them is the same
-for every dataset of the scenario, whatever its size.
+and the pusher, which pushes the slider from beside it and starts and ends at home. Angles get
+[−π, π]: the goal's and the initial slider's lie in it (the pusher's recorded angle is always 0);
+the slider's angle is not wrapped as it turns and may pass ±π, but policies observe it as
+(cos θ, sin θ) and normalize only its x, y. :func:`workspace_bounds` gives these bounds per
+field, in the layout the environment records (``state`` = pusher x, y, 0; ``target`` = goal x,
+y, θ; ``action`` = next pusher x, y; ``slider_state`` = slider x, y, θ), so that a normalizer
+fixed by them is the same for every dataset of the scenario, whatever its size.
 """
 
 from __future__ import annotations

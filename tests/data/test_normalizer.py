@@ -43,3 +43,23 @@ def test_json_round_trip(tmp_path) -> None:
 def test_missing_field_is_named() -> None:
     with pytest.raises(ValueError, match="source 1 has no field 'target'"):
         Normalizer.fit([{"target": np.zeros((2, 3))}, {"action": np.zeros((2, 2))}], ["target"])
+
+
+def test_from_bounds_fixes_the_range_whatever_the_data() -> None:
+    norm = Normalizer.from_bounds({"action": ((0.0, -1.0), (2.0, 1.0)), "state": ((0,), (1,))},
+                                  ["action"])
+    assert list(norm.stats) == ["action"]
+    np.testing.assert_allclose(norm.normalize("action", np.array([[0.0, -1.0], [2.0, 1.0],
+                                                                  [1.0, 0.5], [3.0, 2.0]])),  # extrapolates
+                               [[-1.0, -1.0], [1.0, 1.0], [0.0, 0.5], [2.0, 2.0]])
+    again = Normalizer.from_dict(json.loads(json.dumps(norm.to_dict())))
+    assert again.to_dict() == norm.to_dict()
+
+
+def test_from_bounds_refuses_missing_or_unordered_bounds() -> None:
+    with pytest.raises(ValueError, match="no bounds for field 'target'"):
+        Normalizer.from_bounds({"action": ((0.0,), (1.0,))}, ["action", "target"])
+    with pytest.raises(ValueError, match="min <= max"):
+        Normalizer.from_bounds({"action": ((1.0, 0.0), (0.0, 1.0))}, ["action"])
+    with pytest.raises(ValueError, match="min <= max"):
+        Normalizer.from_bounds({"action": ((0.0,), (1.0, 2.0))}, ["action"])

@@ -158,3 +158,70 @@ def test_every_alpha_of_a_cell_shares_one_normalizer(tmp_path, inputs) -> None:
     target_only = Normalizer.fit([arrays("target")], ["state", "target", "action"]).to_dict()
     both = Normalizer.fit([arrays("target"), arrays("sim")], ["state", "target", "action"])
     assert stats[1.0] == both.to_dict() != target_only
+
+
+def _workspace_bounds() -> dict:
+    from cotrainctl.sim.scenario import load_scenario
+    from cotrainctl.sim.workspace import workspace_bounds
+
+    return {key: {"min": list(low), "max": list(high)}
+            for key, (low, high) in workspace_bounds(load_scenario("target")).items()}
+
+
+def test_a_workspace_normalized_baseline_trains_on_its_dataset_alone(tmp_path, inputs) -> None:
+    """α = 1 with only the target and test sets: the checkpoint's normalizer is the workspace
+    one, and evaluation in the target scenario loads and rolls out that policy."""
+    bounds = _workspace_bounds()
+    params = {**PARAMS, "alpha": 1.0, "steps": 2, "checkpoints": 1, "normalizer_bounds": bounds}
+    own = {role: inputs[role] for role in ("target", "test")}
+    out = run_inline("train", params, tmp_path, task_id="ws1", inputs=own)
+    assert json.loads((out / "policy.json").read_text())["data"] == {"target": "target-id",
+                                                                    "test": "test-id"}
+    normalizer = read_checkpoint(out / "checkpoints" / "latest").normalizer.to_dict()
+    assert normalizer == {key: bounds[key] for key in ("state", "target", "action")}
+    policy = load_policy(out / "checkpoints" / "latest")
+    assert policy.normalizer.to_dict() == normalizer
+    rng = np.random.default_rng(1)
+    obs = {"state": rng.uniform(0.4, 0.7, (3, 2, 3)).astype(np.float32),
+           "target": np.tile(np.float32([0.587, -0.0355, 0.0]), (3, 2, 1)),
+           "overhead_camera": rng.integers(0, 255, (3, 2, IMAGE, IMAGE, 3), dtype=np.uint8),
+           "wrist_camera": rng.integers(0, 255, (3, 2, IMAGE, IMAGE, 3), dtype=np.uint8)}
+    actions = policy.predict_action(obs)
+    # denoised samples are clipped to [-1, 1]: the actions stay on the table
+    low, high = np.asarray(bounds["action"]["min"]), np.asarray(bounds["action"]["max"])
+    assert actions.shape == (3, 16, 2)
+    assert np.all(actions >= low - 1e-5) and np.all(actions <= high + 1e-5)
+    evaluation = run_inline("eval", {"env": "target", "trials": 1, "time_limit_s": 1.0,
+                                     "image_size": IMAGE, "prune": "none", "seed": 3,
+                                     "checkpoints": "latest"},
+                            tmp_path, task_id="ws1-eval",
+                            inputs={"policy": input_ref("train", "ws1", out)})
+    rows = (evaluation / "trials.jsonl").read_text().splitlines()
+    assert len(rows) == 1 and json.loads(rows[0])["duration_s"] <= 1.0 + 1e-9
+
+
+def test_workspace_sim_only_needs_no_target_data_and_shares_the_normalizer(tmp_path,
+                                                                           inputs) -> None:
+    bounds = _workspace_bounds()
+    params = {**PARAMS, "steps": 2, "checkpoints": 1, "normalizer_bounds": bounds}
+    stats = []
+    for alpha, roles in ((0.0, ("sim", "test")), (0.5, ("target", "sim", "test"))):
+        out = run_inline("train", {**params, "alpha": alpha}, tmp_path, task_id=f"ws{alpha}",
+                         inputs={role: inputs[role] for role in roles})
+        stats.append(read_checkpoint(out / "checkpoints" / "latest").normalizer.to_dict())
+    assert stats[0] == stats[1] == {key: bounds[key] for key in ("state", "target", "action")}
+
+
+def test_normalizer_bounds_are_validated() -> None:
+    with pytest.raises(ValueError, match="min <= max"):
+        TrainParams(**{**PARAMS, "normalizer_bounds": {"action": {"min": [1, 0], "max": [0, 1]}}})
+    with pytest.raises(ValueError, match="min <= max"):
+        TrainParams(**{**PARAMS, "normalizer_bounds": {"action": {"min": [0], "max": [0, 1]}}})
+
+
+def test_bounds_missing_a_normalized_field_are_a_task_error(tmp_path, inputs) -> None:
+    params = {**PARAMS, "alpha": 1.0, "steps": 2, "checkpoints": 1,
+              "normalizer_bounds": {"action": {"min": [0, 0], "max": [1, 1]}}}
+    with pytest.raises(TaskError, match="no bounds for field 'state'"):
+        run_inline("train", params, tmp_path, task_id="ws-bad",
+                   inputs={role: inputs[role] for role in ("target", "test")})

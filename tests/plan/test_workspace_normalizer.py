@@ -1,0 +1,136 @@
+"""``train.normalizer: workspace``: α = 1 and α = 0 trainings get only the dataset they sample
+and fixed normalizer bounds, so one serves every cell of its |D_T| (|D_S|)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from cotrainctl.errors import UsageError
+from cotrainctl.plan.builder import Plan, build_plan
+from cotrainctl.recipe.grid import expand
+from cotrainctl.recipe.loader import load_recipe, load_recipe_text
+from cotrainctl.sim.scenario import load_scenario
+from cotrainctl.sim.workspace import workspace_bounds
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+WORKSPACE = ["train.normalizer=workspace"]
+GRID = """\
+name: ws
+policy: {preset: tiny, observations: state}
+train: {steps: 10, batch_size: 4}
+finetune: {steps: 5}
+datasets:
+  target: {env: target, demos: [2, 4], shard_size: 4}
+  sim: {env: sim, demos: [10, 20], shard_size: 10}
+  test: {demos: 2}
+sweep:
+  alpha: [0, natural, 1]
+eval: {trials: 2}
+"""
+
+
+def _plan(recipe: Path | str, overrides: list[str] | None = None) -> Plan:
+    loaded = (load_recipe(recipe, overrides) if isinstance(recipe, Path)
+              else load_recipe_text(recipe, "ws.yaml", overrides))
+    return build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+
+
+def _trainings(plan: Plan) -> int:
+    return sum(1 for spec in plan.tasks.values() if spec.kind == "train")
+
+
+def _baseline_ids(plan: Plan, alpha: float, size: str) -> dict[tuple[int, int], set[str]]:
+    """Per (``size``, seed): the train task ids of the cells at ``alpha``."""
+    found: dict[tuple[int, int], set[str]] = defaultdict(set)
+    for cell in plan.cells:
+        if cell.coords["alpha"] == alpha:
+            found[(cell.coords[size], cell.coords["seed"])].add(cell.tasks["train"])
+    return found
+
+
+def test_the_sim_sim_grid_plans_fewer_trainings() -> None:
+    path = RECIPES / "paper" / "sim_sim_scaling.yaml"
+    cell, workspace = _plan(path), _plan(path, WORKSPACE)
+    print(f"sim_sim_scaling trainings: cell normalizer {_trainings(cell)}, "
+          f"workspace normalizer {_trainings(workspace)}")
+    assert len(cell.cells) == len(workspace.cells) == 105
+    # 15 + 2 target-only and 15 sim-only trainings become 5 (one per |D_T|) and 5 (per |D_S|)
+    assert (_trainings(cell), _trainings(workspace)) == (105, 83)
+    evals = [sum(1 for s in p.tasks.values() if s.kind == "eval") for p in (cell, workspace)]
+    assert evals == [105, 83]
+
+
+def test_alpha_1_is_shared_across_sim_sizes_and_alpha_0_across_target_sizes() -> None:
+    plan = _plan(GRID, WORKSPACE)
+    target_only = _baseline_ids(plan, 1.0, "sim_demos")
+    sim_only = _baseline_ids(plan, 0.0, "target_demos")
+    by_target = _baseline_ids(plan, 1.0, "target_demos")
+    by_sim = _baseline_ids(plan, 0.0, "sim_demos")
+    # one task per |D_T| (α = 1) and one per |D_S| (α = 0), each serving both cells of its row
+    assert all(len(ids) == 1 for ids in (*by_target.values(), *by_sim.values()))
+    assert len({i for ids in by_target.values() for i in ids}) == 2
+    assert all(len(ids) == 2 for ids in (*target_only.values(), *sim_only.values()))
+    for ids, kept, dropped in ((by_target, "target", "sim"), (by_sim, "sim", "target")):
+        for task in {i for group in ids.values() for i in group}:
+            spec = plan.tasks[task]
+            assert set(spec.inputs) == {kept, "test"} and dropped not in spec.inputs
+            assert f"|D_{'S' if dropped == 'sim' else 'T'}|=-" in spec.label
+    # cotrained tasks still get both datasets, with the same bounds
+    bounds = {key: {"min": list(low), "max": list(high)}
+              for key, (low, high) in workspace_bounds(load_scenario("target")).items()}
+    for spec in plan.tasks.values():
+        if spec.kind == "train":
+            assert spec.params["normalizer_bounds"] == bounds
+            if 0 < spec.params["alpha"] < 1:
+                assert set(spec.inputs) == {"target", "sim", "test"}
+    assert _trainings(plan) == 2 + 2 + 4  # α = 1 per |D_T|, α = 0 per |D_S|, natural per cell
+
+
+def test_the_cell_normalizer_keeps_both_datasets_and_names_no_bounds() -> None:
+    plan = _plan(GRID)
+    specs = [s for s in plan.tasks.values() if s.kind == "train"]
+    assert len(specs) == 12
+    assert all(set(s.inputs) == {"target", "sim", "test"} and "normalizer_bounds" not in s.params
+               for s in specs)
+
+
+def test_sim_only_finetunes_stay_per_cell() -> None:
+    """The shared α = 0 policy is finetuned on each cell's own target data."""
+    plan = _plan(GRID, WORKSPACE)
+    finetunes = [plan.tasks[c.tasks["finetune"]] for c in plan.cells
+                 if c.coords["alpha"] == 0.0]
+    assert len(finetunes) == 4 and len({f.id for f in finetunes}) == 4
+    assert len({f.inputs["parent"] for f in finetunes}) == 2
+
+
+def test_adaptive_baselines_are_shared_and_are_the_full_grids() -> None:
+    adaptive = _plan(RECIPES / "quickstart_adaptive.yaml", WORKSPACE)
+    full = _plan(RECIPES / "quickstart_adaptive_full.yaml", WORKSPACE)
+    for plan in (adaptive, full):
+        by_target = _baseline_ids(plan, 1.0, "target_demos")
+        cells = sum(1 for c in plan.cells if c.coords["alpha"] == 1.0)
+        assert cells > 1 and by_target and all(len(ids) == 1 for ids in by_target.values())
+    shared = {i for ids in _baseline_ids(adaptive, 1.0, "target_demos").values() for i in ids}
+    assert shared <= set(full.tasks)
+    for task in shared:
+        assert set(adaptive.tasks[task].inputs) == {"target", "test"}
+
+
+def test_alpha_search_baselines_get_only_their_dataset() -> None:
+    text = GRID.replace("alpha: [0, natural, 1]", "alpha: {search: optuna, trials: 2}")
+    plan = _plan(text, WORKSPACE)
+    roles = [c.tasks for c in plan.cells]
+    assert {set(plan.tasks[r["alpha1_train"]].inputs) == {"target", "test"} for r in roles} \
+        == {True}
+    assert {set(plan.tasks[r["alpha0_train"]].inputs) == {"sim", "test"} for r in roles} \
+        == {True}
+    assert len({r["alpha1_train"] for r in roles}) == 2  # one per |D_T| of the 4 cells
+
+
+def test_an_unknown_scenario_is_a_usage_error_naming_the_normalizer() -> None:
+    text = GRID.replace("target: {env: target,", "target: {env: nowhere,")
+    with pytest.raises(UsageError, match="nowhere"):
+        _plan(text, WORKSPACE)
