@@ -134,3 +134,15 @@ def test_an_unknown_scenario_is_a_usage_error_naming_the_normalizer() -> None:
     text = GRID.replace("target: {env: target,", "target: {env: nowhere,")
     with pytest.raises(UsageError, match="nowhere"):
         _plan(text, WORKSPACE)
+
+
+@pytest.mark.parametrize(("twin", "original"), [
+    ("quickstart_workspace.yaml", "quickstart.yaml"),
+    ("checks/state_learning_workspace.yaml", "checks/state_learning.yaml")])
+def test_the_workspace_twins_reuse_their_originals_datasets(twin: str, original: str) -> None:
+    """Run beside the original in one store, a twin trains and evaluates only."""
+    new, old = _plan(RECIPES / twin), _plan(RECIPES / original)
+    data = {"datagen", "render", "dataset"}
+    assert ({i for i, s in new.tasks.items() if s.kind in data}
+            == {i for i, s in old.tasks.items() if s.kind in data})
+    assert not {i for i, s in new.tasks.items() if s.kind == "train"} & set(old.tasks)

@@ -18,6 +18,9 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
     # 1 |D_T| × 3 |D_S| × 3 α, one training each (every α of a cell normalizes over both
     # datasets); 4 sim shards (400 / 100) + 1 target shard + 2 test shards; 5 views
     "quickstart.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
+    # the quickstart with the workspace normalizer: α = 1 once (it needs no sim data), the
+    # cotrained α per cell; the quickstart's datasets
+    "quickstart_workspace.yaml": (9, {"train": 7, "eval": 7, "dataset": 5, "datagen": 7}),
     # the quickstart with ACT; ACT beside diffusion (class as a sweep axis) at α ∈ {0.5, 1}
     "quickstart_act.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
     "quickstart_act_vs_diffusion.yaml": (4, {"train": 4, "eval": 4, "dataset": 3,
@@ -40,6 +43,8 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
                                            "datagen": 7}),
     # one target-only policy on sim planner demos (4 shards + 1 test shard), evaluated in sim
     "checks/state_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
+    "checks/state_learning_workspace.yaml": (1, {"train": 1, "eval": 1, "dataset": 2,
+                                                 "datagen": 5}),
     "checks/pixel_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
     "checks/pixel_ablation.yaml": (5, {"train": 5, "eval": 5, "dataset": 2, "datagen": 5}),
     # 3 |D_T| × 5 |D_S| × 6 α + 13 cells with α = 0.1 = 103 cells, one training each (the
