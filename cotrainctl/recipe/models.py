@@ -297,7 +297,8 @@ class TrainSection(Strict):
     normalizer: Literal["cell", "workspace"] = Field(
         "cell", description="cell: min/max fitted on the cell's target and sim data (every α "
                             "of a cell trains on both); workspace: fixed by the table and "
-                            "angle range of the datasets' scenarios, the same for every cell, "
+                            "angle range of the scenarios of the cell's datasets and "
+                            "evaluation, the same for every cell, "
                             "so one α = 1 policy per |D_T| and one α = 0 policy per |D_S| "
                             "serve every cell. workspace is part of the training task ids.")
     seed: int = Field(0, ge=0, le=MAX_SEED)
