@@ -80,7 +80,7 @@ def test_unknown_axis(tmp_path: Path) -> None:
     found = problems(tmp_path, BASE + "  train.stepz: [1, 2]\n")
     assert found == [f"{tmp_path / 'r.yaml'}:8: sweep.train.stepz: 'stepz' is not a field of "
                      "'train' (fields: alpha, batch_size, bf16, checkpoints, compile, device, "
-                     "log_every, lr, seed, steps, warmup_steps, weight_decay)"]
+                     "log_every, lr, normalizer, seed, steps, warmup_steps, weight_decay)"]
 
 
 def test_zip_lengths_must_match(tmp_path: Path) -> None:
