@@ -132,7 +132,7 @@ def test_alpha_search_baselines_get_only_their_dataset() -> None:
 
 def test_an_unknown_scenario_is_a_usage_error_naming_the_normalizer() -> None:
     text = GRID.replace("target: {env: target,", "target: {env: nowhere,")
-    with pytest.raises(UsageError, match="nowhere"):
+    with pytest.raises(UsageError, match="train.normalizer: workspace: unknown scenario 'nowhere'"):
         _plan(text, WORKSPACE)
 
 
