@@ -25,10 +25,11 @@ kind's prior seconds per step (paper preset, CUDA, batch 128) and 30 s per rende
 200 trials per policy. Plans: the full grid; today's adaptive rules (rungs 1/9 and 1/3,
 eta 1.5, natural α protected, Bayesian stopping at 0.02 in rounds 50/50/100, the best to the
 cap); the sequential stopping rule instead (``stop.rule: sequential``, error 0.05 in eight
-equal rounds); each also with **shared baselines** (α = 1 trained and evaluated once per |D_T|,
-α = 0 once per |D_S|: a shared policy trains to the end once, and its evaluation runs as many
-trials as the cell that runs it longest; each cell's gates decide as before and the report
-reads the shared evaluation's trials); and the floor of the design (a rule knowing every α's
+equal rounds); the natural α ranked with eta 2 (:data:`PLANS`); each also with **shared
+baselines** (α = 1 trained and evaluated once per |D_T|, α = 0 once per |D_S|: a shared
+policy trains to the end once, and its evaluation runs as many trials as the cell that runs it
+longest; each cell's gates decide as before and the report reads the shared evaluation's
+trials); and the floor of the design (a rule knowing every α's
 success, :func:`cotrainctl.analysis.adaptive.oracle_cost`, per policy).
 
     python bench/sim_adaptive_measured.py [--studies 200] [--seed 0] [--scenario both]
@@ -50,8 +51,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import Row, emit  # noqa: E402
-from sim_adaptive import ERROR, ETA, ROUNDS, RUNGS, SIM, STEPS, TARGET, THRESHOLD  # noqa: E402
-from sim_adaptive import TRIALS, alphas, hours, success_model  # noqa: E402
+from sim_adaptive import (  # noqa: E402
+    ERROR,
+    ETA,
+    ROUNDS,
+    RUNGS,
+    SIM,
+    STEPS,
+    TARGET,
+    THRESHOLD,
+    TRIALS,
+    alphas,
+    hours,
+    success_model,
+)
 
 from cotrainctl.analysis.adaptive import (  # noqa: E402
     BASELINES,
@@ -95,7 +108,13 @@ class Plan:
     protect_natural: bool = True
 
 
-PLANS = (Plan("adaptive, Bayesian stop"), Plan("adaptive, sequential stop", rule="sequential"))
+#: today's rules with either stopping rule, and the natural α ranked with eta 2 (as
+#: ``recipes/quickstart_adaptive.yaml``): the one plan where the measured rung signal decides
+#: between the CPU study's two cotrained α (with the natural α protected, 0.5 is ranked
+#: alone and eta 1.5 keeps it)
+PLANS = (Plan("adaptive, Bayesian stop"), Plan("adaptive, sequential stop", rule="sequential"),
+         Plan("adaptive, natural α ranked, eta 2, Bayesian stop", eta=2.0,
+              protect_natural=False))
 
 
 # -- the measured curves -------------------------------------------------------------------
@@ -351,6 +370,7 @@ def disagreements(full: Sequence[Mapping[float, CheckpointStats]],
 
 def counts_of(outcomes: Mapping[float, np.ndarray], read: Mapping[float, int]
               ) -> dict[float, CheckpointStats]:
+    """Successes and trials of each α from the first ``read[α]`` of its outcomes."""
     return {a: CheckpointStats(int(outcomes[a][:n].sum()), n) for a, n in read.items()}
 
 
@@ -365,8 +385,9 @@ def study(cells: Sequence[Cell], rng: np.random.Generator, plans: Sequence[Plan]
     fresh = {key: rng.random(TRIALS) < rate for key, rate in rates.items()}
     outcomes = [{a: streams[policy_key(c, a, True)] for a in c.alphas} for c in cells]
     again = [{a: fresh[policy_key(c, a, True)] for a in c.alphas} for c in cells]
-    full = [counts_of(o, dict.fromkeys(c.alphas, TRIALS)) for c, o in zip(cells, outcomes)]
-    rerun = [counts_of(o, dict.fromkeys(c.alphas, TRIALS)) for c, o in zip(cells, again)]
+    everything = [dict.fromkeys(c.alphas, TRIALS) for c in cells]
+    full = [counts_of(o, n) for o, n in zip(outcomes, everything, strict=True)]
+    rerun = [counts_of(o, n) for o, n in zip(again, everything, strict=True)]
     out: Counter[str] = Counter(cells=len(cells))
     out["rerun_differs"], out["rerun_apart"] = disagreements(full, rerun)
     fixed = {"full": [full_spend(c) for c in cells], "floor": [floor_spend(c) for c in cells]}
@@ -379,12 +400,13 @@ def study(cells: Sequence[Cell], rng: np.random.Generator, plans: Sequence[Plan]
     out["oracle_steps"] = sum(s for s, _ in oracle)
     out["oracle_trials"] = sum(t for _, t in oracle)
     for plan in plans:
-        spends = [run_family(c, o, rng, plan) for c, o in zip(cells, outcomes)]
+        spends = [run_family(c, o, rng, plan)
+                  for c, o in zip(cells, outcomes, strict=True)]
         for shared in (False, True):
             key = f"{plan.name}|{shared}"
             out[f"{key}|steps"], out[f"{key}|trials"] = total(cells, spends, shared)
             read = shared_trials(cells, spends, shared)
-            seen = [counts_of(o, r) for o, r in zip(outcomes, read)]
+            seen = [counts_of(o, r) for o, r in zip(outcomes, read, strict=True)]
             out[f"{key}|differs"], out[f"{key}|apart"] = disagreements(full, seen)
     return out
 
@@ -445,9 +467,6 @@ def main() -> None:
     parser.add_argument("--studies", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario", choices=["measured", "invented", "both"], default="both")
-    parser.add_argument("--ranked-eta2", action="store_true",
-                        help="add a plan with the natural α ranked (protect: []) and eta 2, "
-                             "where the rung signal decides between the cotrained α")
     parser.add_argument("--from-store", metavar="DIR",
                         help="refresh the measured snapshot from this store's sweep first")
     parser.add_argument("--sweep", default="cpu-scaling")
@@ -455,8 +474,6 @@ def main() -> None:
     if args.from_store:
         print(f"{write_snapshot(args.from_store, args.sweep)} policies → {SNAPSHOT}")
     plans = list(PLANS)
-    if args.ranked_eta2:
-        plans.append(Plan("adaptive, natural α ranked, eta 2", eta=2.0, protect_natural=False))
     sd = seed_sd(read_snapshot())
     for scenario in (["measured", "invented"] if args.scenario == "both" else [args.scenario]):
         totals = simulate(scenario, args.studies, args.seed, plans)
@@ -475,8 +492,7 @@ def main() -> None:
                  + (f"Rung signal: measured final action MSE + N(0, {sd:.3g}) (seed-to-seed "
                     "SD); no curve over training steps was measured." if scenario == "measured"
                     else "Success curves and signal invented (bench/sim_adaptive.py)."))
-        emit("sim_adaptive_measured" + ("" if scenario == "measured" else "_invented")
-             + ("_ranked_eta2" if args.ranked_eta2 else ""),
+        emit("sim_adaptive_measured" + ("" if scenario == "measured" else "_invented"),
              rows_of(scenario, totals, args.studies, plans), notes)
 
 
