@@ -303,7 +303,9 @@ class TrainSection(Strict):
                             "angle range of the scenarios of the cell's datasets and "
                             "evaluation, the same for every cell, "
                             "so one α = 1 policy per |D_T| and one α = 0 policy per |D_S| "
-                            "serve every cell. workspace is part of the training task ids.")
+                            "serve every cell. workspace is part of the training task ids. "
+                            "It lowered the state policy's success on the quickstart's "
+                            "cells (docs/policy.md): not for studies yet.")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"
     bf16: bool = False
