@@ -59,6 +59,7 @@ from pydantic import Field
 from cotrainctl.errors import TaskError
 from cotrainctl.fsutil import atomic_write_json
 from cotrainctl.tasks.base import (
+    ANALYSIS,
     Resources,
     TaskContext,
     TaskKind,
@@ -466,6 +467,7 @@ class AlphaSearchTask(_StudyTask):
     #: 2: planned as ask / train / eval tasks (was one task training every trial itself)
     version = 2
     Params = AlphaSearchParams
+    produces = frozenset({ANALYSIS})
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         p = self.params_of(params)

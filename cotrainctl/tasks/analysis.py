@@ -31,7 +31,14 @@ import numpy as np
 from pydantic import Field
 
 from cotrainctl.errors import TaskError
-from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
+from cotrainctl.tasks.base import (
+    ANALYSIS,
+    Resources,
+    TaskContext,
+    TaskKind,
+    TaskParams,
+    TaskResult,
+)
 from cotrainctl.tasks.dataset_view import open_dataset
 
 PROBES_FILE = "probes.json"
@@ -205,6 +212,7 @@ class ProbeTask(TaskKind):
 
     name = "probe"
     version = 2  # 2: held-out episodes instead of held-out windows
+    produces = frozenset({ANALYSIS})
     Params = ProbeParams
 
     def resources(self, params: TaskParams) -> Resources:
@@ -431,6 +439,7 @@ class KnnTask(TaskKind):
 
     name = "knn"
     version = 1
+    produces = frozenset({ANALYSIS})
     Params = KnnParams
 
     def resources(self, params: TaskParams) -> Resources:

@@ -30,6 +30,18 @@ from cotrainctl.workdir import EVENTS_FILE, MANIFEST_FILE, PROGRESS_FILE  # noqa
 
 P = TypeVar("P", bound="TaskParams")
 
+#: what a kind's outputs are (``TaskKind.produces``): the platform finds the kinds whose
+#: outputs it handles through these names (``tasks.registry.kinds_producing``)
+#: a policy: ``checkpoints/<step>/`` folders that evaluations choose from, exported and recorded
+POLICY = "policy"
+#: an evaluation of a policy (its ``policy`` input): trials per checkpoint, a best checkpoint
+EVALUATION = "evaluation"
+#: an episode dataset (a zarr store) that trainings read and ``export-dataset`` writes out
+DATASET = "dataset"
+#: an analysis of a policy or of a cell (probes, attribution, α searches) that reports read
+ANALYSIS = "analysis"
+OUTPUTS = (POLICY, EVALUATION, DATASET, ANALYSIS)
+
 
 class Resources(BaseModel):
     """What one task asks of a runner."""
@@ -154,11 +166,14 @@ class TaskKind(ABC):
       * it writes final outputs only under ``ctx.output_dir``;
       * it never imports the store, the runners, the planner or the CLI.
     Bump ``version`` when the outputs for the same params change: it is part of the task id.
+    ``produces`` names what its outputs are (:data:`OUTPUTS`): garbage collection, export,
+    ``record``, results and the dashboard find policies, evaluations and datasets by it.
     """
 
     name: ClassVar[str]
     version: ClassVar[int] = 1
     Params: ClassVar[type[TaskParams]]
+    produces: ClassVar[frozenset[str]] = frozenset()
 
     @classmethod
     def params_of(cls, params: TaskParams, expected: type[P] | None = None) -> P:

@@ -30,6 +30,7 @@ from cotrainctl.errors import TaskError
 from cotrainctl.experts import EXPERTS
 from cotrainctl.fsutil import atomic_write_json
 from cotrainctl.tasks.base import (
+    DATASET,
     Resources,
     TaskContext,
     TaskKind,
@@ -75,6 +76,7 @@ class DatagenParams(GeneratorParams):
 class DatagenTask(TaskKind):
     name = "datagen"
     version = 3
+    produces = frozenset({DATASET})
     Params = DatagenParams
 
     def resources(self, params: TaskParams) -> Resources:

@@ -19,6 +19,7 @@ from pydantic import Field
 from cotrainctl.data.episodes import EpisodeDataset
 from cotrainctl.errors import TaskError
 from cotrainctl.tasks.base import (
+    DATASET,
     InputArtifact,
     Resources,
     TaskContext,
@@ -41,6 +42,7 @@ class DatasetViewParams(TaskParams):
 class DatasetViewTask(TaskKind):
     name = "dataset"
     version = 1
+    produces = frozenset({DATASET})
     Params = DatasetViewParams
 
     def resources(self, params: TaskParams) -> Resources:

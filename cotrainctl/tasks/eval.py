@@ -31,6 +31,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator
 
 from cotrainctl.tasks.base import (
+    EVALUATION,
     Resources,
     TaskContext,
     TaskKind,
@@ -82,6 +83,7 @@ class EvalTask(TaskKind):
 
     name = "eval"
     version = 1
+    produces = frozenset({EVALUATION})
     Params = EvalParams
 
     def resources(self, params: TaskParams) -> Resources:

@@ -26,7 +26,14 @@ from pydantic import Field, model_validator
 
 from cotrainctl.data.fingerprint import content_sha256, fingerprint, outside_links
 from cotrainctl.errors import TaskError
-from cotrainctl.tasks.base import Resources, TaskContext, TaskKind, TaskParams, TaskResult
+from cotrainctl.tasks.base import (
+    DATASET,
+    Resources,
+    TaskContext,
+    TaskKind,
+    TaskParams,
+    TaskResult,
+)
 
 STORE_DIR = "episodes.zarr"
 #: a referenced import's record: the data's path, fingerprint and content checksum
@@ -56,6 +63,7 @@ class ImportParams(TaskParams):
 class ImportTask(TaskKind):
     name = "import"
     version = 1
+    produces = frozenset({DATASET})
     Params = ImportParams
 
     def resources(self, params: TaskParams) -> Resources:

@@ -7,6 +7,11 @@ installed packages (the entry-point group, e.g. ``my_kind = "my_package.kind:MyT
 from the modules named in ``$COTRAINCTL_PLUGINS``, which call :func:`register` when imported
 (tests register their own kinds so). An entry is a :class:`TaskKind` subclass; the registry
 holds one instance per name.
+
+What a kind's outputs are is declared by the kind (``TaskKind.produces``);
+:func:`kinds_producing` lists the kinds of one output (policies, evaluations, datasets), so
+the store's lifecycle, export, ``record``, results and the dashboard learn a new kind from its
+registration alone.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from typing import Any, cast
 
 from cotrainctl.errors import UsageError
 from cotrainctl.registry import Registry, load_path
-from cotrainctl.tasks.base import TaskKind
+from cotrainctl.tasks.base import OUTPUTS, TaskKind
 
 SHIPPED_KINDS: dict[str, str] = {
     "datagen": "cotrainctl.tasks.datagen:DatagenTask",
@@ -114,3 +119,14 @@ def kind_version(name: str) -> int:
     change). Importing the shipped kinds is cheap: their modules import torch and Drake only
     to run."""
     return int(kind_class(name).version)
+
+
+def kinds_producing(output: str, *, shipped_only: bool = False) -> frozenset[str]:
+    """The names of the kinds whose ``produces`` holds ``output`` (one of
+    :data:`~cotrainctl.tasks.base.OUTPUTS`): every known kind, or only the shipped ones
+    (``shipped_only``: the kinds the planner plans in every cell). Reading a shipped kind's
+    class imports its module, which imports torch and Drake only to run."""
+    if output not in OUTPUTS:
+        raise ValueError(f"unknown output {output!r}; known: {', '.join(OUTPUTS)}")
+    names = SHIPPED_KINDS if shipped_only else known_kinds()
+    return frozenset(name for name in names if output in kind_class(name).produces)

@@ -30,6 +30,7 @@ import numpy as np
 
 from cotrainctl.errors import TaskError
 from cotrainctl.tasks.base import (
+    DATASET,
     Resources,
     TaskContext,
     TaskKind,
@@ -59,6 +60,7 @@ class RenderParams(GeneratorParams):
 class RenderTask(TaskKind):
     name = "render"
     version = 1
+    produces = frozenset({DATASET})
     Params = RenderParams
 
     def resources(self, params: TaskParams) -> Resources:
