@@ -32,6 +32,7 @@ from pydantic import Field, field_validator, model_validator
 from cotrainctl.errors import TaskError
 from cotrainctl.policy.config import STRATEGIES, Preset, check_alpha
 from cotrainctl.tasks.base import (
+    POLICY,
     Resources,
     TaskContext,
     TaskKind,
@@ -366,6 +367,7 @@ class TrainTask(TaskKind):
     name = "train"
     version = 2
     Params = TrainParams
+    produces = frozenset({POLICY})
 
     def resources(self, params: TaskParams) -> Resources:
         p = self.params_of(params, TrainParams)
@@ -465,6 +467,7 @@ class FinetuneTask(TaskKind):
     name = "finetune"
     version = 3
     Params = FinetuneParams
+    produces = frozenset({POLICY})
 
     def resources(self, params: TaskParams) -> Resources:
         p = self.params_of(params, FinetuneParams)
