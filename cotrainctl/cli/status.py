@@ -95,7 +95,7 @@ def failed_title(task) -> Text:  # type: ignore[no-untyped-def]
 def superseded_line(db) -> str | None:  # type: ignore[no-untyped-def]
     """The count of superseded tasks (in no sweep's current plan, never succeeded: the
     failures of a plan a corrected recipe replaced), which no sweep above counts."""
-    from cotrainctl.store.lifecycle import superseded_tasks
+    from cotrainctl.store.gc import superseded_tasks
     from cotrainctl.store.models import TaskState
 
     with db.session(readonly=True) as session:

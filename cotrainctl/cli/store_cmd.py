@@ -76,7 +76,8 @@ def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = N
     from rich.table import Table
 
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import disk_usage, human_bytes
+    from cotrainctl.store.lifecycle import human_bytes
+    from cotrainctl.store.usage import disk_usage
 
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
@@ -124,7 +125,10 @@ def gc(keep: Annotated[str | None, typer.Option(
     from rich.progress import Progress
 
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import apply_gc, human_bytes, plan_gc
+    from cotrainctl.store.gc import KeepChosen, apply_gc, plan_gc
+    from cotrainctl.store.lifecycle import human_bytes
+    from cotrainctl.tasks.base import EVALUATION, POLICY
+    from cotrainctl.tasks.registry import kinds_producing
 
     if keep not in (None, "chosen"):
         raise UsageError(f"<command line>: --keep '{keep}' is not allowed; the only value is "
@@ -136,7 +140,8 @@ def gc(keep: Annotated[str | None, typer.Option(
     if yes:
         db.require_writable("store gc --yes")
     with db.session(readonly=True) as session:
-        plan = plan_gc(session, db.layout, keep_chosen=keep == "chosen")
+        plan = plan_gc(session, db.layout, keep_chosen=KeepChosen(
+            kinds_producing(POLICY), kinds_producing(EVALUATION)) if keep == "chosen" else None)
     if as_json:
         _gc_json(db, plan, yes)
         return
@@ -163,7 +168,7 @@ def gc(keep: Annotated[str | None, typer.Option(
 
 def _gc_json(db, plan, yes: bool) -> None:  # type: ignore[no-untyped-def]
     """``store gc --json``: the plan (and with ``yes`` what was removed) as one document."""
-    from cotrainctl.store.lifecycle import apply_gc
+    from cotrainctl.store.gc import apply_gc
 
     document: dict[str, object] = {
         "dry_run": not yes, "bytes": plan.bytes,

@@ -113,8 +113,9 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
     """
     from rich.progress import Progress
 
+    from cotrainctl.store.archive import archive_contents, write_archive
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import archive_contents, human_bytes, write_archive
+    from cotrainctl.store.lifecycle import human_bytes
 
     if output.exists() and not force:
         raise UsageError(f"<command line>: -o {output}: already exists; give a new file or "
@@ -150,8 +151,8 @@ def restore(archive_file: Annotated[Path, typer.Argument(
            = False,
             store: StoreOpt = None) -> None:
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
+    from cotrainctl.store.archive import read_archive_rows, restore_archive
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import read_archive_rows, restore_archive
     from cotrainctl.tasks.registry import known_kinds
 
     kinds = known_kinds()

@@ -28,9 +28,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cotrainctl.errors import UsageError
-from cotrainctl.store import lifecycle
+from cotrainctl.store import archive as lifecycle_archive
 from cotrainctl.store.db import Store
-from cotrainctl.store.lifecycle import (
+from cotrainctl.store.archive import (
     ARCHIVE_ROWS,
     read_archive_rows,
     restore_archive,
@@ -97,7 +97,7 @@ class Place:
         self.db_before = database(self.store)
         self.files_before = snapshot(self.store)
 
-    def restore(self, path: Path) -> lifecycle.RestoreSummary:
+    def restore(self, path: Path) -> lifecycle_archive.RestoreSummary:
         db = Store.open(self.store)
         try:
             return restore_archive(db, path, known_kinds())
@@ -333,12 +333,12 @@ def test_a_manifest_listing_files_outside_is_refused(archive: Path, original: di
     crafted = craft(archive, place.root / "manifest.tar", members=(
         member(f"artifacts/train/{train['id']}/MANIFEST.json", payload=manifest),))
     read: list[Path] = []
-    checksum = lifecycle.verify_manifest
+    checksum = lifecycle_archive.verify_manifest
 
     def spy(folder: Path, expected: Any = None) -> list[str]:
         read.append(folder)
         return checksum(folder, expected)
-    monkeypatch.setattr(lifecycle, "verify_manifest", spy)
+    monkeypatch.setattr(lifecycle_archive, "verify_manifest", spy)
     place.refused(crafted, "MANIFEST.json", "leaves its folder")
     assert all(f.name != train["id"] for f in read)  # never checked against the outside file
 
@@ -403,7 +403,7 @@ def test_rows_nested_deep_inside_a_row(archive: Path, original: dict[str, Any],
 
 def test_huge_rows_are_not_read(archive: Path, original: dict[str, Any], place: Place,
                                 monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    monkeypatch.setattr(lifecycle, "MAX_ROWS_BYTES", 1000)
+    monkeypatch.setattr(lifecycle_archive, "MAX_ROWS_BYTES", 1000)
     place.refused(archive, "at most 1000 are read")
 
 

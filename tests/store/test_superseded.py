@@ -7,7 +7,7 @@ from sqlalchemy import select
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
-from cotrainctl.store.lifecycle import REASON_SUPERSEDED, apply_gc, plan_gc, superseded_tasks
+from cotrainctl.store.gc import REASON_SUPERSEDED, apply_gc, plan_gc, superseded_tasks
 from cotrainctl.store.models import TaskModel, TaskState
 from cotrainctl.store.queries import find_sweep, sweep_status
 from tests.reliability.helpers import run_plan
