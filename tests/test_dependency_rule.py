@@ -223,7 +223,7 @@ def test_the_rule_names_every_package() -> None:
     """A new package must be placed: domain, platform or neutral on purpose."""
     neutral = packages(ROOT) - DOMAIN - PLATFORM
     assert neutral <= {"errors", "registry", "domains", "workdir", "fsutil", "version",
-                       "rates", "__main__"}, neutral
+                       "rates", "roles", "__main__"}, neutral
 
 
 # -- the checker itself, on a fake package -----------------------------------------------------

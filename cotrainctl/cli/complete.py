@@ -25,11 +25,12 @@ import typer
 SWEEP_PARAMETERS = {"sweep", "resume", "compare"}
 #: arguments of the ``sweep`` group's commands that name a sweep
 SWEEP_GROUP_ARGUMENTS = {"name"}
-#: arguments that take a task id (or a unique prefix): name → the kinds offered (None: all)
-TASK_ARGUMENTS: dict[str, tuple[str, ...] | None] = {
+#: arguments that take a task id (or a unique prefix): name → the output (``TaskKind.produces``)
+#: of the kinds offered (None: all)
+TASK_ARGUMENTS: dict[str, str | None] = {
     "task": None,
-    "policy": ("train", "finetune"),
-    "source": ("dataset", "datagen", "import"),
+    "policy": "policy",
+    "source": "dataset",
 }
 #: arguments that take a recipe file
 RECIPE_ARGUMENTS = {"recipe"}
@@ -174,10 +175,15 @@ def complete_sweep(ctx: typer.Context, incomplete: str) -> list[str]:
     return sweep_names(_store_of(ctx), incomplete)
 
 
-def _complete_tasks(kinds: tuple[str, ...] | None, paths: bool) -> Callable[..., Any]:
+def _complete_tasks(output: str | None, paths: bool) -> Callable[..., Any]:
     def complete(ctx: typer.Context, incomplete: str) -> list[Any]:
         if paths and (incomplete.startswith((".", "/", "~")) or "/" in incomplete):
             return []  # a folder is being typed: leave it to the shell
+        kinds = None
+        if output is not None:
+            from cotrainctl.tasks.registry import kinds_producing
+
+            kinds = tuple(sorted(kinds_producing(output)))
         return task_choices(_store_of(ctx), incomplete, kinds)
 
     return complete

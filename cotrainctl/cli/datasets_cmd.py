@@ -11,8 +11,6 @@ from cotrainctl.cli.common import err, out
 from cotrainctl.cli.run import StoreOpt
 from cotrainctl.errors import UsageError
 
-#: task kinds whose output is a dataset
-DATASET_KINDS = ("dataset", "datagen", "import")
 DEFAULT_FPS = 10.0
 
 
@@ -26,16 +24,19 @@ def _open_source(source: str, store: str | None) -> tuple[Any, str]:
     from cotrainctl.store.db import Store
     from cotrainctl.store.models import TaskState
     from cotrainctl.store.queries import find_task
-    from cotrainctl.tasks.base import InputArtifact
+    from cotrainctl.tasks.base import DATASET, InputArtifact
     from cotrainctl.tasks.dataset_view import open_dataset
+    from cotrainctl.tasks.registry import kinds_producing
 
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         task = find_task(session, source)
         kind, state, task_id, params = task.kind, task.state, task.id, dict(task.params)
-    if kind not in DATASET_KINDS:
-        raise UsageError(f"task {task_id[:12]} is a {kind} task; export-dataset takes a "
-                         f"{', '.join(DATASET_KINDS)} task or a zarr store path")
+    dataset_kinds = kinds_producing(DATASET)
+    if kind not in dataset_kinds:
+        raise UsageError(f"task {task_id[:12]} is a {kind} task; export-dataset takes a task "
+                         f"of a kind that produces datasets ({', '.join(sorted(dataset_kinds))})"
+                         " or a zarr store path")
     if state != TaskState.SUCCEEDED:
         raise UsageError(f"task {task_id[:12]} has not finished ({state}); nothing to export")
     artifact = InputArtifact("dataset", task_id, kind, params, db.layout.artifact_dir(kind,

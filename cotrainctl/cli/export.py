@@ -13,20 +13,25 @@ from cotrainctl.errors import UsageError
 
 
 def _policy_folder(policy: str, store: str | None) -> Path:
-    """A checkpoint/training-output folder, or the artifacts of a train/finetune task id."""
+    """A checkpoint/training-output folder, or the artifacts of a policy task (a kind that
+    produces policies: train, finetune, …)."""
     path = Path(policy)
     if path.exists():
         return path
     from cotrainctl.store.db import Store
     from cotrainctl.store.models import TaskState
     from cotrainctl.store.queries import find_task
+    from cotrainctl.tasks.base import POLICY
+    from cotrainctl.tasks.registry import kinds_producing
 
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         task = find_task(session, policy)
         kind, state, task_id = task.kind, task.state, task.id
-    if kind not in ("train", "finetune"):
-        raise UsageError(f"task {task_id[:12]} is a {kind} task; export a train or finetune task")
+    policy_kinds = kinds_producing(POLICY)
+    if kind not in policy_kinds:
+        raise UsageError(f"task {task_id[:12]} is a {kind} task; export a task of a kind that "
+                         f"produces policies ({', '.join(sorted(policy_kinds))})")
     if state != TaskState.SUCCEEDED:
         raise UsageError(f"task {task_id[:12]} has not finished ({state}); nothing to export")
     return db.layout.artifact_dir(kind, task_id)

@@ -128,15 +128,19 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
     from cotrainctl.store.queries import find_task
     from cotrainctl.store.results import REAL_EVAL_KIND
     from cotrainctl.store.writes import record_real_trials
+    from cotrainctl.tasks.base import POLICY
+    from cotrainctl.tasks.registry import kinds_producing
 
     if (trials is None) == (not prompt):
         raise UsageError("give --trials results.csv or --prompt (one of them)")
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         target = find_task(session, policy)
-        if target.kind not in ("train", "finetune"):
+        policy_kinds = kinds_producing(POLICY)
+        if target.kind not in policy_kinds:
             raise UsageError(f"task {target.id[:12]} is a {target.kind} task; record real "
-                             "trials for a train or finetune task (the policy)")
+                             f"trials for a policy, a task of a kind that produces policies "
+                             f"({', '.join(sorted(policy_kinds))})")
         policy_id = target.id
     if trials is not None:
         results = read_results_csv(trials, set_name=set_name)

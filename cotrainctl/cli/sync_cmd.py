@@ -23,7 +23,6 @@ from cotrainctl.errors import UsageError
 
 #: the store's metric names → tracker tags (the trainer's own tags for live runs)
 TRAIN_LOSS = "train_loss"
-POLICY_ROLES = ("train", "finetune")
 #: the cell coordinates that become tags (and config) of a run
 TAG_KEYS = ("alpha", "alpha_label", "target_demos", "sim_demos", "seed", "strategy",
             "finetune_variant", "loss_weight", "cfg_weight")
@@ -58,7 +57,9 @@ def sweep_records(session: Any, sweep_name: str, artifacts: Path | None) -> list
 
     from cotrainctl.store.models import CellModel, CellTaskModel, MetricModel, TaskModel
     from cotrainctl.store.queries import chunks, find_sweep
-    from cotrainctl.store.results import load_sweep_results
+    from cotrainctl.store.results import load_sweep_results, policy_roles
+    from cotrainctl.tasks.base import POLICY
+    from cotrainctl.tasks.registry import kinds_producing
     from cotrainctl.train.trackers import (
         RunRecord,
         eval_videos,
@@ -70,16 +71,21 @@ def sweep_records(session: Any, sweep_name: str, artifacts: Path | None) -> list
     cells = list(session.scalars(select(CellModel).where(CellModel.sweep_id == sweep.id)
                                  .order_by(CellModel.index)))
     roles: dict[int, dict[str, str]] = defaultdict(dict)
+    kinds: dict[int, dict[str, str]] = defaultdict(dict)
     for part in chunks([c.id for c in cells]):
-        for cell_id, role, task_id in session.execute(
-                select(CellTaskModel.cell_id, CellTaskModel.role, CellTaskModel.task_id)
+        for cell_id, role, task_id, kind in session.execute(
+                select(CellTaskModel.cell_id, CellTaskModel.role, CellTaskModel.task_id,
+                       TaskModel.kind)
+                .join(TaskModel, TaskModel.id == CellTaskModel.task_id)
                 .where(CellTaskModel.cell_id.in_(part))):
             roles[cell_id][role] = task_id
+            kinds[cell_id][role] = kind
+    policy_kinds = kinds_producing(POLICY)
     order: list[tuple[str, dict[str, Any]]] = []
     for cell in cells:
-        for role in POLICY_ROLES:
-            task_id = roles[cell.id].get(role)
-            if task_id is not None and all(task_id != t for t, _ in order):
+        for role in policy_roles(kinds[cell.id], policy_kinds):
+            task_id = roles[cell.id][role]
+            if all(task_id != t for t, _ in order):
                 order.append((task_id, dict(cell.coords)))
     ids = [t for t, _ in order]
     tasks: dict[str, Any] = {}

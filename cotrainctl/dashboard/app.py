@@ -373,6 +373,7 @@ class Dashboard:
                                 low_n=queries.LOW_N_TRIALS)
         self.reports = ReportCache()
         self.timings = queries.TimingCache()
+        self.outputs = queries.KindOutputs.from_registry()
         make_read_only(db)
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -423,7 +424,7 @@ class Dashboard:
             if not found:
                 return None
             summary = found[0]
-            return {"s": summary, "grid": queries.sweep_grid(session, summary.id),
+            return {"s": summary, "grid": queries.sweep_grid(session, summary.id, self.outputs),
                     "running": queries.running_tasks(session, summary.id)}
 
     def sweep(self, request: Request) -> Response:
@@ -493,7 +494,7 @@ class Dashboard:
             sweep_id = queries.find_sweep_id(session, name)
             if sweep_id is None:
                 return None
-            grid = queries.sweep_grid(session, sweep_id)
+            grid = queries.sweep_grid(session, sweep_id, self.outputs)
             default = not policies and not cells
             if default and grid.rows:  # the first row: its α values side by side
                 cells = [i for indices in grid.rows[0].columns.values() for i in indices]
@@ -536,15 +537,16 @@ class Dashboard:
 
     def parallel_data(self, name: str, request: Request) -> dict[str, Any] | str | None:
         role = request.query_params.get("role", "train")
-        if role not in [policy for policy, _ in queries.CELL_ROLES]:
-            return f"role must be train or finetune, got {role!r}"
         with self.db.session(readonly=True) as session:
             sweep_id = queries.find_sweep_id(session, name)
             if sweep_id is None:
                 return None
-            grid = queries.sweep_grid(session, sweep_id)
+            grid = queries.sweep_grid(session, sweep_id, self.outputs)
+            roles = sorted({t.role for ts in grid.tiles.values() for t in ts})
+            if role not in roles:
+                return (f"role must be one of the sweep's policy roles "
+                        f"({', '.join(roles) or 'none yet'}), got {role!r}")
             cells = queries.parallel_cells(session, sweep_id, grid, role)
-        roles = sorted({t.role for ts in grid.tiles.values() for t in ts})
         return {"name": name, "role": role, "roles": roles, "cells": cells,
                 "chart": parallel_svg(cells, role)}
 
@@ -568,7 +570,8 @@ class Dashboard:
     def policy_data(self, ref: str) -> dict[str, Any] | None:
         with self.db.session(readonly=True) as session:
             task_id = queries.resolve_task_id(session, ref)
-            view = queries.policy_view(session, self.db.layout, task_id) if task_id else None
+            view = queries.policy_view(session, self.db.layout, task_id,
+                                      self.outputs.evaluations) if task_id else None
         if view is None:
             return None
         return {"p": view, "charts": policy_charts(view)}

@@ -13,6 +13,7 @@ import re
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -23,6 +24,7 @@ from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
+from cotrainctl.roles import evaluation_role
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
     AttemptModel,
@@ -37,12 +39,8 @@ from cotrainctl.store.models import (
     TrialModel,
     table,
 )
-from cotrainctl.store.results import REAL_EVAL_KIND
+from cotrainctl.store.results import REAL_EVAL_KIND, policy_roles
 
-#: the cell roles of a cell's policies and of their evaluations
-CELL_ROLES = (("train", "eval"), ("finetune", "eval_finetune"))
-#: tasks that read a policy through the ``policy`` input but are analyses, not evaluations
-ANALYSIS_KINDS = ("probe", "knn", "alpha_search")
 #: files of an eval task's manifest shown as videos
 VIDEO_SUFFIXES = (".gif", ".mp4", ".webm")
 #: failed tasks listed per sweep, and log bytes read per failure
@@ -458,35 +456,53 @@ def checkpoint_counts(session: Session, eval_ids: Select[Any] | list[str]
     return per_checkpoint
 
 
-def sweep_grid(session: Session, sweep_id: int) -> Grid:
-    """The cell grid of one sweep, with each policy's state and success so far (3 queries)."""
+@dataclass(frozen=True)
+class KindOutputs:
+    """The task kinds whose outputs the pages show: policies and their evaluations."""
+
+    policies: frozenset[str]
+    evaluations: frozenset[str]
+
+    @classmethod
+    def from_registry(cls) -> KindOutputs:
+        """What the registered kinds declare they produce (``TaskKind.produces``)."""
+        from cotrainctl.tasks.base import EVALUATION, POLICY
+        from cotrainctl.tasks.registry import kinds_producing
+
+        return cls(kinds_producing(POLICY), kinds_producing(EVALUATION))
+
+
+def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
+    """The cell grid of one sweep, with each policy's state and success so far (3 queries):
+    a tile per policy of a cell (:func:`cotrainctl.store.results.policy_roles`)."""
     cells = {int(index): coords for index, coords in session.execute(
         select(cells_t.c.index, cells_t.c.coords).where(cells_t.c.sweep_id == sweep_id)
         .order_by(cells_t.c.index))}
     sweep_cells = select(cells_t.c.id).where(cells_t.c.sweep_id == sweep_id)
     rows = session.execute(
-        select(cells_t.c.index, cell_tasks_t.c.role, tasks_t.c.id, tasks_t.c.state,
-               tasks_t.c.summary["best_checkpoint"].as_string())
+        select(cells_t.c.index, cell_tasks_t.c.role, tasks_t.c.id, tasks_t.c.kind,
+               tasks_t.c.state, tasks_t.c.summary["best_checkpoint"].as_string())
         .select_from(cell_tasks_t.join(cells_t, cells_t.c.id == cell_tasks_t.c.cell_id)
                      .join(tasks_t, tasks_t.c.id == cell_tasks_t.c.task_id))
         .where(cell_tasks_t.c.cell_id.in_(sweep_cells),
-               cell_tasks_t.c.role.in_([r for pair in CELL_ROLES for r in pair])))
+               tasks_t.c.kind.in_(outputs.policies | outputs.evaluations)))
     roles: dict[int, dict[str, tuple[str, str, str | None]]] = defaultdict(dict)
-    for index, role, task_id, state, best in rows:
+    kinds: dict[int, dict[str, str]] = defaultdict(dict)
+    for index, role, task_id, kind, state, best in rows:
         roles[int(index)][role] = (task_id, state, best)
-    eval_ids = select(cell_tasks_t.c.task_id).where(
-        cell_tasks_t.c.cell_id.in_(sweep_cells),
-        cell_tasks_t.c.role.in_([e for _, e in CELL_ROLES]))
+        kinds[int(index)][role] = kind
+    eval_ids = select(cell_tasks_t.c.task_id).select_from(
+        cell_tasks_t.join(tasks_t, tasks_t.c.id == cell_tasks_t.c.task_id)).where(
+        cell_tasks_t.c.cell_id.in_(sweep_cells), tasks_t.c.kind.in_(outputs.evaluations))
     per_checkpoint = checkpoint_counts(session, eval_ids)
     tiles: dict[int, list[Tile]] = {}
     for index in cells:
         cell_roles = roles.get(index, {})
         tiles[index] = []
-        for policy_role, eval_role in CELL_ROLES:
-            if policy_role not in cell_roles:
-                continue
+        for policy_role in policy_roles(kinds.get(index, {}), outputs.policies):
             policy_id, policy_state, _ = cell_roles[policy_role]
-            eval_id, eval_state, best = cell_roles.get(eval_role, (None, None, None))
+            eval_id, eval_state, best = cell_roles.get(evaluation_role(policy_role),
+                                                       (None, None, None))
             tile = Tile(index, policy_role, policy_id, eval_id,
                         combined_state([policy_state] + ([eval_state] if eval_state else [])))
             checkpoints = per_checkpoint.get(eval_id or "", {})
@@ -791,8 +807,10 @@ def resolve_task_id(session: Session, ref: str) -> str | None:
     return found[0] if len(found) == 1 else None
 
 
-def policy_view(session: Session, layout: StoreLayout, task_id: str) -> PolicyView | None:
-    """A policy (or any task)'s metrics, evaluations, trials and videos; None when unknown."""
+def policy_view(session: Session, layout: StoreLayout, task_id: str,
+                evaluation_kinds: Collection[str]) -> PolicyView | None:
+    """A policy (or any task)'s metrics, evaluations (tasks of ``evaluation_kinds`` and
+    recorded real-world trials), trials and videos; None when unknown."""
     task = session.execute(select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.label, tasks_t.c.state,
                                   tasks_t.c.params, tasks_t.c.updated_at)
                            .where(tasks_t.c.id == task_id)).first()
@@ -807,7 +825,7 @@ def policy_view(session: Session, layout: StoreLayout, task_id: str) -> PolicyVi
         select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.state, tasks_t.c.label)
         .join(edges_t, edges_t.c.task_id == tasks_t.c.id)
         .where(edges_t.c.input_id == task_id, edges_t.c.role == "policy",
-               tasks_t.c.kind.notin_(ANALYSIS_KINDS))
+               tasks_t.c.kind.in_([*evaluation_kinds, REAL_EVAL_KIND]))
         .order_by(tasks_t.c.kind, tasks_t.c.id))]
     eval_ids = [e.id for e in evals]
     # a task without a separate evaluation (an eval task itself, a test kind) shows its own trials

@@ -486,9 +486,20 @@ class SweepSection(BaseModel):
         return dict(self.model_extra or {})
 
 
-#: the roles a cell's own tasks and datasets play, which an extra task may take as inputs
-CELL_ROLES: tuple[str, ...] = ("target", "sim", "test", "train", "eval", "finetune",
-                               "eval_finetune", "probe", "knn", "alpha_search")
+def cell_roles() -> tuple[str, ...]:
+    """The roles a cell's own tasks and datasets play, which an extra task may take as inputs:
+    the datasets' (:data:`cotrainctl.roles.DATASET_ROLES`), then, read from the shipped kinds'
+    ``produces``, each policy kind's role and its evaluation's (``train``/``eval``,
+    ``finetune``/``eval_finetune``) and each analysis kind's (``probe``, ``knn``,
+    ``alpha_search``): the planner names a task it plans in every cell after its kind."""
+    from cotrainctl.roles import DATASET_ROLES, evaluation_role
+    from cotrainctl.tasks.base import ANALYSIS, POLICY
+    from cotrainctl.tasks.registry import kinds_producing
+
+    policies = kinds_producing(POLICY, shipped_only=True)
+    planned = {*policies, *map(evaluation_role, policies),
+               *kinds_producing(ANALYSIS, shipped_only=True)}
+    return (*DATASET_ROLES, *sorted(planned))
 
 
 class ExtraTask(Strict):
@@ -507,7 +518,9 @@ class ExtraTask(Strict):
     inputs: dict[str, str] = Field(
         default_factory=dict,
         description="Input role of this task → the cell role that provides it: "
-                    + ", ".join(CELL_ROLES) + " or the `as` of an earlier extra task.")
+                    "a dataset (target, sim, test), a policy planned in every cell and its "
+                    "evaluation (train and eval, finetune and eval_finetune), an analysis "
+                    "(probe, knn, alpha_search) or the `as` of an earlier extra task.")
     as_: str | None = Field(None, alias="as", pattern=r"^[A-Za-z][A-Za-z0-9_]*$",
                             description="The role this task plays in its cell (default: the kind).")
 
@@ -575,7 +588,7 @@ class Recipe(Strict):
     @field_validator("tasks")
     @classmethod
     def _task_roles(cls, tasks: list[ExtraTask]) -> list[ExtraTask]:
-        known = set(CELL_ROLES)
+        known = set(cell_roles())
         for i, task in enumerate(tasks):
             for role, source in task.inputs.items():
                 if source not in known:

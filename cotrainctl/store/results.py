@@ -1,13 +1,16 @@
 """From the store to the analyses' input: one :class:`SweepResults` per sweep, read-only.
 
-A cell's policies are its ``train`` task (evaluated by ``eval``) and, with finetuning, its
-``finetune`` task (evaluated by ``eval_finetune``). Real-world trials recorded with
-``cotrainctl record`` for any of those policies are added as policies marked real.
+A cell's policies are the roles that have an evaluation role (:func:`cotrainctl.roles.evaluation_role`):
+its ``train`` task (evaluated by ``eval``), with finetuning its ``finetune`` task (evaluated by
+``eval_finetune``), and any extra task of a kind that produces policies whose evaluation the
+recipe plans as ``eval_<its role>``. Real-world trials recorded with ``cotrainctl record`` for
+any of those policies are added as policies marked real.
 """
 
 from __future__ import annotations
 
 from collections import Counter, defaultdict
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +28,7 @@ from cotrainctl.analysis.results import (
     RolloutVideo,
     SweepResults,
 )
+from cotrainctl.roles import FINETUNE_ROLE, TRAIN_ROLE, evaluation_role
 from cotrainctl.store.models import (
     CellModel,
     CellTaskModel,
@@ -39,11 +43,28 @@ from cotrainctl.store.models import (
 from cotrainctl.store.queries import chunks, find_sweep
 
 REAL_EVAL_KIND = "real_eval"
-POLICY_ROLES = (("train", "eval", None), ("finetune", "eval_finetune", "finetune"))
 #: the training loss a trainer records every ``log_every`` steps (not per checkpoint)
 TRAIN_LOSS = "train_loss"
 #: where an eval task writes the video of a recorded trial, under its artifact folder
 VIDEO_PATH = "videos/{checkpoint}/trial_{trial:04d}.gif"
+
+
+def cell_policies(roles: Collection[str]) -> list[tuple[str, str]]:
+    """(policy role, evaluation role) of each policy of a cell that has its evaluation
+    (``roles``: the cell's roles), the cell's ``train`` policy first."""
+    pairs = [(role, evaluation_role(role)) for role in roles if evaluation_role(role) in roles]
+    return sorted(pairs, key=lambda pair: (pair[0] != TRAIN_ROLE, pair[0]))
+
+
+def policy_roles(kinds: Mapping[str, str], policy_kinds: Collection[str]) -> list[str]:
+    """The roles of a cell's policies, shown even before their evaluation is planned or when
+    none is (``kinds``: the cell's role → task kind; ``policy_kinds``: the kinds that produce
+    policies): a role of a policy kind that is named after its kind (``train``, ``finetune``,
+    an extra task without ``as``) or has its evaluation role; ``train`` first. An α search's
+    trial policies (``trial3_train``) are neither."""
+    found = [role for role, kind in kinds.items() if kind in policy_kinds
+             and (role == kind or evaluation_role(role) in kinds)]
+    return sorted(found, key=lambda role: (role != TRAIN_ROLE, role))
 
 
 def _trials_by_checkpoint(session: Session, task_ids: list[str]) -> dict[str, dict[str, list]]:
@@ -168,9 +189,10 @@ def load_sweep_results(session: Session, name: str, *,
     for part in chunks(task_ids):
         tasks.update({t.id: t for t in session.scalars(select(TaskModel)
                                                         .where(TaskModel.id.in_(part)))})
-    policy_ids = sorted({r[p] for r in roles.values() for p, _, _ in POLICY_ROLES if p in r})
+    pairs = {cell_id: cell_policies(cell_roles) for cell_id, cell_roles in roles.items()}
+    policy_ids = sorted({roles[c][p] for c, ps in pairs.items() for p, _ in ps})
     real_evals = _real_evals(session, policy_ids)
-    eval_ids = sorted({r[e] for r in roles.values() for _, e, _ in POLICY_ROLES if e in r}
+    eval_ids = sorted({roles[c][e] for c, ps in pairs.items() for _, e in ps}
                       | {e for ids in real_evals.values() for e in ids})
     trials = _trials_by_checkpoint(session, eval_ids)
     curves = _metric_curves(session, policy_ids)
@@ -187,11 +209,10 @@ def load_sweep_results(session: Session, name: str, *,
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
         cell_roles = roles[cell_id]
-        for policy_role, eval_role, finetune in POLICY_ROLES:
-            if policy_role not in cell_roles or eval_role not in cell_roles:
-                continue
+        for policy_role, eval_role in pairs.get(cell_id, []):
             coords = dict(cell.coords)
-            coords["finetune"] = coords.get("finetune_variant") if finetune else None
+            coords["finetune"] = coords.get("finetune_variant") \
+                if policy_role == FINETUNE_ROLE else None
             coords["variant"] = _variant(coords.get("sim_shifts", {}))
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
