@@ -29,13 +29,13 @@ from hypothesis import strategies as st
 
 from cotrainctl.errors import UsageError
 from cotrainctl.store import archive as lifecycle_archive
-from cotrainctl.store.db import Store
 from cotrainctl.store.archive import (
     ARCHIVE_ROWS,
     read_archive_rows,
     restore_archive,
     write_archive,
 )
+from cotrainctl.store.db import Store
 from cotrainctl.tasks.registry import known_kinds
 from tests.store.test_lifecycle import built, snapshot  # noqa: F401  (built: the fixture)
 
