@@ -50,6 +50,7 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     the headline tables. A section the sweep lacks data for says what is missing.
     """
     from cotrainctl.api import demo_behaviour
+    from cotrainctl.recipe.loader import report_block
     from cotrainctl.report.build import build_report, headline_tables
     from cotrainctl.report.build import compare as compare_reports
     from cotrainctl.store.db import Store
@@ -64,6 +65,8 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     with db.session(readonly=True) as session:
         names = [sweep] if sweep is not None else list(compare or ())
         loaded = [load_sweep_results(session, name) for name in names]
+        for results in loaded:
+            results.recipe.update(report_block(results.recipe))
         if sweep is not None:
             loaded[0].dataset_behaviour = demo_behaviour(db, session, sweep)
     tables = []

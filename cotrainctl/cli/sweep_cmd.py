@@ -151,18 +151,19 @@ def restore(archive_file: Annotated[Path, typer.Argument(
            = False,
             store: StoreOpt = None) -> None:
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
-    from cotrainctl.store.archive import read_archive_rows, restore_archive
+    from cotrainctl.recipe.checks import sweep_name_problem
+    from cotrainctl.store.archive import ArchiveRules, read_archive_rows, restore_archive
     from cotrainctl.store.db import Store
     from cotrainctl.tasks.registry import known_kinds
 
-    kinds = known_kinds()
-    read_archive_rows(archive_file, kinds)  # a bad file fails before the store is opened
+    rules = ArchiveRules(frozenset(known_kinds()), sweep_name_problem)
+    read_archive_rows(archive_file, rules)  # a bad file fails before the store is opened
     from cotrainctl.store.guards import refuse_empty_database_with_files
 
     db = Store.open(store, create=False)
     refuse_empty_database_with_files(db, "sweep restore", allowed=empty_ok)
     db.require_writable("sweep restore")
-    summary = restore_archive(db, archive_file, kinds)
+    summary = restore_archive(db, archive_file, rules)
     out.print(f"restored sweep {escape(summary.name)}: {summary.new_tasks} new tasks "
               f"({summary.files} files), {summary.existing_tasks} the store already had",
               highlight=False)

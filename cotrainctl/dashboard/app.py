@@ -471,11 +471,13 @@ class Dashboard:
     def _build_report(self, name: str, folder: Path) -> Path:
         """``cotrainctl report``'s sections and figures for one sweep, as one HTML file."""
         from cotrainctl.api import demo_behaviour
+        from cotrainctl.recipe.loader import report_block
         from cotrainctl.report.build import build_report
         from cotrainctl.store.results import load_sweep_results
 
         with self.db.session(readonly=True) as session:
             results = load_sweep_results(session, name)
+            results.recipe.update(report_block(results.recipe))
             results.dataset_behaviour = demo_behaviour(self.db, session, name)
         files = build_report(results, folder, formats=("html",))
         assert files.html is not None
@@ -571,7 +573,7 @@ class Dashboard:
         with self.db.session(readonly=True) as session:
             task_id = queries.resolve_task_id(session, ref)
             view = queries.policy_view(session, self.db.layout, task_id,
-                                      self.outputs.evaluations) if task_id else None
+                                      self.outputs.analyses) if task_id else None
         if view is None:
             return None
         return {"p": view, "charts": policy_charts(view)}

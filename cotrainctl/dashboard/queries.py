@@ -19,12 +19,12 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Integer, and_, case, func, select
+from sqlalchemy import Integer, and_, case, func, or_, select
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
-from cotrainctl.roles import evaluation_role
+from cotrainctl.roles import TRAIN_ROLE, evaluation_role
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
     AttemptModel,
@@ -458,18 +458,19 @@ def checkpoint_counts(session: Session, eval_ids: Select[Any] | list[str]
 
 @dataclass(frozen=True)
 class KindOutputs:
-    """The task kinds whose outputs the pages show: policies and their evaluations."""
+    """The task kinds the pages tell apart: those that produce policies, and those that
+    produce analyses (which read a policy through their ``policy`` input, as evaluations do)."""
 
     policies: frozenset[str]
-    evaluations: frozenset[str]
+    analyses: frozenset[str]
 
     @classmethod
     def from_registry(cls) -> KindOutputs:
         """What the registered kinds declare they produce (``TaskKind.produces``)."""
-        from cotrainctl.tasks.base import EVALUATION, POLICY
+        from cotrainctl.tasks.base import ANALYSIS, POLICY
         from cotrainctl.tasks.registry import kinds_producing
 
-        return cls(kinds_producing(POLICY), kinds_producing(EVALUATION))
+        return cls(kinds_producing(POLICY), kinds_producing(ANALYSIS))
 
 
 def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
@@ -484,16 +485,16 @@ def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
                tasks_t.c.state, tasks_t.c.summary["best_checkpoint"].as_string())
         .select_from(cell_tasks_t.join(cells_t, cells_t.c.id == cell_tasks_t.c.cell_id)
                      .join(tasks_t, tasks_t.c.id == cell_tasks_t.c.task_id))
-        .where(cell_tasks_t.c.cell_id.in_(sweep_cells),
-               tasks_t.c.kind.in_(outputs.policies | outputs.evaluations)))
+        .where(cell_tasks_t.c.cell_id.in_(sweep_cells)))
     roles: dict[int, dict[str, tuple[str, str, str | None]]] = defaultdict(dict)
     kinds: dict[int, dict[str, str]] = defaultdict(dict)
     for index, role, task_id, kind, state, best in rows:
         roles[int(index)][role] = (task_id, state, best)
         kinds[int(index)][role] = kind
-    eval_ids = select(cell_tasks_t.c.task_id).select_from(
-        cell_tasks_t.join(tasks_t, tasks_t.c.id == cell_tasks_t.c.task_id)).where(
-        cell_tasks_t.c.cell_id.in_(sweep_cells), tasks_t.c.kind.in_(outputs.evaluations))
+    eval_ids = select(cell_tasks_t.c.task_id).where(  # the roles evaluation_role gives
+        cell_tasks_t.c.cell_id.in_(sweep_cells),
+        or_(cell_tasks_t.c.role == evaluation_role(TRAIN_ROLE),
+            cell_tasks_t.c.role.startswith(evaluation_role(""), autoescape=True)))
     per_checkpoint = checkpoint_counts(session, eval_ids)
     tiles: dict[int, list[Tile]] = {}
     for index in cells:
@@ -808,9 +809,10 @@ def resolve_task_id(session: Session, ref: str) -> str | None:
 
 
 def policy_view(session: Session, layout: StoreLayout, task_id: str,
-                evaluation_kinds: Collection[str]) -> PolicyView | None:
-    """A policy (or any task)'s metrics, evaluations (tasks of ``evaluation_kinds`` and
-    recorded real-world trials), trials and videos; None when unknown."""
+                analysis_kinds: Collection[str]) -> PolicyView | None:
+    """A policy (or any task)'s metrics, evaluations (the tasks that read it as their
+    ``policy`` input, those of ``analysis_kinds`` aside), trials and videos; None when
+    unknown."""
     task = session.execute(select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.label, tasks_t.c.state,
                                   tasks_t.c.params, tasks_t.c.updated_at)
                            .where(tasks_t.c.id == task_id)).first()
@@ -825,7 +827,7 @@ def policy_view(session: Session, layout: StoreLayout, task_id: str,
         select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.state, tasks_t.c.label)
         .join(edges_t, edges_t.c.task_id == tasks_t.c.id)
         .where(edges_t.c.input_id == task_id, edges_t.c.role == "policy",
-               tasks_t.c.kind.in_([*evaluation_kinds, REAL_EVAL_KIND]))
+               tasks_t.c.kind.notin_(analysis_kinds))
         .order_by(tasks_t.c.kind, tasks_t.c.id))]
     eval_ids = [e.id for e in evals]
     # a task without a separate evaluation (an eval task itself, a test kind) shows its own trials

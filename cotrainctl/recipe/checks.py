@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 from cotrainctl.recipe.models import (
     Datasets,
@@ -162,3 +162,17 @@ def describe(problem: Problem, where: str, axis: tuple[str, str, Any] | None = N
         loc, path, value = axis
         return f"{where}: {loc}: {path}={value!r}: {problem.path}: {problem.message}{places}"
     return f"{where}: {problem.path}: {problem.message}{places}, got {problem.value!r}"
+
+
+def sweep_name_problem(name: str) -> str | None:
+    """Why ``name`` is not a name a recipe may give its sweep (None when it is): the recipe's
+    own ``name`` field decides (``sweep restore`` checks an archive's sweep with it)."""
+    from pydantic import TypeAdapter, ValidationError
+
+    from cotrainctl.recipe.models import Recipe
+
+    try:
+        TypeAdapter(Annotated[str, Recipe.model_fields["name"]]).validate_python(name)
+    except ValidationError as exc:
+        return f"{name!r} is not a sweep name: {exc.errors()[0]['msg']}"
+    return None

@@ -210,3 +210,18 @@ def load_recipe_text(text: str, file: str = "<recipe>", overrides: list[str] | N
         raise RecipeError([describe(p, source.where(p.path), None, source.where)
                            for p in found])
     return LoadedRecipe(recipe=recipe, source=source, text=text, raw=data)
+
+
+def report_block(recipe: dict[str, Any]) -> dict[str, Any]:
+    """``{"report": {...}}``: the ``report:`` options of a sweep's recipe as it was run (the
+    ``text``, ``path`` and ``overrides`` the store recorded, as ``SweepResults.recipe`` holds
+    them); empty when there is no text or it no longer loads. A report builder merges it into
+    ``SweepResults.recipe``."""
+    if not recipe.get("text"):
+        return {}
+    try:
+        loaded = load_recipe_text(recipe["text"], recipe.get("path") or "<recipe>",
+                                  list(recipe.get("overrides") or []))
+    except RecipeError:
+        return {}
+    return {"report": loaded.recipe.report.model_dump()}

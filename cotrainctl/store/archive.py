@@ -18,10 +18,10 @@ import time
 import types
 import typing
 import zlib
-from collections.abc import Collection, Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Annotated, Any
+from typing import Any
 
 from sqlalchemy import JSON, Boolean, Float, Integer, String, UniqueConstraint, select
 from sqlalchemy.orm import Mapped, Session
@@ -334,26 +334,22 @@ def _check_unique(path: Path, key: str, model: type[Any], rows: list[dict[str, A
             seen[value] = index
 
 
-def _sweep_name_problem(name: str) -> str | None:
-    """Why ``name`` is not a name a recipe may give its sweep (None when it is)."""
-    from pydantic import TypeAdapter, ValidationError
+@dataclass(frozen=True)
+class ArchiveRules:
+    """What an archive's rows must name, from the caller (the store package imports neither
+    the task kinds nor the recipe): the registered task kinds, and why a name is no sweep name
+    a recipe may give (None when it is one)."""
 
-    from cotrainctl.recipe.models import Recipe
-
-    try:
-        TypeAdapter(Annotated[str, Recipe.model_fields["name"]]).validate_python(name)
-    except ValidationError as exc:
-        return f"{name!r} is not a sweep name: {exc.errors()[0]['msg']}"
-    return None
+    kinds: frozenset[str]
+    sweep_name_problem: Callable[[str], str | None]
 
 
-def check_archive_rows(path: Path, rows: Any, kinds: Collection[str]) -> None:
+def check_archive_rows(path: Path, rows: Any, rules: ArchiveRules) -> None:
     """Every row of an archive's rows document, as :func:`restore_archive` needs it.
 
     Types and required fields follow the store's tables; task ids are 64 lowercase hex
-    digits, task kinds names in ``kinds`` (the caller's task-kind registry: the store package
-    imports no task package), the
-    sweep name a recipe's, artifact paths relative and below their folder; the links between
+    digits, task kinds names in ``rules.kinds``, the sweep name one
+    ``rules.sweep_name_problem`` accepts, artifact paths relative and below their folder; the links between
     rows (sweep and cell members, cells, task rows) point at rows of the archive, and no two
     rows share a key. A :class:`UsageError` names the archive, the row and the field.
     """
@@ -373,7 +369,7 @@ def check_archive_rows(path: Path, rows: Any, kinds: Collection[str]) -> None:
                                         f"{'row (an object)' if want is dict else 'list'} "
                                         "is expected")
     _check_row(path, "sweep", "sweeps", SweepModel, rows["sweep"])  # a name among them
-    problem = _sweep_name_problem(rows["sweep"]["name"])
+    problem = rules.sweep_name_problem(rows["sweep"]["name"])
     if problem is not None:
         raise _bad(path, "sweep", "name", problem)
     for key, model in ARCHIVE_TABLES.items():
@@ -391,7 +387,7 @@ def check_archive_rows(path: Path, rows: Any, kinds: Collection[str]) -> None:
                 if isinstance(row.get(name), str) and (problem := _hex_id_problem(row[name])):
                     raise _bad(path, f"{key}[{index}]", name, problem)
         _check_unique(path, key, model, rows[key])
-    _check_links(path, rows, set(kinds))
+    _check_links(path, rows, set(rules.kinds))
 
 
 def _check_links(path: Path, rows: dict[str, Any], kinds: set[str]) -> None:
@@ -434,9 +430,9 @@ def _check_links(path: Path, rows: dict[str, Any], kinds: set[str]) -> None:
                 raise _bad(path, f"artifacts[{index}]", name, problem)
 
 
-def read_archive_rows(path: Path, kinds: Collection[str]) -> dict[str, Any]:
+def read_archive_rows(path: Path, rules: ArchiveRules) -> dict[str, Any]:
     """The rows of an archive, every one checked (:func:`check_archive_rows`; a UsageError
-    names what is wrong). ``kinds``: the task kinds allowed (default: the registry's)."""
+    names what is wrong)."""
     try:
         with tarfile.open(path, "r") as tar:
             try:
@@ -458,7 +454,7 @@ def read_archive_rows(path: Path, kinds: Collection[str]) -> dict[str, Any]:
         raise _not_archive(path, f"its {ARCHIVE_ROWS} nests too deep") from None
     except (*_ARCHIVE_ERRORS, ValueError, OSError) as exc:
         raise _not_archive(path, f"{exc.__class__.__name__}: {exc}") from None
-    check_archive_rows(path, rows, kinds)
+    check_archive_rows(path, rows, rules)
     return rows
 
 
@@ -479,7 +475,7 @@ def _inside(path: Path, target: Path, root: Path) -> Path:
     return target
 
 
-def restore_archive(store: Store, path: Path, kinds: Collection[str]) -> RestoreSummary:
+def restore_archive(store: Store, path: Path, rules: ArchiveRules) -> RestoreSummary:
     """Load an archive into ``store``: the sweep (whose name must be free) and its tasks.
 
     Every row is checked first (:func:`read_archive_rows`), then every tar member
@@ -488,7 +484,7 @@ def restore_archive(store: Store, path: Path, kinds: Collection[str]) -> Restore
     published files, which are unpacked into a staging folder and checked against their
     manifests and recorded checksums before anything is renamed into place or committed.
     """
-    rows = read_archive_rows(path, kinds)
+    rows = read_archive_rows(path, rules)
     name = rows["sweep"]["name"]
     layout = store.layout
     ids = {t["id"] for t in rows["tasks"]}
@@ -516,7 +512,7 @@ def restore_archive(store: Store, path: Path, kinds: Collection[str]) -> Restore
     moved_logs: list[Path] = []
     try:
         files = _unpack_new(path, staging, {i: t["kind"] for i, t in new.items()},
-                            set(kinds))
+                            set(rules.kinds))
         checksums: dict[str, dict[str, tuple[str, int]]] = {}
         for row in rows["artifacts"]:
             checksums.setdefault(row["task_id"], {})[row["path"]] = (row["sha256"], row["bytes"])

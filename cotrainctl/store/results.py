@@ -35,7 +35,6 @@ from cotrainctl.store.models import (
     EdgeModel,
     MetricModel,
     SettingModel,
-    SweepModel,
     TaskModel,
     TaskState,
     TrialModel,
@@ -57,13 +56,13 @@ def cell_policies(roles: Collection[str]) -> list[tuple[str, str]]:
 
 
 def policy_roles(kinds: Mapping[str, str], policy_kinds: Collection[str]) -> list[str]:
-    """The roles of a cell's policies, shown even before their evaluation is planned or when
-    none is (``kinds``: the cell's role → task kind; ``policy_kinds``: the kinds that produce
-    policies): a role of a policy kind that is named after its kind (``train``, ``finetune``,
-    an extra task without ``as``) or has its evaluation role; ``train`` first. An α search's
-    trial policies (``trial3_train``) are neither."""
-    found = [role for role, kind in kinds.items() if kind in policy_kinds
-             and (role == kind or evaluation_role(role) in kinds)]
+    """The roles of a cell's policies, those without an evaluation too (``kinds``: the cell's
+    role → task kind; ``policy_kinds``: the kinds that produce policies): a role that has its
+    evaluation role (:func:`cell_policies`), or a role of a policy kind named after its kind
+    (``train``, ``finetune``, an extra task without ``as``, in a recipe without evaluations);
+    ``train`` first. An α search's trial policies (``trial3_train``) are neither."""
+    found = [role for role, kind in kinds.items()
+             if evaluation_role(role) in kinds or (kind in policy_kinds and role == kind)]
     return sorted(found, key=lambda role: (role != TRAIN_ROLE, role))
 
 
@@ -201,8 +200,7 @@ def load_sweep_results(session: Session, name: str, *,
                                                    for e in ids])))}
     results = SweepResults(name=sweep.name, recipe={"text": sweep.recipe_text,
                                                     "path": sweep.recipe_path,
-                                                    "overrides": list(sweep.overrides or []),
-                                                    **_report_block(sweep)},
+                                                    "overrides": list(sweep.overrides or [])},
                             # the rollouts sample their behaviour curves at the protocol's rate
                             behaviour_hz=BEHAVIOUR_HZ, tags=list(sweep.tags or []),
                             note=sweep.note or "")
@@ -328,22 +326,6 @@ def _analysis_results(results: SweepResults, roles: dict[str, str],
 #: rate of the rollouts' behaviour curves: the default of
 #: cotrainctl.evaluate.protocol.RolloutConfig, which the eval kind uses (tests keep them equal)
 BEHAVIOUR_HZ = 1.0
-
-
-def _report_block(sweep: SweepModel) -> dict[str, Any]:
-    """``{"report": {...}}``: the recipe's ``report:`` options as the sweep was run (its text
-    and command-line overrides); empty when the stored text no longer loads."""
-    from cotrainctl.errors import RecipeError
-    from cotrainctl.recipe.loader import load_recipe_text
-
-    if not sweep.recipe_text:
-        return {}
-    try:
-        loaded = load_recipe_text(sweep.recipe_text, sweep.recipe_path or "<recipe>",
-                                  list(sweep.overrides or []))
-    except RecipeError:
-        return {}
-    return {"report": loaded.recipe.report.model_dump()}
 
 
 def training_datasets(session: Session, name: str) -> dict[str, str]:

@@ -18,13 +18,11 @@ The objective is the evaluation success rate of a policy's best checkpoint. Ties
 go to the lower target test action MSE of that checkpoint, then to the earlier trial (the
 baselines, α = 0 then α = 1, are trials 1 and 2; searched slot k is trial k + 3).
 
-Where the study lives: in the store's database, next to (not inside) the store's own tables,
-whose names Optuna's fixed table names (``trials``, ``alembic_version``) would collide with. On
-PostgreSQL it is the schema ``optuna`` of the store's database; on SQLite, which has no schemas
-inside one file, it is the sibling file ``<db>.optuna.db`` in the store's folder
-(:func:`study_storage_url`). A task finds the store from ``$COTRAINCTL_STORE_URL`` or, for a
-folder store, from its own workdir (``<store>/work/<id>`` beside ``<store>/cotrain.db``). The
-Optuna rows are the study's, not task state: the coordinator stays the only writer of tasks.
+Where the study lives: in the store's database, next to (not inside) the store's own tables
+(:mod:`cotrainctl.store.studies`: the PostgreSQL schema ``optuna``, or the SQLite file
+``<db>.optuna.db`` beside the store's). A task finds the store from ``$COTRAINCTL_STORE_URL``
+or, for a folder store, from its own workdir. The Optuna rows are the study's, not task state:
+the coordinator stays the only writer of tasks.
 
 Determinism and resume: every trial carries the user attribute ``cotrainctl_slot`` (``alpha0``,
 ``alpha1`` or the searched slot number). An ask re-run after an interruption reuses the trials
@@ -46,10 +44,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import warnings
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -58,6 +54,13 @@ from pydantic import Field
 
 from cotrainctl.errors import TaskError
 from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.store.studies import (
+    STORE_URL_ENV,
+    display_url,
+    open_study,
+    store_url_of,
+    study_storage_url,
+)
 from cotrainctl.tasks.base import (
     ANALYSIS,
     Resources,
@@ -76,12 +79,6 @@ BEST_POLICY_FILE = "best_policy.json"
 #: kinds' modules import torch)
 EVAL_RESULTS_FILE = "results.json"
 POLICY_FILE = "policy.json"
-#: where a task learns the store's URL (URL stores, or to override the folder store's)
-STORE_URL_ENV = "COTRAINCTL_STORE_URL"
-#: the database file of a folder store (``store.db.DB_FILE``: tasks do not import the store)
-FOLDER_STORE_DB = "cotrain.db"
-#: the PostgreSQL schema that holds the studies, beside the store's tables
-OPTUNA_SCHEMA = "optuna"
 #: the trial user attribute naming its slot (``alpha0``, ``alpha1``, ``0``, ``1``, …)
 SLOT_ATTR = "cotrainctl_slot"
 #: the two baselines, as (slot, α, number)
@@ -91,7 +88,6 @@ BASELINES = (("alpha0", 0.0, 1), ("alpha1", 1.0, 2))
 STARTUP_TRIALS = 3
 ALPHA_RANGE = (0.0, 1.0)
 STUDY_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
-_SQLITE_TIMEOUT_S = 30.0
 
 
 # -- params ---------------------------------------------------------------------------------------
@@ -238,93 +234,13 @@ def _finished(ctx: TaskContext) -> tuple[list[TrialOutcome], list[TrialOutcome]]
 
 # -- the study ------------------------------------------------------------------------------------
 def store_url(ctx: TaskContext) -> str:
-    """The store's URL: ``$COTRAINCTL_STORE_URL``, else the folder store the workdir is in."""
-    url = os.environ.get(STORE_URL_ENV)
-    if url:
-        return url
-    root = ctx.workdir.resolve().parent.parent
-    if ctx.workdir.resolve().parent.name == "work" and (root / FOLDER_STORE_DB).is_file():
-        return f"sqlite:///{root / FOLDER_STORE_DB}"
-    raise TaskError(f"task {ctx.task_id}: cannot tell which store it runs for (its workdir "
-                    f"{ctx.workdir} is not in a folder store); set {STORE_URL_ENV} to the "
-                    "store's URL")
-
-
-def study_storage_url(url: str) -> str:
-    """The Optuna storage URL of a store's studies (see the module docstring).
-
-    Raises:
-        TaskError: for a database other than SQLite (a file) and PostgreSQL.
-    """
-    from sqlalchemy.engine import make_url
-
-    parsed = make_url(url)
-    if parsed.get_backend_name() == "sqlite":
-        if not parsed.database or parsed.database == ":memory:":
-            raise TaskError(f"store {url}: an α search needs a SQLite file, not memory")
-        db = Path(parsed.database)
-        return str(parsed.set(database=str(db.with_name(f"{db.stem}.optuna{db.suffix}"))))
-    if parsed.get_backend_name() == "postgresql":
-        options = parsed.query.get("options", "")
-        if isinstance(options, tuple):
-            options = " ".join(options)
-        search_path = f"-csearch_path={OPTUNA_SCHEMA}"
-        parsed = parsed.update_query_dict(
-            {"options": f"{options} {search_path}".strip()})
-        return parsed.render_as_string(hide_password=False)
-    raise TaskError(f"store {parsed.render_as_string(hide_password=True)}: α searches keep "
-                    "their studies in SQLite or PostgreSQL stores only")
-
-
-def _create_schema(url: str) -> None:
-    """``CREATE SCHEMA IF NOT EXISTS optuna`` in a PostgreSQL store (two racing creators
-    are fine)."""
-    from sqlalchemy import create_engine, inspect, text
-    from sqlalchemy.exc import SQLAlchemyError
-    from sqlalchemy.pool import NullPool
-
-    engine = create_engine(url, poolclass=NullPool)
-    try:
-        if OPTUNA_SCHEMA in inspect(engine).get_schema_names():
-            return
-        try:
-            with engine.begin() as conn:
-                conn.execute(text(f"CREATE SCHEMA IF NOT EXISTS {OPTUNA_SCHEMA}"))
-        except SQLAlchemyError:
-            if OPTUNA_SCHEMA not in inspect(engine).get_schema_names():
-                raise
-    finally:
-        engine.dispose()
-
-
-@contextmanager
-def open_study(url: str, name: str) -> Iterator[Any]:
-    """The study ``name`` of the store at ``url``, created if new; connections released after."""
-    import optuna
-    from sqlalchemy.exc import OperationalError
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage_url = study_storage_url(url)
-    kwargs: dict[str, Any] = {}
-    if storage_url.startswith("sqlite"):
-        kwargs = {"connect_args": {"timeout": _SQLITE_TIMEOUT_S}}
-    else:
-        _create_schema(url)
-    storage = None
-    for attempt in range(3):  # two first searches may create Optuna's tables at once
-        try:
-            storage = optuna.storages.RDBStorage(storage_url, engine_kwargs=kwargs)
-            break
-        except OperationalError:
-            if attempt == 2:
-                raise
-    assert storage is not None
-    try:
-        yield optuna.create_study(storage=storage, study_name=name, direction="maximize",
-                                  load_if_exists=True)
-    finally:
-        storage.remove_session()
-        storage.engine.dispose()
+    """The URL of the store the task runs for (:func:`cotrainctl.store.studies.store_url_of`)."""
+    url = store_url_of(ctx.workdir)
+    if url is None:
+        raise TaskError(f"task {ctx.task_id}: cannot tell which store it runs for (its workdir "
+                        f"{ctx.workdir} is not in a folder store); set {STORE_URL_ENV} to the "
+                        "store's URL")
+    return url
 
 
 def _distribution() -> Any:
@@ -399,12 +315,6 @@ def ask(study: Any, params: AskParams) -> list[float]:
         new.set_user_attr(SLOT_ATTR, str(slot))
         alphas.append(float(new.params["alpha"]))
     return alphas
-
-
-def _display(url: str) -> str:
-    from sqlalchemy.engine import make_url
-
-    return make_url(url).render_as_string(hide_password=True)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -483,7 +393,7 @@ class AlphaSearchTask(_StudyTask):
         reference = {"task_id": best.policy_task, "kind": "train", "path": best.policy_path,
                      "eval_task_id": best.eval_task, "alpha": best.alpha,
                      "objective": best.objective, "number": best.number, "slot": best.slot}
-        details = {"study_name": p.study, "storage": _display(study_storage_url(url)),
+        details = {"study_name": p.study, "storage": display_url(study_storage_url(url)),
                    "trials": [asdict(o) for o in outcomes], "best": asdict(best)}
         _write_json(ctx.output_dir / BEST_POLICY_FILE, reference)
         _write_json(ctx.output_dir / SUMMARY_FILE, details)

@@ -28,9 +28,11 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cotrainctl.errors import UsageError
+from cotrainctl.recipe.checks import sweep_name_problem
 from cotrainctl.store import archive as lifecycle_archive
 from cotrainctl.store.archive import (
     ARCHIVE_ROWS,
+    ArchiveRules,
     read_archive_rows,
     restore_archive,
     write_archive,
@@ -38,6 +40,8 @@ from cotrainctl.store.archive import (
 from cotrainctl.store.db import Store
 from cotrainctl.tasks.registry import known_kinds
 from tests.store.test_lifecycle import built, snapshot  # noqa: F401  (built: the fixture)
+
+RULES = ArchiveRules(frozenset(known_kinds()), sweep_name_problem)
 
 
 # -- the real archive and an empty store to restore into -----------------------------------------
@@ -56,7 +60,7 @@ def archive(built: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:  # n
 
 @pytest.fixture(scope="module")
 def original(archive: Path) -> dict[str, Any]:
-    return read_archive_rows(archive, known_kinds())
+    return read_archive_rows(archive, RULES)
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +104,7 @@ class Place:
     def restore(self, path: Path) -> lifecycle_archive.RestoreSummary:
         db = Store.open(self.store)
         try:
-            return restore_archive(db, path, known_kinds())
+            return restore_archive(db, path, RULES)
         finally:
             db.dispose()
 
@@ -259,7 +263,7 @@ def test_crafted_rows_are_refused(case: str, archive: Path, original: dict[str, 
     place.refused(crafted, fragment)
     if case not in STORE_CHECKED:
         with pytest.raises(UsageError):  # what the CLI runs before it opens the store
-            read_archive_rows(crafted, known_kinds())
+            read_archive_rows(crafted, RULES)
 
 
 def test_a_member_of_another_kind_is_refused(archive: Path, original: dict[str, Any],

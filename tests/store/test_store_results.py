@@ -136,6 +136,7 @@ def test_record_real_trials_from_csv(store_dir: Path, monkeypatch, capsys,  # ty
 
 
 def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Store) -> None:
+    from cotrainctl.recipe.loader import report_block
     from cotrainctl.report.sections import build_sections
 
     text = RECIPE + "report: {plateaus: false}\n"
@@ -145,6 +146,8 @@ def test_the_recipes_report_block_and_its_overrides_reach_the_report(store: Stor
     record_plan(store, plan, recipe_text=text, overrides=overrides)
     with store.session(readonly=True) as session:
         results = load_sweep_results(session, "fab")
+    assert "report" not in results.recipe  # the store reads no recipe: report builders merge it
+    results.recipe.update(report_block(results.recipe))
     assert results.recipe["report"] == {"best_alpha": True, "plateaus": False,
                                         "power_laws": ["test_loss"],
                                         "power_law_points": "chosen"}

@@ -27,6 +27,7 @@ from cotrainctl.plan.builder import build_plan
 from cotrainctl.recipe.grid import expand
 from cotrainctl.recipe.loader import load_recipe_text
 from cotrainctl.recipe.models import AlphaSearch
+from cotrainctl.store.studies import study_storage_url
 from cotrainctl.tasks.alpha_search import (
     SLOT_ATTR,
     AlphaSearchParams,
@@ -35,7 +36,6 @@ from cotrainctl.tasks.alpha_search import (
     ask,
     asked_alpha,
     best_outcome,
-    study_storage_url,
     tell,
 )
 from cotrainctl.tasks.execute import input_ref, run_inline
