@@ -275,206 +275,201 @@ def _drain(path: Path | None, offset: int, whole_lines: bool = False) -> int:
     return offset + len(data)
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    def status(sweep: Annotated[str | None, typer.Argument(help="Sweep name (default: all).")]
-               = None,
-               state: Annotated[str | None, typer.Option(
-                   "--state", help=f"Only list tasks in this state ({', '.join(TASK_STATES)}).")]
-               = None,
-               json_out: Annotated[bool, typer.Option("--json", help=(
-                   "Print one JSON list instead, an object per sweep: name, counts "
-                   "{kind: {state: n}}, totals {state: n}, running [{id, kind, label, attempt, "
-                   "started_at, heartbeat_at, progress, external_id, external_state, runner}], "
-                   "failed [{id, kind, label, attempts, error}], updated_at, tags, note "
-                   "(times: Unix seconds)."))]
-               = False,
-               watch: Annotated[bool, typer.Option(
-                   "--watch", help="Refresh until the sweep's tasks are all finished "
-                                   "(Ctrl-C stops watching).")] = False,
-               interval: Annotated[float, typer.Option(
-                   "--interval", help="Seconds between refreshes with --watch.")] = 2.0,
-               store: StoreOpt = None) -> None:
-        """Counts by state and kind per sweep, running tasks with age and heartbeat, failed tasks
-        with the last lines of their log. With --watch: a live view of the same, with each
-        running task's progress, until every task is finished or blocked by a failed input."""
-        from cotrainctl.store.db import Store
-        from cotrainctl.store.queries import all_sweeps, find_sweep, sweep_status
+# -- the commands ------------------------------------------------------------------------------
+def status(sweep: Annotated[str | None, typer.Argument(help="Sweep name (default: all).")]
+           = None,
+           state: Annotated[str | None, typer.Option(
+               "--state", help=f"Only list tasks in this state ({', '.join(TASK_STATES)}).")]
+           = None,
+           json_out: Annotated[bool, typer.Option("--json", help=(
+               "Print one JSON list instead, an object per sweep: name, counts "
+               "{kind: {state: n}}, totals {state: n}, running [{id, kind, label, attempt, "
+               "started_at, heartbeat_at, progress, external_id, external_state, runner}], "
+               "failed [{id, kind, label, attempts, error}], updated_at, tags, note "
+               "(times: Unix seconds)."))]
+           = False,
+           watch: Annotated[bool, typer.Option(
+               "--watch", help="Refresh until the sweep's tasks are all finished "
+                               "(Ctrl-C stops watching).")] = False,
+           interval: Annotated[float, typer.Option(
+               "--interval", help="Seconds between refreshes with --watch.")] = 2.0,
+           store: StoreOpt = None) -> None:
+    """Counts by state and kind per sweep, running tasks with age and heartbeat, failed tasks
+    with the last lines of their log. With --watch: a live view of the same, with each
+    running task's progress, until every task is finished or blocked by a failed input."""
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.queries import all_sweeps, find_sweep, sweep_status
 
-        if state is not None and state not in TASK_STATES:
-            raise UsageError(f"--state must be one of {', '.join(TASK_STATES)}, got '{state}'")
-        if watch and (json_out or state is not None):
-            raise UsageError("<command line>: --watch shows the whole live view; it does not "
-                             "combine with --json or --state")
-        if not interval > 0:
-            raise UsageError(f"<command line>: --interval must be a number of seconds > 0, "
-                             f"got {interval:g}")
-        db = Store.open(store, create=False)
-        if watch:
-            watch_status(db, sweep, interval)
-            return
-        now = time.time()
-        with db.session(readonly=True) as session:
-            sweeps = [find_sweep(session, sweep)] if sweep else all_sweeps(session)
-            statuses = [sweep_status(session, s, state=state) for s in sweeps]
-        if json_out:
-            print_json([s.to_json() for s in statuses])
-            return
-        if not statuses:
-            out.print("no sweeps in the store yet; start one with: cotrainctl run RECIPE")
-        from cotrainctl.cli.sweep_cmd import labels_line  # tags and note (cotrainctl tag)
-        for s in statuses:
-            if (labels := labels_line(s.tags, s.note)) is not None:
-                out.print(f"sweep {s.name} · {labels}", highlight=False)
-            render_status(s, now)
-        if statuses and state is None and (line := superseded_line(db)) is not None:
-            out.print(line, style="dim", markup=False, highlight=False)
+    if state is not None and state not in TASK_STATES:
+        raise UsageError(f"--state must be one of {', '.join(TASK_STATES)}, got '{state}'")
+    if watch and (json_out or state is not None):
+        raise UsageError("<command line>: --watch shows the whole live view; it does not "
+                         "combine with --json or --state")
+    if not interval > 0:
+        raise UsageError(f"<command line>: --interval must be a number of seconds > 0, "
+                         f"got {interval:g}")
+    db = Store.open(store, create=False)
+    if watch:
+        watch_status(db, sweep, interval)
+        return
+    now = time.time()
+    with db.session(readonly=True) as session:
+        sweeps = [find_sweep(session, sweep)] if sweep else all_sweeps(session)
+        statuses = [sweep_status(session, s, state=state) for s in sweeps]
+    if json_out:
+        print_json([s.to_json() for s in statuses])
+        return
+    if not statuses:
+        out.print("no sweeps in the store yet; start one with: cotrainctl run RECIPE")
+    from cotrainctl.cli.sweep_cmd import labels_line  # tags and note (cotrainctl tag)
+    for s in statuses:
+        if (labels := labels_line(s.tags, s.note)) is not None:
+            out.print(f"sweep {s.name} · {labels}", highlight=False)
+        render_status(s, now)
+    if statuses and state is None and (line := superseded_line(db)) is not None:
+        out.print(line, style="dim", markup=False, highlight=False)
 
-    @app.command()
-    def logs(task: Annotated[str, typer.Argument(help="Task id (or a unique prefix).")],
-             attempt: Annotated[int | None, typer.Option(help="Attempt number (default: last).")]
-             = None,
-             tail: Annotated[int | None, typer.Option(help="Only the last N lines.")] = None,
-             follow: Annotated[bool, typer.Option(
-                 "--follow", "-f", help="Keep printing as the log grows until the task is "
-                                        "finished (Ctrl-C stops).")] = False,
-             store: StoreOpt = None) -> None:
-        """Print a task's log; with --follow, tail it until the task is finished."""
-        from cotrainctl.store.db import Store
-        from cotrainctl.store.queries import find_task, latest_attempt
+def logs(task: Annotated[str, typer.Argument(help="Task id (or a unique prefix).")],
+         attempt: Annotated[int | None, typer.Option(help="Attempt number (default: last).")]
+         = None,
+         tail: Annotated[int | None, typer.Option(help="Only the last N lines.")] = None,
+         follow: Annotated[bool, typer.Option(
+             "--follow", "-f", help="Keep printing as the log grows until the task is "
+                                    "finished (Ctrl-C stops).")] = False,
+         store: StoreOpt = None) -> None:
+    """Print a task's log; with --follow, tail it until the task is finished."""
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.queries import find_task, latest_attempt
 
-        if tail is not None and tail < 1:
-            raise UsageError(f"<command line>: --tail must be a number of lines >= 1, got {tail}")
-        db = Store.open(store, create=False)
-        if follow:
-            with db.session(readonly=True) as session:
-                found = find_task(session, task)
-            follow_log(db, found.id, attempt, tail)
-            return
+    if tail is not None and tail < 1:
+        raise UsageError(f"<command line>: --tail must be a number of lines >= 1, got {tail}")
+    db = Store.open(store, create=False)
+    if follow:
         with db.session(readonly=True) as session:
             found = find_task(session, task)
-            row = latest_attempt(session, found.id, attempt)
-        if row is None:
-            raise UsageError(f"task {found.id[:12]} ({found.kind}) has no attempt"
-                             + (f" {attempt}" if attempt else " yet"))
-        path = Path(row.log_path)
-        if not path.exists():
-            raise UsageError(f"log file {path} of task {found.id[:12]} is gone")
-        lines = path.read_text(errors="replace").splitlines()
-        typer.echo("\n".join(lines[-tail:] if tail else lines))
+        follow_log(db, found.id, attempt, tail)
+        return
+    with db.session(readonly=True) as session:
+        found = find_task(session, task)
+        row = latest_attempt(session, found.id, attempt)
+    if row is None:
+        raise UsageError(f"task {found.id[:12]} ({found.kind}) has no attempt"
+                         + (f" {attempt}" if attempt else " yet"))
+    path = Path(row.log_path)
+    if not path.exists():
+        raise UsageError(f"log file {path} of task {found.id[:12]} is gone")
+    lines = path.read_text(errors="replace").splitlines()
+    typer.echo("\n".join(lines[-tail:] if tail else lines))
 
-    @app.command()
-    def retry(task: Annotated[str | None, typer.Argument(help="Task id (or prefix).")] = None,
-              failed: Annotated[bool, typer.Option("--failed", help="Every failed task.")]
-              = False,
-              sweep: Annotated[str | None, typer.Option(help="Limit --failed to a sweep.")]
-              = None,
-              force: Annotated[bool, typer.Option(
-                  "--force", help="Re-make TASK whatever its state (e.g. a corrupt succeeded "
-                                  "task), with every task downstream of it.")] = False,
-              store: StoreOpt = None) -> None:
-        """Make failed (or cancelled, interrupted) tasks runnable again; then `cotrainctl run`.
+def retry(task: Annotated[str | None, typer.Argument(help="Task id (or prefix).")] = None,
+          failed: Annotated[bool, typer.Option("--failed", help="Every failed task.")]
+          = False,
+          sweep: Annotated[str | None, typer.Option(help="Limit --failed to a sweep.")]
+          = None,
+          force: Annotated[bool, typer.Option(
+              "--force", help="Re-make TASK whatever its state (e.g. a corrupt succeeded "
+                              "task), with every task downstream of it.")] = False,
+          store: StoreOpt = None) -> None:
+    """Make failed (or cancelled, interrupted) tasks runnable again; then `cotrainctl run`.
 
-        With --force, TASK and all its dependents are reset and their outputs discarded, so
-        they are made again (refused while one of them runs).
-        """
-        from cotrainctl.store.db import Store
-        from cotrainctl.store.models import TaskState
-        from cotrainctl.store.queries import failed_task_ids, find_sweep, find_task
-        from cotrainctl.store.writes import force_retry, reset_for_retry
+    With --force, TASK and all its dependents are reset and their outputs discarded, so
+    they are made again (refused while one of them runs).
+    """
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.models import TaskState
+    from cotrainctl.store.queries import failed_task_ids, find_sweep, find_task
+    from cotrainctl.store.writes import force_retry, reset_for_retry
 
-        if (task is None) == (not failed):
-            raise UsageError("give a TASK id or --failed (one of them)")
-        if force and task is None:
-            raise UsageError("--force re-makes one TASK (and its dependents); give its id")
-        db = Store.open(store, create=False)
-        with db.session() as session:
-            if task is not None:
-                found = find_task(session, task)
-                if force:
-                    reset = force_retry(session, db.layout, found.id)
-                    out.print(f"{found.kind} {found.id[:12]} and {len(reset) - 1} dependent "
-                              "task(s) will be made again; run the recipe again (or cotrainctl "
-                              "run --resume SWEEP)")
-                    return
-                if found.state == TaskState.SUCCEEDED:
-                    raise UsageError(f"task {found.id[:12]} ({found.kind}) succeeded; to make "
-                                     f"it again give --force: cotrainctl retry --force "
-                                     f"{found.id[:12]}")
-                ids = [found.id]
-            else:
-                ids = failed_task_ids(session, find_sweep(session, sweep).id if sweep else None)
-            n = reset_for_retry(session, ids)
-        out.print(f"{n} task(s) ready to retry; run the recipe again (or cotrainctl run "
-                  "--resume SWEEP) to execute them")
+    if (task is None) == (not failed):
+        raise UsageError("give a TASK id or --failed (one of them)")
+    if force and task is None:
+        raise UsageError("--force re-makes one TASK (and its dependents); give its id")
+    db = Store.open(store, create=False)
+    with db.session() as session:
+        if task is not None:
+            found = find_task(session, task)
+            if force:
+                reset = force_retry(session, db.layout, found.id)
+                out.print(f"{found.kind} {found.id[:12]} and {len(reset) - 1} dependent "
+                          "task(s) will be made again; run the recipe again (or cotrainctl "
+                          "run --resume SWEEP)")
+                return
+            if found.state == TaskState.SUCCEEDED:
+                raise UsageError(f"task {found.id[:12]} ({found.kind}) succeeded; to make "
+                                 f"it again give --force: cotrainctl retry --force "
+                                 f"{found.id[:12]}")
+            ids = [found.id]
+        else:
+            ids = failed_task_ids(session, find_sweep(session, sweep).id if sweep else None)
+        n = reset_for_retry(session, ids)
+    out.print(f"{n} task(s) ready to retry; run the recipe again (or cotrainctl run "
+              "--resume SWEEP) to execute them")
 
-    @app.command()
-    def verify(sweep: Annotated[str | None, typer.Argument(
-                   help="Sweep name (default: the whole store).")] = None,
-               store: StoreOpt = None,
-               as_json: Annotated[bool, typer.Option("--json", help=(
-                   "Print one JSON object instead: sweep (null: the whole store), checked "
-                   "(succeeded tasks verified), corrupt [{id, kind, label, problems [text], "
-                   "retry (the command that re-makes it)}]. The exit code is the same."))]
-               = False) -> None:
-        """Check every succeeded task's outputs against their checksums.
+def verify(sweep: Annotated[str | None, typer.Argument(
+               help="Sweep name (default: the whole store).")] = None,
+           store: StoreOpt = None,
+           as_json: Annotated[bool, typer.Option("--json", help=(
+               "Print one JSON object instead: sweep (null: the whole store), checked "
+               "(succeeded tasks verified), corrupt [{id, kind, label, problems [text], "
+               "retry (the command that re-makes it)}]. The exit code is the same."))]
+           = False) -> None:
+    """Check every succeeded task's outputs against their checksums.
 
-        The database itself gets SQLite's full integrity check first, whatever its size.
-        Exit codes: 0 all intact, 3 some task's outputs are corrupt (each listed, with the
-        command that re-makes it), 2 unknown sweep or no store, 4 a damaged database.
-        """
-        from cotrainctl.store.db import Store
-        from cotrainctl.store.integrity import verify_tasks
-        from cotrainctl.store.queries import find_sweep, sweep_task_ids
+    The database itself gets SQLite's full integrity check first, whatever its size.
+    Exit codes: 0 all intact, 3 some task's outputs are corrupt (each listed, with the
+    command that re-makes it), 2 unknown sweep or no store, 4 a damaged database.
+    """
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.integrity import verify_tasks
+    from cotrainctl.store.queries import find_sweep, sweep_task_ids
 
-        db = Store.open(store, create=False)
-        db.check_integrity(quick=False)
-        with db.session(readonly=True) as session:
-            ids = sweep_task_ids(session, find_sweep(session, sweep).id) if sweep else None
-            checked, corrupt = verify_tasks(session, db.layout, ids)
-        where = f"sweep {sweep}" if sweep else "the store"
-        if as_json:
-            print_json({"sweep": sweep, "checked": checked, "corrupt": [
-                {"id": task.id, "kind": task.kind, "label": task.label,
-                 "problems": list(task.problems),
-                 "retry": f"cotrainctl retry --force {task.id[:12]}"} for task in corrupt]})
-            if corrupt:
-                raise typer.Exit(EXIT_CORRUPT)
-            return
-        if not corrupt:
-            out.print(f"{checked} succeeded task(s) of {where} verified: all intact",
-                      markup=False, highlight=False)
-            return
-        for task in corrupt:
-            out.print(f"corrupt {task.kind} {task.id[:12]} {task.label}", markup=False,
-                      highlight=False)
-            for problem in task.problems[:10]:
-                out.print(f"  {problem}", markup=False, highlight=False)
-            if len(task.problems) > 10:
-                out.print(f"  … {len(task.problems) - 10} more", markup=False, highlight=False)
-            out.print(f"  re-make it: cotrainctl retry --force {task.id[:12]}", markup=False,
-                      highlight=False)
-        out.print(f"{len(corrupt)} of {checked} succeeded task(s) of {where} are corrupt",
+    db = Store.open(store, create=False)
+    db.check_integrity(quick=False)
+    with db.session(readonly=True) as session:
+        ids = sweep_task_ids(session, find_sweep(session, sweep).id) if sweep else None
+        checked, corrupt = verify_tasks(session, db.layout, ids)
+    where = f"sweep {sweep}" if sweep else "the store"
+    if as_json:
+        print_json({"sweep": sweep, "checked": checked, "corrupt": [
+            {"id": task.id, "kind": task.kind, "label": task.label,
+             "problems": list(task.problems),
+             "retry": f"cotrainctl retry --force {task.id[:12]}"} for task in corrupt]})
+        if corrupt:
+            raise typer.Exit(EXIT_CORRUPT)
+        return
+    if not corrupt:
+        out.print(f"{checked} succeeded task(s) of {where} verified: all intact",
                   markup=False, highlight=False)
-        raise typer.Exit(EXIT_CORRUPT)
+        return
+    for task in corrupt:
+        out.print(f"corrupt {task.kind} {task.id[:12]} {task.label}", markup=False,
+                  highlight=False)
+        for problem in task.problems[:10]:
+            out.print(f"  {problem}", markup=False, highlight=False)
+        if len(task.problems) > 10:
+            out.print(f"  … {len(task.problems) - 10} more", markup=False, highlight=False)
+        out.print(f"  re-make it: cotrainctl retry --force {task.id[:12]}", markup=False,
+                  highlight=False)
+    out.print(f"{len(corrupt)} of {checked} succeeded task(s) of {where} are corrupt",
+              markup=False, highlight=False)
+    raise typer.Exit(EXIT_CORRUPT)
 
-    @app.command()
-    def cancel(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
-               store: StoreOpt = None) -> None:
-        """Cancel a sweep's unfinished tasks (a running coordinator stops their work, Slurm jobs
-        are cancelled). Tasks shared with other sweeps are cancelled too."""
-        from cotrainctl.store.db import Store
-        from cotrainctl.store.queries import find_sweep, running_jobs, sweep_task_ids
-        from cotrainctl.store.writes import cancel_tasks
+def cancel(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
+           store: StoreOpt = None) -> None:
+    """Cancel a sweep's unfinished tasks (a running coordinator stops their work, Slurm jobs
+    are cancelled). Tasks shared with other sweeps are cancelled too."""
+    from cotrainctl.store.db import Store
+    from cotrainctl.store.queries import find_sweep, running_jobs, sweep_task_ids
+    from cotrainctl.store.writes import cancel_tasks
 
-        db = Store.open(store, create=False)
-        with db.session() as session:
-            ids = sweep_task_ids(session, find_sweep(session, sweep).id)
-            jobs = [(r, job) for r, job in running_jobs(session, ids) if r == "slurm"]
-            n = cancel_tasks(session, ids)
-        cancelled_jobs = _cancel_jobs(jobs)
-        out.print(f"cancelled {n} task(s) of sweep {sweep}"
-                  + (f" and {cancelled_jobs} Slurm job(s)" if cancelled_jobs else ""))
+    db = Store.open(store, create=False)
+    with db.session() as session:
+        ids = sweep_task_ids(session, find_sweep(session, sweep).id)
+        jobs = [(r, job) for r, job in running_jobs(session, ids) if r == "slurm"]
+        n = cancel_tasks(session, ids)
+    cancelled_jobs = _cancel_jobs(jobs)
+    out.print(f"cancelled {n} task(s) of sweep {sweep}"
+              + (f" and {cancelled_jobs} Slurm job(s)" if cancelled_jobs else ""))
 
 
 def _cancel_jobs(jobs: list[tuple[str, str]]) -> int:
@@ -483,3 +478,11 @@ def _cancel_jobs(jobs: list[tuple[str, str]]) -> int:
     from cotrainctl.runners.slurm import scancel_jobs
 
     return scancel_jobs([job for _, job in jobs])
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(status)
+    app.command()(logs)
+    app.command()(retry)
+    app.command()(verify)
+    app.command()(cancel)

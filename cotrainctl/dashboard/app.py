@@ -61,6 +61,7 @@ from cotrainctl.dashboard.templates import CSS, JS, SHORT_STATE, environment
 from cotrainctl.errors import CotrainError
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskState
+from cotrainctl.store.queries import running_tasks
 
 TOKEN_COOKIE = "cotrainctl_dashboard_token"
 SECURITY_HEADERS = {
@@ -73,6 +74,8 @@ SECURITY_HEADERS = {
 }
 #: a page polls no more often than this many times what its last answer cost the server
 POLL_COST_FACTOR = 5.0
+#: running tasks listed on a sweep's page, oldest first
+RUNNING_SHOWN = 50
 #: loss-like metrics drawn on the policy page's first chart
 LOSS_METRICS = ("train_loss", "test_loss")
 
@@ -425,7 +428,7 @@ class Dashboard:
                 return None
             summary = found[0]
             return {"s": summary, "grid": queries.sweep_grid(session, summary.id, self.outputs),
-                    "running": queries.running_tasks(session, summary.id)}
+                    "running": running_tasks(session, summary.id, limit=RUNNING_SHOWN)}
 
     def sweep(self, request: Request) -> Response:
         name = request.path_params["name"]

@@ -19,7 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Integer, and_, case, func, or_, select
+from sqlalchemy import Integer, case, func, or_, select
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
@@ -661,46 +661,6 @@ def parallel_cells(session: Session, sweep_id: int, grid: Grid, role: str = "tra
         result.append(CellFigures(index, coords, tile, policy_label(coords, role),
                                   {m: _at_step(own.get(m, []), step) for m in PARALLEL_METRICS},
                                   step if step is not None else last))
-    return result
-
-
-@dataclass
-class Running:
-    """A running task of a sweep: its progress and heartbeat."""
-
-    id: str
-    kind: str
-    label: str
-    attempt: int
-    started_at: float
-    heartbeat_at: float | None
-    done: float | None
-    total: float | None
-    info: dict[str, Any]
-    runner: str
-    external_id: str | None
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def running_tasks(session: Session, sweep_id: int, limit: int = 50) -> list[Running]:
-    """Running tasks of a sweep, oldest first, with their open attempt's progress."""
-    query = (select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.label, attempts_t.c.number,
-                    attempts_t.c.started_at, attempts_t.c.heartbeat_at, attempts_t.c.progress,
-                    attempts_t.c.runner, attempts_t.c.external_id)
-             .select_from(tasks_t.join(links_t, and_(links_t.c.task_id == tasks_t.c.id,
-                                                     links_t.c.sweep_id == sweep_id))
-                          .join(attempts_t, attempts_t.c.task_id == tasks_t.c.id))
-             .where(tasks_t.c.state == TaskState.RUNNING, attempts_t.c.ended_at.is_(None))
-             .order_by(attempts_t.c.started_at).limit(limit))
-    result = []
-    for row in session.execute(query):
-        progress = row.progress or {}
-        result.append(Running(row.id, row.kind, row.label or "", int(row.number),
-                              float(row.started_at), row.heartbeat_at, progress.get("done"),
-                              progress.get("total"), dict(progress.get("info") or {}),
-                              row.runner or "", row.external_id))
     return result
 
 

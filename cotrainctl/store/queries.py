@@ -62,6 +62,8 @@ def existing_task_ids(session: Session, ids: Sequence[str]) -> set[str]:
 
 @dataclass
 class RunningTask:
+    """A running task and its open attempt: where it runs, its heartbeat and progress."""
+
     id: str
     kind: str
     label: str
@@ -72,6 +74,36 @@ class RunningTask:
     external_id: str | None
     external_state: str | None
     runner: str
+
+    @property
+    def done(self) -> float | None:
+        """Work done so far (``ctx.progress``), None before the first report."""
+        return (self.progress or {}).get("done")
+
+    @property
+    def total(self) -> float | None:
+        return (self.progress or {}).get("total")
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """What the task reported with its progress (batch, loss, …)."""
+        return dict((self.progress or {}).get("info") or {})
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "done": self.done, "total": self.total, "info": self.info}
+
+
+def running_tasks(session: Session, sweep_id: int, limit: int = 20) -> list[RunningTask]:
+    """The running tasks of a sweep with their open attempts, oldest first, at most ``limit``."""
+    tasks, links, attempts = table(TaskModel), table(SweepTaskModel), table(AttemptModel)
+    query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number.label("attempt"),
+                    attempts.c.started_at, attempts.c.heartbeat_at, attempts.c.progress,
+                    attempts.c.external_id, attempts.c.external_state, attempts.c.runner)
+             .select_from(tasks.join(attempts, attempts.c.task_id == tasks.c.id))
+             .where(tasks.c.state == TaskState.RUNNING, attempts.c.ended_at.is_(None),
+                    tasks.c.id.in_(select(links.c.task_id).where(links.c.sweep_id == sweep_id)))
+             .order_by(attempts.c.started_at).limit(limit))
+    return [RunningTask(**row._mapping) for row in session.execute(query)]
 
 
 @dataclass
@@ -119,15 +151,7 @@ def sweep_status(session: Session, sweep: SweepModel, *, state: str | None = Non
                          tags=list(sweep.tags or []), note=sweep.note or "")
     in_sweep = select(links.c.task_id).where(links.c.sweep_id == sweep.id)
     if state in (None, TaskState.RUNNING):
-        attempts = table(AttemptModel)
-        query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number.label("attempt"),
-                        attempts.c.started_at, attempts.c.heartbeat_at, attempts.c.progress,
-                        attempts.c.external_id, attempts.c.external_state, attempts.c.runner)
-                 .select_from(tasks.join(attempts, attempts.c.task_id == tasks.c.id))
-                 .where(tasks.c.state == TaskState.RUNNING, attempts.c.ended_at.is_(None),
-                        tasks.c.id.in_(in_sweep))
-                 .order_by(attempts.c.started_at).limit(limit))
-        status.running = [RunningTask(**row._mapping) for row in session.execute(query)]
+        status.running = running_tasks(session, sweep.id, limit)
     if state in (None, TaskState.FAILED):
         query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, tasks.c.attempts, tasks.c.error)
                  .where(tasks.c.state == TaskState.FAILED, tasks.c.id.in_(in_sweep))
