@@ -146,7 +146,7 @@ def debug_enabled() -> bool:
 def _store_fault_exit(exc: BaseException) -> int | None:
     """For a locked store or a full disk: print the fix and return exit code 4, else None."""
     from cotrainctl.cli.console import err
-    from cotrainctl.runners.coordinator import store_fault, store_fault_advice
+    from cotrainctl.runners.faults import store_fault, store_fault_advice
 
     cause = store_fault(exc)
     if cause is None:

@@ -35,13 +35,10 @@ the same "will retry" line for every round of the loop).
 from __future__ import annotations
 
 import dataclasses
-import errno
 import logging
 import os
 import signal
-import socket
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +57,8 @@ from cotrainctl.errors import (
     permanent_tasks,
 )
 from cotrainctl.runners.base import FINISHED, Handle, Phase, Runner, WorkItem, WorkState
+from cotrainctl.runners.faults import store_fault
+from cotrainctl.runners.process import coordinator_id, owner_alive
 from cotrainctl.runners.profile import resources_for
 from cotrainctl.store.db import Store, StoreLayout, TaskPaths
 from cotrainctl.store.events import ingest_events
@@ -147,99 +146,6 @@ class RunOutcome:
         if self.interrupted:
             return 130
         return 1 if self.counts.get(TaskState.FAILED, 0) else 0
-
-
-_DISK_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO}
-
-
-def store_fault(exc: BaseException) -> str | None:
-    """A short cause if ``exc`` is a store or disk fault worth waiting out, else None."""
-    if isinstance(exc, StoreError):  # the store's own wrapper: judge what it wraps
-        inner = exc.__cause__ or exc.__context__
-        return store_fault(inner) if inner is not None else None
-    if isinstance(exc, OperationalError):
-        text = str(getattr(exc, "orig", exc)) or type(exc).__name__
-        return text.splitlines()[0]
-    if isinstance(exc, OSError) and exc.errno in _DISK_ERRNOS:
-        return f"{os.strerror(exc.errno or 0)} ({exc.filename or 'the store folder'})"
-    return None
-
-
-def store_fault_advice(cause: str) -> str:
-    """What to do about a store fault, in words."""
-    lowered = cause.lower()
-    if "locked" in lowered or "busy" in lowered:
-        return ("another process holds the store's write lock (a long `sqlite3` session, a "
-                "backup, a stuck coordinator): end it, then run the same command again")
-    if "full" in lowered or "no space" in lowered or "quota" in lowered:
-        return ("the disk of the store is full: free space (`cotrainctl store du`, then "
-                "`cotrainctl store gc`), then run the same command again")
-    return "check that the store is reachable and writable, then run the same command again"
-
-
-def _read(path: str) -> str:
-    try:
-        with open(path) as fh:
-            return fh.read().strip()
-    except OSError:
-        return ""
-
-
-def _start_ticks(pid: int) -> str:
-    """The process's start time in clock ticks since boot (``/proc/<pid>/stat`` field 22)."""
-    stat = _read(f"/proc/{pid}/stat")
-    # the command name (field 2) may hold spaces and parentheses: split after its last ')'
-    fields = stat.rpartition(")")[2].split()
-    return fields[19] if len(fields) > 19 else ""
-
-
-def _pid_namespace() -> str:
-    try:
-        return os.readlink("/proc/self/ns/pid").partition("[")[2].rstrip("]")
-    except OSError:
-        return ""
-
-
-def process_identity(pid: int | None = None) -> str:
-    """``boot id/pid namespace/start ticks`` of a process (ours by default): what makes a pid
-    mean the same process — the same kernel boot, the same PID namespace (two containers on one
-    host, host networking, share a hostname but not their pids), and the same start (pids are
-    reused)."""
-    pid = os.getpid() if pid is None else pid
-    boot = _read("/proc/sys/kernel/random/boot_id").replace("-", "")[:12]
-    return f"{boot}/{_pid_namespace()}/{_start_ticks(pid)}"
-
-
-def coordinator_id() -> str:
-    """``host:pid:nonce:identity`` of this coordinator process (see :func:`process_identity`)."""
-    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}:{process_identity()}"
-
-
-def owner_alive(owner: str | None) -> bool:
-    """False only when ``owner`` is surely a coordinator process that no longer exists.
-
-    That is decided only for an owner of this host, this kernel boot and this PID namespace,
-    whose pid is gone or now belongs to a process started at another time. Any other owner
-    (another machine, another container, a store written before owners carried an identity)
-    is trusted until its lease expires: the fenced lease keeps one execution at a time.
-    """
-    if not owner:
-        return False
-    host, pid_text, _nonce, identity = (owner.split(":", 3) + ["", "", ""])[:4]
-    if host != socket.gethostname() or not pid_text.isdigit() or identity.count("/") != 2:
-        return True
-    boot, namespace, ticks = identity.split("/")
-    here_boot, here_namespace, _ = process_identity().split("/")
-    if not boot or boot != here_boot or not namespace or namespace != here_namespace:
-        return True
-    pid = int(pid_text)
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    return not ticks or _start_ticks(pid) == ticks  # a reused pid is another process
 
 
 def log_tail(path: str, lines: int = LOG_TAIL_LINES) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
-from cotrainctl.runners.coordinator import coordinator_id, owner_alive, process_identity
+from cotrainctl.runners.process import coordinator_id, owner_alive, process_identity
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel
 from tests.runners.test_coordinator import _check_all_done_once, _wait_started

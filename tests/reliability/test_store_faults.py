@@ -20,7 +20,8 @@ import cotrainctl.store.db as store_db
 from cotrainctl.errors import EXIT_STORE_UNAVAILABLE
 from cotrainctl.plan.builder import Plan
 from cotrainctl.plan.spec import TaskSpec
-from cotrainctl.runners.coordinator import Coordinator, store_fault_advice
+from cotrainctl.runners.coordinator import Coordinator
+from cotrainctl.runners.faults import store_fault_advice
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskModel
