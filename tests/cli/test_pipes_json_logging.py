@@ -368,7 +368,7 @@ def test_completion_offers_recipe_files_and_fields(tmp_path: Path) -> None:
 
 
 def test_completion_helpers_read_a_store_without_changing_it(two_sweeps) -> None:  # type: ignore[no-untyped-def]
-    from cotrainctl.cli.complete import sweep_names, task_choices
+    from cotrainctl.store.completion import sweep_names, task_choices
 
     store_dir, long_task, _ = two_sweeps
     before = (store_dir / "cotrain.db").read_bytes()
