@@ -31,7 +31,8 @@ lint: install
 	.venv/bin/ruff check cotrainctl tests bench
 	.venv/bin/mypy cotrainctl/recipe cotrainctl/plan cotrainctl/store cotrainctl/runners/coordinator.py \
 		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/tasks/execute.py \
-		cotrainctl/runners/profile.py cotrainctl/tasks/base.py cotrainctl/tasks/registry.py
+		cotrainctl/runners/profile.py cotrainctl/runners/process.py cotrainctl/runners/faults.py \
+		cotrainctl/tasks/base.py cotrainctl/tasks/registry.py cotrainctl/roles.py
 
 bench: install
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
