@@ -26,16 +26,9 @@ from sqlalchemy.orm import Session
 
 from cotrainctl.errors import UsageError
 from cotrainctl.store.db import Store, StoreLayout
-from cotrainctl.store.models import (
-    EdgeModel,
-    SweepTaskModel,
-    TaskModel,
-    TaskState,
-)
+from cotrainctl.store.models import EdgeModel, SweepTaskModel, TaskModel, TaskState
 from cotrainctl.store.queries import chunks, find_sweep
-from cotrainctl.store.writes import (
-    delete_sweep_rows,
-)
+from cotrainctl.store.writes import delete_sweep_rows
 
 Progress = Callable[[int, int], None]
 #: the store's folder categories, measured and removed per task
@@ -52,7 +45,6 @@ def human_bytes(n: int) -> str:
             return f"{int(value)} B" if unit == "B" else f"{value:.1f} {unit}"
         value /= 1024
     return f"{n} B"
-
 
 
 # -- measuring -----------------------------------------------------------------------------------
@@ -142,7 +134,6 @@ def _restore_alive(folder: Path) -> bool:
 
 def is_task_id(name: str) -> bool:
     return len(name) == 64 and all(c in "0123456789abcdef" for c in name)
-
 
 
 def busy(task: Any, now: float) -> bool:
