@@ -329,7 +329,7 @@ def test_reads_lerobots_default_av1_streams(monkeypatch, zarr_dataset: Path,  # 
     """LeRobot records AV1 (SVT-AV1, yuv420p, reordered frames): decoded in frame order."""
     import av
 
-    from cotrainctl.data import lerobot
+    from cotrainctl.data.lerobot import writer as lerobot_writer
 
     if "libsvtav1" not in av.codecs_available:
         pytest.skip("this PyAV build has no SVT-AV1 encoder")
@@ -339,9 +339,9 @@ def test_reads_lerobots_default_av1_streams(monkeypatch, zarr_dataset: Path,  # 
     for start, stop in ((0, 20), (20, 37)):
         writer.add({k: (np.repeat(np.repeat(v[start:stop], 2, 1), 2, 2)
                         if k.endswith("camera") else v[start:stop]) for k, v in source.items()})
-    monkeypatch.setattr(lerobot, "VIDEO_CODEC", "libsvtav1")
-    monkeypatch.setattr(lerobot, "VIDEO_PIX_FMT", "yuv420p")
-    monkeypatch.setattr(lerobot, "VIDEO_OPTIONS", {})
+    monkeypatch.setattr(lerobot_writer, "VIDEO_CODEC", "libsvtav1")
+    monkeypatch.setattr(lerobot_writer, "VIDEO_PIX_FMT", "yuv420p")
+    monkeypatch.setattr(lerobot_writer, "VIDEO_OPTIONS", {})
     export_lerobot(EpisodeDataset.open(big), tmp_path / "av1", fps=30)
     convert_to_zarr(tmp_path / "av1", tmp_path / "back.zarr")
     _assert_same(EpisodeDataset.open(big), EpisodeDataset.open(tmp_path / "back.zarr"),
