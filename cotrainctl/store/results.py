@@ -1,9 +1,9 @@
 """From the store to the analyses' input: one :class:`SweepResults` per sweep, read-only.
 
-A cell's policies are the roles that have an evaluation role (:func:`cotrainctl.roles.evaluation_role`):
-its ``train`` task (evaluated by ``eval``), with finetuning its ``finetune`` task (evaluated by
-``eval_finetune``), and any extra task of a kind that produces policies whose evaluation the
-recipe plans as ``eval_<its role>``. Real-world trials recorded with ``cotrainctl record`` for
+A cell's policies are its roles that have an evaluation role
+(:func:`cotrainctl.roles.evaluation_role`): its ``train`` task (evaluated by ``eval``), with
+finetuning its ``finetune`` task (evaluated by ``eval_finetune``), and any extra task of a kind
+that produces policies whose evaluation the recipe plans as ``eval_<its role>``. Real-world trials recorded with ``cotrainctl record`` for
 any of those policies are added as policies marked real.
 """
 
