@@ -22,8 +22,6 @@ from typing import Annotated, Any, get_args, get_origin
 
 import typer
 
-from cotrainctl.store.completion import sweep_names, task_choices
-
 #: parameters (arguments and options) that name a sweep
 SWEEP_PARAMETERS = {"sweep", "resume", "compare"}
 #: arguments of the ``sweep`` group's commands that name a sweep
@@ -112,6 +110,8 @@ def override_choices(incomplete: str) -> list[tuple[str, str]]:
 
 # -- the completion callbacks -------------------------------------------------------------------
 def complete_sweep(ctx: typer.Context, incomplete: str) -> list[str]:
+    from cotrainctl.store.completion import sweep_names
+
     return sweep_names(_store_of(ctx), incomplete)
 
 
@@ -124,6 +124,8 @@ def _complete_tasks(output: str | None, paths: bool) -> Callable[..., Any]:
             from cotrainctl.tasks.registry import kinds_producing
 
             kinds = tuple(sorted(kinds_producing(output)))
+        from cotrainctl.store.completion import task_choices
+
         return task_choices(_store_of(ctx), incomplete, kinds)
 
     return complete
