@@ -106,8 +106,10 @@ def _record_sweep(store: Store) -> tuple[str, str]:
 
 
 def test_the_registry_lists_kinds_by_what_they_produce(plugin_kinds: None) -> None:
-    assert kinds_producing(POLICY) == {"train", "finetune", "distill"}
-    assert kinds_producing(EVALUATION) == {"eval", "judge"}
+    # other tests of this process may have registered kinds of their own: compare by member
+    policies, evaluations = kinds_producing(POLICY), kinds_producing(EVALUATION)
+    assert {"train", "finetune", "distill"} <= policies and "judge" not in policies
+    assert {"eval", "judge"} <= evaluations and "distill" not in evaluations
     assert {"datagen", "import", "dataset"} <= kinds_producing(DATASET)
     assert kinds_producing(POLICY, shipped_only=True) == {"train", "finetune"}
     with pytest.raises(ValueError, match="unknown output 'weights'"):
@@ -124,7 +126,7 @@ def test_results_gc_record_and_export_see_a_new_policy_kind(
         distill, judge = _record_sweep(store)
         with store.session(readonly=True) as session:
             results = load_sweep_results(session, SWEEP)
-        [policy] = results.policies
+        [policy] = results.policies  # the distilled policy, paired with its judge by role
         assert (policy.policy_id, policy.eval_id) == (distill, judge)
         assert (policy.n_trials, policy.n_success, str(policy.best_checkpoint)) == (4, 3, CHOSEN)
 
@@ -148,11 +150,11 @@ def test_results_gc_record_and_export_see_a_new_policy_kind(
     assert "recorded 2 real trials" in out
     code, _, err = cli(monkeypatch, capsys, "record", judge[:12], "--trials", str(trials),
                        "--store", str(store_dir))
-    assert code == 2 and "a judge task" in err and "distill, finetune, train" in err
+    assert code == 2 and "a judge task" in err and "distill, finetune" in err
 
     code, _, err = cli(monkeypatch, capsys, "export", judge[:12], "-o", str(tmp_path / "b"),
                        "--store", str(store_dir))
-    assert code == 2 and "kind that produces policies (distill, finetune, train)" in err
+    assert code == 2 and "kind that produces policies (distill, finetune" in err
     code, _, err = cli(monkeypatch, capsys, "export", distill[:12], "-o", str(tmp_path / "b"),
                        "--store", str(store_dir))
     # taken as a policy: the export reads its folder (whose checkpoints are no real ones)
