@@ -50,6 +50,7 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     the headline tables. A section the sweep lacks data for says what is missing.
     """
     from cotrainctl.api import demo_behaviour
+    from cotrainctl.recipe.loader import report_block
     from cotrainctl.report.build import build_report, headline_tables
     from cotrainctl.report.build import compare as compare_reports
     from cotrainctl.store.db import Store
@@ -64,6 +65,8 @@ def report(sweep: Annotated[str | None, typer.Argument(help="Sweep name.")] = No
     with db.session(readonly=True) as session:
         names = [sweep] if sweep is not None else list(compare or ())
         loaded = [load_sweep_results(session, name) for name in names]
+        for results in loaded:
+            results.recipe.update(report_block(results.recipe))
         if sweep is not None:
             loaded[0].dataset_behaviour = demo_behaviour(db, session, sweep)
     tables = []
@@ -128,15 +131,19 @@ def record(policy: Annotated[str, typer.Argument(help="Train/finetune task id (o
     from cotrainctl.store.queries import find_task
     from cotrainctl.store.results import REAL_EVAL_KIND
     from cotrainctl.store.writes import record_real_trials
+    from cotrainctl.tasks.base import POLICY
+    from cotrainctl.tasks.registry import kinds_producing
 
     if (trials is None) == (not prompt):
         raise UsageError("give --trials results.csv or --prompt (one of them)")
     db = Store.open(store, create=False)
     with db.session(readonly=True) as session:
         target = find_task(session, policy)
-        if target.kind not in ("train", "finetune"):
+        policy_kinds = kinds_producing(POLICY)
+        if target.kind not in policy_kinds:
             raise UsageError(f"task {target.id[:12]} is a {target.kind} task; record real "
-                             "trials for a train or finetune task (the policy)")
+                             f"trials for a policy, a task of a kind that produces policies "
+                             f"({', '.join(sorted(policy_kinds))})")
         policy_id = target.id
     if trials is not None:
         results = read_results_csv(trials, set_name=set_name)

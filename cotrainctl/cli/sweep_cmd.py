@@ -113,8 +113,9 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
     """
     from rich.progress import Progress
 
+    from cotrainctl.store.archive import archive_contents, write_archive
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import archive_contents, human_bytes, write_archive
+    from cotrainctl.store.lifecycle import human_bytes
 
     if output.exists() and not force:
         raise UsageError(f"<command line>: -o {output}: already exists; give a new file or "
@@ -150,18 +151,19 @@ def restore(archive_file: Annotated[Path, typer.Argument(
            = False,
             store: StoreOpt = None) -> None:
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
+    from cotrainctl.recipe.checks import sweep_name_problem
+    from cotrainctl.store.archive import ArchiveRules, read_archive_rows, restore_archive
     from cotrainctl.store.db import Store
-    from cotrainctl.store.lifecycle import read_archive_rows, restore_archive
     from cotrainctl.tasks.registry import known_kinds
 
-    kinds = known_kinds()
-    read_archive_rows(archive_file, kinds)  # a bad file fails before the store is opened
+    rules = ArchiveRules(frozenset(known_kinds()), sweep_name_problem)
+    read_archive_rows(archive_file, rules)  # a bad file fails before the store is opened
     from cotrainctl.store.guards import refuse_empty_database_with_files
 
     db = Store.open(store, create=False)
     refuse_empty_database_with_files(db, "sweep restore", allowed=empty_ok)
     db.require_writable("sweep restore")
-    summary = restore_archive(db, archive_file, kinds)
+    summary = restore_archive(db, archive_file, rules)
     out.print(f"restored sweep {escape(summary.name)}: {summary.new_tasks} new tasks "
               f"({summary.files} files), {summary.existing_tasks} the store already had",
               highlight=False)

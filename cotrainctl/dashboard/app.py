@@ -61,6 +61,7 @@ from cotrainctl.dashboard.templates import CSS, JS, SHORT_STATE, environment
 from cotrainctl.errors import CotrainError
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskState
+from cotrainctl.store.queries import running_tasks
 
 TOKEN_COOKIE = "cotrainctl_dashboard_token"
 SECURITY_HEADERS = {
@@ -73,6 +74,8 @@ SECURITY_HEADERS = {
 }
 #: a page polls no more often than this many times what its last answer cost the server
 POLL_COST_FACTOR = 5.0
+#: running tasks listed on a sweep's page, oldest first
+RUNNING_SHOWN = 50
 #: loss-like metrics drawn on the policy page's first chart
 LOSS_METRICS = ("train_loss", "test_loss")
 
@@ -373,6 +376,7 @@ class Dashboard:
                                 low_n=queries.LOW_N_TRIALS)
         self.reports = ReportCache()
         self.timings = queries.TimingCache()
+        self.outputs = queries.KindOutputs.from_registry()
         make_read_only(db)
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -423,8 +427,8 @@ class Dashboard:
             if not found:
                 return None
             summary = found[0]
-            return {"s": summary, "grid": queries.sweep_grid(session, summary.id),
-                    "running": queries.running_tasks(session, summary.id)}
+            return {"s": summary, "grid": queries.sweep_grid(session, summary.id, self.outputs),
+                    "running": running_tasks(session, summary.id, limit=RUNNING_SHOWN)}
 
     def sweep(self, request: Request) -> Response:
         name = request.path_params["name"]
@@ -470,11 +474,13 @@ class Dashboard:
     def _build_report(self, name: str, folder: Path) -> Path:
         """``cotrainctl report``'s sections and figures for one sweep, as one HTML file."""
         from cotrainctl.api import demo_behaviour
+        from cotrainctl.recipe.loader import report_block
         from cotrainctl.report.build import build_report
         from cotrainctl.store.results import load_sweep_results
 
         with self.db.session(readonly=True) as session:
             results = load_sweep_results(session, name)
+            results.recipe.update(report_block(results.recipe))
             results.dataset_behaviour = demo_behaviour(self.db, session, name)
         files = build_report(results, folder, formats=("html",))
         assert files.html is not None
@@ -493,7 +499,7 @@ class Dashboard:
             sweep_id = queries.find_sweep_id(session, name)
             if sweep_id is None:
                 return None
-            grid = queries.sweep_grid(session, sweep_id)
+            grid = queries.sweep_grid(session, sweep_id, self.outputs)
             default = not policies and not cells
             if default and grid.rows:  # the first row: its α values side by side
                 cells = [i for indices in grid.rows[0].columns.values() for i in indices]
@@ -536,15 +542,16 @@ class Dashboard:
 
     def parallel_data(self, name: str, request: Request) -> dict[str, Any] | str | None:
         role = request.query_params.get("role", "train")
-        if role not in [policy for policy, _ in queries.CELL_ROLES]:
-            return f"role must be train or finetune, got {role!r}"
         with self.db.session(readonly=True) as session:
             sweep_id = queries.find_sweep_id(session, name)
             if sweep_id is None:
                 return None
-            grid = queries.sweep_grid(session, sweep_id)
+            grid = queries.sweep_grid(session, sweep_id, self.outputs)
+            roles = sorted({t.role for ts in grid.tiles.values() for t in ts})
+            if role not in roles:
+                return (f"role must be one of the sweep's policy roles "
+                        f"({', '.join(roles) or 'none yet'}), got {role!r}")
             cells = queries.parallel_cells(session, sweep_id, grid, role)
-        roles = sorted({t.role for ts in grid.tiles.values() for t in ts})
         return {"name": name, "role": role, "roles": roles, "cells": cells,
                 "chart": parallel_svg(cells, role)}
 
@@ -568,7 +575,8 @@ class Dashboard:
     def policy_data(self, ref: str) -> dict[str, Any] | None:
         with self.db.session(readonly=True) as session:
             task_id = queries.resolve_task_id(session, ref)
-            view = queries.policy_view(session, self.db.layout, task_id) if task_id else None
+            view = queries.policy_view(session, self.db.layout, task_id,
+                                      self.outputs.analyses) if task_id else None
         if view is None:
             return None
         return {"p": view, "charts": policy_charts(view)}

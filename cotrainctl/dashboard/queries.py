@@ -13,16 +13,18 @@ import re
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Integer, and_, case, func, select
+from sqlalchemy import Integer, case, func, or_, select
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
+from cotrainctl.roles import TRAIN_ROLE, evaluation_role
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
     AttemptModel,
@@ -37,12 +39,8 @@ from cotrainctl.store.models import (
     TrialModel,
     table,
 )
-from cotrainctl.store.results import REAL_EVAL_KIND
+from cotrainctl.store.results import REAL_EVAL_KIND, policy_roles
 
-#: the cell roles of a cell's policies and of their evaluations
-CELL_ROLES = (("train", "eval"), ("finetune", "eval_finetune"))
-#: tasks that read a policy through the ``policy`` input but are analyses, not evaluations
-ANALYSIS_KINDS = ("probe", "knn", "alpha_search")
 #: files of an eval task's manifest shown as videos
 VIDEO_SUFFIXES = (".gif", ".mp4", ".webm")
 #: failed tasks listed per sweep, and log bytes read per failure
@@ -458,35 +456,54 @@ def checkpoint_counts(session: Session, eval_ids: Select[Any] | list[str]
     return per_checkpoint
 
 
-def sweep_grid(session: Session, sweep_id: int) -> Grid:
-    """The cell grid of one sweep, with each policy's state and success so far (3 queries)."""
+@dataclass(frozen=True)
+class KindOutputs:
+    """The task kinds the pages tell apart: those that produce policies, and those that
+    produce analyses (which read a policy through their ``policy`` input, as evaluations do)."""
+
+    policies: frozenset[str]
+    analyses: frozenset[str]
+
+    @classmethod
+    def from_registry(cls) -> KindOutputs:
+        """What the registered kinds declare they produce (``TaskKind.produces``)."""
+        from cotrainctl.tasks.base import ANALYSIS, POLICY
+        from cotrainctl.tasks.registry import kinds_producing
+
+        return cls(kinds_producing(POLICY), kinds_producing(ANALYSIS))
+
+
+def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
+    """The cell grid of one sweep, with each policy's state and success so far (3 queries):
+    a tile per policy of a cell (:func:`cotrainctl.store.results.policy_roles`)."""
     cells = {int(index): coords for index, coords in session.execute(
         select(cells_t.c.index, cells_t.c.coords).where(cells_t.c.sweep_id == sweep_id)
         .order_by(cells_t.c.index))}
     sweep_cells = select(cells_t.c.id).where(cells_t.c.sweep_id == sweep_id)
     rows = session.execute(
-        select(cells_t.c.index, cell_tasks_t.c.role, tasks_t.c.id, tasks_t.c.state,
-               tasks_t.c.summary["best_checkpoint"].as_string())
+        select(cells_t.c.index, cell_tasks_t.c.role, tasks_t.c.id, tasks_t.c.kind,
+               tasks_t.c.state, tasks_t.c.summary["best_checkpoint"].as_string())
         .select_from(cell_tasks_t.join(cells_t, cells_t.c.id == cell_tasks_t.c.cell_id)
                      .join(tasks_t, tasks_t.c.id == cell_tasks_t.c.task_id))
-        .where(cell_tasks_t.c.cell_id.in_(sweep_cells),
-               cell_tasks_t.c.role.in_([r for pair in CELL_ROLES for r in pair])))
+        .where(cell_tasks_t.c.cell_id.in_(sweep_cells)))
     roles: dict[int, dict[str, tuple[str, str, str | None]]] = defaultdict(dict)
-    for index, role, task_id, state, best in rows:
+    kinds: dict[int, dict[str, str]] = defaultdict(dict)
+    for index, role, task_id, kind, state, best in rows:
         roles[int(index)][role] = (task_id, state, best)
-    eval_ids = select(cell_tasks_t.c.task_id).where(
+        kinds[int(index)][role] = kind
+    eval_ids = select(cell_tasks_t.c.task_id).where(  # the roles evaluation_role gives
         cell_tasks_t.c.cell_id.in_(sweep_cells),
-        cell_tasks_t.c.role.in_([e for _, e in CELL_ROLES]))
+        or_(cell_tasks_t.c.role == evaluation_role(TRAIN_ROLE),
+            cell_tasks_t.c.role.startswith(evaluation_role(""), autoescape=True)))
     per_checkpoint = checkpoint_counts(session, eval_ids)
     tiles: dict[int, list[Tile]] = {}
     for index in cells:
         cell_roles = roles.get(index, {})
         tiles[index] = []
-        for policy_role, eval_role in CELL_ROLES:
-            if policy_role not in cell_roles:
-                continue
+        for policy_role in policy_roles(kinds.get(index, {}), outputs.policies):
             policy_id, policy_state, _ = cell_roles[policy_role]
-            eval_id, eval_state, best = cell_roles.get(eval_role, (None, None, None))
+            eval_id, eval_state, best = cell_roles.get(evaluation_role(policy_role),
+                                                       (None, None, None))
             tile = Tile(index, policy_role, policy_id, eval_id,
                         combined_state([policy_state] + ([eval_state] if eval_state else [])))
             checkpoints = per_checkpoint.get(eval_id or "", {})
@@ -647,46 +664,6 @@ def parallel_cells(session: Session, sweep_id: int, grid: Grid, role: str = "tra
     return result
 
 
-@dataclass
-class Running:
-    """A running task of a sweep: its progress and heartbeat."""
-
-    id: str
-    kind: str
-    label: str
-    attempt: int
-    started_at: float
-    heartbeat_at: float | None
-    done: float | None
-    total: float | None
-    info: dict[str, Any]
-    runner: str
-    external_id: str | None
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def running_tasks(session: Session, sweep_id: int, limit: int = 50) -> list[Running]:
-    """Running tasks of a sweep, oldest first, with their open attempt's progress."""
-    query = (select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.label, attempts_t.c.number,
-                    attempts_t.c.started_at, attempts_t.c.heartbeat_at, attempts_t.c.progress,
-                    attempts_t.c.runner, attempts_t.c.external_id)
-             .select_from(tasks_t.join(links_t, and_(links_t.c.task_id == tasks_t.c.id,
-                                                     links_t.c.sweep_id == sweep_id))
-                          .join(attempts_t, attempts_t.c.task_id == tasks_t.c.id))
-             .where(tasks_t.c.state == TaskState.RUNNING, attempts_t.c.ended_at.is_(None))
-             .order_by(attempts_t.c.started_at).limit(limit))
-    result = []
-    for row in session.execute(query):
-        progress = row.progress or {}
-        result.append(Running(row.id, row.kind, row.label or "", int(row.number),
-                              float(row.started_at), row.heartbeat_at, progress.get("done"),
-                              progress.get("total"), dict(progress.get("info") or {}),
-                              row.runner or "", row.external_id))
-    return result
-
-
 def find_sweep_id(session: Session, name: str) -> int | None:
     return session.scalar(select(SweepModel.id).where(SweepModel.name == name))
 
@@ -791,8 +768,11 @@ def resolve_task_id(session: Session, ref: str) -> str | None:
     return found[0] if len(found) == 1 else None
 
 
-def policy_view(session: Session, layout: StoreLayout, task_id: str) -> PolicyView | None:
-    """A policy (or any task)'s metrics, evaluations, trials and videos; None when unknown."""
+def policy_view(session: Session, layout: StoreLayout, task_id: str,
+                analysis_kinds: Collection[str]) -> PolicyView | None:
+    """A policy (or any task)'s metrics, evaluations (the tasks that read it as their
+    ``policy`` input, those of ``analysis_kinds`` aside), trials and videos; None when
+    unknown."""
     task = session.execute(select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.label, tasks_t.c.state,
                                   tasks_t.c.params, tasks_t.c.updated_at)
                            .where(tasks_t.c.id == task_id)).first()
@@ -807,7 +787,7 @@ def policy_view(session: Session, layout: StoreLayout, task_id: str) -> PolicyVi
         select(tasks_t.c.id, tasks_t.c.kind, tasks_t.c.state, tasks_t.c.label)
         .join(edges_t, edges_t.c.task_id == tasks_t.c.id)
         .where(edges_t.c.input_id == task_id, edges_t.c.role == "policy",
-               tasks_t.c.kind.notin_(ANALYSIS_KINDS))
+               tasks_t.c.kind.notin_(analysis_kinds))
         .order_by(tasks_t.c.kind, tasks_t.c.id))]
     eval_ids = [e.id for e in evals]
     # a task without a separate evaluation (an eval task itself, a test kind) shows its own trials

@@ -1,13 +1,16 @@
 """From the store to the analyses' input: one :class:`SweepResults` per sweep, read-only.
 
-A cell's policies are its ``train`` task (evaluated by ``eval``) and, with finetuning, its
-``finetune`` task (evaluated by ``eval_finetune``). Real-world trials recorded with
-``cotrainctl record`` for any of those policies are added as policies marked real.
+A cell's policies are its roles that have an evaluation role
+(:func:`cotrainctl.roles.evaluation_role`): its ``train`` task (evaluated by ``eval``), with
+finetuning its ``finetune`` task (evaluated by ``eval_finetune``), and any extra task of a kind
+that produces policies whose evaluation the recipe plans as ``eval_<its role>``. Real-world trials recorded with ``cotrainctl record`` for
+any of those policies are added as policies marked real.
 """
 
 from __future__ import annotations
 
 from collections import Counter, defaultdict
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +28,13 @@ from cotrainctl.analysis.results import (
     RolloutVideo,
     SweepResults,
 )
+from cotrainctl.roles import FINETUNE_ROLE, TRAIN_ROLE, evaluation_role
 from cotrainctl.store.models import (
     CellModel,
     CellTaskModel,
     EdgeModel,
     MetricModel,
     SettingModel,
-    SweepModel,
     TaskModel,
     TaskState,
     TrialModel,
@@ -39,11 +42,28 @@ from cotrainctl.store.models import (
 from cotrainctl.store.queries import chunks, find_sweep
 
 REAL_EVAL_KIND = "real_eval"
-POLICY_ROLES = (("train", "eval", None), ("finetune", "eval_finetune", "finetune"))
 #: the training loss a trainer records every ``log_every`` steps (not per checkpoint)
 TRAIN_LOSS = "train_loss"
 #: where an eval task writes the video of a recorded trial, under its artifact folder
 VIDEO_PATH = "videos/{checkpoint}/trial_{trial:04d}.gif"
+
+
+def cell_policies(roles: Collection[str]) -> list[tuple[str, str]]:
+    """(policy role, evaluation role) of each policy of a cell that has its evaluation
+    (``roles``: the cell's roles), the cell's ``train`` policy first."""
+    pairs = [(role, evaluation_role(role)) for role in roles if evaluation_role(role) in roles]
+    return sorted(pairs, key=lambda pair: (pair[0] != TRAIN_ROLE, pair[0]))
+
+
+def policy_roles(kinds: Mapping[str, str], policy_kinds: Collection[str]) -> list[str]:
+    """The roles of a cell's policies, those without an evaluation too (``kinds``: the cell's
+    role → task kind; ``policy_kinds``: the kinds that produce policies): a role that has its
+    evaluation role (:func:`cell_policies`), or a role of a policy kind named after its kind
+    (``train``, ``finetune``, an extra task without ``as``, in a recipe without evaluations);
+    ``train`` first. An α search's trial policies (``trial3_train``) are neither."""
+    found = [role for role, kind in kinds.items()
+             if evaluation_role(role) in kinds or (kind in policy_kinds and role == kind)]
+    return sorted(found, key=lambda role: (role != TRAIN_ROLE, role))
 
 
 def _trials_by_checkpoint(session: Session, task_ids: list[str]) -> dict[str, dict[str, list]]:
@@ -168,9 +188,10 @@ def load_sweep_results(session: Session, name: str, *,
     for part in chunks(task_ids):
         tasks.update({t.id: t for t in session.scalars(select(TaskModel)
                                                         .where(TaskModel.id.in_(part)))})
-    policy_ids = sorted({r[p] for r in roles.values() for p, _, _ in POLICY_ROLES if p in r})
+    pairs = {cell_id: cell_policies(cell_roles) for cell_id, cell_roles in roles.items()}
+    policy_ids = sorted({roles[c][p] for c, ps in pairs.items() for p, _ in ps})
     real_evals = _real_evals(session, policy_ids)
-    eval_ids = sorted({r[e] for r in roles.values() for _, e, _ in POLICY_ROLES if e in r}
+    eval_ids = sorted({roles[c][e] for c, ps in pairs.items() for _, e in ps}
                       | {e for ids in real_evals.values() for e in ids})
     trials = _trials_by_checkpoint(session, eval_ids)
     curves = _metric_curves(session, policy_ids)
@@ -179,19 +200,17 @@ def load_sweep_results(session: Session, name: str, *,
                                                    for e in ids])))}
     results = SweepResults(name=sweep.name, recipe={"text": sweep.recipe_text,
                                                     "path": sweep.recipe_path,
-                                                    "overrides": list(sweep.overrides or []),
-                                                    **_report_block(sweep)},
+                                                    "overrides": list(sweep.overrides or [])},
                             # the rollouts sample their behaviour curves at the protocol's rate
                             behaviour_hz=BEHAVIOUR_HZ, tags=list(sweep.tags or []),
                             note=sweep.note or "")
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
         cell_roles = roles[cell_id]
-        for policy_role, eval_role, finetune in POLICY_ROLES:
-            if policy_role not in cell_roles or eval_role not in cell_roles:
-                continue
+        for policy_role, eval_role in pairs.get(cell_id, []):
             coords = dict(cell.coords)
-            coords["finetune"] = coords.get("finetune_variant") if finetune else None
+            coords["finetune"] = coords.get("finetune_variant") \
+                if policy_role == FINETUNE_ROLE else None
             coords["variant"] = _variant(coords.get("sim_shifts", {}))
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
@@ -307,22 +326,6 @@ def _analysis_results(results: SweepResults, roles: dict[str, str],
 #: rate of the rollouts' behaviour curves: the default of
 #: cotrainctl.evaluate.protocol.RolloutConfig, which the eval kind uses (tests keep them equal)
 BEHAVIOUR_HZ = 1.0
-
-
-def _report_block(sweep: SweepModel) -> dict[str, Any]:
-    """``{"report": {...}}``: the recipe's ``report:`` options as the sweep was run (its text
-    and command-line overrides); empty when the stored text no longer loads."""
-    from cotrainctl.errors import RecipeError
-    from cotrainctl.recipe.loader import load_recipe_text
-
-    if not sweep.recipe_text:
-        return {}
-    try:
-        loaded = load_recipe_text(sweep.recipe_text, sweep.recipe_path or "<recipe>",
-                                  list(sweep.overrides or []))
-    except RecipeError:
-        return {}
-    return {"report": loaded.recipe.report.model_dump()}
 
 
 def training_datasets(session: Session, name: str) -> dict[str, str]:

@@ -34,6 +34,7 @@ from pydantic import Field, field_validator, model_validator
 from cotrainctl.errors import TaskError
 from cotrainctl.policy.config import STRATEGIES, Preset, check_alpha
 from cotrainctl.tasks.base import (
+    POLICY,
     Resources,
     TaskContext,
     TaskKind,
@@ -437,6 +438,7 @@ class TrainTask(TaskKind):
     name = "train"
     version = 2
     Params = TrainParams
+    produces = frozenset({POLICY})
 
     def resources(self, params: TaskParams) -> Resources:
         p = self.params_of(params, TrainParams)
@@ -517,6 +519,7 @@ class FinetuneTask(TaskKind):
     name = "finetune"
     version = 3
     Params = FinetuneParams
+    produces = frozenset({POLICY})
 
     def resources(self, params: TaskParams) -> Resources:
         p = self.params_of(params, FinetuneParams)

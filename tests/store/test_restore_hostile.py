@@ -28,16 +28,20 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from cotrainctl.errors import UsageError
-from cotrainctl.store import lifecycle
-from cotrainctl.store.db import Store
-from cotrainctl.store.lifecycle import (
+from cotrainctl.recipe.checks import sweep_name_problem
+from cotrainctl.store import archive as lifecycle_archive
+from cotrainctl.store.archive import (
     ARCHIVE_ROWS,
+    ArchiveRules,
     read_archive_rows,
     restore_archive,
     write_archive,
 )
+from cotrainctl.store.db import Store
 from cotrainctl.tasks.registry import known_kinds
 from tests.store.test_lifecycle import built, snapshot  # noqa: F401  (built: the fixture)
+
+RULES = ArchiveRules(frozenset(known_kinds()), sweep_name_problem)
 
 
 # -- the real archive and an empty store to restore into -----------------------------------------
@@ -56,7 +60,7 @@ def archive(built: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:  # n
 
 @pytest.fixture(scope="module")
 def original(archive: Path) -> dict[str, Any]:
-    return read_archive_rows(archive, known_kinds())
+    return read_archive_rows(archive, RULES)
 
 
 @pytest.fixture(scope="module")
@@ -97,10 +101,10 @@ class Place:
         self.db_before = database(self.store)
         self.files_before = snapshot(self.store)
 
-    def restore(self, path: Path) -> lifecycle.RestoreSummary:
+    def restore(self, path: Path) -> lifecycle_archive.RestoreSummary:
         db = Store.open(self.store)
         try:
-            return restore_archive(db, path, known_kinds())
+            return restore_archive(db, path, RULES)
         finally:
             db.dispose()
 
@@ -259,7 +263,7 @@ def test_crafted_rows_are_refused(case: str, archive: Path, original: dict[str, 
     place.refused(crafted, fragment)
     if case not in STORE_CHECKED:
         with pytest.raises(UsageError):  # what the CLI runs before it opens the store
-            read_archive_rows(crafted, known_kinds())
+            read_archive_rows(crafted, RULES)
 
 
 def test_a_member_of_another_kind_is_refused(archive: Path, original: dict[str, Any],
@@ -333,12 +337,12 @@ def test_a_manifest_listing_files_outside_is_refused(archive: Path, original: di
     crafted = craft(archive, place.root / "manifest.tar", members=(
         member(f"artifacts/train/{train['id']}/MANIFEST.json", payload=manifest),))
     read: list[Path] = []
-    checksum = lifecycle.verify_manifest
+    checksum = lifecycle_archive.verify_manifest
 
     def spy(folder: Path, expected: Any = None) -> list[str]:
         read.append(folder)
         return checksum(folder, expected)
-    monkeypatch.setattr(lifecycle, "verify_manifest", spy)
+    monkeypatch.setattr(lifecycle_archive, "verify_manifest", spy)
     place.refused(crafted, "MANIFEST.json", "leaves its folder")
     assert all(f.name != train["id"] for f in read)  # never checked against the outside file
 
@@ -403,7 +407,7 @@ def test_rows_nested_deep_inside_a_row(archive: Path, original: dict[str, Any],
 
 def test_huge_rows_are_not_read(archive: Path, original: dict[str, Any], place: Place,
                                 monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    monkeypatch.setattr(lifecycle, "MAX_ROWS_BYTES", 1000)
+    monkeypatch.setattr(lifecycle_archive, "MAX_ROWS_BYTES", 1000)
     place.refused(archive, "at most 1000 are read")
 
 
