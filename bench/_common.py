@@ -14,11 +14,13 @@ Drake, K = 1, a no-op baseline …), so the ratio holds on the machine and load 
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
 import os
 import platform
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -116,6 +118,24 @@ def table(rows: list[Row]) -> str:
         lines.append(f"| {r.what} | {r.reference} | {_fmt(r.ref_value)} | {_fmt(r.value)} "
                      f"| {r.unit} | {r.ratio:.2f} |")
     return "\n".join(lines)
+
+
+def run_configs(parser: argparse.ArgumentParser, names: str, known: dict[str, Any],
+                bench_setup: Callable[[str, Any, int], tuple[list[Row], str]],
+                rounds: int) -> tuple[list[Row], list[str]]:
+    """Run ``bench_setup`` for each of the comma-separated configuration ``names`` (refused
+    through ``parser`` when unknown); every configuration's rows and its note."""
+    rows: list[Row] = []
+    notes: list[str] = []
+    for name in names.split(","):
+        if name not in known:
+            parser.error(f"--configs: unknown configuration {name!r}; known: "
+                         f"{', '.join(known)}")
+        print(f"… {name}", file=sys.stderr, flush=True)
+        setup_rows, note = bench_setup(name, known[name], rounds)
+        rows += setup_rows
+        notes.append(note)
+    return rows, notes
 
 
 def emit(bench: str, rows: list[Row], notes: str = "") -> Path:

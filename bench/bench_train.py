@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from _common import Row, emit  # noqa: E402
+from _common import Row, emit, run_configs  # noqa: E402
 from _replica import ReplicaPolicy, ReplicaTrainer  # noqa: E402
 
 from cotrainctl.data.episodes import EpisodeDataset  # noqa: E402
@@ -172,16 +172,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    known = setups()
-    rows, notes = [], []
-    for name in args.configs.split(","):
-        if name not in known:
-            parser.error(f"--configs: unknown configuration {name!r}; known: "
-                         f"{', '.join(known)}")
-        print(f"… {name}", file=sys.stderr, flush=True)
-        setup_rows, note = bench_setup(name, known[name], args.rounds)
-        rows += setup_rows
-        notes.append(note)
+    rows, notes = run_configs(parser, args.configs, setups(), bench_setup, args.rounds)
     emit("train", rows, "\n".join(notes + [
         "cotrainctl's training step includes drawing and cropping its batch from memory; the "
         "replica's reuses one pre-made batch. Values are medians of alternating rounds."]))

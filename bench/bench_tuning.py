@@ -40,7 +40,7 @@ os.environ["COTRAINCTL_TUNING_CACHE"] = ""  # every tuning is a first start: no 
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from _common import Row, emit  # noqa: E402
+from _common import Row, emit, run_configs  # noqa: E402
 
 from cotrainctl.data.normalizer import Normalizer  # noqa: E402
 from cotrainctl.policy import tuning  # noqa: E402
@@ -183,16 +183,7 @@ def main() -> None:
     parser.add_argument("--configs", default="state-qs,pixel-qs")
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    known = setups()
-    rows, notes = [], []
-    for name in args.configs.split(","):
-        if name not in known:
-            parser.error(f"--configs: unknown configuration {name!r}; known: "
-                         f"{', '.join(known)}")
-        print(f"… {name}", file=sys.stderr, flush=True)
-        setup_rows, note = bench_setup(name, known[name], args.rounds)
-        rows += setup_rows
-        notes.append(note)
+    rows, notes = run_configs(parser, args.configs, setups(), bench_setup, args.rounds)
     emit("tuning", rows, "\n".join(notes + [
         f"CPU {tuning.cpu_model()}, torch {torch.__version__}; rounds alternate the tuners "
         "after one warm-up tuning each; values are medians of the rounds; a round's step time is the best "

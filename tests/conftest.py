@@ -17,6 +17,20 @@ import cotrainctl.testing.kinds  # noqa: E402,F401  (registers noop/steps/fsteps
 
 
 @pytest.fixture
+def fresh_tuning(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Iterator[Path]:
+    """An empty kernel-tuning cache on disk and in memory and the default tuning mode, as on a
+    new machine; the choices made during the test are forgotten after it."""
+    from cotrainctl.policy import tuning
+
+    path = tmp_path / "tuning.json"
+    monkeypatch.setenv(tuning.CACHE_ENV, str(path))
+    monkeypatch.delenv(tuning.MODE_ENV, raising=False)
+    tuning.reset_caches()
+    yield path
+    tuning.reset_caches()
+
+
+@pytest.fixture
 def store_dir(tmp_path: Path) -> Path:
     return tmp_path / "store"
 

@@ -121,6 +121,14 @@ def _disk_key(key: tuple[Any, ...]) -> str:
     return json.dumps([repr(key), torch.__version__, cpu_model()])
 
 
+def reset_caches() -> None:
+    """Forget every choice held in this process and the disk cache as read, as a new process
+    starts: the next :func:`tune` reads :func:`cache_path` again."""
+    global _DISK
+    _CACHE.clear()
+    _DISK = None
+
+
 def _disk() -> dict[str, str]:
     global _DISK
     if _DISK is None:

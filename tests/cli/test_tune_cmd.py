@@ -32,29 +32,19 @@ def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
     return code, captured.out, captured.err
 
 
-@pytest.fixture
-def cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    path = tmp_path / "tuning.json"
-    monkeypatch.setenv(tuning.CACHE_ENV, str(path))
-    monkeypatch.delenv(tuning.MODE_ENV, raising=False)
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
-    return path
-
-
-def test_tune_writes_the_cache_a_training_then_reads(cache: Path, tmp_path: Path,  # type: ignore[no-untyped-def]
+def test_tune_writes_the_cache_a_training_then_reads(fresh_tuning: Path, tmp_path: Path,  # type: ignore[no-untyped-def]
                                                      monkeypatch, capsys) -> None:
     recipe = tmp_path / "tuned.yaml"
     recipe.write_text(RECIPE)
     code, out, _ = cli(monkeypatch, capsys, "tune", "--recipe", str(recipe))
     assert code == 0, out
     assert "tiny state U-Net 32/64/128, batch 64, 1 thread" in out
-    saved = json.loads(cache.read_text())
-    assert f"{len(saved)} measured choices written to {cache}" in out
+    saved = json.loads(fresh_tuning.read_text())
+    assert f"{len(saved)} measured choices written to {fresh_tuning}" in out
     assert saved and set(saved.values()) <= {"native", "gemm"}
     # every entry is for the thread count the training task asks for (one: a state policy)
     assert all(", 1, 'cpu', True)" in json.loads(key)[0] for key in saved)
-    # a training's start on this machine: every shape from the cache or guessed, none timed
+    # a training's start on this machine: every shape from the fresh_tuning or guessed, none timed
     from cotrainctl.policy.config import PolicyConfig
     from cotrainctl.policy.model import DiffusionPolicy
     from cotrainctl.tasks.tuning_targets import shape_only_normalizer
@@ -62,8 +52,7 @@ def test_tune_writes_the_cache_a_training_then_reads(cache: Path, tmp_path: Path
     def never(*args: object, **kwargs: object) -> dict[str, float]:
         raise AssertionError("a shape was timed again")
 
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
+    tuning.reset_caches()
     monkeypatch.setattr(tuning, "_time_options", never)
     config = PolicyConfig.from_preset("tiny", observations="state", down_dims=(32, 64, 128))
     threads = torch.get_num_threads()

@@ -22,23 +22,13 @@ def _run(model: nn.Module) -> dict[str, str]:
                        min_work=0)
 
 
-@pytest.fixture
-def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    path = tmp_path / "tuning.json"
-    monkeypatch.setenv(tuning.CACHE_ENV, str(path))
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
-    return path
-
-
-def test_choices_are_written_and_reused_without_measuring(fresh: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_choices_are_written_and_reused_without_measuring(fresh_tuning: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     first = _run(_model())
-    saved = json.loads(fresh.read_text())
+    saved = json.loads(fresh_tuning.read_text())
     assert len(saved) == 1 and list(saved.values()) == list(first.values())
     # a new process: nothing in memory; the disk says "gemm", whatever timing would say
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
-    fresh.write_text(json.dumps({key: "gemm" for key in saved}))
+    tuning.reset_caches()
+    fresh_tuning.write_text(json.dumps({key: "gemm" for key in saved}))
 
     def no_timing(*args, **kwargs):  # type: ignore[no-untyped-def]
         raise AssertionError("a cached shape was measured again")
@@ -47,13 +37,12 @@ def test_choices_are_written_and_reused_without_measuring(fresh: Path, monkeypat
     assert set(_run(_model()).values()) == {"gemm"}
 
 
-def test_an_unreadable_or_unknown_choice_is_measured_again(fresh: Path) -> None:
-    fresh.write_text("not json")
+def test_an_unreadable_or_unknown_choice_is_measured_again(fresh_tuning: Path) -> None:
+    fresh_tuning.write_text("not json")
     assert set(_run(_model()).values()) <= {"native", "gemm"}
-    saved = json.loads(fresh.read_text())  # rewritten whole
-    fresh.write_text(json.dumps({key: "bogus" for key in saved}))
-    tuning._CACHE.clear()
-    tuning._DISK = None
+    saved = json.loads(fresh_tuning.read_text())  # rewritten whole
+    fresh_tuning.write_text(json.dumps({key: "bogus" for key in saved}))
+    tuning.reset_caches()
     assert set(_run(_model()).values()) <= {"native", "gemm"}
 
 

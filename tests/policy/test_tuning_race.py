@@ -88,16 +88,6 @@ def _tune(model: nn.Module, **options: object) -> dict[str, str]:
 
 
 @pytest.fixture
-def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    path = tmp_path / "tuning.json"
-    monkeypatch.setenv(tuning.CACHE_ENV, str(path))
-    monkeypatch.delenv(tuning.MODE_ENV, raising=False)
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
-    return path
-
-
-@pytest.fixture
 def timed(monkeypatch: pytest.MonkeyPatch) -> list[tuple[int, ...]]:
     """The shapes timed; every timing says ``gemm`` is twice as fast."""
     shapes: list[tuple[int, ...]] = []
@@ -110,14 +100,14 @@ def timed(monkeypatch: pytest.MonkeyPatch) -> list[tuple[int, ...]]:
     return shapes
 
 
-def test_small_shapes_are_guessed_untimed(fresh: Path, timed: list) -> None:  # type: ignore[type-arg]
+def test_small_shapes_are_guessed_untimed(fresh_tuning: Path, timed: list) -> None:  # type: ignore[type-arg]
     chosen = _tune(_model(), mode="measure")
     assert timed == [(64, 256, 8)]  # 64·8·256·256·5 = 168 M multiply-adds; the rest < 20 M
     assert chosen == {"0": "gemm", "1": "native", "2": "native", "3": "gemm"}
-    assert list(json.loads(fresh.read_text()).values()) == ["gemm"]  # only measured ones
+    assert list(json.loads(fresh_tuning.read_text()).values()) == ["gemm"]  # only measured ones
 
 
-def test_the_budget_goes_to_the_costliest_shapes_first(fresh: Path, timed: list,  # type: ignore[type-arg]
+def test_the_budget_goes_to_the_costliest_shapes_first(fresh_tuning: Path, timed: list,  # type: ignore[type-arg]
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     ticks = iter(range(100))
     monkeypatch.setattr(tuning, "now", lambda: float(next(ticks)))  # 1 s per reading
@@ -128,7 +118,7 @@ def test_the_budget_goes_to_the_costliest_shapes_first(fresh: Path, timed: list,
     assert len(tuning._CACHE) == 4
 
 
-def test_defaults_mode_never_times(fresh: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_defaults_mode_never_times(fresh_tuning: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     def boom(*args: object, **kwargs: object) -> float:
         raise AssertionError("the defaults mode read the clock")
 
@@ -138,23 +128,22 @@ def test_defaults_mode_never_times(fresh: Path, monkeypatch: pytest.MonkeyPatch)
     model = _model()
     assert _tune(model, min_work=0) == {"0": "native", "1": "native", "2": "native",
                                         "3": "gemm"}
-    assert not fresh.exists()  # guesses are not written
+    assert not fresh_tuning.exists()  # guesses are not written
     # a measured choice on disk (what `cotrainctl tune` writes) wins over the guess
     key = (model[0].signature(), (64, 256, 8), torch.get_num_threads(), "cpu", True)
-    fresh.write_text(json.dumps({tuning._disk_key(key): "gemm"}))
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
+    fresh_tuning.write_text(json.dumps({tuning._disk_key(key): "gemm"}))
+    tuning.reset_caches()
     assert _tune(_model())["0"] == "gemm"
 
 
-def test_off_mode_keeps_the_defaults_and_reads_no_cache(fresh: Path,
+def test_off_mode_keeps_the_defaults_and_reads_no_cache(fresh_tuning: Path,
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(tuning, "_time_options", None)  # calling it would fail
     model = _model()
     for layer in model:
         layer.set_choice("gemm")
     key = (model[0].signature(), (64, 256, 8), torch.get_num_threads(), "cpu", True)
-    fresh.write_text(json.dumps({tuning._disk_key(key): "gemm"}))
+    fresh_tuning.write_text(json.dumps({tuning._disk_key(key): "gemm"}))
     assert set(_tune(model, mode="off").values()) == {"native"}
 
 
@@ -169,20 +158,19 @@ def test_an_unknown_mode_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
         _tune(_model(), mode="fast")
 
 
-def test_the_disk_key_holds_the_cpu_torch_and_threads(fresh: Path, timed: list,  # type: ignore[type-arg]
+def test_the_disk_key_holds_the_cpu_torch_and_threads(fresh_tuning: Path, timed: list,  # type: ignore[type-arg]
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     _tune(_model(), mode="measure")
-    saved = json.loads(fresh.read_text())
+    saved = json.loads(fresh_tuning.read_text())
     (key,) = saved
     shape_key, torch_version, cpu = json.loads(key)
     assert torch_version == torch.__version__ and cpu == tuning.cpu_model()
     assert f", {torch.get_num_threads()}, 'cpu', True)" in shape_key
     # another CPU model: the entry is not its, so the shape is measured again
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
+    tuning.reset_caches()
     monkeypatch.setattr(tuning, "cpu_model", lambda: "Another CPU 9000")
     _tune(_model(), mode="measure")
-    assert len(timed) == 2 and len(json.loads(fresh.read_text())) == 2
+    assert len(timed) == 2 and len(json.loads(fresh_tuning.read_text())) == 2
 
 
 def test_the_guesses() -> None:

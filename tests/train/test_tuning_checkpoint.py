@@ -27,21 +27,12 @@ def _config() -> TrainerConfig:
                          device="cpu", tune=True)
 
 
-@pytest.fixture
-def caches(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    path = tmp_path / "tuning.json"
-    monkeypatch.setenv(tuning.CACHE_ENV, str(path))
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
-    return path
-
-
 def _alternative(layer: tuning.Tunable, shape: tuple[int, ...]) -> str:
     return layer.options[-1]
 
 
 @pytest.fixture
-def trained(tmp_path: Path, micro_config, train_data, caches: Path,  # type: ignore[no-untyped-def]
+def trained(tmp_path: Path, micro_config, train_data, fresh_tuning: Path,  # type: ignore[no-untyped-def]
             monkeypatch: pytest.MonkeyPatch) -> Trainer:
     """A trainer whose tuning chose every layer's alternative (X: NCHW stages, gemm convs)."""
     monkeypatch.setenv(tuning.MODE_ENV, "defaults")
@@ -49,21 +40,20 @@ def trained(tmp_path: Path, micro_config, train_data, caches: Path,  # type: ign
     monkeypatch.setattr(tuning.MemoryFormatted, "guess", _alternative)
     trainer = Trainer(micro_config(), _config(), train_data, tmp_path / "run")
     trainer.run()
-    monkeypatch.undo()  # the guesses and the caches as they were
+    monkeypatch.undo()  # the guesses and the cache's environment as they were
     return trainer
 
 
 def test_a_loaded_policy_runs_the_recorded_kernels_not_the_caches(  # type: ignore[no-untyped-def]
-        trained: Trainer, micro_config, train_data, caches: Path, monkeypatch) -> None:
+        trained: Trainer, micro_config, train_data, fresh_tuning: Path, monkeypatch) -> None:
     chosen = trained.tuning
     assert set(chosen.values()) == {"contiguous", "gemm"}
     assert tuning.choices(trained.ema.averaged) == chosen  # the evaluated copy computes with X
     folder = trained.checkpoint_dir(2)
     assert json.loads((folder / "checkpoint.json").read_text())[POLICY_TUNING] == chosen
     # the caches of the loading machine say Y: the defaults, for every shape, on disk too
-    monkeypatch.setenv(tuning.CACHE_ENV, str(caches))
-    monkeypatch.setattr(tuning, "_CACHE", {})
-    monkeypatch.setattr(tuning, "_DISK", None)
+    monkeypatch.setenv(tuning.CACHE_ENV, str(fresh_tuning))
+    tuning.reset_caches()
     monkeypatch.setattr(tuning, "_time_options",
                         lambda layer, *a, **k: {o: float(i + 1) for i, o in
                                                 enumerate(layer.options)})
@@ -71,7 +61,7 @@ def test_a_loaded_policy_runs_the_recorded_kernels_not_the_caches(  # type: igno
     other = DiffusionPolicy(micro_config(), normalizer)
     assert set(other.tune(4, mode="measure", min_work=0).values()) == {"channels_last",
                                                                           "native"}
-    assert caches.is_file()
+    assert fresh_tuning.is_file()
     policy = load_policy(folder)
     assert tuning.choices(policy) == chosen
     assert all(p.stride() == q.stride() for p, q in zip(
