@@ -144,6 +144,9 @@ class PlanBuilder:
         self._params: dict[tuple[Any, ...], tuple[Any, dict[str, Any], str]] = {}
         self._shifts: dict[tuple[str, str], dict[str, Any]] = {}
         self._bounds: dict[tuple[Any, ...], tuple[Any, dict[str, Any]]] = {}
+        #: (role, dataset spec but its size) → the largest size any cell asks for
+        #: (``train.normalizer: sweep`` fits on those datasets; :func:`largest_datasets`)
+        self.largest: dict[tuple[str, str], int] = {}
         self.max_tasks = max_tasks()
         self._at_cell: int | None = None  # the cell being planned, for the cap's message
 
@@ -315,13 +318,34 @@ class PlanBuilder:
 
     def train_inputs(self, cell: CellConfig, inputs: dict[str, str]) -> dict[str, str]:
         """The inputs of a cell's train task: every dataset of the cell for the cell
-        normalizer (it is fitted on their union); with the workspace normalizer an α = 1 task
-        does without the sim dataset and an α = 0 task without the target dataset, so that it
-        does not depend on the other's size."""
+        normalizer (it is fitted on their union); with the workspace or the sweep normalizer
+        an α = 1 task does without the sim dataset and an α = 0 task without the target
+        dataset, so that it does not depend on the other's size. The sweep normalizer adds
+        the sweep's largest target and sim datasets (``normalizer_target``,
+        ``normalizer_sim``), which the normalizer is fitted on."""
         unused = None
-        if cell.train.normalizer == "workspace":
+        if cell.train.normalizer in ("workspace", "sweep"):
             unused = {1.0: "sim", 0.0: "target"}.get(float(cell.alpha_value))
-        return {role: task for role, task in inputs.items() if role != unused}
+        kept = {role: task for role, task in inputs.items() if role != unused}
+        if cell.train.normalizer == "sweep":
+            kept.update(self.sweep_normalizer_inputs(cell))
+        return kept
+
+    def sweep_normalizer_inputs(self, cell: CellConfig) -> dict[str, str]:
+        """``normalizer_target`` and ``normalizer_sim``: the largest dataset of the sweep with
+        the cell's target (sim) spec. Smaller datasets are prefixes of it, so a fit on the two
+        covers every dataset of the sweep that shares the specs."""
+        found = {}
+        image_size = cell.policy.resolved_image_size()
+        images = cell.policy.observations == "pixels"
+        for role, spec in (("target", cell.datasets.target), ("sim", cell.datasets.sim)):
+            if spec is None:
+                continue
+            n = self.largest.get((role, spec_key(spec)), spec.demos)
+            found[f"normalizer_{role}"] = self.dataset(
+                spec, n if isinstance(n, int) else None, spec.image_size or image_size, role,
+                images)
+        return found
 
     def train_params(self, cell: CellConfig) -> dict[str, Any]:
         """The ``train`` params of a cell, from the train kind's params model. Every train task
@@ -592,6 +616,25 @@ class PlanBuilder:
             )
 
 
+def spec_key(spec: DatasetSpec) -> str:
+    """A dataset spec without its size: datasets with one key are prefixes of one stream."""
+    return canonical_json(spec.model_dump(mode="json", exclude={"demos"}))
+
+
+def largest_datasets(cells: list[CellConfig]) -> dict[tuple[str, str], int]:
+    """(role, :func:`spec_key`) → the largest size of that dataset among the cells that use
+    the sweep normalizer."""
+    largest: dict[tuple[str, str], int] = {}
+    for cell in cells:
+        if cell.train.normalizer != "sweep":
+            continue
+        for role, spec in (("target", cell.datasets.target), ("sim", cell.datasets.sim)):
+            if spec is not None and isinstance(spec.demos, int):
+                key = (role, spec_key(spec))
+                largest[key] = max(largest.get(key, 0), spec.demos)
+    return largest
+
+
 def demos_label(inputs: dict[str, str], n_target: int | None, n_sim: int | None) -> str:
     """``|D_T|=… |D_S|=…`` of a train task's label: ``-`` for a dataset it does not get."""
     target = n_target if "target" in inputs else "-"
@@ -646,6 +689,7 @@ def coordinates(
 
 def build_plan(recipe: Recipe, cells: list[CellConfig]) -> Plan:
     builder = PlanBuilder(recipe)
+    builder.largest = largest_datasets(cells)
     if recipe.sweep.adaptive is None:
         planned = [builder.cell(cell) for cell in cells]
     else:  # successive halving over α and stopping per cell (it imports this module)

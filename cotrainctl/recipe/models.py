@@ -297,7 +297,7 @@ class TrainSection(Strict):
                                        "trackers; also used by finetuning. Any other value "
                                        "than 50 is part of the training task ids.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
-    normalizer: Literal["cell", "workspace"] = Field(
+    normalizer: Literal["cell", "workspace", "sweep"] = Field(
         "cell", description="cell: min/max fitted on the cell's target and sim data (every α "
                             "of a cell trains on both); workspace: fixed by the table and "
                             "angle range of the scenarios of the cell's datasets and "
@@ -305,7 +305,11 @@ class TrainSection(Strict):
                             "so one α = 1 policy per |D_T| and one α = 0 policy per |D_S| "
                             "serve every cell. workspace is part of the training task ids. "
                             "It lowered the state policy's success on the quickstart's "
-                            "cells (docs/policy.md): not for studies yet.")
+                            "cells (docs/policy.md): not for studies yet. sweep: min/max "
+                            "fitted on the sweep's largest target and sim datasets (every "
+                            "smaller one is a prefix of them), the same for every cell, so "
+                            "the baselines are shared as with workspace; adding a larger "
+                            "dataset changes every training's id.")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"
     bf16: bool = False

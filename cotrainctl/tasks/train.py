@@ -251,6 +251,23 @@ def fixed_normalizer(bounds: Mapping[str, FieldBounds] | None, policy_config: An
         raise TaskError(f"normalizer_bounds: {error}") from None
 
 
+#: the input roles of ``train.normalizer: sweep``: the sweep's largest datasets
+SWEEP_NORMALIZER_ROLES = ("normalizer_target", "normalizer_sim")
+
+
+def sweep_normalizer(ctx: TaskContext, policy_config: Any) -> Any:
+    """The normalizer fitted on the ``normalizer_target`` / ``normalizer_sim`` inputs (the
+    sweep's largest datasets, ``train.normalizer: sweep``); None when the task has neither."""
+    roles = [role for role in SWEEP_NORMALIZER_ROLES if role in ctx.inputs]
+    if not roles:
+        return None
+    from cotrainctl.data.normalizer import Normalizer
+    from cotrainctl.policy.model import normalized_fields
+
+    fields = list(normalized_fields(policy_config))
+    return Normalizer.fit([_load_windows(ctx, role, fields).arrays for role in roles], fields)
+
+
 def _image_size(ctx: TaskContext, roles: list[str]) -> int:
     shape = open_dataset(ctx.input(roles[0])).image_shape()
     if shape[0] != shape[1]:
@@ -495,7 +512,8 @@ class TrainTask(TaskKind):
             data_ids=data_ids,
             on_progress=_progress_reporter(ctx),
             on_metric=ctx.metric,
-            normalizer=fixed_normalizer(p.normalizer_bounds, policy_config),
+            normalizer=(fixed_normalizer(p.normalizer_bounds, policy_config)
+                        or sweep_normalizer(ctx, policy_config)),
         )
         trainer.tracker = _open_tracker(ctx, p, {
             "alpha": p.alpha, "target_demos": _demos(ctx, "target"),

@@ -212,6 +212,29 @@ def test_workspace_sim_only_needs_no_target_data_and_shares_the_normalizer(tmp_p
     assert stats[0] == stats[1] == {key: bounds[key] for key in ("state", "target", "action")}
 
 
+def test_the_sweep_normalizer_is_fitted_on_its_inputs_whatever_the_alpha(tmp_path,
+                                                                          inputs) -> None:
+    """``train.normalizer: sweep``: α = 1 without the sim data, 0.5 with both, fitted alike on
+    ``normalizer_target`` ∪ ``normalizer_sim`` (here the sim set twice: not the cell's data)."""
+    from cotrainctl.data.episodes import EpisodeDataset
+    from cotrainctl.data.normalizer import Normalizer
+
+    reference = {"normalizer_target": inputs["sim"], "normalizer_sim": inputs["sim"]}
+    stats = []
+    for alpha, roles in ((1.0, ("target", "test")), (0.5, ("target", "sim", "test"))):
+        out = run_inline("train", {**PARAMS, "alpha": alpha, "steps": 2, "checkpoints": 1},
+                         tmp_path, task_id=f"sn{alpha}",
+                         inputs={**{role: inputs[role] for role in roles}, **reference})
+        stats.append(read_checkpoint(out / "checkpoints" / "latest").normalizer.to_dict())
+    fields = ["state", "target", "action"]
+    sim = EpisodeDataset.open(inputs["sim"]["path"] + "/episodes.zarr").load(fields).arrays()
+    target = EpisodeDataset.open(inputs["target"]["path"] + "/episodes.zarr").load(
+        fields).arrays()
+    expected = Normalizer.fit([sim], fields).to_dict()
+    assert stats[0] == stats[1] == expected
+    assert expected != Normalizer.fit([target, sim], fields).to_dict()  # not the cell's fit
+
+
 def test_normalizer_bounds_are_validated() -> None:
     with pytest.raises(ValueError, match="min <= max"):
         TrainParams(**{**PARAMS, "normalizer_bounds": {"action": {"min": [1, 0], "max": [0, 1]}}})
