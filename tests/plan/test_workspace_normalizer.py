@@ -1,5 +1,6 @@
-"""``train.normalizer: workspace``: α = 1 and α = 0 trainings get only the dataset they sample
-and fixed normalizer bounds, so one serves every cell of its |D_T| (|D_S|)."""
+"""``train.normalizer: workspace`` and ``sweep``: α = 1 and α = 0 trainings get only the dataset
+they sample and a normalizer that is not the cell's (fixed bounds, or a fit on the sweep's
+largest datasets), so one serves every cell of its |D_T| (|D_S|)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from cotrainctl.sim.workspace import workspace_bounds
 
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 WORKSPACE = ["train.normalizer=workspace"]
+SWEEP = ["train.normalizer=sweep"]
 GRID = """\
 name: ws
 policy: {preset: tiny, observations: state}
@@ -146,3 +148,37 @@ def test_the_workspace_twins_reuse_their_originals_datasets(twin: str, original:
     assert ({i for i, s in new.tasks.items() if s.kind in data}
             == {i for i, s in old.tasks.items() if s.kind in data})
     assert not {i for i, s in new.tasks.items() if s.kind == "train"} & set(old.tasks)
+
+
+def _view_size(plan: Plan, task: str) -> int:
+    return int(plan.tasks[task].params["n_episodes"])
+
+
+def test_every_training_fits_on_the_largest_datasets_and_baselines_are_shared() -> None:
+    plan = _plan(GRID, SWEEP)
+    trainings = {cell.tasks["train"] for cell in plan.cells}
+    # 4 cells × natural α, one α = 1 per |D_T| and one α = 0 per |D_S|
+    assert len(trainings) == 4 + 2 + 2
+    by_alpha: dict[float, set[str]] = defaultdict(set)
+    for cell in plan.cells:
+        by_alpha[cell.coords["alpha"]].add(cell.tasks["train"])
+    largest = {}
+    for task in trainings:
+        inputs = plan.tasks[task].inputs
+        largest[task] = (_view_size(plan, inputs["normalizer_target"]),
+                         _view_size(plan, inputs["normalizer_sim"]))
+    assert set(largest.values()) == {(4, 20)}  # the same two datasets for every training
+    for task in by_alpha[1.0]:
+        assert "sim" not in plan.tasks[task].inputs and "target" in plan.tasks[task].inputs
+    for task in by_alpha[0.0]:
+        assert "target" not in plan.tasks[task].inputs and "sim" in plan.tasks[task].inputs
+
+
+def test_the_cell_normalizer_plans_what_it_planned() -> None:
+    path = RECIPES / "quickstart.yaml"
+    plain = _plan(path)
+    assert not any(role.startswith("normalizer_") for spec in plain.tasks.values()
+                   for role in spec.inputs)
+    swept = _plan(path, SWEEP)
+    trainings = [s for s in swept.tasks.values() if s.kind == "train"]
+    assert len(trainings) == 7  # the α = 1 policy serves all three |D_S|
