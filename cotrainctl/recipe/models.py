@@ -308,8 +308,9 @@ class TrainSection(Strict):
                             "cells (docs/policy.md): not for studies yet. sweep: min/max "
                             "fitted on the sweep's largest target and sim datasets (every "
                             "smaller one is a prefix of them), the same for every cell, so "
-                            "the baselines are shared as with workspace; adding a larger "
-                            "dataset changes every training's id.")
+                            "the baselines are shared as with workspace, at the cell "
+                            "normalizer's success on the quickstart's cells (docs/policy.md); "
+                            "adding a larger dataset changes every training's id.")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     device: Device = "auto"
     bf16: bool = False

@@ -61,6 +61,7 @@ def test_the_sim_sim_grid_plans_fewer_trainings() -> None:
     assert len(cell.cells) == len(workspace.cells) == 105
     # 15 + 2 target-only and 15 sim-only trainings become 5 (one per |D_T|) and 5 (per |D_S|)
     assert (_trainings(cell), _trainings(workspace)) == (105, 83)
+    assert _trainings(_plan(path, SWEEP)) == 83  # the sweep normalizer shares them alike
     evals = [sum(1 for s in p.tasks.values() if s.kind == "eval") for p in (cell, workspace)]
     assert evals == [105, 83]
 
