@@ -103,7 +103,7 @@ def success_table(store: Path, results: SweepResults) -> str:
 def claims_lines(store: Path, results: SweepResults) -> str:
     """The testable claims with their verdicts and evidence."""
     lines = []
-    for claim in check_claims(results, n_bootstrap=200):
+    for claim in check_claims(results, n_bootstrap=1000):  # as many draws as the report
         if claim.verdict == "not testable":
             continue
         lines.append(f"- claim {claim.key} (*{claim.statement}*): **{claim.verdict}** "

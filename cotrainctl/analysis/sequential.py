@@ -163,8 +163,8 @@ def simulate_comparisons(p_first: ArrayLike, p_second: ArrayLike, rng: np.random
     """Run the rule on Bernoulli pairs with known rates, one comparison per element.
 
     Each comparison looks after the cumulative trial counts ``looks`` (the last is ``cap``)
-    and stops at the first look where it is decided or undecidable; at the cap it ends
-    ``OPEN`` if neither. The trials are drawn independently within each pair.
+    and stops at the first look where it is decided or undecidable (at the cap a comparison
+    not decided is undecidable). The trials are drawn independently within each pair.
     """
     p_a, p_b = np.broadcast_arrays(np.asarray(p_first, float), np.asarray(p_second, float))
     points = np.unique(np.append(np.asarray(looks, dtype=np.int64), cap))

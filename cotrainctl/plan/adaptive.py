@@ -12,8 +12,9 @@ training, evaluation and other axes). Per family and rung r (``AdaptiveSection.r
 The baselines α = 0 and α = 1 and the protected α (``sweep.adaptive.protect``; by default the
 natural α when the report fits power laws, whose points are the natural-α policies) are never
 ranked and always train to the end, so each is one plain ``train`` task — the full grid's task,
-with its id and its inputs (with ``train.normalizer: workspace`` a baseline gets only the
-dataset it samples, :meth:`PlanBuilder.train_inputs`).
+with its id and its inputs (with ``train.normalizer: workspace`` or ``sweep`` a baseline gets
+only the dataset it samples, and with ``sweep`` every rung also gets the sweep's largest datasets
+its normalizer is fitted on, :meth:`PlanBuilder.train_inputs`).
 
 Per cell, the evaluation runs in rounds (``stop.rounds`` scaled to ``eval.trials``; eight
 equal rounds by default for ``stop.rule: sequential``): round k is an ``eval`` task with
@@ -123,7 +124,8 @@ class _Family:
                 cell = self.first[alpha]
                 params = {**self.builder.train_params(cell),
                           **({} if final else {"stop_at": stop_at})}
-                inputs = {**self.inputs(cell), **({"parent": last[alpha]} if alpha in last else {}),
+                inputs = {**self.builder.train_inputs(cell, self.inputs(cell)),
+                          **({"parent": last[alpha]} if alpha in last else {}),
                           **({"gate": gate} if gate else {})}
                 what = "" if final and r == 0 else f" rung {r} (to step {stop_at})"
                 last[alpha] = self.builder._add("train", params, inputs, self.label(cell) + what)

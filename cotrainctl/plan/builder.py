@@ -327,14 +327,16 @@ class PlanBuilder:
         if cell.train.normalizer in ("workspace", "sweep"):
             unused = {1.0: "sim", 0.0: "target"}.get(float(cell.alpha_value))
         kept = {role: task for role, task in inputs.items() if role != unused}
-        if cell.train.normalizer == "sweep":
-            kept.update(self.sweep_normalizer_inputs(cell))
-        return kept
+        return {**kept, **self.normalizer_inputs(cell)}
 
-    def sweep_normalizer_inputs(self, cell: CellConfig) -> dict[str, str]:
-        """``normalizer_target`` and ``normalizer_sim``: the largest dataset of the sweep with
-        the cell's target (sim) spec. Smaller datasets are prefixes of it, so a fit on the two
-        covers every dataset of the sweep that shares the specs."""
+    def normalizer_inputs(self, cell: CellConfig) -> dict[str, str]:
+        """The inputs every train task of the cell gets for its normalizer beside its data:
+        with ``train.normalizer: sweep``, ``normalizer_target`` and ``normalizer_sim``, the
+        largest dataset of the sweep with the cell's target (sim) spec (smaller datasets are
+        prefixes of it, so a fit on the two covers every dataset of the sweep that shares the
+        specs); none for the other normalizers."""
+        if cell.train.normalizer != "sweep":
+            return {}
         found = {}
         image_size = cell.policy.resolved_image_size()
         images = cell.policy.observations == "pixels"
@@ -563,7 +565,7 @@ class PlanBuilder:
                 train = self._add(
                     "train", kind_params("train", {**base, "alpha_from": f"ask:{j}"},
                                          what=f"cell {cell.index}: train"),
-                    {**inputs, "ask": ask},
+                    {**inputs, **self.normalizer_inputs(cell), "ask": ask},
                     f"train {cell.policy.strategy} α search trial {slot + 1} {cells} "
                     f"seed {cell.train.seed}")
                 evaluation = self._add("eval", eval_params, {"policy": train},
@@ -617,8 +619,10 @@ class PlanBuilder:
 
 
 def spec_key(spec: DatasetSpec) -> str:
-    """A dataset spec without its size: datasets with one key are prefixes of one stream."""
-    return canonical_json(spec.model_dump(mode="json", exclude={"demos"}))
+    """A dataset spec without its size, its sharding and its image size: the low-dimensional
+    fields of datasets with one key are prefixes of one episode stream."""
+    return canonical_json(spec.model_dump(mode="json",
+                                          exclude={"demos", "shard_size", "image_size"}))
 
 
 def largest_datasets(cells: list[CellConfig]) -> dict[tuple[str, str], int]:

@@ -306,8 +306,9 @@ class TrainSection(Strict):
                             "serve every cell. workspace is part of the training task ids. "
                             "It lowered the state policy's success on the quickstart's "
                             "cells (docs/policy.md): not for studies yet. sweep: min/max "
-                            "fitted on the sweep's largest target and sim datasets (every "
-                            "smaller one is a prefix of them), the same for every cell, so "
+                            "fitted on the sweep's largest target and sim datasets of the "
+                            "cell's dataset specs (every smaller one is a prefix of them), "
+                            "the same for every cell of those specs, so "
                             "the baselines are shared as with workspace, at the cell "
                             "normalizer's success on the quickstart's cells (docs/policy.md); "
                             "adding a larger dataset changes every training's id.")

@@ -183,3 +183,16 @@ def test_the_cell_normalizer_plans_what_it_planned() -> None:
     swept = _plan(path, SWEEP)
     trainings = [s for s in swept.tasks.values() if s.kind == "train"]
     assert len(trainings) == 7  # the α = 1 policy serves all three |D_S|
+
+
+@pytest.mark.parametrize("recipe", ["quickstart_alpha_search.yaml", "quickstart_adaptive.yaml"])
+def test_every_training_of_a_search_or_an_adaptive_sweep_gets_the_sweep_datasets(
+        recipe: str) -> None:
+    """α-search trials and adaptive rungs fit on the sweep's datasets too, so every policy the
+    search or a rung gate compares is on one scale."""
+    plan = _plan(RECIPES / recipe, SWEEP)
+    trainings = [spec for spec in plan.tasks.values() if spec.kind == "train"]
+    assert trainings
+    pairs = {(spec.inputs["normalizer_target"], spec.inputs["normalizer_sim"])
+             for spec in trainings}
+    assert len(pairs) == 1
