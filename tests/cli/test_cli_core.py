@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cotrainctl.cli import app as app_module
+from cotrainctl.testing.cli import run_cli as cli
 
 RECIPE = """\
 name: cli-test
@@ -21,15 +21,6 @@ datasets:
 sweep:
   alpha: [natural, 0.5, 1]
 """
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    app = app_module.build_app()
-    code = app_module.handle_errors(app)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def digest(folder: Path) -> dict[str, str]:

@@ -3,12 +3,11 @@ store untouched); overrides are reported at <command line>."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
-from cotrainctl.cli import app as app_module
+from cotrainctl.testing.cli import run_cli as cli
 
 RECIPE = """\
 name: refused
@@ -19,14 +18,6 @@ datasets:
   sim: {env: sim, demos: 10, shard_size: 10}
 eval: {trials: 2, video_trials: 1}
 """
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 @pytest.mark.parametrize("command", [["validate"], ["run", "--dry-run"], ["run"]])

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import sys
 from pathlib import Path
 
 import pytest
 
-from cotrainctl.cli import app as app_module
+from cotrainctl.testing.cli import run_cli as cli
 
 RECIPE = """\
 name: tagged
@@ -20,14 +19,6 @@ datasets:
 sweep:
   alpha: [1]
 """
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 @pytest.fixture

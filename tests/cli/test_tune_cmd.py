@@ -4,14 +4,12 @@ a training then takes its kernels without timing anything."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
-import pytest
 import torch
 
-from cotrainctl.cli import app as app_module
 from cotrainctl.policy import tuning
+from cotrainctl.testing.cli import run_cli as cli
 
 RECIPE = """\
 name: tuned
@@ -22,14 +20,6 @@ datasets:
 sweep:
   alpha: [1]
 """
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_tune_writes_the_cache_a_training_then_reads(fresh_tuning: Path, tmp_path: Path,  # type: ignore[no-untyped-def]

@@ -15,7 +15,6 @@ pytest.importorskip("av")
 import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from cotrainctl.cli import app as app_module  # noqa: E402
 from cotrainctl.data.episodes import EpisodeDataset, EpisodeWriter  # noqa: E402
 from cotrainctl.data.lerobot import (  # noqa: E402
     convert_to_zarr,
@@ -26,16 +25,9 @@ from cotrainctl.data.lerobot import (  # noqa: E402
     resolve_mapping,
 )
 from cotrainctl.errors import DatasetError  # noqa: E402
+from cotrainctl.testing.cli import run_cli as cli
 
 LENGTHS = (20, 17)
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def _camera(n: int, flip: bool) -> np.ndarray:

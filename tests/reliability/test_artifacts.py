@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
 import pytest
 from sqlalchemy import select
 
-from cotrainctl.cli import app as app_module
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
@@ -30,6 +28,7 @@ from cotrainctl.tasks.execute import (
     run_inline,
     verify_manifest,
 )
+from cotrainctl.testing.cli import run_cli as cli
 from tests.reliability.helpers import run_plan
 
 
@@ -47,14 +46,6 @@ def _attempt_states(store: Store, task: TaskSpec) -> list[str]:
     with store.session(readonly=True) as session:
         return list(session.scalars(select(AttemptModel.state).where(
             AttemptModel.task_id == task.id).order_by(AttemptModel.number)))
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_truncated_input_is_remade_not_consumed(store: Store) -> None:

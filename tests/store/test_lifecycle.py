@@ -23,6 +23,7 @@ from cotrainctl.cli import app as app_module
 from cotrainctl.store.db import Store
 from cotrainctl.store.lifecycle import folder_bytes
 from cotrainctl.store.models import SweepTaskModel, TaskModel, TaskState
+from cotrainctl.testing.cli import run_cli as cli
 
 RECIPE = """\
 name: {name}
@@ -45,14 +46,6 @@ def _cli(*args: str) -> int:
         return app_module.handle_errors(app_module.build_app())
     finally:
         sys.argv = old
-
-
-def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-        *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["cotrainctl", *args])
-    code = app_module.handle_errors(app_module.build_app())
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 @pytest.fixture(scope="module")
