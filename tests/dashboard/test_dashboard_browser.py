@@ -107,7 +107,12 @@ class DevTools:
         pytest.fail(f"page never satisfied {expression!r} (last value {value!r})")
 
     def navigate(self, url: str) -> None:
-        self.evaluate(f"window.location.href = {json.dumps(url)}")
+        """Load ``url`` and return once the new document has replaced the old one and loaded:
+        until then the old page's DOM still answers queries."""
+        before = self.evaluate("performance.timeOrigin")
+        self.evaluate(f"window.location.href = {json.dumps(url)}; true")
+        self.wait_for(f"performance.timeOrigin !== {json.dumps(before)} && "
+                      "document.readyState === 'complete'")
 
     def close(self) -> None:
         if getattr(self, "ws", None) is not None:
@@ -169,8 +174,9 @@ def chart_drawn(browser: DevTools, lines: str, expected: int) -> None:
     """The page's chart has ``expected`` polylines (``lines``, a CSS selector) and they are
     what colours it: the screenshot of the chart is not blank, and hiding them removes most
     of its colour."""
-    assert browser.wait_for(f"document.querySelectorAll({json.dumps(lines)}).length") == \
-        expected
+    count = f"document.querySelectorAll({json.dumps(lines)}).length"
+    browser.wait_for(f"{count} >= {expected}")
+    assert browser.evaluate(count) == expected
     assert browser.evaluate("document.querySelectorAll('svg.chart').length") == 1
     drawn = browser.screenshot("svg.chart")
     non_white = float((drawn.min(axis=2) < 240).mean())
