@@ -1,6 +1,7 @@
 # The full-grid twin of recipes/quickstart_adaptive.yaml: the quickstart's cells over two
 # training seeds, every α trained to the end and evaluated with every trial (the reference the
-# adaptive plan is judged by). Its seed-0 tasks are the quickstart's own.
+# adaptive plan is judged by). Every task of the quickstart is one of its own; the quickstart trains
+# α = 1 once per seed, the twin once per cell.
 #
 #   cotrainctl run recipes/quickstart_adaptive_full.yaml
 name: quickstart_adaptive_full

@@ -211,13 +211,22 @@ class PolicyMixin:
 
     @contextmanager
     def evaluating(self) -> Iterator[None]:
-        """Evaluation mode (centre crops, no dropout) inside, the previous mode after."""
-        was_training = self.training
+        """Evaluation mode (centre crops, no dropout) inside, each module's previous mode after.
+
+        A policy whose every module is already in evaluation mode (a loaded checkpoint during
+        rollouts) is left as it is: switching each module's flag twice per call cost a rollout
+        about 5 % of its time."""
+        modules = list(self.modules())  # type: ignore[attr-defined]
+        before = [module.training for module in modules]
+        if not any(before):
+            yield
+            return
         self.eval()  # type: ignore[attr-defined]
         try:
             yield
         finally:
-            self.train(was_training)  # type: ignore[attr-defined]
+            for module, mode in zip(modules, before, strict=True):
+                module.training = mode
 
     def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
                        generator: Any = None) -> np.ndarray:

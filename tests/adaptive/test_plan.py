@@ -134,11 +134,16 @@ def test_a_protected_value_out_of_range_is_a_located_usage_error() -> None:
         load_recipe_text(PROTECT % (", protect: [1.5]", ""), "r.yaml")
 
 
-def test_the_full_twins_seed_0_is_the_quickstart_itself() -> None:
+def test_the_full_twin_is_the_quickstart_plus_a_target_only_policy_per_sim_size() -> None:
     twin = _plan(REPO / "recipes" / "quickstart_adaptive_full.yaml")
     quickstart = _plan(REPO / "recipes" / "quickstart.yaml")
-    seed0 = {t for c in twin.cells if c.coords["seed"] == 0 for t in c.tasks.values()}
-    assert seed0 == {t for c in quickstart.cells for t in c.tasks.values()}
+    theirs = {t for c in quickstart.cells for t in c.tasks.values()}
+    ours = {t for c in twin.cells for t in c.tasks.values()}
+    assert theirs < ours
+    # the quickstart trains α = 1 once per seed (beside |D_S| = 25); the twin per cell
+    extra = {(c.coords["alpha"], c.coords["sim_demos"], c.coords["seed"])
+             for c in twin.cells if set(c.tasks.values()) - theirs}
+    assert extra == {(1.0, d, s) for d in (100, 400) for s in (0, 1)}
 
 
 SEQUENTIAL = PROTECT % (", stop: {rule: sequential, error: 0.1}", "")

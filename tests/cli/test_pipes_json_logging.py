@@ -177,11 +177,11 @@ def test_run_dry_run_json_shows_cells_tasks_and_forecast(monkeypatch, capsys,  #
     assert code == 0
     document = json.loads(out)  # nothing else on stdout
     assert set(document) == {"name", "cells", "tasks", "forecast"}
-    assert document["name"] == "quickstart" and len(document["cells"]) == 9
-    assert [cell["cell"] for cell in document["cells"]] == list(range(9))
+    assert document["name"] == "quickstart" and len(document["cells"]) == 14
+    assert [cell["cell"] for cell in document["cells"]] == list(range(14))
     assert set(document["cells"][0]) >= {"target_demos", "sim_demos", "alpha", "alpha_label",
                                          "strategy", "seed", "axes"}
-    assert set(document["tasks"]) >= {"train", "eval"} and document["tasks"]["train"] == 9
+    assert set(document["tasks"]) >= {"train", "eval"} and document["tasks"]["train"] == 14
     forecast = document["forecast"]
     assert set(forecast) == {"remaining", "cpu_hours", "gpu_hours", "wall_s", "capacity",
                              "source", "rows"}

@@ -113,7 +113,7 @@ def test_the_cli_forecasts_a_recipe_without_creating_a_store(tmp_path: Path) -> 
          "--store", str(tmp_path / "store")], capture_output=True, text=True, timeout=120,
         cwd=ROOT)
     assert result.returncode == 0, result.stderr
-    assert "cost forecast" in result.stdout and "remaining: 30 tasks" in result.stdout
+    assert "cost forecast" in result.stdout and "remaining: 40 tasks" in result.stdout
     assert "every figure is a prior" in result.stdout
     assert not (tmp_path / "store").exists()
 

@@ -194,7 +194,7 @@ def test_the_schedule_matches_the_reference_schedule(seed: int) -> None:
 
 def test_the_forecast_of_a_planned_recipe_matches_the_reference_schedule() -> None:
     text = (ROOT / "recipes" / "quickstart.yaml").read_text().replace(
-        "  alpha: [natural, 0.5, 1]\n", "  alpha: [natural, 0.5, 1]\n  seed: [0, 1, 2, 3]\n")
+        "  seed: [0, 1]\n", "  seed: [0, 1, 2, 3, 4]\n")
     plan, _ = plan_loaded(load_recipe_text(text, "quickstart.yaml"))
     costs = task_costs(plan, set(), {})
     assert len(costs) == len(plan.tasks) > 70

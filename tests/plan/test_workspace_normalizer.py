@@ -182,7 +182,8 @@ def test_the_cell_normalizer_plans_what_it_planned() -> None:
                    for role in spec.inputs)
     swept = _plan(path, SWEEP)
     trainings = [s for s in swept.tasks.values() if s.kind == "train"]
-    assert len(trainings) == 7  # the α = 1 policy serves all three |D_S|
+    # 6 cotrained policies and one α = 1 policy (it serves all three |D_S|) per seed
+    assert len(trainings) == 14
 
 
 @pytest.mark.parametrize("recipe", ["quickstart_alpha_search.yaml", "quickstart_adaptive.yaml"])

@@ -91,3 +91,30 @@ def test_slider_angle_enters_as_cos_and_sin(state_normalizer) -> None:
     turned = dict(obs, slider_state=obs["slider_state"].copy())
     turned["slider_state"][0, :, 2] = 0.0
     assert not torch.allclose(policy.encode_observations(turned)[0], embedding[0])
+
+
+def test_evaluating_restores_each_mode_and_leaves_an_evaluating_policy_alone(
+        state_normalizer: Normalizer) -> None:
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(_state_config(), state_normalizer)
+    modes = lambda: [m.training for m in policy.modules()]  # noqa: E731
+    policy.train()
+    with policy.evaluating():
+        assert not any(modes())
+    assert all(modes())
+    # a policy already evaluating: no flag is written, so a rollout pays nothing per call
+    policy.eval()
+    written: list[str] = []
+    for module in policy.modules():
+        module.train = lambda mode=True, module=module: written.append(type(module).__name__)
+    with policy.evaluating():
+        assert not any(modes())
+    assert written == [] and not any(modes())
+    for module in policy.modules():
+        del module.train
+    # one submodule left training (a half-switched policy) is switched, then restored
+    policy.eval()
+    policy.unet.train()
+    with policy.evaluating():
+        assert not any(modes())
+    assert policy.unet.training and not policy.training

@@ -15,9 +15,10 @@ RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 
 # recipe → (cells, task counts by kind); each line says where the number comes from
 EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
-    # 1 |D_T| × 3 |D_S| × 3 α, one training each (every α of a cell normalizes over both
-    # datasets); 4 sim shards (400 / 100) + 1 target shard + 2 test shards; 5 views
-    "quickstart.yaml": (9, {"train": 9, "eval": 9, "dataset": 5, "datagen": 7}),
+    # 1 |D_T| × 3 |D_S| × 3 α × 2 seeds less α = 1 at |D_S| 100 and 400 (one target-only
+    # policy per seed); one training each (every α of a cell normalizes over both datasets);
+    # 4 sim shards (400 / 100) + 1 target shard + 2 test shards; 5 views
+    "quickstart.yaml": (14, {"train": 14, "eval": 14, "dataset": 5, "datagen": 7}),
     # the quickstart with the workspace normalizer: α = 1 once (it needs no sim data), the
     # cotrained α per cell; the quickstart's datasets
     "quickstart_workspace.yaml": (9, {"train": 7, "eval": 7, "dataset": 5, "datagen": 7}),
@@ -225,14 +226,13 @@ def test_paper_recipes_train_and_evaluate_on_gpus() -> None:
 
 
 def test_the_quickstart_is_the_cpu_studys_row_task_for_task():
-    """Run in one store, the CPU-scale study reuses the quickstart's tasks but for its α = 1
-    policies beside |D_S| = 100 and 400 (the study trains α = 1 once per |D_T| and seed)."""
+    """Run in one store, the CPU-scale study reuses every task of the quickstart: its
+    |D_T| = 4 row over both seeds, with one target-only policy per seed in both."""
     def plan(name: str):
         loaded = load_recipe(RECIPES / name)
         return build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
 
     quickstart, study = plan("quickstart.yaml"), plan("cpu_scaling.yaml")
-    only_quickstart = set(quickstart.tasks) - set(study.tasks)
-    assert Counter(quickstart.tasks[t].kind for t in only_quickstart) == {"train": 2, "eval": 2}
-    assert all(quickstart.tasks[t].params.get("alpha", 1.0) == 1.0 for t in only_quickstart
-               if quickstart.tasks[t].kind == "train")
+    assert set(quickstart.tasks) < set(study.tasks)
+    row = {t for c in study.cells if c.coords["target_demos"] == 4 for t in c.tasks.values()}
+    assert {t for c in quickstart.cells for t in c.tasks.values()} == row
