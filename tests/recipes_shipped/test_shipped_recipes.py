@@ -42,6 +42,14 @@ EXPECTED: dict[str, tuple[int, dict[str, int]]] = {
                                       "dataset": 5, "datagen": 7}),
     "quickstart_adaptive_full.yaml": (18, {"train": 18, "eval": 18, "dataset": 5,
                                            "datagen": 7}),
+    # 2 |D_T| × 2 |D_S| × 5 cotrained α × 2 seeds + α = 1 once per |D_T| and seed; 2 target
+    # shards of 4, 4 sim shards of 100, 2 test shards
+    "cpu_alpha_full.yaml": (44, {"train": 44, "eval": 44, "dataset": 5, "datagen": 8}),
+    # its adaptive twin: 8 families of 4 ranked α, a rung and a last training each (32 + 32),
+    # the protected natural α (8) and α = 1 (4) one training each; 3 evaluation rounds per α
+    # (44 × 3), a select per family and 2 stop gates per family
+    "cpu_alpha_adaptive.yaml": (44, {"train": 76, "select": 8, "eval": 132, "stop": 16,
+                                     "dataset": 5, "datagen": 8}),
     # one target-only policy on sim planner demos (4 shards + 1 test shard), evaluated in sim
     "checks/state_learning.yaml": (1, {"train": 1, "eval": 1, "dataset": 2, "datagen": 5}),
     "checks/state_learning_workspace.yaml": (1, {"train": 1, "eval": 1, "dataset": 2,
@@ -236,3 +244,23 @@ def test_the_quickstart_is_the_cpu_studys_row_task_for_task():
     assert set(quickstart.tasks) < set(study.tasks)
     row = {t for c in study.cells if c.coords["target_demos"] == 4 for t in c.tasks.values()}
     assert {t for c in quickstart.cells for t in c.tasks.values()} == row
+
+
+def test_the_wide_alpha_twins_share_the_cpu_studys_policies_and_their_baselines():
+    """cpu_alpha_full's natural, 0.5 and 1 trainings are the CPU-scale study's; its adaptive
+    twin's natural α and α = 1 trainings (never ranked) are the full grid's."""
+    def plan(name: str):
+        loaded = load_recipe(RECIPES / name)
+        return build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
+
+    study, full, adaptive = (plan(n) for n in ("cpu_scaling.yaml", "cpu_alpha_full.yaml",
+                                                "cpu_alpha_adaptive.yaml"))
+
+    def trainings(p, labels):
+        return {c.tasks["train"] for c in p.cells if c.coords["alpha_label"] in labels}
+
+    old = {"natural", "0.5", "1"}
+    assert trainings(full, old) <= set(study.tasks)
+    assert not trainings(full, {"0.1", "0.25", "0.75"}) & set(study.tasks)
+    assert trainings(adaptive, {"natural", "1"}) == trainings(full, {"natural", "1"})
+    assert not trainings(adaptive, {"0.1", "0.25", "0.5", "0.75"}) & set(full.tasks)
