@@ -112,15 +112,22 @@ def alpha_curves_figure(cells: Sequence[AlphaCell], title: str) -> Figure:
     """Success vs α, one panel per |D_T|, one line per |D_S|; ★ optimum, ■ natural α, SE bars.
 
     A line gets its ★ only where the best α beats the runner-up by more than 2 × the SE of the
-    difference (:attr:`~cotrainctl.analysis.alpha.AlphaCell.ranked_best`).
+    difference (:attr:`~cotrainctl.analysis.alpha.AlphaCell.ranked_best`). A cell without an
+    α = 1 policy of its own ends at the target-only policy it is compared with (one per |D_T|,
+    trained beside another |D_S|), as its table row does.
     """
     figure, panels = _alpha_panels(cells)
     for axis, target_cells in panels:
         for cell, colour in target_cells:
             best, natural = cell.ranked_best, cell.natural
+            points = [(p.alpha, p.success, p.se) for p in cell.points]
+            shared = cell.target_only
+            if shared is not None and shared.n_trials and all(p.alpha != 1.0
+                                                              for p in cell.points):
+                points.append((1.0, shared.success, shared.se))
             _alpha_line(
                 axis,
-                [(p.alpha, p.success, p.se) for p in cell.points],
+                points,
                 colour,
                 f"|D_S|={cell.sim_demos}",
                 None if best is None else (best.alpha, best.success),

@@ -42,6 +42,21 @@ def test_alpha_curves_put_star_on_best_and_square_on_natural():
     assert figures.png_bytes(figure)[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_line_without_its_own_target_only_policy_ends_at_the_shared_one():
+    # α = 1 trained once per |D_T|, beside |D_S| = 25: the |D_S| = 400 line ends there too
+    policies = [
+        _policy(0, 4, 25, 0.5, 20),
+        _policy(1, 4, 25, 1.0, 5),
+        _policy(2, 4, 400, 0.5, 30),
+    ]
+    cells = alpha_cells(policies)
+    assert [c.target_only.n_success for c in cells] == [5, 5]
+    (axis,) = figures.alpha_curves_figure(cells, "vanilla (sim)").axes
+    lines = {bars.get_label(): bars.lines[0].get_xydata().tolist() for bars in axis.containers}
+    assert lines == {"|D_S|=25": [[0.5, 0.4], [1.0, 0.1]],
+                     "|D_S|=400": [[0.5, 0.6], [1.0, 0.1]]}
+
+
 def _point(success: float) -> AlphaPoint:
     return AlphaPoint(0.5, "0.5", False, Pooled(int(success * 100), 100, ("p",)))
 
