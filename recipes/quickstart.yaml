@@ -1,4 +1,4 @@
-# Quickstart: a real, small sim-and-sim cotraining study that fits a 2-core laptop (~25 min
+# Quickstart: a real, small sim-and-sim cotraining study that fits a 2-core laptop (~19 min
 # with the install), answered in success rate, with two training seeds pooled (48 trials per
 # point).
 #
