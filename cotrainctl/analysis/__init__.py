@@ -4,7 +4,6 @@ Everything here works on plain records (:mod:`cotrainctl.analysis.results`) and 
 runs from a notebook as well as from ``cotrainctl report``.
 """
 
-from cotrainctl.analysis.adapt import policy_result_from_eval
 from cotrainctl.analysis.alpha import AlphaCell, AlphaPoint, Pooled, alpha_cells, config_label
 from cotrainctl.analysis.behaviour import BehaviourCurve, mean_behaviour_curve
 from cotrainctl.analysis.knn import knn_target_shares, pair_distances
@@ -28,6 +27,7 @@ from cotrainctl.analysis.stats import (
     standard_error,
 )
 from cotrainctl.analysis.table import Measure, Table
+from cotrainctl.analysis.task_outputs import policy_result_from_eval
 
 __all__ = [
     "AlphaCell",

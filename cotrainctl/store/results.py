@@ -18,7 +18,6 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from cotrainctl.analysis.adapt import CURVE_METRICS, policy_result_from_eval
 from cotrainctl.analysis.results import (
     AlphaSearchResult,
     AlphaSearchTrial,
@@ -28,6 +27,7 @@ from cotrainctl.analysis.results import (
     RolloutVideo,
     SweepResults,
 )
+from cotrainctl.analysis.task_outputs import CURVE_METRICS, policy_result_from_eval
 from cotrainctl.roles import FINETUNE_ROLE, TRAIN_ROLE, evaluation_role
 from cotrainctl.store.models import (
     CellModel,

@@ -154,10 +154,10 @@ class EvalTask(TaskKind):
             discover_checkpoints,
             evaluate_checkpoints,
         )
-        from cotrainctl.tasks import select as adaptive
+        from cotrainctl.tasks import gates
 
         policy_input = ctx.input("policy")
-        passthrough = adaptive.eval_passthrough(ctx, float(policy_input.params.get("alpha", -1)))
+        passthrough = gates.eval_passthrough(ctx, float(policy_input.params.get("alpha", -1)))
         if passthrough is not None:
             return passthrough
         folders = discover_checkpoints(policy_input.path, params.checkpoints)
@@ -171,8 +171,8 @@ class EvalTask(TaskKind):
                                video_trials=frozenset(range(params.video_trials)))
         log = TrialLog(ctx.workdir / TRIAL_LOG)
         if "previous" in ctx.inputs:
-            adaptive.continue_trials(ctx, log.path)
-            adaptive.reemit_trials(ctx, log.path)
+            gates.continue_trials(ctx, log.path)
+            gates.reemit_trials(ctx, log.path)
         done = log.load()
         total = end * len(folders)
         finished = sum(len(rows) for rows in done.values())

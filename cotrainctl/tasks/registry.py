@@ -37,8 +37,8 @@ SHIPPED_KINDS: dict[str, str] = {
     "knn": "cotrainctl.tasks.analysis:KnnTask",
     "alpha_ask": "cotrainctl.tasks.alpha_search:AlphaAskTask",
     "alpha_search": "cotrainctl.tasks.alpha_search:AlphaSearchTask",
-    "select": "cotrainctl.tasks.select:SelectTask",
-    "stop": "cotrainctl.tasks.select:StopTask",
+    "select": "cotrainctl.tasks.gates:SelectTask",
+    "stop": "cotrainctl.tasks.gates:StopTask",
 }
 #: comma-separated modules imported before kinds are looked up; they call :func:`register`
 PLUGINS_ENV = "COTRAINCTL_PLUGINS"

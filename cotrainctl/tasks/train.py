@@ -474,16 +474,16 @@ class TrainTask(TaskKind):
         return work
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
-        from cotrainctl.tasks import select as adaptive
+        from cotrainctl.tasks import gates
         from cotrainctl.train.config import TrainerConfig
         from cotrainctl.train.trainer import Trainer
 
         p = _asked_alpha(self.params_of(params, TrainParams), ctx)
-        pruned = adaptive.gate_entry(ctx, p.alpha, "pruned")
+        pruned = gates.gate_entry(ctx, p.alpha, "pruned")
         if pruned is not None:
-            return adaptive.publish_passthrough(ctx, pruned)
+            return gates.publish_passthrough(ctx, pruned)
         roles = _check_roles(ctx, p.alpha)
-        adaptive.seed_from_parent(ctx)
+        gates.seed_from_parent(ctx)
         pixels = p.observations == "pixels"
         policy_config = policy_config_of(
             p, (p.image_size or _image_size(ctx, roles)) if pixels else None)
@@ -522,9 +522,9 @@ class TrainTask(TaskKind):
         if p.stop_at is not None and p.stop_at < p.steps:
             stop_at = p.stop_at
             result = _run_tracked(trainer, trainer.tracker,
-                                  lambda: adaptive.train_rung(trainer, stop_at))
+                                  lambda: gates.train_rung(trainer, stop_at))
             published = _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
-            return adaptive.publish_rung(ctx, published, trainer, p.stop_at)
+            return gates.publish_rung(ctx, published, trainer, p.stop_at)
         result = _run_tracked(trainer, trainer.tracker, trainer.run)
         return _publish(ctx, result, trainer.policy_config, data_ids, trainer.device)
 

@@ -7,10 +7,10 @@ import io
 
 from rich.console import Console
 
-from cotrainctl.analysis.adapt import policy_result_from_eval, training_environment
 from cotrainctl.analysis.alpha import alpha_cells
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.table import Measure, Table
+from cotrainctl.analysis.task_outputs import policy_result_from_eval, training_environment
 from cotrainctl.report import build_report, figures, headline_tables
 from cotrainctl.report.sections import build_sections
 from cotrainctl.report.sections.common import TIE_TEXT

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cotrainctl.analysis.adapt import policy_result_from_eval
+from cotrainctl.analysis.task_outputs import policy_result_from_eval
 
 SUMMARY = {
     "best_checkpoint": 40000,
