@@ -100,7 +100,7 @@ def first_start(setup: Setup, *, before: bool = False, **options: object
             embedding = policy.embed(batch, torch.Generator().manual_seed(0))
             code = torch.zeros(setup.batch_size, code_dim)
             cond = policy.conditioning(embedding, code if code_dim else None)
-            policy.denoising_loss(batch, cond, torch.Generator().manual_seed(0))
+            policy.training_loss(batch, cond, torch.Generator().manual_seed(0))
 
         tuning.tune(policy, forward, device=torch.device("cpu"), mode="measure",
                     **BEFORE)  # type: ignore[arg-type]
@@ -119,7 +119,7 @@ def step_function(policy: DiffusionPolicy, batch_size: int) -> Callable[[], None
         embedding = policy.embed(batch, torch.Generator().manual_seed(0))
         code = torch.zeros(batch_size, code_dim)
         cond = policy.conditioning(embedding, code if code_dim else None)
-        policy.denoising_loss(batch, cond, torch.Generator().manual_seed(0)).mean().backward()
+        policy.training_loss(batch, cond, torch.Generator().manual_seed(0)).mean().backward()
 
     return step
 

@@ -22,7 +22,7 @@ Written from the paper's description and LeRobot's layout of it:
 
 The platform's contract (:class:`cotrainctl.policy.base.Policy`) maps onto ACT as: ``embed``
 = the flattened observation tokens, ``conditioning`` = those plus the domain code,
-``denoising_loss`` = the per-sample L1 + β·KL, ``sample`` = the decoded chunk with the latent
+``training_loss`` = the per-sample L1 + β·KL, ``sample`` = the decoded chunk with the latent
 at zero. Temporal ensembling (the paper's optional per-step query with exponentially weighted
 overlapping chunks) is not implemented: rollouts execute ``n_action_steps`` of each chunk.
 """
@@ -294,8 +294,8 @@ class ActPolicy(PolicyMixin, nn.Module):
                             pos[None])
 
     # -- training ------------------------------------------------------------------------------
-    def training_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
-                      ) -> dict[str, torch.Tensor]:
+    def loss_terms(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
+                   ) -> dict[str, torch.Tensor]:
         """Per-sample terms ``(B,)``: ``l1``, ``kl`` and ``loss`` = l1 + kl_weight · kl.
 
         The latent is drawn from the posterior with ``generator`` (CPU noise), in training and
@@ -317,10 +317,10 @@ class ActPolicy(PolicyMixin, nn.Module):
         kl = kl.float()
         return {"loss": l1 + c.kl_weight * kl, "l1": l1, "kl": kl}
 
-    def denoising_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
-                       ) -> torch.Tensor:
+    def training_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
+                      ) -> torch.Tensor:
         """The platform's per-sample training loss hook: L1 + β·KL ``(B,)``."""
-        return self.training_loss(batch, cond, generator)["loss"]
+        return self.loss_terms(batch, cond, generator)["loss"]
 
     # -- inference -----------------------------------------------------------------------------
     @torch.no_grad()

@@ -11,10 +11,10 @@ One training step of the trainer is::
     embedding = policy.embed(batch, generator)               # (B, E)
     code = strategy.domain_code(domains, generator)           # policy.domain_code(...)
     cond = policy.conditioning(embedding, code)               # (B, E [+ 2])
-    loss = policy.denoising_loss(batch, cond, generator)      # (B,) per-sample training loss
+    loss = policy.training_loss(batch, cond, generator)      # (B,) per-sample training loss
 
-``denoising_loss`` is the hook's name for the per-sample training objective: the diffusion
-policy's ε-MSE, ACT's L1 + β·KL. The offline metrics call it on the held-out target windows
+``training_loss`` is the per-sample training objective, whatever it is: the diffusion policy's
+denoising ε-MSE, ACT's L1 + β·KL. The offline metrics call it on the held-out target windows
 (``test_loss``) and call ``sample`` for the action error.
 """
 
@@ -99,7 +99,7 @@ class Policy(Protocol):
         """What the loss and the sampler condition on: the embedding plus the code, if any."""
         ...
 
-    def denoising_loss(self, batch: Mapping[str, Any], cond: Any, generator: Any) -> Any:
+    def training_loss(self, batch: Mapping[str, Any], cond: Any, generator: Any) -> Any:
         """Per-sample training loss ``(B,)`` of a batch (its ``action`` chunk included)."""
         ...
 

@@ -159,7 +159,7 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
                 embedding = self.embed(batch, torch.Generator().manual_seed(0))
                 code = torch.zeros(1, code_dim, device=embedding.device)
                 cond = self.conditioning(embedding, code if code_dim else None)
-                self.denoising_loss(batch, cond, torch.Generator().manual_seed(0))
+                self.training_loss(batch, cond, torch.Generator().manual_seed(0))
             finally:
                 self.train(was_training)
 
@@ -179,8 +179,8 @@ class DiffusionPolicy(PolicyMixin, nn.Module):
         error = F.mse_loss(predicted.float(), recorded, reduction="none").mean(dim=(1, 2))
         return self.config.slider_aux_weight * error
 
-    def denoising_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
-                       ) -> torch.Tensor:
+    def training_loss(self, batch: Batch, cond: torch.Tensor, generator: torch.Generator | None
+                      ) -> torch.Tensor:
         """Per-sample ε-prediction MSE ``(B,)`` at random diffusion steps."""
         actions = self.norm.normalize("action", batch["action"].float())
         noise = torch.randn(actions.shape, generator=generator, device="cpu").to(actions.device)

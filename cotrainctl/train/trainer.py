@@ -292,7 +292,7 @@ class Trainer:
             embedding = self.policy.embed(batch, self.generator)
             code = self.strategy.domain_code(domains, self.generator)
             cond = self.policy.conditioning(embedding, code)
-            denoising = self.policy.denoising_loss(batch, cond, self.generator).mean()
+            denoising = self.policy.training_loss(batch, cond, self.generator).mean()
             regularizer = self.strategy.regularizer(embedding.float(), domains)
             auxiliary = getattr(self.policy, "auxiliary_loss", None)
             if auxiliary is not None:
@@ -414,7 +414,7 @@ class Trainer:
             embedding = policy.embed(batch)
             target = torch.full((len(chunk),), TARGET_DOMAIN, device=self.device)
             cond = policy.conditioning(embedding, policy.domain_code(target))
-            losses.append(policy.denoising_loss(batch, cond, generator))
+            losses.append(policy.training_loss(batch, cond, generator))
             uncond = None
             if self.policy_config.strategy.name == "cfg":
                 drop = torch.ones(len(chunk), dtype=torch.bool, device=self.device)

@@ -99,7 +99,7 @@ def test_shapes_of_tokens_loss_and_actions(observations, strategy, act_normalize
     assert (code is None) == (strategy == "vanilla")
     cond = policy.conditioning(embedding, code)
     assert cond.shape == (5, config.global_cond_dim)
-    terms = policy.training_loss(batch, cond, torch.Generator().manual_seed(0))
+    terms = policy.loss_terms(batch, cond, torch.Generator().manual_seed(0))
     assert {k: tuple(v.shape) for k, v in terms.items()} == {"loss": (5,), "l1": (5,),
                                                              "kl": (5,)}
     torch.testing.assert_close(terms["loss"], terms["l1"] + 10.0 * terms["kl"])

@@ -144,7 +144,7 @@ class MlpPolicy(nn.Module):
     def sample(self, cond, *, uncond=None, cfg_weight=0.0, generator=None):
         return self.net(cond).reshape(-1, self.horizon, 2)
 
-    def denoising_loss(self, batch, cond, generator):
+    def training_loss(self, batch, cond, generator):
         target = self.norm.normalize("action", batch["action"].float())
         return ((self.sample(cond) - target) ** 2).mean(dim=(1, 2))
 

@@ -78,7 +78,7 @@ def test_memory_formats_and_conv_kernels_keep_the_outputs(normalizer, micro_conf
         generator = torch.Generator().manual_seed(3)
         embedding = policy.embed(batch, generator)
         cond = policy.conditioning(embedding, policy.domain_code(domains))
-        loss = policy.denoising_loss(batch, cond, generator).mean()
+        loss = policy.training_loss(batch, cond, generator).mean()
         loss.backward()
         return loss.detach(), [p.grad.clone() for p in policy.parameters()]
 
