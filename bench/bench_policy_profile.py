@@ -14,8 +14,9 @@ trainings of a 2-core machine runs) is built by cotrainctl's ``Trainer`` on synt
   worst case of an evaluation), the wall time split into environment steps (the Drake
   simulation), policy calls (10 DDIM steps each) and the rest; the batch-1 call against the
   replica's;
-* **per policy**: 3,000 steps and 24 trials, what the quickstart trains and evaluates, and the
-  bound: what a policy would cost with training and denoising free.
+* **per policy**: 3,000 steps and 24 trials of 40 s, what the quickstart trains and evaluates
+  (scaled from the measured seconds per step and per simulated second), and the bound: what a
+  policy would cost with training and denoising free.
 
 Usage: python bench/bench_policy_profile.py [--rounds 5] [--steps 20] [--trials 4]
        [--time-limit 40]
@@ -49,7 +50,7 @@ from bench_train import (  # noqa: E402
 from cotrainctl.policy.config import PolicyConfig  # noqa: E402
 from cotrainctl.train.trainer import data_keys  # noqa: E402
 
-QUICKSTART_STEPS, QUICKSTART_TRIALS = 3000, 24
+QUICKSTART_STEPS, QUICKSTART_TRIALS, QUICKSTART_TIME_LIMIT_S = 3000, 24, 40.0
 #: operator-name fragments → the group a profile row is counted in (first match wins)
 GROUPS = (("convolution", "convolutions"), ("group_norm", "GroupNorm"), ("mish", "Mish"),
           ("addmm", "linear"), ("aten::mm", "linear"), ("adam", "optimizer + EMA"),
@@ -202,10 +203,12 @@ def main() -> None:
         rows, profile = training_rows(trainer, args.rounds, args.steps)
         eval_rows, split = evaluation_rows(trainer, args.trials, args.time_limit, args.rounds)
     rows += eval_rows
+    # a quickstart evaluation: 24 trials of 40 s, every one to the limit (the worst case)
     step_s = profile["step_ms"] / 1e3
-    per_trial = split["wall_s"] / args.trials
-    train_s, eval_s = QUICKSTART_STEPS * step_s, QUICKSTART_TRIALS * per_trial
-    sim_s = QUICKSTART_TRIALS * split["sim_s"] / args.trials
+    simulated = QUICKSTART_TRIALS * QUICKSTART_TIME_LIMIT_S
+    train_s = QUICKSTART_STEPS * step_s
+    eval_s = simulated * split["wall_s"] / split["simulated_s"]
+    sim_s = simulated * split["sim_s"] / split["simulated_s"]
     groups = sorted(profile["groups_ms"].items(), key=lambda kv: -kv[1])
     total_ms = sum(v for _, v in groups)
     lines = [
@@ -218,8 +221,8 @@ def main() -> None:
         f"({100 * split['sim_s'] / split['wall_s']:.0f} %) + policy calls "
         f"{split['policy_s']:.1f} s ({100 * split['policy_s'] / split['wall_s']:.0f} %) + "
         f"the rest {split['rest_s']:.1f} s",
-        f"per quickstart policy ({QUICKSTART_STEPS} steps, {QUICKSTART_TRIALS} trials, every "
-        f"trial to the limit): training {train_s:.0f} s + evaluation {eval_s:.0f} s = "
+        f"per quickstart policy ({QUICKSTART_STEPS} steps, {QUICKSTART_TRIALS} trials of "
+        f"{QUICKSTART_TIME_LIMIT_S:g} s, every trial to the limit): training {train_s:.0f} s + evaluation {eval_s:.0f} s = "
         f"{train_s + eval_s:.0f} s; with training and denoising free it would still cost the "
         f"simulation's {sim_s:.0f} s, a bound of {(train_s + eval_s) / sim_s:.1f}× on any "
         "speed-up that keeps the physics",
