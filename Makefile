@@ -41,7 +41,7 @@ bench: install
 docs: install
 	.venv/bin/cotrainctl schema -o docs/recipe.schema.json --docs docs/recipe-reference.md
 
-## Rerun every study README and docs quote (hours on 2 cores: the quickstart ~25 min, the state
+## Rerun every study README and docs quote (hours on 2 cores: the quickstart ~19 min, the state
 ## check, the pixel check ~40 min, the pixel quickstart ~1.5 h, the CPU-scale study ~1 h) into
 ## one store, then rewrite the generated figure blocks with the commit they ran on.
 DOCS_STORE ?= store-docs

@@ -3,9 +3,10 @@
     python bench/bench_plan.py            # from any folder; writes bench/results/plan.json
     python bench/bench_plan.py --quick    # 3k and 30k cells only
 
-The recipe is ``recipes/quickstart.yaml`` (9 cells: 3 |D_S| × 3 α) with a ``seed`` axis added
-to reach ~3k, ~30k and ~100k cells (two tasks per cell: ``train`` and ``eval``; the datasets
-are shared). Each size is timed once, in this process, after an untimed 9-cell warm-up:
+The recipe is ``recipes/quickstart.yaml`` (7 cells per training seed: 3 |D_S| × 2 cotrained α
+and one target-only cell) with its ``seed`` axis widened to reach ~3k, ~30k and ~100k cells
+(two tasks per cell: ``train`` and ``eval``; the datasets are shared). Each size is timed once,
+in this process, after an untimed one-seed warm-up:
 
 * validate: load the recipe text, expand its cells, check their references, build the plan
   (``cotrainctl.api.plan_loaded``, what ``cotrainctl validate`` runs);
@@ -36,18 +37,18 @@ from cotrainctl.cli.cost import plan_forecast  # noqa: E402
 from cotrainctl.recipe.loader import load_recipe_text  # noqa: E402
 
 RECIPE = REPO / "recipes" / "quickstart.yaml"
-CELLS_PER_SEED = 9  # quickstart: 3 sim dataset sizes × 3 α
+CELLS_PER_SEED = 7  # quickstart: 3 sim dataset sizes × 2 cotrained α, and α = 1 once
 SIZES = (3_000, 30_000, 100_000)  # cells (rounded down to whole seeds)
 
 
 def recipe_text(cells: int) -> str:
-    """quickstart.yaml with ``seed: [0, …]`` beside its α axis: ``cells`` cells, rounded down."""
+    """quickstart.yaml with its ``seed`` axis as ``[0, …]``: ``cells`` cells, rounded down."""
     seeds = cells // CELLS_PER_SEED
     text = RECIPE.read_text()
-    axis = "  alpha: [natural, 0.5, 1]\n"
+    axis = "  seed: [0, 1]\n"
     assert axis in text, "recipes/quickstart.yaml changed its sweep: update bench_plan.py"
     return text.replace("name: quickstart", f"name: bench-plan-{seeds}").replace(
-        axis, axis + f"  seed: [{', '.join(map(str, range(seeds)))}]\n")
+        axis, f"  seed: [{', '.join(map(str, range(seeds)))}]\n")
 
 
 def measure(cells: int, scratch: Path) -> dict[str, float]:
@@ -55,6 +56,8 @@ def measure(cells: int, scratch: Path) -> dict[str, float]:
     loaded = load_recipe_text(recipe_text(cells), "bench-plan.yaml")
     plan, _ = plan_loaded(loaded)
     validate_s = time.perf_counter() - start
+    expected = cells // CELLS_PER_SEED * CELLS_PER_SEED
+    assert len(plan.cells) == expected, f"planned {len(plan.cells)} cells, meant {expected}"
     start = time.perf_counter()
     result, _ = plan_forecast(plan, str(scratch / "no-store"), None)
     forecast_s = time.perf_counter() - start

@@ -10,8 +10,8 @@ trainings of a 2-core machine runs) is built by cotrainctl's ``Trainer`` on synt
   round grouped by operator (convolutions, GroupNorm, Mish, linear layers, optimizer and EMA,
   the rest), and the convolutions' arithmetic rate from their FLOP count;
 * **evaluation**: ``--trials`` rollouts of ``--time-limit`` s in the target simulation with the
-  policy's EMA weights untrained (it never succeeds, so every trial runs to the limit: the
-  worst case of an evaluation), the wall time split into environment steps (the Drake
+  EMA weights of the bench's few training steps on synthetic episodes (the policy never
+  succeeds, so every trial runs to the limit: the worst case of an evaluation), the wall time split into environment steps (the Drake
   simulation), policy calls (10 DDIM steps each) and the rest; the batch-1 call against the
   replica's;
 * **per policy**: 3,000 steps and 24 trials of 40 s, what the quickstart trains and evaluates
@@ -214,8 +214,9 @@ def main() -> None:
     lines = [
         "training step by operator group (self CPU ms per step, share): " + "; ".join(
             f"{g} {ms:.2f} ({100 * ms / total_ms:.0f} %)" for g, ms in groups),
-        f"convolutions: {profile['conv_gflop']:.2f} GFLOP per step at "
-        f"{profile['conv_gflops_per_s']:.0f} GFLOP/s",
+        f"convolutions: {profile['conv_gflop']:.2f} GFLOP per step"
+        + (f" at {profile['conv_gflops_per_s']:.0f} GFLOP/s" if profile["conv_gflops_per_s"]
+           else ""),
         f"evaluation, {args.trials} trials of {args.time_limit:g} s (never succeeding): "
         f"{split['wall_s']:.1f} s wall = simulation {split['sim_s']:.1f} s "
         f"({100 * split['sim_s'] / split['wall_s']:.0f} %) + policy calls "

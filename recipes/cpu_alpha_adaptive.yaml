@@ -8,7 +8,7 @@
 #
 #   cotrainctl run recipes/cpu_alpha_adaptive.yaml    then    cotrainctl report cpu_alpha_adaptive
 name: cpu_alpha_adaptive
-description: Six α at |D_T| 2-8 x |D_S| 25-400, two seeds, successive halving and sequential stops.
+description: Six α at |D_T| 2, 8 x |D_S| 25, 400, two seeds, successive halving and sequential stops.
 policy: {preset: tiny, observations: state, down_dims: [32, 64, 128]}
 train: {steps: 3000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100, checkpoints: 1, device: cpu}
 datasets:

@@ -7,7 +7,7 @@
 #
 #   cotrainctl run recipes/cpu_alpha_full.yaml    then    cotrainctl report cpu_alpha_full
 name: cpu_alpha_full
-description: Six α at |D_T| 2-8 x |D_S| 25-400, two seeds, state policies, full grid.
+description: Six α at |D_T| 2, 8 x |D_S| 25, 400, two seeds, state policies, full grid.
 policy: {preset: tiny, observations: state, down_dims: [32, 64, 128]}
 train: {steps: 3000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100, checkpoints: 1, device: cpu}
 datasets:
@@ -18,6 +18,7 @@ sweep:
   alpha: [natural, 0.1, 0.25, 0.5, 0.75, 1]
   seed: [0, 1]
   only_if:
-    # the target-only policy does not use the sim data: one per |D_T| and seed
+    # the target-only policy never samples the sim data: one per |D_T| and seed, trained (and
+    # normalized) in the |D_S| = 25 cell
     - {axis: alpha, value: 1, when: {sim_demos: [25]}}
 eval: {env: target, trials: 24, time_limit_s: 40, checkpoints: latest, prune: none, n_envs: 1}

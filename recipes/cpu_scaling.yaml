@@ -10,7 +10,7 @@
 # 48 trials. Measured: 63 min from an empty store on 2 cores (commit 2f83c52, AMD EPYC, other
 # work beside it); `cotrainctl cost recipes/cpu_scaling.yaml` forecasts it from what a store
 # has measured. Its figures beside the paper's: docs/cpu-study.md. Resume-safe. The quickstart (recipes/quickstart.yaml) is
-# its |D_T| = 4, seed-0 row task for task: run in one store, the two share those tasks.
+# its |D_T| = 4 row, both seeds, task for task: run in one store, the two share those tasks.
 #
 #   cotrainctl run recipes/cpu_scaling.yaml    then    cotrainctl report cpu-scaling
 name: cpu-scaling
@@ -25,8 +25,8 @@ sweep:
   alpha: [natural, 0.5, 1]
   seed: [0, 1]
   only_if:
-    # a target-only policy does not use the sim data: one per |D_T| and seed (trained beside
-    # the smallest |D_S|) is the baseline of every |D_S| of that |D_T|
+    # a target-only policy never samples the sim data: one per |D_T| and seed (trained, and
+    # normalized, in the smallest |D_S|'s cell) is the baseline of every |D_S| of that |D_T|
     - {axis: alpha, value: 1, when: {sim_demos: [25]}}
     # target-only arms for the equivalent-data multiplier: α = 1 only, one |D_S|
     - {axis: target_demos, value: 16, when: {alpha: [1], sim_demos: [25]}}

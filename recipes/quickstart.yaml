@@ -9,8 +9,9 @@
 # recipes/quickstart_pixels.yaml is the pixel version. Policies are small state diffusion
 # policies trained on mixtures with ratio α and evaluated in the target simulation with the
 # paper's success criteria (40 s instead of 75 s: the demos finish in about 15 s). Two
-# training seeds; the target-only policy (α = 1) trains once per seed and is the baseline of
-# all three |D_S|: 14 trainings and 14 evaluations. It is recipes/cpu_scaling.yaml's
+# training seeds; the target-only policy (α = 1) trains once per seed, in the |D_S| = 25 cell
+# (normalized over its target and sim data), and is the baseline of all three |D_S|: 14
+# trainings and 14 evaluations. It is recipes/cpu_scaling.yaml's
 # |D_T| = 4 row task for task: run in one store, the two share those tasks.
 #
 #   cotrainctl run recipes/quickstart.yaml      then      cotrainctl report quickstart
@@ -26,7 +27,7 @@ sweep:
   alpha: [natural, 0.5, 1]
   seed: [0, 1]
   only_if:
-    # the target-only policy does not use the sim data: one per seed (trained beside the
-    # smallest |D_S|) is the baseline of every |D_S|
+    # the target-only policy never samples the sim data: one per seed (trained, and
+    # normalized, in the smallest |D_S|'s cell) is the baseline of every |D_S|
     - {axis: alpha, value: 1, when: {sim_demos: [25]}}
 eval: {env: target, trials: 24, time_limit_s: 40, checkpoints: latest, prune: none, n_envs: 1}

@@ -1,9 +1,10 @@
-# Quickstart with the workspace normalizer: recipes/quickstart.yaml with `train.normalizer:
-# workspace`, to run beside it and compare. The normalizer's min/max are the scenarios' table
-# (x ∈ [0.187, 0.987] m, y ∈ [−0.5, 0.5] m) and [−π, π] for angles instead of a fit on each
-# cell's target and sim data, so the α = 1 policy trains on the 4 target demos alone and is one
-# training per seed for all three |D_S| (7 trainings instead of 9). The datasets are the
-# quickstart's (same task ids): in the quickstart's store only the trainings and evaluations run.
+# Quickstart with the workspace normalizer: the quickstart's grid (one seed here, two in
+# recipes/quickstart.yaml) with `train.normalizer: workspace`, to run beside it and compare.
+# The normalizer's min/max are the scenarios' table (x ∈ [0.187, 0.987] m, y ∈ [−0.5, 0.5] m)
+# and [−π, π] for angles instead of a fit on each cell's target and sim data, so the α = 1
+# policy trains on the 4 target demos alone and is one training per seed for all three |D_S|
+# (7 trainings instead of the 9 of one normalizer per cell). The datasets are the quickstart's
+# (same task ids): in the quickstart's store only the trainings and evaluations run.
 #
 #   cotrainctl run recipes/quickstart_workspace.yaml      then      cotrainctl report quickstart-workspace
 #

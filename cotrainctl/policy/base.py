@@ -225,8 +225,9 @@ class PolicyMixin:
         try:
             yield
         finally:
+            # pre-order: a module's train() sets its subtree, its descendants' own calls follow
             for module, mode in zip(modules, before, strict=True):
-                module.training = mode
+                module.train(mode)
 
     def predict_action(self, obs: Mapping[str, np.ndarray], *, cfg_weight: float | None = None,
                        generator: Any = None) -> np.ndarray:

@@ -110,6 +110,7 @@ class DevTools:
         """Load ``url`` and return once the new document has replaced the old one and loaded:
         until then the old page's DOM still answers queries."""
         before = self.evaluate("performance.timeOrigin")
+        assert before is not None, "the page has no document to leave"
         self.evaluate(f"window.location.href = {json.dumps(url)}; true")
         self.wait_for(f"performance.timeOrigin !== {json.dumps(before)} && "
                       "document.readyState === 'complete'")

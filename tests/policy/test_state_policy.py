@@ -94,7 +94,7 @@ def test_slider_angle_enters_as_cos_and_sin(state_normalizer) -> None:
 
 
 def test_evaluating_restores_each_mode_and_leaves_an_evaluating_policy_alone(
-        state_normalizer: Normalizer) -> None:
+        state_normalizer: Normalizer, monkeypatch: pytest.MonkeyPatch) -> None:
     torch.manual_seed(0)
     policy = DiffusionPolicy(_state_config(), state_normalizer)
     modes = lambda: [m.training for m in policy.modules()]  # noqa: E731
@@ -102,19 +102,33 @@ def test_evaluating_restores_each_mode_and_leaves_an_evaluating_policy_alone(
     with policy.evaluating():
         assert not any(modes())
     assert all(modes())
-    # a policy already evaluating: no flag is written, so a rollout pays nothing per call
+    # a policy already evaluating: no module's flag is written, by train() or directly, so a
+    # rollout pays nothing per call
     policy.eval()
     written: list[str] = []
-    for module in policy.modules():
-        module.train = lambda mode=True, module=module: written.append(type(module).__name__)
+    setattr_ = torch.nn.Module.__setattr__
+
+    def spy(module: torch.nn.Module, name: str, value: object) -> None:
+        if name == "training":
+            written.append(type(module).__name__)
+        setattr_(module, name, value)
+
+    monkeypatch.setattr(torch.nn.Module, "__setattr__", spy)
     with policy.evaluating():
         assert not any(modes())
     assert written == [] and not any(modes())
-    for module in policy.modules():
-        del module.train
+    policy.train()
+    assert written  # the spy sees writes
+    monkeypatch.undo()
     # one submodule left training (a half-switched policy) is switched, then restored
     policy.eval()
     policy.unet.train()
     with policy.evaluating():
         assert not any(modes())
     assert policy.unet.training and not policy.training
+    assert all(m.training for m in policy.unet.modules())
+    # an exception inside restores the modes too
+    policy.train()
+    with pytest.raises(RuntimeError), policy.evaluating():
+        raise RuntimeError("inside")
+    assert all(modes())
