@@ -228,6 +228,13 @@ def main() -> None:
         f"simulation's {sim_s:.0f} s, a bound of {(train_s + eval_s) / sim_s:.1f}× on any "
         "speed-up that keeps the physics",
     ]
+    conv_s = QUICKSTART_STEPS * profile["groups_ms"].get("convolutions", 0.0) / 1e3
+    if conv_s:
+        lines.append(
+            f"keeping the convolutions' arithmetic as it is ({conv_s:.0f} s of training): with "
+            f"every other training operator free, {(train_s + eval_s) / (conv_s + eval_s):.2f}× "
+            f"per policy; with denoising free too, {(train_s + eval_s) / (conv_s + sim_s):.2f}×")
+
     emit("policy_profile", rows, "\n".join(lines))
 
 
