@@ -57,14 +57,15 @@ GROUPS = (("convolution", "convolutions"), ("group_norm", "GroupNorm"), ("mish",
           ("lerp", "optimizer + EMA"), ("zero_grad", "optimizer + EMA"))
 
 
-def timed(function: Callable[..., Any], total: list[float]) -> Callable[..., Any]:
-    """``function``, adding the seconds of each call to ``total[0]``."""
+def timed(function: Callable[..., Any], total: list[float],
+          clock: Callable[[], float] = time.perf_counter) -> Callable[..., Any]:
+    """``function``, adding the seconds of each call (by ``clock``) to ``total[0]``."""
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        start = time.perf_counter()
+        start = clock()
         try:
             return function(*args, **kwargs)
         finally:
-            total[0] += time.perf_counter() - start
+            total[0] += clock() - start
     return wrapper
 
 

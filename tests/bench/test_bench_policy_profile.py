@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -25,19 +24,20 @@ def bench():  # type: ignore[no-untyped-def]
 
 
 def test_timed_adds_each_calls_seconds_even_when_it_raises(bench) -> None:  # type: ignore[no-untyped-def]
+    ticks = iter([10.0, 10.5, 20.0, 21.25, 30.0, 30.75])  # start, end of each of three calls
+    clock = ticks.__next__
     total = [0.0]
-    sleep = bench.timed(lambda: time.sleep(0.02), total)
-    sleep()
-    sleep()
-    assert 0.04 <= total[0] < 1.0
+    call = bench.timed(lambda: None, total, clock)
+    call()
+    call()
+    assert total[0] == 1.75
 
     def fails() -> None:
-        time.sleep(0.02)
         raise ValueError("x")
 
     with pytest.raises(ValueError):
-        bench.timed(fails, total)()
-    assert total[0] >= 0.06
+        bench.timed(fails, total, clock)()
+    assert total[0] == 2.5
 
 
 def test_profile_groups_counts_convolutions_and_their_flops(bench) -> None:  # type: ignore[no-untyped-def]
