@@ -1,7 +1,7 @@
 """The dependency rule of docs/architecture.md, checked on the source (ast, no imports run).
 
-* Domain packages (``sim``, ``experts``, ``data``, ``policy``, ``train``, ``evaluate``,
-  ``analysis``, ``report``) never import a platform package (``store``, ``runners``, ``plan``,
+* Domain packages (``sim``, ``experts``, ``data``, ``policy``, ``settings``, ``train``,
+  ``evaluate``, ``analysis``, ``report``) never import a platform package (``store``, ``runners``, ``plan``,
   ``cli``, ``tasks``, ``dashboard``, ``api``, ``recipe``, ``testing``); neutral modules (``errors``,
   ``registry``, ``domains``, ``workdir``, …) import no package at all.
 * ``tasks`` never imports ``runners``; ``store`` never imports ``tasks``, ``runners`` or ``cli``.
@@ -25,8 +25,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "cotrainctl"
 
-DOMAIN = frozenset({"sim", "experts", "data", "policy", "train", "evaluate", "analysis",
-                    "report"})
+DOMAIN = frozenset({"sim", "experts", "data", "policy", "settings", "train", "evaluate",
+                    "analysis", "report"})
 PLATFORM = frozenset({"store", "runners", "plan", "cli", "tasks", "dashboard", "api", "recipe",
                       "testing"})
 #: (importer, imported) pairs that are forbidden besides domain → platform

@@ -28,6 +28,8 @@ from cotrainctl.plan.spec import TaskSpec, canonical_json
 from cotrainctl.policy.config import LOSS_WEIGHT_FIELDS, STRATEGIES
 from cotrainctl.recipe.grid import alpha_label, env_limit
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
+from cotrainctl.settings.evaluation import EvalSettings
+from cotrainctl.settings.train import TrainSettings
 from cotrainctl.sim.scenario import canonical_shifts, load_scenario, split_visual
 from cotrainctl.sim.workspace import Bounds, union_bounds, workspace_bounds
 from cotrainctl.tasks.base import TaskKind
@@ -63,6 +65,13 @@ PLANNER_SECONDS_PER_DEMO = 2.39
 #: lowers it. Checked as the graph grows, so planning stops (bounded memory) as soon as a plan
 #: passes it; the cells are capped before expansion (:data:`cotrainctl.recipe.grid.MAX_CELLS`)
 MAX_TASKS = 1_000_000
+#: the finetune params named only when not their default: every training setting but those
+#: the first plans named (steps, lr, batch size, checkpoints, seed, device), and the parent's
+#: preset and observations
+FINETUNE_NAMED_WHEN_SET = (
+    *(name for name in TrainSettings.model_fields
+      if name not in ("steps", "lr", "batch_size", "checkpoints", "seed", "device")),
+    "preset", "observations")
 MAX_TASKS_ENV = "COTRAINCTL_MAX_TASKS"
 
 
@@ -366,25 +375,14 @@ class PlanBuilder:
             "strategy": policy.strategy,
             **knobs,
             "alpha": cell.alpha_value,
-            "steps": train.steps,
-            "batch_size": train.batch_size,
-            "lr": train.lr,
-            "weight_decay": train.weight_decay,
-            "warmup_steps": train.warmup_steps,
-            "checkpoints": train.checkpoints,
-            "seed": train.seed,
-            "device": train.device,
-            "bf16": train.bf16,
-            "compile": train.compile,
+            **train.planned(),
             # only when set, so recipes without them keep their task ids
             **({"image_size": policy.resolved_image_size()} if policy.observations == "pixels"
                else {"observations": policy.observations}),
-            **({"down_dims": list(policy.down_dims)} if policy.down_dims else {}),
-            **policy.vision_overrides(),  # only when set, as above
+            **policy.overrides(),  # the U-Net's and the encoder's, only when set, as above
             "policy_class": policy.policy_class,  # named only when not the default, diffusion
-            "log_every": train.log_every,  # named only when not the default, 50
             "normalizer_bounds": self.normalizer_bounds(cell),  # named only with workspace
-        }, when_set=("policy_class", "log_every", "normalizer_bounds"),
+        }, when_set=("policy_class", "normalizer_bounds", *TrainSettings.named_when_set),
             what=f"cell {cell.index}: train")
 
     def eval_params(self, cell: CellConfig, image_size: int) -> dict[str, Any]:
@@ -393,22 +391,13 @@ class PlanBuilder:
         assert ev is not None
         guidance = STRATEGIES.get(cell.policy.strategy).guidance
         return kind_params("eval", {
-            "env": ev.env,
+            **ev.planned(),
             "shifts": self.shifts(ev.env, dict(ev.shifts)),
-            "trials": ev.trials,
-            "seed": ev.seed,
-            "time_limit_s": ev.time_limit_s,
-            "image_size": image_size,
-            "checkpoints": ev.checkpoints,
-            "prune": ev.prune,
-            "rounds": list(ev.rounds),
             "cfg_weight": ev.cfg_weight if guidance else None,
-            "n_envs": ev.n_envs,
-            "video_trials": ev.video_trials,
-            "device": ev.device,
+            "image_size": image_size,
             # state policies need no camera images: the rollouts render nothing
             **({} if cell.policy.observations == "pixels" else {"render": False}),
-        }, what=f"cell {cell.index}: eval")
+        }, when_set=EvalSettings.named_when_set, what=f"cell {cell.index}: eval")
 
     def cell(self, cell: CellConfig) -> Cell:
         self._at_cell = cell.index
@@ -466,19 +455,17 @@ class PlanBuilder:
                 # the paper finetunes from the checkpoint the evaluation chose
                 **({"selection": roles["eval"]} if "eval" in roles else {}),
             }
+            # the training's settings, with the finetune's steps, lr and checkpoints; those
+            # a finetune did not always name are named when not their default
             ft_params = kind_params("finetune", {
+                **cell.train.planned(),
                 "steps": finetune.steps,
                 "lr": cell.train.lr * finetune.lr_scale,
-                "batch_size": cell.train.batch_size,
                 "checkpoints": finetune.checkpoints,
-                "seed": cell.train.seed,
-                "device": cell.train.device,
                 # the parent's model (its resources); named when not the default paper/pixels
                 "preset": cell.policy.preset,
                 "observations": cell.policy.observations,
-                "log_every": cell.train.log_every,  # named when not the default, 50
-            }, when_set=("preset", "observations", "log_every"),
-                what=f"cell {cell.index}: finetune")
+            }, when_set=FINETUNE_NAMED_WHEN_SET, what=f"cell {cell.index}: finetune")
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )

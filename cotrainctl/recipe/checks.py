@@ -107,18 +107,9 @@ def _policy_config(policy: PolicySection) -> list[Problem]:
 
 
 def _build_config(policy: PolicySection) -> list[Problem]:
-    from cotrainctl.policy.config import StrategyConfig
-    from cotrainctl.policy.registry import policy_class
-
-    pixels = policy.observations == "pixels"
-    overrides: dict[str, Any] = {"down_dims": tuple(policy.down_dims)} if policy.down_dims else {}
-    for name, value in policy.vision_overrides().items():
-        overrides[name] = tuple(value) if isinstance(value, list) else value
     try:
-        policy_class(policy.policy_class).config_from_preset(
-            policy.preset, image_size=policy.resolved_image_size() if pixels else None,
-            strategy=StrategyConfig(name=policy.strategy), observations=policy.observations,
-            **overrides)
+        policy.policy_config(policy.resolved_image_size()
+                             if policy.observations == "pixels" else None)
     except (ValueError, TypeError) as error:
         message = str(error)
         found = _POLICY_FIELD.match(message)

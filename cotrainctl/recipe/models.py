@@ -12,82 +12,39 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from cotrainctl.errors import UsageError
-from cotrainctl.experts import EXPERTS
-from cotrainctl.policy.config import PRESET_IMAGE_SIZE, STRATEGIES, Preset, check_alpha
-from cotrainctl.policy.registry import (
-    DEFAULT_POLICY_CLASS,
-    POLICIES,
-    check_policy_class,
-    policy_class,
+from cotrainctl.policy.config import STRATEGIES, check_alpha
+from cotrainctl.settings.common import (
+    MAX_CHECKPOINTS,
+    MAX_DEMOS,
+    MAX_SECONDS,
+    MAX_SEED,
+    MAX_STEPS,
+    MAX_TRIALS,
+    MAX_WEIGHT,
+    Settings,
+    Trials,
+    choices,
+    known,
 )
-from cotrainctl.registry import Registry
-from cotrainctl.train.config import Device
+from cotrainctl.settings.data import DataSettings
+from cotrainctl.settings.evaluation import EvalSettings
+from cotrainctl.settings.policy import PolicySettings
+from cotrainctl.settings.train import TrainSettings
 
-#: caps on the numbers of a recipe: generous for any real study, and finite, so that no value
-#: can overflow SQLite or JSON, make a retry sleep forever or the planner build a huge grid
-MAX_SEED = 2**31 - 1
-MAX_DEMOS = 1_000_000  # demonstrations of a dataset, episodes of a shard
-MAX_SHARDS = 100_000  # generation tasks of one dataset: ceil(demos / shard_size)
-MAX_STEPS = 10_000_000  # optimizer steps (training, warmup, finetuning, adaptive rungs)
-MAX_BATCH_SIZE = 65_536
-MAX_CHECKPOINTS = 1_000
-MAX_TRIALS = 1_000_000  # evaluation trials, rounds, rollouts
 MAX_SEARCH_TRIALS = 1_000  # α search trials (each one trains a policy)
-MAX_IMAGE_SIZE = 1024
-MAX_ENVS = 1024
-MAX_LR = 10.0
 MAX_LR_SCALE = 10.0
-MAX_WEIGHT = 1000.0  # loss weights λ, CFG guidance weight, weight decay ≤ MAX_WEIGHT_DECAY
-MAX_WEIGHT_DECAY = 10.0
 MAX_KNN_K = 10_000
 MAX_KNN_TAU = 1e6
 MAX_FACTOR = 1000.0  # the adaptive eta and margin
-MAX_SHIFT = 1_000_000  # |numeric shift level|
-MAX_SECONDS = 86_400.0  # time limits and the retry backoff: one day
 MAX_RETRIES = 100
 #: a sweep name names folders of the store: ``reports/<name>`` and, for a comparison,
 #: ``reports/<a>-vs-<b>`` (2 × 100 + 4 characters, below the 255 a file name may have)
 MAX_NAME_LENGTH = 100
 
-Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
-Demos = Annotated[int, Field(gt=0, le=MAX_DEMOS)]
-Trials = Annotated[int, Field(gt=0, le=MAX_TRIALS)]
 #: the rounds of ``sweep.adaptive.stop`` with rule sequential when the recipe gives none: eight
 #: equal rounds (an anytime-valid test may look as often as it likes; each look is a task)
 SEQUENTIAL_ROUNDS = (1, 1, 1, 1, 1, 1, 1, 1)
 Alpha = float | Literal["natural"]
-ShiftValue = (Annotated[float, Field(ge=-MAX_SHIFT, le=MAX_SHIFT, allow_inf_nan=False)]
-              | Annotated[int, Field(ge=-MAX_SHIFT, le=MAX_SHIFT)] | str)
-
-
-def choices(registry: Registry[Any] | str, extra: dict[str, Any] | None = None) -> Any:
-    """``json_schema_extra`` listing a registry's names as the field's ``enum`` (``registry``
-    may be a ``"module:attribute"`` path to a registry or to a function returning the names,
-    read when the schema is made, so that loading a recipe imports no simulator); with
-    ``extra`` (schema keys for other accepted values) the names are ``examples`` instead."""
-
-    def add(schema: dict[str, Any]) -> None:
-        from cotrainctl.registry import load_path
-
-        found = load_path(registry) if isinstance(registry, str) else registry
-        names = list(found() if callable(found) else found.names())  # type: ignore[union-attr,attr-defined]
-        if extra is not None:
-            schema.update(extra)
-            schema.setdefault("examples", names)
-        else:
-            schema["enum"] = names
-    return add
-
-
-def known(registry: Registry[Any], value: str) -> str:
-    """``value`` if ``registry`` knows it, else ``ValueError`` listing the names (the message
-    of a recipe field with fixed choices: ``must be one of 'a', 'b', got 'x'``)."""
-    if value not in registry:
-        names = ", ".join(repr(name) for name in registry.names())
-        raise ValueError(f"must be one of {names} (registered {registry.what} names), "
-                         f"got {value!r}")
-    return value
 
 
 def _alpha(value: Alpha | None, name: str, open_interval: bool = False) -> Alpha | None:
@@ -96,65 +53,12 @@ def _alpha(value: Alpha | None, name: str, open_interval: bool = False) -> Alpha
     return value
 
 
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+#: the recipe's own sections are as strict as the settings they hold
+Strict = Settings
 
 
-class DatasetSpec(Strict):
-    """A dataset: generated in simulation (``env`` + ``expert``) or imported (``path``)."""
-
-    env: str = Field("target", description="Environment (sim, target, a registered one) or "
-                                           "scenario YAML path.",
-                     json_schema_extra=choices("cotrainctl.sim.scenario:ENVIRONMENTS",
-                                               {"anyOf": [{"pattern": r"\.ya?ml$"}]}))
-    expert: str | None = Field(
-        None, description="Demonstrator: planner (sim), teleop (target; the planner's strategy "
-                          "with human timing and noise), operator (a person's translate-turn-"
-                          "tap strategy) or a registered one. Default by env.",
-        json_schema_extra=choices(EXPERTS))
-    demos: Demos | list[Demos] | None = Field(
-        None, description="Number of demonstrations; a list makes it a sweep axis.")
-    seed: int = Field(0, ge=0, le=MAX_SEED,
-                      description="Generator seed; episode i is drawn from the random "
-                                  "stream (seed, stream, i).")
-    stream: str | None = Field(
-        None, description="Name of the random stream (default: the env name, so target and "
-                          "sim data never share initial conditions); give two datasets the "
-                          "same stream and seed to pair their episodes.")
-    shard_size: int = Field(50, gt=0, le=MAX_DEMOS,
-                            description="Episodes per generation task (shard).")
-    shifts: dict[str, ShiftValue] = Field(
-        default_factory=dict, description="Distribution shifts applied to the scenario; a shift "
-                                          "that changes nothing (color_mean: 0) plans the "
-                                          "tasks of no shift, and appearance-only shifts "
-                                          "re-render the unshifted data.")
-    path: str | None = Field(None, description="Import an existing zarr dataset from this path.")
-    copy_data: bool = Field(False, description="Copy an imported dataset into the store.")
-    image_size: int | None = Field(None, gt=0, le=MAX_IMAGE_SIZE,
-                                   description="Rendered image size (pixels).")
-
-    @field_validator("expert")
-    @classmethod
-    def _expert(cls, value: str | None) -> str | None:
-        return value if value is None else known(EXPERTS, value)
-
-    @model_validator(mode="after")
-    def _source(self) -> DatasetSpec:
-        if self.path is None and self.demos is None:
-            raise ValueError("give 'demos' (generate) or 'path' (import)")
-        if isinstance(self.demos, list) and len(self.demos) == 0:
-            raise ValueError("'demos' list is empty")
-        most = max(self.demos) if isinstance(self.demos, list) else self.demos or 0
-        if -(-most // self.shard_size) > MAX_SHARDS:
-            raise ValueError(f"{most} demos in shards of {self.shard_size} make "
-                             f"{-(-most // self.shard_size):,} generation tasks, more than "
-                             f"{MAX_SHARDS:,}; raise shard_size")
-        return self
-
-    def resolved_expert(self) -> str:
-        if self.expert is not None:
-            return self.expert
-        return "planner" if self.env == "sim" else "teleop"
+#: ``datasets.target`` and ``datasets.sim``
+DatasetSpec = DataSettings
 
 
 class TestSetSpec(Strict):
@@ -173,104 +77,13 @@ class Datasets(Strict):
     test: TestSetSpec = Field(default_factory=TestSetSpec, description="Held-out target test set.")
 
 
-class PolicySection(Strict):
-    # ``class`` is a Python keyword: the field is ``policy_class``, written ``class``
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+class PolicySection(PolicySettings):
+    """The recipe's ``policy:``: the policy settings and the λ of the strategy's extra loss
+    (the planner gives it to the ``train`` task as that strategy's own weight)."""
 
-    policy_class: str = Field(
-        DEFAULT_POLICY_CLASS, alias="class",
-        description="Policy class: diffusion (Diffusion Policy, the paper), act (action "
-                    "chunking transformer with a CVAE) or one registered by a package under "
-                    "the entry-point group cotrainctl.policies.",
-        json_schema_extra=choices(POLICIES))
-    preset: Preset = Field("paper", description="Model size preset.")
-    observations: Literal["pixels", "state"] = Field(
-        "pixels", description="What the policy observes: pixels (both cameras + pusher pose, "
-                              "the paper) or state (pusher pose, slider pose and goal; no "
-                              "cameras, no rendering: fast studies on a CPU).")
-    strategy: str = Field("vanilla", description="Cotraining strategy.",
-                          json_schema_extra=choices(STRATEGIES))
     loss_weight: float | None = Field(
         None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
         description="λ of the MMD or adversarial term.")
-    cfg_drop_prob: float = Field(0.1, ge=0, lt=1, allow_inf_nan=False,
-                                 description="CFG: domain-code dropout.")
-    image_size: int | None = Field(None, gt=0, le=MAX_IMAGE_SIZE,
-                                   description="Image size; default by preset.")
-    down_dims: list[Annotated[int, Field(le=4096)]] | None = Field(
-        None, min_length=1, max_length=5,
-        description="U-Net channel widths, multiples of 8 (default by preset: tiny "
-                    "[64, 128, 256], small [128, 256, 512], paper [256, 512, 1024]).")
-    encoder: Literal["resnet18", "convnet"] | None = Field(
-        None, description="Camera trunk (pixels): resnet18 (the paper's, the default) or "
-                          "convnet (four convolutions downsampling 4x; CPU-sized, see "
-                          "docs/policy.md).")
-    cameras: list[Literal["overhead_camera", "wrist_camera"]] | None = Field(
-        None, min_length=1, max_length=2,
-        description="Cameras the policy sees (pixels; default both).")
-    crop_size: int | None = Field(
-        None, gt=0, le=1024,
-        description="Side of the random (training) / centre (evaluation) crop; equal to the "
-                    "image size: no crop. Default: 7/8 of the image size, as the paper.")
-    slider_aux_weight: float | None = Field(
-        None, ge=0, le=1000,
-        description="Pixels: weight of an auxiliary training loss regressing the slider pose "
-                    "from the image features (training-time supervision from the demos; the "
-                    "policy never observes the slider pose). Default 0: off.")
-
-    @field_validator("down_dims")
-    @classmethod
-    def _down_dims(cls, value: list[int] | None) -> list[int] | None:
-        if value is not None and any(d <= 0 or d % 8 for d in value):
-            raise ValueError(f"down_dims must be positive multiples of 8, got {value}")
-        return value
-
-    @field_validator("strategy")
-    @classmethod
-    def _strategy(cls, value: str) -> str:
-        return known(STRATEGIES, value)
-
-    @field_validator("policy_class")
-    @classmethod
-    def _policy_class(cls, value: str) -> str:
-        return check_policy_class(value)
-
-    @model_validator(mode="after")
-    def _class_supports(self) -> PolicySection:
-        if self.policy_class == DEFAULT_POLICY_CLASS:
-            return self
-        try:
-            entry = policy_class(self.policy_class)
-        except UsageError as error:
-            raise ValueError(str(error)) from None
-        entry.check(self.strategy, self.observations)
-        if self.down_dims is not None:
-            raise ValueError(f"down_dims sets the diffusion U-Net; policy class "
-                             f"'{self.policy_class}' has none")
-        for name in ("encoder", "cameras", "crop_size", "slider_aux_weight"):
-            if getattr(self, name) is not None:
-                raise ValueError(f"{name} is a diffusion policy setting; policy class "
-                                 f"'{self.policy_class}' has none")
-        return self
-
-    @model_validator(mode="after")
-    def _vision(self) -> PolicySection:
-        vision = ("encoder", "cameras", "crop_size", "slider_aux_weight")
-        if self.observations == "state":
-            given = [name for name in vision if getattr(self, name) is not None]
-            if given:
-                raise ValueError(f"{', '.join(given)} set(s) the camera encoder; observations "
-                                 f"'state' have no cameras")
-        elif self.crop_size is not None and self.crop_size > self.resolved_image_size():
-            raise ValueError(f"crop_size ({self.crop_size}) must be <= the image size "
-                             f"({self.resolved_image_size()})")
-        return self
-
-    def vision_overrides(self) -> dict[str, Any]:
-        """The encoder settings the recipe gives (none: the preset's), as train-task params."""
-        values = {"encoder": self.encoder, "cameras": self.cameras, "crop_size": self.crop_size,
-                  "slider_aux_weight": self.slider_aux_weight}
-        return {name: value for name, value in values.items() if value is not None}
 
     @model_validator(mode="after")
     def _weights(self) -> PolicySection:
@@ -278,24 +91,11 @@ class PolicySection(Strict):
             raise ValueError(f"strategy '{self.strategy}' needs 'loss_weight' (λ)")
         return self
 
-    def resolved_image_size(self) -> int:
-        return self.image_size or PRESET_IMAGE_SIZE[self.preset]
 
+class TrainSection(TrainSettings):
+    """The recipe's ``train:``: the training settings and what the sweep decides per cell, the
+    mixing ratio and the normalizer."""
 
-class TrainSection(Strict):
-    steps: int = Field(60_000, gt=0, le=MAX_STEPS,
-                       description="Optimizer steps (same for every data size).")
-    batch_size: int = Field(128, gt=0, le=MAX_BATCH_SIZE)
-    lr: float = Field(2e-4, gt=0, le=MAX_LR, allow_inf_nan=False)
-    weight_decay: float = Field(1e-6, ge=0, le=MAX_WEIGHT_DECAY, allow_inf_nan=False)
-    warmup_steps: int = Field(500, ge=0, le=MAX_STEPS)
-    checkpoints: int = Field(4, gt=0, le=MAX_CHECKPOINTS,
-                             description="Evenly spaced checkpoints saved.")
-    log_every: int = Field(50, gt=0, le=MAX_STEPS,
-                           description="Steps between training-loss points (the mean over "
-                                       "those steps) in the store, reports and experiment "
-                                       "trackers; also used by finetuning. Any other value "
-                                       "than 50 is part of the training task ids.")
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
     normalizer: Literal["cell", "workspace", "sweep"] = Field(
         "cell", description="cell: min/max fitted on the cell's target and sim data (every α "
@@ -312,10 +112,6 @@ class TrainSection(Strict):
                             "the baselines are shared as with workspace, at the cell "
                             "normalizer's success on the quickstart's cells (docs/policy.md); "
                             "adding a larger dataset changes every training's id.")
-    seed: int = Field(0, ge=0, le=MAX_SEED)
-    device: Device = "auto"
-    bf16: bool = False
-    compile: bool = False
 
     @field_validator("alpha")
     @classmethod
@@ -344,23 +140,8 @@ class FinetuneSection(Strict):
         return _alpha(value, "cotrain_alpha", open_interval=True)
 
 
-class EvalSection(Strict):
-    env: str = Field("target", description="Environment to roll policies out in.",
-                     json_schema_extra=choices("cotrainctl.sim.scenario:ENVIRONMENTS",
-                                               {"anyOf": [{"pattern": r"\.ya?ml$"}]}))
-    shifts: dict[str, ShiftValue] = Field(default_factory=dict)
-    trials: int = Field(200, gt=0, le=MAX_TRIALS)
-    seed: int = Field(0, ge=0, le=MAX_SEED,
-                      description="Initial-condition set seed (same trials for every policy).")
-    time_limit_s: float = Field(75.0, gt=0, le=MAX_SECONDS, allow_inf_nan=False)
-    checkpoints: Literal["all", "latest"] = "all"
-    prune: Literal["none", "bayesian"] = "bayesian"
-    rounds: list[Trials] = Field(default_factory=lambda: [50, 50, 100])
-    cfg_weight: float | None = Field(None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
-                                     description="CFG guidance weight w.")
-    n_envs: int = Field(1, gt=0, le=MAX_ENVS, description="Environments stepped in parallel.")
-    video_trials: int = Field(0, ge=0, le=MAX_TRIALS)
-    device: Device = "cpu"
+#: the recipe's ``eval:``
+EvalSection = EvalSettings
 
 
 class AnalysisSection(Strict):

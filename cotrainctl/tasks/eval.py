@@ -26,10 +26,11 @@ import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
-from pydantic import Field, field_validator
+from pydantic import Field
 
+from cotrainctl.settings.evaluation import EvalSettings
 from cotrainctl.tasks.base import (
     EVALUATION,
     Resources,
@@ -45,37 +46,16 @@ RESULTS_FILE = "results.json"
 VIDEOS_DIR = "videos"
 
 
-class EvalParams(TaskParams):
-    """Parameters of one evaluation."""
+class EvalParams(TaskParams, EvalSettings):
+    """Parameters of one evaluation: the evaluation settings and what the planner resolves."""
 
-    env: str = "target"
-    shifts: dict[str, Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
-                      | str] = Field(default_factory=dict)
-    trials: int = Field(200, ge=1, le=1_000_000)
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    time_limit_s: float = Field(75.0, gt=0, le=86_400.0, allow_inf_nan=False)
+    #: side of the camera images the policy sees (its datasets' side)
     image_size: int = Field(96, ge=8, le=1024)
-    checkpoints: Literal["all", "latest"] = "all"
-    prune: Literal["none", "bayesian"] = "bayesian"
-    rounds: list[Annotated[int, Field(le=1_000_000)]] = Field(
-        default_factory=lambda: [50, 50, 100])
-    cfg_weight: float | None = Field(None, ge=0.0, le=1000.0, allow_inf_nan=False)
-    n_envs: int = Field(1, ge=1, le=1024)
-    video_trials: int = Field(0, ge=0, le=1_000_000)
-    device: str = "cpu"
     #: render camera images (pixel policies); state policies roll out without rendering
     render: bool = True
     #: adaptive sweeps: this round ends after the first ``upto`` trials (None: all of them),
     #: continuing input ``previous`` (the round before) unless input ``gate`` stopped the α
     upto: int | None = Field(None, ge=1, le=1_000_000)
-
-    @field_validator("rounds")
-    @classmethod
-    def _positive_rounds(cls, rounds: list[int]) -> list[int]:
-        if not rounds or any(r < 1 for r in rounds):
-            raise ValueError(f"rounds must be a non-empty list of positive trial counts, "
-                             f"got {rounds}")
-        return rounds
 
 
 class EvalTask(TaskKind):

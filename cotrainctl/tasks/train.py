@@ -27,12 +27,14 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from cotrainctl.errors import TaskError
-from cotrainctl.policy.config import STRATEGIES, Preset, check_alpha
+from cotrainctl.policy.config import check_alpha
+from cotrainctl.settings.policy import PolicySettings, PolicyShape
+from cotrainctl.settings.train import TrainSettings
 from cotrainctl.tasks.base import (
     POLICY,
     Resources,
@@ -43,7 +45,6 @@ from cotrainctl.tasks.base import (
     WorkEstimate,
 )
 from cotrainctl.tasks.dataset_view import open_dataset
-from cotrainctl.train.config import Device
 
 POLICY_FILE = "policy.json"
 #: rough seconds per optimizer step at batch 64, for the time request (cpu, cuda)
@@ -78,12 +79,14 @@ class FieldBounds(TaskParams):
         return self
 
 
-class TrainParams(TaskParams):
-    """Params of one cotraining run (one cell of a sweep, one seed)."""
+class TrainParams(TaskParams, TrainSettings, PolicySettings):
+    """Params of one cotraining run (one cell of a sweep, one seed): the training and policy
+    settings (:mod:`cotrainctl.settings`), the mixing ratio, the strategy's weights as the
+    planner resolves them, and what an adaptive sweep or a workspace normalizer adds."""
 
-    preset: Preset = "paper"
-    strategy: str = "vanilla"
-    cfg_drop_prob: float = Field(default=0.1, ge=0.0, lt=1.0, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    #: the strategies' weights (the recipe's λ becomes the weight its strategy names)
     cfg_weight: float = Field(default=0.0, ge=0.0, le=1000.0, allow_inf_nan=False)
     mmd_lambda: float = Field(default=0.01, ge=0.0, le=1000.0, allow_inf_nan=False)
     mmd_bandwidths: tuple[Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)], ...] = (
@@ -93,52 +96,12 @@ class TrainParams(TaskParams):
     alpha: float | None = None
     #: α search trials: ``ask:<j>`` trains at slot j of the ``ask`` input (an ``alpha_ask``)
     alpha_from: str | None = Field(default=None, pattern=r"^ask:\d+$")
-    steps: int = Field(gt=0, le=10_000_000)
-    batch_size: int = Field(gt=0, le=65_536)
-    lr: float = Field(gt=0.0, le=10.0, allow_inf_nan=False)
-    weight_decay: float = Field(default=1e-6, ge=0.0, le=10.0, allow_inf_nan=False)
-    warmup_steps: int = Field(default=500, ge=0, le=10_000_000)
-    checkpoints: int = Field(default=4, gt=0, le=1_000)
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    device: Device = "auto"
-    bf16: bool = False
-    compile: bool = False
-    #: pixels (cameras + pusher pose) or state (pusher pose, slider pose, goal; no cameras)
-    observations: Literal["pixels", "state"] = "pixels"
-    #: side of the stored images; None takes it from the datasets (the crop is derived)
-    image_size: int | None = Field(default=None, gt=0, le=1024)
-    #: U-Net channel widths; None takes the preset's
-    down_dims: tuple[Annotated[int, Field(gt=0, le=4096)], ...] | None = None
-    #: camera trunk, cameras, crop side and auxiliary slider-pose weight; None takes the
-    #: preset's (planned only when a recipe sets them, so other tasks keep their ids)
-    encoder: Literal["resnet18", "convnet"] | None = None
-    cameras: tuple[Literal["overhead_camera", "wrist_camera"], ...] | None = None
-    crop_size: int | None = Field(default=None, gt=0, le=1024)
-    slider_aux_weight: float | None = Field(default=None, ge=0.0, le=1000.0)
     #: adaptive sweeps: end this rung at ``stop_at`` steps of the ``steps`` schedule (None:
     #: train to ``steps``); inputs ``parent`` (the previous rung) and ``gate`` (its ``select``)
     stop_at: int | None = Field(default=None, gt=0, le=10_000_000)
-    #: the policy class (a name of :mod:`cotrainctl.policy.registry`); planned only when not
-    #: ``diffusion``, so that diffusion tasks keep their ids
-    policy_class: str = "diffusion"
-    #: steps between ``train_loss`` points (the mean over those steps) in the store and the
-    #: trackers; planned only when not 50, so other tasks keep their ids
-    log_every: int = Field(default=50, gt=0, le=10_000_000)
     #: field → fixed bounds of the normalizer (``train.normalizer: workspace``); None fits it
     #: on the training datasets given. Planned only when set, so other tasks keep their ids
     normalizer_bounds: dict[str, FieldBounds] | None = Field(default=None, max_length=16)
-
-    @field_validator("strategy")
-    @classmethod
-    def _strategy(cls, value: str) -> str:
-        return STRATEGIES.check(value)
-
-    @field_validator("policy_class")
-    @classmethod
-    def _policy_class(cls, value: str) -> str:
-        from cotrainctl.policy.registry import check_policy_class
-
-        return check_policy_class(value)
 
     @field_validator("alpha")
     @classmethod
@@ -154,26 +117,10 @@ class TrainParams(TaskParams):
         return self
 
 
-class FinetuneParams(TaskParams):
-    """Params of finetuning a trained policy on the target data."""
-
-    steps: int = Field(gt=0, le=10_000_000)
-    #: the recipe's lr (≤ 10) × its finetune lr_scale (≤ 10)
-    lr: float = Field(gt=0.0, le=100.0, allow_inf_nan=False)
-    batch_size: int = Field(gt=0, le=65_536)
-    checkpoints: int = Field(default=4, gt=0, le=1_000)
-    seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    device: Device = "auto"
-    weight_decay: float = Field(default=1e-6, ge=0.0, le=10.0, allow_inf_nan=False)
-    warmup_steps: int = Field(default=500, ge=0, le=10_000_000)
-    bf16: bool = False
-    compile: bool = False
-    #: the parent policy's preset and observations (what the finetune asks of a runner)
-    preset: Preset = "paper"
-    observations: Literal["pixels", "state"] = "pixels"
-    #: steps between ``train_loss`` points (the recipe's ``train.log_every``; planned only
-    #: when not 50)
-    log_every: int = Field(default=50, gt=0, le=10_000_000)
+class FinetuneParams(TaskParams, TrainSettings, PolicyShape):
+    """Params of finetuning a trained policy on the target data: the training settings (its lr
+    is the recipe's lr × the finetune's ``lr_scale``) and the parent policy's shape (what the
+    finetune asks of a runner)."""
 
 
 def step_seconds(preset: str, device: str, batch_size: int, observations: str = "pixels"
@@ -427,7 +374,6 @@ def policy_config_of(p: TrainParams, image_size: int | None) -> Any:
     image side, None for a state policy). Raises :class:`TaskError` for sizes that do not fit.
     """
     from cotrainctl.policy.config import StrategyConfig
-    from cotrainctl.policy.registry import policy_class
 
     strategy = StrategyConfig(
         name=p.strategy,
@@ -437,14 +383,8 @@ def policy_config_of(p: TrainParams, image_size: int | None) -> Any:
         mmd_bandwidths=tuple(p.mmd_bandwidths),
         adversarial_lambda=p.adversarial_lambda,
     )
-    overrides: dict[str, Any] = {"down_dims": tuple(p.down_dims)} if p.down_dims else {}
-    overrides.update({name: value for name, value in (
-        ("encoder", p.encoder), ("cameras", p.cameras), ("crop_size", p.crop_size),
-        ("slider_aux_weight", p.slider_aux_weight)) if value is not None})
     try:
-        return policy_class(p.policy_class).config_from_preset(
-            p.preset, image_size=image_size, strategy=strategy, observations=p.observations,
-            **overrides)
+        return p.policy_config(image_size, strategy)
     except ValueError as error:
         raise TaskError(str(error)) from None
 
@@ -488,20 +428,7 @@ class TrainTask(TaskKind):
         policy_config = policy_config_of(
             p, (p.image_size or _image_size(ctx, roles)) if pixels else None)
         data = _load_training_data(ctx, roles, policy_config)
-        config = TrainerConfig(
-            steps=p.steps,
-            batch_size=p.batch_size,
-            lr=p.lr,
-            alpha=p.alpha,
-            weight_decay=p.weight_decay,
-            warmup_steps=p.warmup_steps,
-            checkpoints=p.checkpoints,
-            seed=p.seed,
-            device=p.device,
-            bf16=p.bf16,
-            compile=p.compile,
-            log_every=p.log_every,
-        )
+        config = TrainerConfig.of(p, alpha=p.alpha)
         data_ids = {role: ctx.input(role).task_id for role in ("target", "sim", "test")
                     if role in ctx.inputs}
         trainer = Trainer(
@@ -568,20 +495,7 @@ class FinetuneTask(TaskKind):
         data = TrainData(
             test=_load_windows(ctx, "test", keys), target=_load_windows(ctx, "target", keys)
         )
-        config = TrainerConfig(
-            steps=p.steps,
-            batch_size=p.batch_size,
-            lr=p.lr,
-            alpha=1.0,
-            weight_decay=p.weight_decay,
-            warmup_steps=p.warmup_steps,
-            checkpoints=p.checkpoints,
-            seed=p.seed,
-            device=p.device,
-            bf16=p.bf16,
-            compile=p.compile,
-            log_every=p.log_every,
-        )
+        config = TrainerConfig.of(p, alpha=1.0)
         data_ids = {role: ctx.input(role).task_id for role in ("parent", "target", "test")}
         data_ids["parent_checkpoint"] = parent.name
         trainer = Trainer(

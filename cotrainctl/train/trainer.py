@@ -178,7 +178,7 @@ class Trainer:
                  on_progress: ProgressCallback | None = None,
                  on_metric: MetricCallback | None = None, init_from: Path | None = None,
                  tracker: Tracker | None = None, normalizer: Normalizer | None = None) -> None:
-        self.config = config.validate()
+        self.config = config
         self.data = data
         self.root = Path(workdir) / "checkpoints"
         self.data_ids = dict(data_ids or {})
@@ -311,6 +311,9 @@ class Trainer:
         if self.tracker is not None and self.is_log_step(self.step + 1):
             self._step_lr = float(self.optimizer.param_groups[0]["lr"])
             self._grad_norm = grad_norm(self.policy.parameters())
+        if self.config.grad_clip_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip_norm,
+                                           foreach=True)
         self.optimizer.step()
         self.scheduler.step()
         self.ema.update(self.policy)

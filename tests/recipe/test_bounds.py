@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 from cotrainctl.cli.app import build_app
 from cotrainctl.cli.common import handle_errors
 from cotrainctl.recipe import models
+from cotrainctl.settings import common as limits
 
 HEAD = "name: x\ndatasets: {target: {env: sim, demos: 4}}\n"
 HUGE = 10**25
@@ -181,17 +182,17 @@ def test_the_original_reports_exit_2_from_the_console_script(tmp_path: Path) -> 
 # -- property-based: random huge or non-finite numbers into chosen fields ----------------------
 INT_FIELDS = {  # field → (YAML template with {v} for the value, dotted field, cap)
     "demos": ("name: x\ndatasets: {target: {env: sim, demos: {v}}}\n",
-              "datasets.target.demos", models.MAX_DEMOS),
-    "steps": (HEAD + "train: {steps: {v}}\n", "train.steps", models.MAX_STEPS),
-    "trials": (HEAD + "eval: {trials: {v}}\n", "eval.trials", models.MAX_TRIALS),
+              "datasets.target.demos", limits.MAX_DEMOS),
+    "steps": (HEAD + "train: {steps: {v}}\n", "train.steps", limits.MAX_STEPS),
+    "trials": (HEAD + "eval: {trials: {v}}\n", "eval.trials", limits.MAX_TRIALS),
     "retries": (HEAD + "retries: {v}\n", "retries", models.MAX_RETRIES),
-    "seed": (HEAD + "train: {seed: {v}}\n", "train.seed", models.MAX_SEED),
+    "seed": (HEAD + "train: {seed: {v}}\n", "train.seed", limits.MAX_SEED),
 }
 FLOAT_FIELDS = {
-    "lr": (HEAD + "train: {lr: {v}}\n", "train.lr", models.MAX_LR),
+    "lr": (HEAD + "train: {lr: {v}}\n", "train.lr", limits.MAX_LR),
     "time_limit_s": (HEAD + "eval: {time_limit_s: {v}}\n", "eval.time_limit_s",
-                     models.MAX_SECONDS),
-    "retry_backoff_s": (HEAD + "retry_backoff_s: {v}\n", "retry_backoff_s", models.MAX_SECONDS),
+                     limits.MAX_SECONDS),
+    "retry_backoff_s": (HEAD + "retry_backoff_s: {v}\n", "retry_backoff_s", limits.MAX_SECONDS),
 }
 
 
@@ -233,7 +234,7 @@ def test_the_coordinator_clamps_the_retry_backoff(store, backoff: float,  # type
     from cotrainctl.runners.coordinator import MAX_BACKOFF_S, Coordinator
     from cotrainctl.runners.local import LocalProfile, LocalRunner
 
-    assert MAX_BACKOFF_S == models.MAX_SECONDS  # the recipe's cap is the coordinator's
+    assert MAX_BACKOFF_S == limits.MAX_SECONDS  # the recipe's cap is the coordinator's
     runner = LocalRunner(LocalProfile(cpus=1, gpus=0))
     try:
         assert Coordinator(store, runner, [], backoff_s=backoff).backoff_s == expected

@@ -9,6 +9,7 @@ import pytest
 from cotrainctl.errors import RecipeError
 from cotrainctl.recipe.grid import expand
 from cotrainctl.recipe.loader import load_recipe
+from cotrainctl.recipe.models import TrainSection
 
 BASE = """\
 name: t
@@ -78,9 +79,10 @@ def test_bad_alpha_value(tmp_path: Path) -> None:
 
 def test_unknown_axis(tmp_path: Path) -> None:
     found = problems(tmp_path, BASE + "  train.stepz: [1, 2]\n")
+    fields = ", ".join(sorted(TrainSection.model_fields))  # a new knob joins the list
+    assert {"alpha", "steps", "normalizer", "log_every"} <= set(TrainSection.model_fields)
     assert found == [f"{tmp_path / 'r.yaml'}:8: sweep.train.stepz: 'stepz' is not a field of "
-                     "'train' (fields: alpha, batch_size, bf16, checkpoints, compile, device, "
-                     "log_every, lr, normalizer, seed, steps, warmup_steps, weight_decay)"]
+                     f"'train' (fields: {fields})"]
 
 
 def test_zip_lengths_must_match(tmp_path: Path) -> None:

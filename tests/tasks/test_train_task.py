@@ -4,6 +4,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from cotrainctl.errors import TaskError
 from cotrainctl.tasks.execute import input_ref, run_inline
@@ -132,7 +133,8 @@ def test_down_dims_override_shapes_the_unet(tmp_path, inputs) -> None:
     assert summary["policy"]["down_dims"] == [32, 64, 128]
     policy = load_policy(out / "checkpoints" / "latest")
     assert policy.config.down_dims == (32, 64, 128)
-    with pytest.raises(TaskError, match="down_dims"):
+    # the params refuse widths the U-Net cannot group, before anything runs
+    with pytest.raises(ValidationError, match="down_dims must be positive multiples of 8"):
         run_inline("train", {**params, "down_dims": [12]}, tmp_path, task_id="bad-dims",
                    inputs=inputs)
 
