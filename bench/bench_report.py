@@ -33,13 +33,13 @@ def replicate(results: SweepResults, copies: int) -> SweepResults:
     policies = []
     for copy in range(copies):
         for policy in results.policies:
-            cell = dict(policy.cell, seed=copy)
+            coords = dataclasses.replace(policy.coords, seed=copy)
             policies.append(
                 dataclasses.replace(
                     policy,
                     policy_id=f"{policy.policy_id}-s{copy}",
                     eval_id=f"{policy.eval_id}-s{copy}",
-                    cell=cell,
+                    coords=coords,
                 )
             )
     return dataclasses.replace(results, policies=policies)

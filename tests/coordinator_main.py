@@ -29,7 +29,7 @@ def make_plan(n_tasks: int, steps: int, step_s: float) -> Plan:
     final = TaskSpec("steps", 1, {"steps": 1, "step_s": 0.0, "tag": "final"},
                      {f"in{i}": leaf.id for i, leaf in enumerate(leaves)}, "final")
     tasks = {t.id: t for t in [*leaves, final]}
-    return Plan("interrupt", [Cell(0, {}, {"final": final.id})], tasks)
+    return Plan("interrupt", [Cell(0, None, {"final": final.id})], tasks)
 
 
 def main() -> int:

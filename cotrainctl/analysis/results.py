@@ -4,15 +4,10 @@ These dataclasses are the contract between whoever reads the store and the analy
 plain Python values and numpy arrays only, so a notebook can build them by hand, and they
 round-trip through JSON with :meth:`SweepResults.to_dict` / :meth:`SweepResults.from_dict`.
 
-A policy's *cell* is a plain dict describing how it was trained. Keys the analyses read (all
-optional except ``alpha``):
-
-``target_demos`` (int | None), ``sim_demos`` (int | None), ``alpha`` (float),
-``alpha_label`` (str: ``"natural"``, ``"0.5"``, …), ``natural_alpha`` (float | None),
-``strategy`` (str: vanilla, one_hot, cfg, mmd, adversarial), ``seed`` (int),
-``finetune`` (None | ``"sim_only"`` | ``"cotrain"``), ``cfg_weight`` (float | None),
-``loss_weight`` (float | None), ``sim_shifts`` (dict name → level), ``target_shifts`` (dict),
-``variant`` (str | None, e.g. ``"no_visual_gap"``), ``axes`` (dict of the sweep's raw axis values).
+A policy's cell is a :class:`~cotrainctl.settings.coords.CellCoords` (α, |D_T|, |D_S|, the
+strategy, the seed, the shifts, the sweep's axes…); the policy itself adds whether it is a
+finetuned one (``finetune``: None, ``"sim_only"`` or ``"cotrain"``) and its shift variant
+(``variant``, e.g. ``"no_visual_gap"``).
 """
 
 from __future__ import annotations
@@ -23,6 +18,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from cotrainctl.settings.coords import CellCoords
 
 FINETUNE_MODES = (None, "sim_only", "cotrain")
 STRATEGY_ALIASES = {
@@ -113,7 +110,7 @@ class PolicyResult:
     Attributes:
         policy_id: Id of the train/finetune task.
         eval_id: Id of the eval task.
-        cell: How the policy was trained (see the module docstring for the keys).
+        coords: The cell the policy was trained in (:class:`CellCoords`).
         n_trials: Trials evaluated at the best checkpoint.
         n_success: Successful trials among them.
         real: True when the trials are operator-judged real-world trials.
@@ -151,7 +148,7 @@ class PolicyResult:
 
     policy_id: str
     eval_id: str
-    cell: dict[str, Any]
+    coords: CellCoords
     n_trials: int
     n_success: int
     real: bool = False
@@ -176,6 +173,10 @@ class PolicyResult:
     train_params: dict[str, Any] = field(default_factory=dict)
     eval_params: dict[str, Any] = field(default_factory=dict)
     videos: list[RolloutVideo] = field(default_factory=list)
+    #: None for a trained policy; ``"sim_only"`` or ``"cotrain"`` for a finetuned one
+    finetune: str | None = None
+    #: the shift variant of the cell's sim data (``"no_visual_gap"``…), None without one
+    variant: str | None = None
 
     def __post_init__(self) -> None:
         if self.n_trials < 0 or not 0 <= self.n_success <= max(self.n_trials, 0):
@@ -183,13 +184,10 @@ class PolicyResult:
                 f"policy {self.policy_id}: n_success must be in [0, n_trials], got "
                 f"n_success={self.n_success}, n_trials={self.n_trials}"
             )
-        if "alpha" not in self.cell:
-            raise ValueError(f"policy {self.policy_id}: cell must contain 'alpha'")
-        finetune = self.cell.get("finetune")
-        if finetune not in FINETUNE_MODES:
+        if self.finetune not in FINETUNE_MODES:
             raise ValueError(
-                f"policy {self.policy_id}: cell.finetune must be one of "
-                f"{FINETUNE_MODES}, got {finetune!r}"
+                f"policy {self.policy_id}: finetune must be one of "
+                f"{FINETUNE_MODES}, got {self.finetune!r}"
             )
 
     # -- cell accessors -------------------------------------------------------------------------
@@ -208,27 +206,27 @@ class PolicyResult:
 
     @property
     def alpha(self) -> float:
-        return float(self.cell["alpha"])
+        return self.coords.alpha
 
     @property
     def alpha_label(self) -> str:
-        return str(self.cell.get("alpha_label") or f"{self.alpha:g}")
+        return self.coords.alpha_text
 
     @property
     def natural_alpha(self) -> float | None:
-        return _float_or_none(self.cell.get("natural_alpha"))
+        return self.coords.natural_alpha
 
     @property
     def target_demos(self) -> int | None:
-        return _int_or_none(self.cell.get("target_demos"))
+        return self.coords.target_demos
 
     @property
     def sim_demos(self) -> int | None:
-        return _int_or_none(self.cell.get("sim_demos"))
+        return self.coords.sim_demos
 
     @property
     def strategy(self) -> str:
-        return normalize_strategy(self.cell.get("strategy"))
+        return normalize_strategy(self.coords.strategy)
 
     @property
     def policy_class(self) -> str:
@@ -236,32 +234,24 @@ class PolicyResult:
         return str(self.train_params.get("policy_class") or "diffusion")
 
     @property
-    def finetune(self) -> str | None:
-        return self.cell.get("finetune")
-
-    @property
     def seed(self) -> int:
-        return int(self.cell.get("seed") or 0)
+        return self.coords.seed
 
     @property
     def cfg_weight(self) -> float | None:
-        return _float_or_none(self.cell.get("cfg_weight"))
+        return self.coords.cfg_weight
 
     @property
     def loss_weight(self) -> float | None:
-        return _float_or_none(self.cell.get("loss_weight"))
+        return self.coords.loss_weight
 
     @property
     def sim_shifts(self) -> dict[str, Any]:
-        return dict(self.cell.get("sim_shifts") or {})
+        return dict(self.coords.sim_shifts)
 
     @property
     def target_shifts(self) -> dict[str, Any]:
-        return dict(self.cell.get("target_shifts") or {})
-
-    @property
-    def variant(self) -> str | None:
-        return self.cell.get("variant")
+        return dict(self.coords.target_shifts)
 
     @property
     def is_target_only(self) -> bool:
@@ -278,7 +268,9 @@ class PolicyResult:
         return {
             "policy_id": self.policy_id,
             "eval_id": self.eval_id,
-            "cell": self.cell,
+            "coords": self.coords.to_json(),
+            "finetune": self.finetune,
+            "variant": self.variant,
             "n_trials": self.n_trials,
             "n_success": self.n_success,
             "real": self.real,
@@ -305,7 +297,9 @@ class PolicyResult:
         return cls(
             policy_id=str(data["policy_id"]),
             eval_id=str(data["eval_id"]),
-            cell=dict(data["cell"]),
+            coords=CellCoords.from_json(data["coords"]),
+            finetune=data.get("finetune"),
+            variant=data.get("variant"),
             n_trials=int(data["n_trials"]),
             n_success=int(data["n_success"]),
             real=bool(data.get("real", False)),
@@ -621,7 +615,7 @@ def _rate_and_se(successes: int, n: int) -> tuple[float | None, float | None]:
 
 def _policy_rows(sweep: str, policy: PolicyResult) -> list[dict[str, Any]]:
     """The rows of one evaluated policy: one per checkpoint the evaluation ran."""
-    cell = policy.cell
+    coords = policy.coords
     base: dict[str, Any] = {
         "target_demos": policy.target_demos,
         "sim_demos": policy.sim_demos,
@@ -637,10 +631,10 @@ def _policy_rows(sweep: str, policy: PolicyResult) -> list[dict[str, Any]]:
         "preset": policy.train_params.get("preset"),
         "steps": policy.train_params.get("steps"),
         "observations": policy.train_params.get("observations"),
-        "eval_env": cell.get("eval_env") or policy.eval_params.get("env"),
+        "eval_env": coords.eval_env or policy.eval_params.get("env"),
     }
     for key, prefix in NESTED_PREFIXES.items():
-        for name, value in sorted((cell.get(key) or {}).items()):
+        for name, value in sorted(getattr(coords, key).items()):
             base[f"{prefix}{name}"] = _plain(value)
     for prefix, params in (("train.", policy.train_params), ("eval.", policy.eval_params)):
         for name, value in sorted(params.items()):

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from cotrainctl.analysis.results import EXTRA_OFFLINE_METRICS, PolicyResult
+from cotrainctl.settings.coords import CellCoords
 
 #: The training metrics read per checkpoint step; all but the first two are absent in older
 #: stores (their fields then stay None / empty).
@@ -80,19 +81,21 @@ def _step(checkpoint: str) -> int | None:
 def policy_result_from_eval(
     policy_id: str,
     eval_id: str,
-    cell: Mapping[str, Any],
+    coords: CellCoords,
     summary: Mapping[str, Any],
     trials: Iterable[Mapping[str, Any]] = (),
     metrics: Mapping[str, Mapping[int, float]] | None = None,
     real: bool = False,
     training: Mapping[str, Any] | None = None,
+    finetune: str | None = None,
+    variant: str | None = None,
 ) -> PolicyResult:
     """One evaluated policy from its eval summary, trial records and training metrics.
 
     Args:
         policy_id: Id of the train/finetune task.
         eval_id: Id of the eval task.
-        cell: The cell dict (see :mod:`cotrainctl.analysis.results`).
+        coords: The cell the policy was trained in.
         summary: The eval task's summary: ``best_checkpoint`` and ``per_checkpoint``
             (checkpoint → ``{"n": trials, "successes": …}``).
         trials: Trial records (``checkpoint``, ``success``, ``failure_reason``, ``behaviour``);
@@ -103,6 +106,8 @@ def policy_result_from_eval(
         real: Operator-judged real-world trials.
         training: The training task's summary or ``policy.json``; its ``device`` and
             ``torch_threads`` are kept (see :func:`training_environment`).
+        finetune: ``"sim_only"`` or ``"cotrain"`` for a finetuned policy.
+        variant: the shift variant of the cell's sim data, if any.
 
     Returns:
         The record, with the metrics at the best checkpoint where its step has them.
@@ -123,7 +128,9 @@ def policy_result_from_eval(
     return PolicyResult(
         policy_id=policy_id,
         eval_id=eval_id,
-        cell=dict(cell),
+        coords=coords,
+        finetune=finetune,
+        variant=variant,
         n_trials=int(entry["n"]),
         n_success=int(entry["successes"]),
         real=real,

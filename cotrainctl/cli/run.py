@@ -54,11 +54,13 @@ def print_plan(plan: Plan, *, cells: bool = True, limit: int = 40) -> None:
                       title="cells", title_justify="left")
         for cell in plan.cells[:limit]:
             c = cell.coords
-            alpha = f"{c['alpha']:.3g}" + (" (natural)" if c["alpha_label"] == "natural" else "")
-            other = {k: v for k, v in c["axes"].items() if k not in (
+            if c is None:
+                continue
+            alpha = f"{c.alpha:.3g}" + (" (natural)" if c.alpha_label == "natural" else "")
+            other = {k: v for k, v in c.axes.items() if k not in (
                 "datasets.target.demos", "datasets.sim.demos", "train.alpha", "train.seed")}
-            table.add_row(str(cell.index), str(c["target_demos"]), str(c["sim_demos"]), alpha,
-                          escape(str(c["strategy"])), str(c["seed"]),
+            table.add_row(str(cell.index), str(c.target_demos), str(c.sim_demos), alpha,
+                          escape(str(c.strategy)), str(c.seed),
                           escape(", ".join(f"{k}={v}" for k, v in other.items())))
         if len(plan.cells) > limit:
             table.add_row("…", f"{len(plan.cells) - limit} more", "", "", "", "", "")
@@ -101,7 +103,7 @@ def plan_json(plan: Plan, forecast: dict[str, object]) -> dict[str, object]:
             else str(value)
 
     return {"name": plan.name,
-            "cells": [{"cell": cell.index, **plain(dict(cell.coords))}  # type: ignore[dict-item]
+            "cells": [{"cell": cell.index, **plain(cell.coords.to_json() if cell.coords else {})}  # type: ignore[dict-item]
                       for cell in plan.cells],
             "tasks": dict(sorted(plan.counts().items())), "forecast": forecast}
 

@@ -13,6 +13,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from cotrainctl.settings.evaluation import DEFAULT_TIME_LIMIT_S
+
 #: observation keys a policy sees, stacked over the observation horizon
 OBS_KEYS: tuple[str, ...] = ("state", "target", "slider_state", "overhead_camera",
                              "wrist_camera")
@@ -80,7 +82,7 @@ class TrialAwarePolicy(Protocol):
 class RolloutConfig:
     """How trials are run."""
 
-    time_limit_s: float = 75.0
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S
     #: behaviour-curve sampling rate (Hz of simulated time)
     behaviour_hz: float = 1.0
     cfg_weight: float | None = None

@@ -18,8 +18,8 @@ import numpy as np
 from scipy import special
 
 from cotrainctl.rates import standard_error
+from cotrainctl.settings.evaluation import DEFAULT_ROUNDS
 
-DEFAULT_ROUNDS: tuple[int, ...] = (50, 50, 100)
 DEFAULT_THRESHOLD = 0.05
 #: slack below the threshold, so an exact tie at the threshold is kept despite rounding
 _THRESHOLD_SLACK = 1e-12

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from cotrainctl.plan.spec import TaskSpec, canonical_json
 from cotrainctl.policy.config import LOSS_WEIGHT_FIELDS, STRATEGIES
 from cotrainctl.recipe.grid import alpha_label, env_limit
 from cotrainctl.recipe.models import CellConfig, DatasetSpec, ExtraTask, Recipe
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.settings.evaluation import EvalSettings
 from cotrainctl.settings.train import TrainSettings
 from cotrainctl.sim.scenario import canonical_shifts, load_scenario, split_visual
@@ -83,7 +84,8 @@ def max_tasks() -> int:
 @dataclass
 class Cell:
     index: int
-    coords: dict[str, Any]
+    #: None for a plan of tasks that train and evaluate nothing (no α, no data sizes)
+    coords: CellCoords | None
     tasks: dict[str, str]  # role → task id
 
 
@@ -501,12 +503,13 @@ class PlanBuilder:
         """:func:`coordinates` with the cell's shifts in canonical form."""
         coords = coordinates(cell, n_target, n_sim, finetune_variant)
         datasets = cell.datasets
-        if datasets.sim is not None:
-            coords["sim_shifts"] = self.shifts(datasets.sim.env, coords["sim_shifts"])
-        coords["target_shifts"] = self.shifts(datasets.target.env, coords["target_shifts"])
-        if cell.eval is not None:
-            coords["eval_shifts"] = self.shifts(cell.eval.env, coords["eval_shifts"])
-        return coords
+        return replace(
+            coords,
+            sim_shifts=(self.shifts(datasets.sim.env, dict(coords.sim_shifts))
+                        if datasets.sim is not None else coords.sim_shifts),
+            target_shifts=self.shifts(datasets.target.env, dict(coords.target_shifts)),
+            eval_shifts=(self.shifts(cell.eval.env, dict(coords.eval_shifts))
+                         if cell.eval is not None else coords.eval_shifts))
 
     def _alpha_search(self, cell: CellConfig, roles: dict[str, str], inputs: dict[str, str],
                       n_target: int | None, n_sim: int | None, image_size: int) -> Cell:
@@ -596,7 +599,7 @@ class PlanBuilder:
                     "k": spec.knn_k,
                     "tau": spec.knn_tau,
                     "rollouts": spec.rollouts,
-                    "time_limit_s": cell.eval.time_limit_s if cell.eval else 75.0,
+                    "time_limit_s": (cell.eval or EvalSettings()).time_limit_s,
                     "image_size": cell.policy.resolved_image_size(),
                     **scenes,
                 },
@@ -657,25 +660,25 @@ def _finetunes(cell: CellConfig) -> bool:
 
 def coordinates(
     cell: CellConfig, n_target: int | None, n_sim: int | None, finetune_variant: str | None
-) -> dict[str, Any]:
+) -> CellCoords:
     """The cell's place in the study, in the terms reports use."""
-    return {
-        "target_demos": n_target,
-        "sim_demos": n_sim,
-        "alpha": cell.alpha_value,
-        "alpha_label": cell.alpha_label,
-        "natural_alpha": cell.natural_alpha,
-        "strategy": cell.policy.strategy,
-        "seed": cell.train.seed,
-        "loss_weight": cell.policy.loss_weight,
-        "cfg_weight": cell.eval.cfg_weight if cell.eval else None,
-        "finetune_variant": finetune_variant,
-        "sim_shifts": dict(cell.datasets.sim.shifts) if cell.datasets.sim else {},
-        "target_shifts": dict(cell.datasets.target.shifts),
-        "eval_env": cell.eval.env if cell.eval else None,
-        "eval_shifts": dict(cell.eval.shifts) if cell.eval else {},
-        "axes": {k: v for k, v in cell.axes.items()},
-    }
+    return CellCoords(
+        target_demos=n_target,
+        sim_demos=n_sim,
+        alpha=cell.alpha_value,
+        alpha_label=cell.alpha_label,
+        natural_alpha=cell.natural_alpha,
+        strategy=cell.policy.strategy,
+        seed=cell.train.seed,
+        loss_weight=cell.policy.loss_weight,
+        cfg_weight=cell.eval.cfg_weight if cell.eval else None,
+        finetune_variant=finetune_variant,
+        sim_shifts=dict(cell.datasets.sim.shifts) if cell.datasets.sim else {},
+        target_shifts=dict(cell.datasets.target.shifts),
+        eval_env=cell.eval.env if cell.eval else None,
+        eval_shifts=dict(cell.eval.shifts) if cell.eval else {},
+        axes=dict(cell.axes),
+    )
 
 
 def build_plan(recipe: Recipe, cells: list[CellConfig]) -> Plan:

@@ -27,14 +27,14 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, ClassVar, Literal, Self
+from typing import Any, ClassVar, Literal, Self, get_args
 
 # domain labels used throughout training and evaluation (defined in cotrainctl.domains)
 from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha  # noqa: F401
 from cotrainctl.registry import Registry
 
 ObservationMode = Literal["pixels", "state"]
-OBSERVATION_MODES: tuple[str, ...] = ("pixels", "state")
+OBSERVATION_MODES: tuple[str, ...] = get_args(ObservationMode)
 CAMERAS: tuple[str, ...] = ("overhead_camera", "wrist_camera")
 #: fraction of the stored image side kept by the crop (the paper: 112 of 128)
 CROP_FRACTION = 0.875

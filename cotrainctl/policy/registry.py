@@ -22,12 +22,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from cotrainctl.errors import UsageError
+from cotrainctl.policy.config import OBSERVATION_MODES, STRATEGIES
 from cotrainctl.registry import Registry, load_path
 
 #: the class of recipes, tasks and checkpoints that name none
 DEFAULT_POLICY_CLASS = "diffusion"
-ALL_STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot", "cfg", "mmd", "adversarial")
-ALL_OBSERVATIONS: tuple[str, ...] = ("pixels", "state")
 
 
 @dataclass(frozen=True)
@@ -39,7 +38,7 @@ class PolicyClass:
         config: the config class, or its ``"module:attribute"`` path.
         model: the model class, or its ``"module:attribute"`` path; built as
             ``model(config, normalizer)``.
-        strategies: cotraining strategies it trains with.
+        strategies: cotraining strategies it trains with (None: every registered one).
         observations: observation modes it supports.
         summary: one line for listings.
     """
@@ -47,8 +46,9 @@ class PolicyClass:
     name: str
     config: str | type
     model: str | type
-    strategies: tuple[str, ...] = ALL_STRATEGIES
-    observations: tuple[str, ...] = ALL_OBSERVATIONS
+    #: None: every registered strategy (:data:`~cotrainctl.policy.config.STRATEGIES`)
+    strategies: tuple[str, ...] | None = None
+    observations: tuple[str, ...] = OBSERVATION_MODES
     summary: str = ""
 
     def config_class(self) -> Any:
@@ -73,9 +73,10 @@ class PolicyClass:
 
     def check(self, strategy: str, observations: str) -> None:
         """ValueError naming what this class does not support."""
-        if strategy not in self.strategies:
+        strategies = self.strategies if self.strategies is not None else STRATEGIES.names()
+        if strategy not in strategies:
             raise ValueError(f"strategy '{strategy}' is not available for policy class "
-                             f"'{self.name}'; use one of {', '.join(self.strategies)}")
+                             f"'{self.name}'; use one of {', '.join(strategies)}")
         if observations not in self.observations:
             raise ValueError(f"observations '{observations}' are not available for policy "
                              f"class '{self.name}'; use one of {', '.join(self.observations)}")
@@ -89,7 +90,7 @@ def _adapt(entry: object) -> PolicyClass:
         return PolicyClass(
             name=str(entry.name), config=entry.config_class, model=entry,
             strategies=tuple(getattr(entry, "strategies", ("vanilla",))),
-            observations=tuple(getattr(entry, "observations", ALL_OBSERVATIONS)),
+            observations=tuple(getattr(entry, "observations", OBSERVATION_MODES)),
             summary=(entry.__doc__ or "").strip().splitlines()[0] if entry.__doc__ else "")
     raise UsageError(f"policy class entry {entry!r} is neither a PolicyClass nor a class with "
                      "'name' and 'config_class' attributes")

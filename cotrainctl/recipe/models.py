@@ -78,8 +78,9 @@ class Datasets(Strict):
 
 
 class PolicySection(PolicySettings):
-    """The recipe's ``policy:``: the policy settings and the λ of the strategy's extra loss
-    (the planner gives it to the ``train`` task as that strategy's own weight)."""
+    """The policy settings, and the λ of the strategy's extra loss.
+
+    The planner gives λ to the ``train`` task as the weight its strategy names."""
 
     loss_weight: float | None = Field(
         None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
@@ -93,8 +94,7 @@ class PolicySection(PolicySettings):
 
 
 class TrainSection(TrainSettings):
-    """The recipe's ``train:``: the training settings and what the sweep decides per cell, the
-    mixing ratio and the normalizer."""
+    """The training settings, and the mixing ratio and normalizer of each cell."""
 
     alpha: Alpha = Field("natural", description="Mixing ratio: P(sample from target).")
     normalizer: Literal["cell", "workspace", "sweep"] = Field(

@@ -23,8 +23,9 @@ EXPERT_NAMES = "cotrainctl.experts:EXPERTS"
 
 
 class GeneratorSettings(Settings):
-    """A generator of demonstrations: scenario, shifts, expert, seed, random stream, shard size
-    and image size. Episode i of a generator is the same whatever the dataset it ends up in."""
+    """A generator of demonstrations: scenario, shifts, expert, seed, stream and sizes.
+
+    Episode i of a generator is the same whatever the dataset it ends up in."""
 
     env: str = Field("target", description="Environment (sim, target, a registered one) or "
                                            "scenario YAML path.",
@@ -68,8 +69,9 @@ class GeneratorSettings(Settings):
 
 
 class DataSettings(GeneratorSettings):
-    """A dataset: ``demos`` episodes of a generator, or an imported dataset (``path``). The
-    recipe's ``datasets.target`` and ``datasets.sim`` are this model."""
+    """A dataset: ``demos`` episodes of a generator, or an imported one (``path``).
+
+    The recipe's ``datasets.target`` and ``datasets.sim`` are this model."""
 
     demos: Demos | list[Demos] | None = Field(
         None, description="Number of demonstrations; a list makes it a sweep axis.")

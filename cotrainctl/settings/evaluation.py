@@ -19,13 +19,19 @@ from cotrainctl.settings.common import (
     environments,
 )
 
+#: the paper's evaluation: 200 trials in rounds of 50, 50 and 100, 75 s each
+DEFAULT_TRIALS = 200
+DEFAULT_ROUNDS: tuple[int, ...] = (50, 50, 100)
+DEFAULT_TIME_LIMIT_S = 75.0
 #: an evaluation's shift levels are numbers (an integer level is read as a float) or names
 EvalShift = Annotated[float, Field(ge=-MAX_SHIFT, le=MAX_SHIFT, allow_inf_nan=False)] | str
 
 
 class EvalSettings(Settings):
-    """How a policy is evaluated: the recipe's ``eval:`` section and, with what the planner
-    resolves (image size, rendering, an adaptive round's end), the ``eval`` task params."""
+    """How a policy is evaluated: where, on which trials, with which pruning.
+
+    The recipe's ``eval:`` section, and, with what the planner resolves (image size, rendering,
+    an adaptive round's end), the ``eval`` task params."""
 
     #: fields an ``eval`` task's params name only when they differ from their default (a new
     #: knob goes here, so that the plans made before it keep their task ids)
@@ -34,13 +40,13 @@ class EvalSettings(Settings):
     env: str = Field("target", description="Environment to roll policies out in.",
                      json_schema_extra=environments())
     shifts: dict[str, EvalShift] = Field(default_factory=dict)
-    trials: int = Field(200, gt=0, le=MAX_TRIALS)
+    trials: int = Field(DEFAULT_TRIALS, gt=0, le=MAX_TRIALS)
     seed: int = Field(0, ge=0, le=MAX_SEED,
                       description="Initial-condition set seed (same trials for every policy).")
-    time_limit_s: float = Field(75.0, gt=0, le=MAX_SECONDS, allow_inf_nan=False)
+    time_limit_s: float = Field(DEFAULT_TIME_LIMIT_S, gt=0, le=MAX_SECONDS, allow_inf_nan=False)
     checkpoints: Literal["all", "latest"] = "all"
     prune: Literal["none", "bayesian"] = "bayesian"
-    rounds: list[Trials] = Field(default_factory=lambda: [50, 50, 100], min_length=1)
+    rounds: list[Trials] = Field(default_factory=lambda: list(DEFAULT_ROUNDS), min_length=1)
     cfg_weight: float | None = Field(None, ge=0, le=MAX_WEIGHT, allow_inf_nan=False,
                                      description="CFG guidance weight w.")
     n_envs: int = Field(1, gt=0, le=MAX_ENVS, description="Environments stepped in parallel.")

@@ -21,8 +21,10 @@ VISION_FIELDS = ("encoder", "cameras", "crop_size", "slider_aux_weight")
 
 
 class PolicyShape(Settings):
-    """What sizes a policy's tasks (their resource requests and time priors): its preset and
-    what it observes. A finetuning's params carry only these; the rest is in its parent."""
+    """What sizes a policy's tasks: its preset and what it observes.
+
+    They set a task's resource requests and time priors. A finetuning's params carry only
+    these; the rest is in its parent."""
 
     preset: Preset = Field("paper", description="Model size preset.")
     observations: ObservationMode = Field(
@@ -32,10 +34,12 @@ class PolicyShape(Settings):
 
 
 class PolicySettings(PolicyShape):
-    """Which policy is trained, and how it cotrains: the recipe's ``policy:`` section (less the
-    λ of a strategy, which the planner turns into the strategy's own weight) and part of the
-    ``train`` task params. The fields left None take the preset's values; the planner names
-    them in a task's params only when a recipe sets them, so other tasks keep their ids."""
+    """Which policy is trained, and how it cotrains.
+
+    The recipe's ``policy:`` section (less the λ of a strategy, which the planner turns into
+    the strategy's own weight) and part of the ``train`` task params. The fields left None take
+    the preset's values; the planner names them in a task's params only when a recipe sets
+    them, so that other tasks keep their ids."""
 
     # ``class`` is a Python keyword: the field is ``policy_class``, written ``class``
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)

@@ -19,10 +19,12 @@ from cotrainctl.settings.common import (
 
 
 class TrainSettings(Settings):
-    """How one policy is trained: the recipe's ``train:`` section (less the sweep's α and
-    normalizer), the ``train`` and ``finetune`` task params, and the trainer's config all are
-    this model. A new training knob is one field here (in :attr:`named_when_set` too, so the
-    plans made before it keep their task ids)."""
+    """How one policy is trained: optimisation, checkpoints, logging, seed and device.
+
+    The recipe's ``train:`` section (less the sweep's α and normalizer), the ``train`` and
+    ``finetune`` task params and the trainer's config all are this model. A new training knob
+    is one field here (in :attr:`named_when_set` too, so that the plans made before it keep
+    their task ids)."""
 
     #: fields a task's params name only when they differ from their default: those added after
     #: the first plans were shipped, so that those plans keep their task ids

@@ -29,6 +29,7 @@ from cotrainctl.analysis.results import (
 )
 from cotrainctl.analysis.task_outputs import CURVE_METRICS, policy_result_from_eval
 from cotrainctl.roles import FINETUNE_ROLE, TRAIN_ROLE, evaluation_role
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.store.models import (
     CellModel,
     CellTaskModel,
@@ -95,10 +96,10 @@ def _best_checkpoint(summary: dict[str, Any] | None, trials: dict[str, list]) ->
                                       len(trials[c])))
 
 
-def _policy_result(policy_id: str, eval_id: str, cell: dict[str, Any],
+def _policy_result(policy_id: str, eval_id: str, coords: CellCoords,
                    summary: dict[str, Any] | None, trials: dict[str, list],
                    curves: dict[str, dict[int, float]], *, real: bool = False,
-                   training: dict[str, Any] | None = None,
+                   training: dict[str, Any] | None = None, finetune: str | None = None,
                    video_dir: Path | None = None) -> PolicyResult:
     """The eval's trials as the analyses' record; a ``latest`` checkpoint gets its step.
 
@@ -121,9 +122,10 @@ def _policy_result(policy_id: str, eval_id: str, cell: dict[str, Any],
                 "behaviour": (t.data or {}).get("behaviour")}
                for c, ts in trials.items() for t in ts]
     result = policy_result_from_eval(
-        policy_id, eval_id, cell,
+        policy_id, eval_id, coords,
         {"best_checkpoint": name(checkpoint), "per_checkpoint": per_checkpoint},
-        records, curves, real=real, training=training)
+        records, curves, real=real, training=training, finetune=finetune,
+        variant=_variant(coords.sim_shifts))
     result.train_loss_curve = dict(train_loss)
     result.per_checkpoint = {c: dict(v) for c, v in per_checkpoint.items() if v["n"]}
     if video_dir is not None:
@@ -206,12 +208,12 @@ def load_sweep_results(session: Session, name: str, *,
                             note=sweep.note or "")
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
+        if not cell.coords:
+            continue  # a cell of tasks that train and evaluate no policy: nothing to read
         cell_roles = roles[cell_id]
+        coords = CellCoords.from_json(cell.coords)
         for policy_role, eval_role in pairs.get(cell_id, []):
-            coords = dict(cell.coords)
-            coords["finetune"] = coords.get("finetune_variant") \
-                if policy_role == FINETUNE_ROLE else None
-            coords["variant"] = _variant(coords.get("sim_shifts", {}))
+            finetune = coords.finetune_variant if policy_role == FINETUNE_ROLE else None
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
             policy_task = tasks.get(policy_id)
@@ -225,7 +227,8 @@ def load_sweep_results(session: Session, name: str, *,
                 video_dir = (root / eval_task.kind / eval_id) if root is not None else None
                 policy = _policy_result(
                     policy_id, eval_id, coords, eval_task.summary, trials.get(eval_id, {}),
-                    curves.get(policy_id, {}), training=training, video_dir=video_dir)
+                    curves.get(policy_id, {}), training=training, finetune=finetune,
+                    video_dir=video_dir)
                 policy.train_params = train_params
                 policy.eval_params = dict(eval_task.params or {})
                 results.policies.append(policy)
@@ -233,11 +236,11 @@ def load_sweep_results(session: Session, name: str, *,
                 policy = _policy_result(
                     policy_id, real_id, coords, real_summaries.get(real_id),
                     trials.get(real_id, {}), curves.get(policy_id, {}), real=True,
-                    training=training)
+                    training=training, finetune=finetune)
                 policy.train_params = train_params
                 results.policies.append(policy)
         _analysis_results(results, cell_roles, tasks)
-        _alpha_search_result(results, cell.coords, tasks.get(cell_roles.get("alpha_search", "")))
+        _alpha_search_result(results, coords, tasks.get(cell_roles.get("alpha_search", "")))
     results.compute = task_compute(session, sweep.id)
     if unfinished:
         results.missing.append("evaluations not finished: " + ", ".join(
@@ -268,19 +271,19 @@ def task_compute(session: Session, sweep_id: int) -> list[dict[str, Any]]:
     return rows
 
 
-def _alpha_search_result(results: SweepResults, coords: dict[str, Any],
+def _alpha_search_result(results: SweepResults, coords: CellCoords,
                          task: TaskModel | None) -> None:
     """An α search's trials, when the cell ran one and it finished."""
     if task is None or task.state != TaskState.SUCCEEDED or not task.summary:
         return
     results.alpha_searches.append(AlphaSearchResult(
-        target_demos=coords["target_demos"], sim_demos=coords["sim_demos"],
+        target_demos=coords.target_demos, sim_demos=coords.sim_demos,
         trials=[AlphaSearchTrial(alpha=t["alpha"], objective=t["objective"],
                                  n_trials=t.get("n_trials")) for t in task.summary["trials"]],
         study_name=task.summary.get("study_name", task.id[:12])))
 
 
-def _variant(sim_shifts: dict[str, Any]) -> str | None:
+def _variant(sim_shifts: Mapping[str, Any]) -> str | None:
     """The paper's gap-removal variants, named as the report names them."""
     if sim_shifts.get("visual") == "target":
         return "no_visual_gap"

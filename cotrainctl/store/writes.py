@@ -146,7 +146,8 @@ def record_plan(
         session.execute(delete(CellTaskModel).where(CellTaskModel.cell_id.in_(old_cells)))
         session.execute(delete(CellModel).where(CellModel.sweep_id == sweep.id))
         bulk_insert(session, "cells", ("sweep_id", "index", "coords"),
-                    [(sweep.id, c.index, json.dumps(c.coords)) for c in plan.cells])
+                    [(sweep.id, c.index, json.dumps(c.coords.to_json() if c.coords else {}))
+                     for c in plan.cells])
         if plan.cells:
             ids = dict(session.execute(select(CellModel.index, CellModel.id)
                                        .where(CellModel.sweep_id == sweep.id)).all())

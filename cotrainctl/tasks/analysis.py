@@ -31,6 +31,7 @@ import numpy as np
 from pydantic import Field
 
 from cotrainctl.errors import TaskError
+from cotrainctl.settings.evaluation import DEFAULT_TIME_LIMIT_S
 from cotrainctl.tasks.base import (
     ANALYSIS,
     Resources,
@@ -71,7 +72,7 @@ class KnnParams(TaskParams):
     k: int = Field(3, ge=1, le=10_000)
     tau: float = Field(1.0, ge=0.0, le=1e6, allow_inf_nan=False)
     rollouts: int = Field(10, ge=1, le=1_000_000)
-    time_limit_s: float = Field(75.0, gt=0.0, le=86_400.0, allow_inf_nan=False)
+    time_limit_s: float = Field(DEFAULT_TIME_LIMIT_S, gt=0.0, le=86_400.0, allow_inf_nan=False)
     image_size: int = Field(96, ge=8, le=1024)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     #: chunks kept per environment (evenly spaced over the rollouts)

@@ -26,6 +26,7 @@ from cotrainctl.analysis.results import (
     ProbeResult,
     SweepResults,
 )
+from cotrainctl.settings.coords import CellCoords
 
 TARGET_SIZES = (10, 50, 150)
 EXTRA_TARGET_ONLY_SIZES = (300, 600)
@@ -64,27 +65,16 @@ def planted_success(alpha: float, target_demos: int, sim_demos: int, gain: float
 
 
 def _cell(
-    target: int | None, sim: int | None, alpha: float, label: str | None = None, **extra
-) -> dict:
+    target: int | None, sim: int | None, alpha: float, label: str | None = None,
+    finetune: str | None = None, variant: str | None = None, **extra: object
+) -> dict[str, object]:
+    """A policy's cell and what the policy adds to it, as :class:`PolicyResult` fields."""
     natural = target / (target + sim) if target and sim else None
-    cell: dict[str, object] = {
-        "target_demos": target,
-        "sim_demos": sim,
-        "alpha": alpha,
-        "alpha_label": label or f"{alpha:g}",
-        "natural_alpha": natural,
-        "strategy": "vanilla",
-        "seed": 0,
-        "finetune": None,
-        "cfg_weight": None,
-        "loss_weight": None,
-        "sim_shifts": {},
-        "target_shifts": {},
-        "variant": None,
-    }
-    cell.update(extra)
-    cell["axes"] = {"target_demos": target, "sim_demos": sim, "alpha": label or alpha}
-    return cell
+    coords = CellCoords(target_demos=target, sim_demos=sim, alpha=alpha,
+                        alpha_label=label or f"{alpha:g}", natural_alpha=natural,
+                        axes={"target_demos": target, "sim_demos": sim, "alpha": label or alpha},
+                        **extra)  # type: ignore[arg-type]
+    return {"coords": coords, "finetune": finetune, "variant": variant}
 
 
 class _Builder:
@@ -108,7 +98,7 @@ class _Builder:
         policy = PolicyResult(
             policy_id=f"train-{self.count:04d}",
             eval_id=f"eval-{self.count:04d}",
-            cell=cell,
+            **cell,  # type: ignore[arg-type]
             n_trials=trials,
             n_success=n_success,
             real=real,
@@ -117,12 +107,12 @@ class _Builder:
             if failures
             else {},
         )
-        if metrics and cell["target_demos"] and cell["sim_demos"]:
+        if metrics and policy.target_demos and policy.sim_demos:
             self._add_metrics(policy)
         return policy
 
     def _add_metrics(self, policy: PolicyResult) -> None:
-        sim, target = float(policy.cell["sim_demos"]), float(policy.cell["target_demos"])
+        sim, target = float(policy.sim_demos), float(policy.target_demos)
         noise = np.exp(self.rng.normal(0.0, 0.03, size=2))
         loss = 0.8 * sim ** LOSS_EXPONENTS[0] * target ** LOSS_EXPONENTS[1] * noise[0]
         mse = 0.3 * sim ** MSE_EXPONENTS[0] * target ** MSE_EXPONENTS[1] * noise[1]
@@ -157,8 +147,8 @@ class _Builder:
 
     def add_offline_metrics(self, policy: PolicyResult) -> None:
         """Offline metrics of a grid policy at any α (the natural one follows the power laws)."""
-        sim, target = float(policy.cell["sim_demos"]), float(policy.cell["target_demos"])
-        alpha = float(policy.cell["alpha"])
+        sim, target = float(policy.sim_demos), float(policy.target_demos)
+        alpha = float(policy.alpha)
         noise = np.exp(self.offline_rng.normal(0.0, 0.03, size=2))
         if alpha >= 1.0:
             sim, factor = TARGET_ONLY_SIM_EQUIVALENT, (1.0, 1.0)
@@ -283,7 +273,7 @@ def _ablations(builder: _Builder) -> list[PolicyResult]:
 
 def _probes(rng: np.random.Generator, policies: list[PolicyResult]) -> list[ProbeResult]:
     chosen = [
-        p for p in policies if p.cell["alpha_label"] == "natural" and p.cell["sim_demos"] == 2000
+        p for p in policies if p.alpha_label == "natural" and p.sim_demos == 2000
     ]
     results = []
     for policy in chosen:
@@ -356,15 +346,15 @@ def synthetic_sweep(seed: int = 0, trials: int = 200) -> SweepResults:
     behaviour_policy = next(
         p
         for p in grid
-        if p.cell["alpha_label"] == "natural"
-        and p.cell["target_demos"] == 50
-        and p.cell["sim_demos"] == 2000
+        if p.alpha_label == "natural"
+        and p.target_demos == 50
+        and p.sim_demos == 2000
     )
     behaviour_policy.behaviour_curves = _behaviour(rng, 0.0075, 40)
     knn_policy = next(
         p
         for p in grid
-        if p.cell["target_demos"] == 50 and p.cell["sim_demos"] == 500 and p.cell["alpha"] == 0.75
+        if p.target_demos == 50 and p.sim_demos == 500 and p.alpha == 0.75
     )
     return SweepResults(
         name="synthetic-preview",

@@ -34,7 +34,7 @@ def test_the_adaptive_quickstart_plans_rungs_gates_and_rounds() -> None:
     for cell in plan.cells:
         train = plan.tasks[cell.tasks["train"]]
         assert "stop_at" not in train.params and train.params["steps"] == 3000
-        if cell.coords["alpha"] == 1.0:
+        if cell.coords.alpha == 1.0:
             # the baseline is the full grid's own training task, not ranked, not gated
             assert train.id in twin_trains
             assert "parent" not in train.inputs and "gate" not in train.inputs
@@ -57,7 +57,7 @@ def test_cells_that_differ_only_in_alpha_share_their_gates() -> None:
     plan = _plan(REPO / "recipes" / "quickstart_adaptive.yaml")
     gates: dict[tuple, set[str]] = {}
     for cell in plan.cells:
-        key = (cell.coords["sim_demos"], cell.coords["seed"])
+        key = (cell.coords.sim_demos, cell.coords.seed)
         train = plan.tasks[cell.tasks["train"]]
         if "gate" in train.inputs:  # the α = 1 baseline has none
             gates.setdefault(key, set()).add(train.inputs["gate"])
@@ -109,7 +109,7 @@ def _gated(text: str) -> dict[str, bool]:
     """α label → whether its final training is gated (ranked) in the recipe's plan."""
     loaded = load_recipe_text(text, "r.yaml")
     plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
-    return {cell.coords["alpha_label"]: "gate" in plan.tasks[cell.tasks["train"]].inputs
+    return {cell.coords.alpha_label: "gate" in plan.tasks[cell.tasks["train"]].inputs
             for cell in plan.cells}
 
 
@@ -141,7 +141,7 @@ def test_the_full_twin_is_the_quickstart_plus_a_target_only_policy_per_sim_size(
     ours = {t for c in twin.cells for t in c.tasks.values()}
     assert theirs < ours
     # the quickstart trains α = 1 once per seed (beside |D_S| = 25); the twin per cell
-    extra = {(c.coords["alpha"], c.coords["sim_demos"], c.coords["seed"])
+    extra = {(c.coords.alpha, c.coords.sim_demos, c.coords.seed)
              for c in twin.cells if set(c.tasks.values()) - theirs}
     assert extra == {(1.0, d, s) for d in (100, 400) for s in (0, 1)}
 

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import pytest
 
 from cotrainctl.analysis.results import PolicyResult
+from cotrainctl.settings.coords import CellCoords
 
 MakePolicy = Callable[..., PolicyResult]
 
@@ -28,20 +29,19 @@ def make_policy() -> MakePolicy:
         **cell: object,
     ) -> PolicyResult:
         index = next(counter)
-        values: dict[str, object] = {
-            "target_demos": target,
-            "sim_demos": sim,
-            "alpha": alpha,
-            "alpha_label": label or f"{alpha:g}",
-            "natural_alpha": target / (target + sim) if target and sim else None,
-            "strategy": "vanilla",
-            "seed": 0,
-        }
-        values.update(cell)
+        finetune = cell.pop("finetune", None)
+        variant = cell.pop("variant", None)
+        coords = CellCoords(
+            target_demos=target, sim_demos=sim, alpha=alpha, alpha_label=label or f"{alpha:g}",
+            natural_alpha=target / (target + sim) if target and sim else None,
+            **cell,  # type: ignore[arg-type]
+        )
         return PolicyResult(
             policy_id=f"p{index}",
             eval_id=f"e{index}",
-            cell=values,
+            coords=coords,
+            finetune=finetune,  # type: ignore[arg-type]
+            variant=variant,  # type: ignore[arg-type]
             n_trials=n_trials,
             n_success=n_success,
             real=real,

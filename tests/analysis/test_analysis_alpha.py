@@ -24,6 +24,7 @@ from cotrainctl.analysis.results import (
     SweepResults,
 )
 from cotrainctl.analysis.scaling import plateau_curves, power_law_summary
+from cotrainctl.settings.coords import CellCoords
 
 
 @pytest.fixture
@@ -218,9 +219,9 @@ def test_sweep_results_round_trip_through_json(make_policy):
 
 def test_policy_result_validates_counts_and_finetune():
     with pytest.raises(ValueError, match="n_success must be in"):
-        PolicyResult("p", "e", {"alpha": 0.5}, n_trials=5, n_success=6)
-    with pytest.raises(ValueError, match="cell.finetune must be one of"):
-        PolicyResult("p", "e", {"alpha": 0.5, "finetune": "later"}, n_trials=5, n_success=1)
+        PolicyResult("p", "e", CellCoords(alpha=0.5), n_trials=5, n_success=6)
+    with pytest.raises(ValueError, match="finetune must be one of"):
+        PolicyResult("p", "e", CellCoords(alpha=0.5), n_trials=5, n_success=1, finetune="later")
 
 
 def test_plain_config_key_matches_a_plain_policy(make_policy):

@@ -19,6 +19,7 @@ from cotrainctl.analysis.claims import (
 )
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.analysis.stats import rate_variance, trials_to_separate
+from cotrainctl.settings.coords import CellCoords
 
 
 def _pair(make_policy, target, sim, cotrained, target_only, n_trials=100):
@@ -171,12 +172,7 @@ def _power_law_policies(
                     PolicyResult(
                         f"p{index}",
                         f"e{index}",
-                        {
-                            "target_demos": target,
-                            "sim_demos": sim,
-                            "alpha": 0.5,
-                            "seed": seed,
-                        },
+                        CellCoords(target_demos=target, sim_demos=sim, alpha=0.5, seed=seed),
                         n_trials=10,
                         n_success=3,
                         test_loss=value,

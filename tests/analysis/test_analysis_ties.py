@@ -18,6 +18,7 @@ from cotrainctl.analysis.stats import (
     trials_to_separate,
     weighting_se,
 )
+from cotrainctl.settings.coords import CellCoords
 
 
 def _smoothed_se(successes: int, trials: int) -> float:
@@ -99,7 +100,7 @@ def _offline(index: int, alpha: float, value: float, seed: int = 0) -> PolicyRes
     return PolicyResult(
         f"p{index}",
         f"e{index}",
-        {"target_demos": 10, "sim_demos": 500, "alpha": alpha, "seed": seed},
+        CellCoords(target_demos=10, sim_demos=500, alpha=alpha, seed=seed),
         n_trials=10,
         n_success=0,
         action_mse_curve={1000: value},

@@ -7,6 +7,7 @@ import pytest
 
 from cotrainctl.analysis.power_laws import fit_power_law
 from cotrainctl.analysis.scaling import power_law_points, power_law_summary
+from cotrainctl.settings.coords import CellCoords
 
 TRUE_A, TRUE_B = -0.3, -0.5
 SIMS, TARGETS, SEEDS, CHECKPOINTS = (100, 250, 500, 2000, 4000), (10, 50, 150), 2, 4
@@ -63,9 +64,8 @@ def test_power_law_points_group_checkpoints_by_policy() -> None:
                      for k, step in enumerate((1000, 2000, 3000))}
             policies.append(PolicyResult(
                 policy_id=f"p{s}-{t}", eval_id=f"e{s}-{t}",
-                cell={"target_demos": t, "sim_demos": s, "alpha": t / (t + s),
-                      "alpha_label": "natural", "natural_alpha": t / (t + s),
-                      "strategy": "vanilla", "seed": 0},
+                coords=CellCoords(target_demos=t, sim_demos=s, alpha=t / (t + s),
+                                  alpha_label="natural", natural_alpha=t / (t + s)),
                 n_trials=10, n_success=5, test_loss=curve[3000], test_loss_curve=curve))
     points = power_law_points(policies, "test_loss", all_checkpoints=True)
     assert len(points.values) == 18

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from cotrainctl.analysis.task_outputs import policy_result_from_eval
+from cotrainctl.settings.coords import CellCoords
 
 SUMMARY = {
     "best_checkpoint": 40000,
@@ -53,7 +54,7 @@ def test_policy_result_from_eval_uses_best_checkpoint():
     result = policy_result_from_eval(
         "train-1",
         "eval-1",
-        {"alpha": 0.5, "target_demos": 10, "sim_demos": 500},
+        CellCoords(alpha=0.5, target_demos=10, sim_demos=500),
         SUMMARY,
         TRIALS,
         metrics={"test_loss": {20000: 0.3, 40000: 0.2}, "train_loss": {1: 9.0}},
@@ -69,7 +70,7 @@ def test_policy_result_from_eval_uses_best_checkpoint():
 def test_policy_result_from_eval_rejects_unknown_best_checkpoint():
     with pytest.raises(ValueError, match="best_checkpoint among per_checkpoint"):
         policy_result_from_eval(
-            "t", "e", {"alpha": 0.5}, {"best_checkpoint": 7, "per_checkpoint": {}}
+            "t", "e", CellCoords(alpha=0.5), {"best_checkpoint": 7, "per_checkpoint": {}}
         )
 
 
@@ -85,7 +86,7 @@ def test_window_se_and_stand_still_metrics_reach_the_record_and_its_json():
         "stand_still_mse": {20000: 0.5, 40000: 0.5},
         "stand_still_mse_se": {20000: 0.03, 40000: 0.03},
     }
-    result = policy_result_from_eval("t", "e", {"alpha": 0.5}, SUMMARY, TRIALS, metrics=metrics)
+    result = policy_result_from_eval("t", "e", CellCoords(alpha=0.5), SUMMARY, TRIALS, metrics=metrics)
     assert (result.action_mse, result.action_mse_se, result.test_loss_se) == (0.2, 0.01, 0.004)
     assert (result.stand_still_mse, result.stand_still_mse_se) == (0.5, 0.03)
     assert result.action_mse_se_curve == {20000: 0.02, 40000: 0.01}
@@ -101,5 +102,5 @@ def test_window_se_and_stand_still_metrics_reach_the_record_and_its_json():
         del old[name], old[f"{name}_curve"]
     legacy = PolicyResult.from_dict(old)
     assert legacy.action_mse_se is None and legacy.stand_still_mse_curve == {}
-    plain = policy_result_from_eval("t", "e", {"alpha": 0.5}, SUMMARY, TRIALS)
+    plain = policy_result_from_eval("t", "e", CellCoords(alpha=0.5), SUMMARY, TRIALS)
     assert plain.stand_still_mse is None and plain.action_mse_se_curve == {}

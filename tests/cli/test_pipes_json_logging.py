@@ -44,7 +44,7 @@ def run_cli(*args: str, cwd: Path = REPO, **env: str) -> subprocess.CompletedPro
 
 def _sweep(store: Store, name: str, tag: str) -> TaskSpec:
     task = TaskSpec("steps", 1, {"steps": 1, "tag": tag}, {}, f"the {tag} task")
-    record_plan(store, Plan(name, [Cell(0, {}, {"t": task.id})], {task.id: task}))
+    record_plan(store, Plan(name, [Cell(0, None, {"t": task.id})], {task.id: task}))
     return task
 
 

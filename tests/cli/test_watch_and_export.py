@@ -65,7 +65,7 @@ def _blocked_plan() -> tuple[Plan, TaskSpec, TaskSpec, TaskSpec]:
     middle = TaskSpec("steps", 1, {"steps": 1, "tag": "middle"}, {"x": failed.id}, "middle")
     last = TaskSpec("steps", 1, {"steps": 1, "tag": "last"}, {"x": middle.id}, "last")
     tasks = {t.id: t for t in (failed, middle, last)}
-    return Plan("blocked", [Cell(0, {}, {"last": last.id})], tasks), failed, middle, last
+    return Plan("blocked", [Cell(0, None, {"last": last.id})], tasks), failed, middle, last
 
 
 def test_tasks_behind_a_failed_input_end_the_watch(store: Store, store_dir: Path, monkeypatch,  # type: ignore[no-untyped-def]

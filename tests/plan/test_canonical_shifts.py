@@ -40,7 +40,7 @@ def test_zero_shift_has_the_ids_of_no_shift(zero: str, eval_zero: str) -> None:
     assert set(zeroed.tasks) == set(plain.tasks)
     for a, b in zip(plain.cells, zeroed.cells, strict=True):
         assert a.tasks == b.tasks
-        assert b.coords["sim_shifts"] == {} and b.coords["eval_shifts"] == {}
+        assert b.coords.sim_shifts == {} and b.coords.eval_shifts == {}
 
 
 def test_a_real_shift_still_changes_the_ids_and_ints_equal_floats() -> None:
@@ -52,7 +52,7 @@ def test_a_real_shift_still_changes_the_ids_and_ints_equal_floats() -> None:
     assert set(as_int.tasks) == set(as_float.tasks)
     gens = [t for t in shifted.tasks.values() if t.kind == "datagen" and t.params["env"] == "sim"]
     assert gens and all(t.params["shifts"] == {"com_y_offset": 0.03} for t in gens)
-    assert shifted.cells[0].coords["sim_shifts"] == {"com_y_offset": 0.03}
+    assert shifted.cells[0].coords.sim_shifts == {"com_y_offset": 0.03}
 
 
 def test_canonical_shifts_keeps_what_changes_the_scenario() -> None:

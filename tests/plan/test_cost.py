@@ -33,7 +33,7 @@ def _steps(tag: str, steps: int, step_s: float = 0.05, inputs: dict[str, str] | 
 
 
 def _plan(name: str, specs: list[TaskSpec]) -> Plan:
-    return Plan(name, [Cell(0, {}, {})], {s.id: s for s in specs})
+    return Plan(name, [Cell(0, None, {})], {s.id: s for s in specs})
 
 
 def _cost(task_id: str, seconds: float, inputs: tuple[str, ...] = (), cpus: int = 1) -> TaskCost:

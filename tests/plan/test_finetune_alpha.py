@@ -27,7 +27,7 @@ sweep:
 def finetuned_alphas(extra: str = "", target: str = "10", sweep: str = "") -> list[tuple]:
     loaded = load_recipe_text(RECIPE.format(extra=extra, target=target, sweep=sweep))
     plan = build_plan(loaded.recipe, expand(loaded.recipe, loaded.source))
-    return sorted((c.coords["target_demos"], c.coords["alpha_label"])
+    return sorted((c.coords.target_demos, c.coords.alpha_label)
                   for c in plan.cells if "finetune" in c.tasks)
 
 

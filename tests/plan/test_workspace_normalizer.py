@@ -48,8 +48,8 @@ def _baseline_ids(plan: Plan, alpha: float, size: str) -> dict[tuple[int, int], 
     """Per (``size``, seed): the train task ids of the cells at ``alpha``."""
     found: dict[tuple[int, int], set[str]] = defaultdict(set)
     for cell in plan.cells:
-        if cell.coords["alpha"] == alpha:
-            found[(cell.coords[size], cell.coords["seed"])].add(cell.tasks["train"])
+        if cell.coords.alpha == alpha:
+            found[(getattr(cell.coords, size), cell.coords.seed)].add(cell.tasks["train"])
     return found
 
 
@@ -104,7 +104,7 @@ def test_sim_only_finetunes_stay_per_cell() -> None:
     """The shared α = 0 policy is finetuned on each cell's own target data."""
     plan = _plan(GRID, WORKSPACE)
     finetunes = [plan.tasks[c.tasks["finetune"]] for c in plan.cells
-                 if c.coords["alpha"] == 0.0]
+                 if c.coords.alpha == 0.0]
     assert len(finetunes) == 4 and len({f.id for f in finetunes}) == 4
     assert len({f.inputs["parent"] for f in finetunes}) == 2
 
@@ -114,7 +114,7 @@ def test_adaptive_baselines_are_shared_and_are_the_full_grids() -> None:
     full = _plan(RECIPES / "quickstart_adaptive_full.yaml", WORKSPACE)
     for plan in (adaptive, full):
         by_target = _baseline_ids(plan, 1.0, "target_demos")
-        cells = sum(1 for c in plan.cells if c.coords["alpha"] == 1.0)
+        cells = sum(1 for c in plan.cells if c.coords.alpha == 1.0)
         assert cells > 1 and by_target and all(len(ids) == 1 for ids in by_target.values())
     shared = {i for ids in _baseline_ids(adaptive, 1.0, "target_demos").values() for i in ids}
     assert shared <= set(full.tasks)
@@ -162,7 +162,7 @@ def test_every_training_fits_on_the_largest_datasets_and_baselines_are_shared() 
     assert len(trainings) == 4 + 2 + 2
     by_alpha: dict[float, set[str]] = defaultdict(set)
     for cell in plan.cells:
-        by_alpha[cell.coords["alpha"]].add(cell.tasks["train"])
+        by_alpha[cell.coords.alpha].add(cell.tasks["train"])
     largest = {}
     for task in trainings:
         inputs = plan.tasks[task].inputs

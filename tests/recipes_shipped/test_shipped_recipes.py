@@ -130,7 +130,7 @@ def test_shift_rows_share_the_level_one_baseline_and_vary_one_factor() -> None:
     from cotrainctl.analysis.comparisons import level_one_deviations
 
     plan = _plan("paper/distribution_shifts.yaml")
-    rows = {repr(sorted(c.coords["sim_shifts"].items())): c.coords["sim_shifts"]
+    rows = {repr(sorted(c.coords.sim_shifts.items())): c.coords.sim_shifts
             for c in plan.cells}
     deviations = [level_one_deviations(shifts) for shifts in rows.values()]
     assert sum(not d for d in deviations) == 1  # one baseline, listed once
@@ -143,30 +143,30 @@ def test_shift_rows_share_the_level_one_baseline_and_vary_one_factor() -> None:
 
 def test_target_only_arms_extend_the_multiplier_curve() -> None:
     plan = _plan("paper/sim_sim_scaling.yaml")
-    arms = [c.coords for c in plan.cells if c.coords["target_demos"] in (300, 600)]
-    assert [(a["target_demos"], a["sim_demos"], a["alpha"]) for a in arms] == [
+    arms = [c.coords for c in plan.cells if c.coords.target_demos in (300, 600)]
+    assert [(a.target_demos, a.sim_demos, a.alpha) for a in arms] == [
         (300, 2000, 1.0), (600, 2000, 1.0)]
 
 
 def _cell(coords: dict) -> tuple:
-    return (coords["target_demos"], coords["sim_demos"], round(coords["alpha"], 4))
+    return (coords.target_demos, coords.sim_demos, round(coords.alpha, 4))
 
 
 def test_analysis_plans_table_ii_and_the_behaviour_figure_policies() -> None:
     plan = _plan("paper/analysis.yaml")
-    assert all(c.coords["strategy"] == "vanilla" and not c.coords["sim_shifts"]
+    assert all(c.coords.strategy == "vanilla" and not c.coords.sim_shifts
                for c in plan.cells)
     # Table II's (|D_T|, |D_S|, α); its 5e-3 is the natural ratio 10 / 2010, rounded
     probed = {_cell(c.coords) for c in plan.cells if "probe" in c.tasks}
     assert probed == {(50, 500, 0.75), (50, 2000, 0.75), (10, 500, 0.75), (10, 2000, 0.005)}
     low = next(c.coords for c in plan.cells if _cell(c.coords) == (10, 2000, 0.005))
-    assert low["alpha_label"] == "natural" and f"{low['alpha']:.0e}" == "5e-03"
+    assert low.alpha_label == "natural" and f"{low.alpha:.0e}" == "5e-03"
     # Fig. 12's kNN policy
     assert {_cell(c.coords) for c in plan.cells if "knn" in c.tasks} == {(50, 500, 0.75)}
     # Fig. 10's policy, natural α (50 / 2050 = 0.024), rolled out in target and in sim
     fig_10 = [c.coords for c in plan.cells if _cell(c.coords) == (50, 2000, 0.0244)]
-    assert [c["alpha_label"] for c in fig_10] == ["natural", "natural"]
-    assert sorted(c["eval_env"] for c in fig_10) == ["sim", "target"]
+    assert [c.alpha_label for c in fig_10] == ["natural", "natural"]
+    assert sorted(c.eval_env for c in fig_10) == ["sim", "target"]
     # every policy is sim_sim_scaling's: same training, same task
     scaling = _plan("paper/sim_sim_scaling.yaml").tasks
     assert all(c.tasks["train"] in scaling for c in plan.cells)
@@ -174,43 +174,43 @@ def test_analysis_plans_table_ii_and_the_behaviour_figure_policies() -> None:
 
 def test_one_hot_has_the_dataset_without_either_gap() -> None:
     plan = _plan("paper/one_hot.yaml")
-    settings = Counter(repr(sorted(c.coords["sim_shifts"].items())) for c in plan.cells)
+    settings = Counter(repr(sorted(c.coords.sim_shifts.items())) for c in plan.cells)
     neither = repr(sorted({"physics": "target", "visual": "target"}.items()))
     assert settings[neither] == 2 * 2 * 2 * 3  # both strategies, every |D_T|, |D_S| and α
-    assert {c.coords["strategy"] for c in plan.cells
-            if repr(sorted(c.coords["sim_shifts"].items())) == neither} == {"vanilla", "one_hot"}
+    assert {c.coords.strategy for c in plan.cells
+            if repr(sorted(c.coords.sim_shifts.items())) == neither} == {"vanilla", "one_hot"}
     assert len(settings) == 4
 
 
 def test_cfg_has_a_vanilla_arm_at_every_alpha() -> None:
     plan = _plan("paper/cfg.yaml")
-    vanilla = [c.coords for c in plan.cells if c.coords["strategy"] == "vanilla"]
-    assert sorted(c["alpha_label"] for c in vanilla) == ["0.25", "0.5", "natural"]
-    assert all(c["cfg_weight"] is None for c in vanilla)
-    weights = {c.coords["cfg_weight"] for c in plan.cells if c.coords["strategy"] == "cfg"}
+    vanilla = [c.coords for c in plan.cells if c.coords.strategy == "vanilla"]
+    assert sorted(c.alpha_label for c in vanilla) == ["0.25", "0.5", "natural"]
+    assert all(c.cfg_weight is None for c in vanilla)
+    weights = {c.coords.cfg_weight for c in plan.cells if c.coords.strategy == "cfg"}
     assert weights == {0, 0.25, 0.5, 1, 2}
     scaling = _plan("paper/sim_sim_scaling.yaml").tasks
     assert all(c.tasks["train"] in scaling for c in plan.cells
-               if c.coords["strategy"] == "vanilla")
+               if c.coords.strategy == "vanilla")
 
 
 def test_finetuning_alpha_grid_has_sim_sim_alpha_0_1() -> None:
     plan = _plan("paper/finetuning.yaml")
-    labels = {c.coords["alpha_label"] for c in plan.cells}
+    labels = {c.coords.alpha_label for c in plan.cells}
     assert labels == {"0", "natural", "0.1", "0.25", "0.5", "0.75"}
-    assert all("finetune" in c.tasks for c in plan.cells if c.coords["alpha_label"] == "0.1")
+    assert all("finetune" in c.tasks for c in plan.cells if c.coords.alpha_label == "0.1")
     scaling = _plan("paper/sim_sim_scaling.yaml").tasks
     assert all(c.tasks["train"] in scaling for c in plan.cells)
 
 
 def test_real_world_finetuning_grid() -> None:
     plan = _plan("paper/real_world_finetuning.yaml")
-    grid = {(c.coords["target_demos"], c.coords["sim_demos"], c.coords["alpha_label"])
+    grid = {(c.coords.target_demos, c.coords.sim_demos, c.coords.alpha_label)
             for c in plan.cells}
     assert grid == {(t, s, a) for t in (10, 50) for s in (500, 2000)
                     for a in ("0", "natural", "0.25", "0.5", "0.75")}
     assert all("finetune" in c.tasks for c in plan.cells)
-    variants = Counter(c.coords["finetune_variant"] for c in plan.cells)
+    variants = Counter(c.coords.finetune_variant for c in plan.cells)
     assert variants == {"sim_only": 4, "cotrain": 16}
     finetunes = [t for t in plan.tasks.values() if t.kind == "finetune"]
     assert {t.params["lr"] for t in finetunes} == {1.0e-5}  # the real-world lr ÷ 10
@@ -221,7 +221,7 @@ def test_real_world_finetuning_grid() -> None:
 
 def test_shift_alpha_grid_reaches_0_75() -> None:
     plan = _plan("paper/distribution_shifts.yaml")
-    labels = Counter(c.coords["alpha_label"] for c in plan.cells)
+    labels = Counter(c.coords.alpha_label for c in plan.cells)
     assert labels == {a: 19 for a in ("natural", "0.1", "0.25", "0.5", "0.75")}
 
 
@@ -242,7 +242,7 @@ def test_the_quickstart_is_the_cpu_studys_row_task_for_task():
 
     quickstart, study = plan("quickstart.yaml"), plan("cpu_scaling.yaml")
     assert set(quickstart.tasks) < set(study.tasks)
-    row = {t for c in study.cells if c.coords["target_demos"] == 4 for t in c.tasks.values()}
+    row = {t for c in study.cells if c.coords.target_demos == 4 for t in c.tasks.values()}
     assert {t for c in quickstart.cells for t in c.tasks.values()} == row
 
 
@@ -257,7 +257,7 @@ def test_the_wide_alpha_twins_share_the_cpu_studys_policies_and_their_baselines(
                                                 "cpu_alpha_adaptive.yaml"))
 
     def trainings(p, labels):
-        return {c.tasks["train"] for c in p.cells if c.coords["alpha_label"] in labels}
+        return {c.tasks["train"] for c in p.cells if c.coords.alpha_label in labels}
 
     old = {"natural", "0.5", "1"}
     assert trainings(full, old) <= set(study.tasks)

@@ -18,6 +18,7 @@ import pytest
 
 from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_trials
 from cotrainctl.store.gc import KeepChosen, apply_gc, plan_gc
@@ -84,9 +85,8 @@ def _record_sweep(store: Store) -> tuple[str, str]:
     ``eval_distill`` judge (succeeded, chose checkpoint 2, 4 trials of which 3 succeeded)."""
     distill = TaskSpec("distill", 1, {"steps": 3}, {}, "distill")
     judge = TaskSpec("judge", 1, {"steps": 1}, {"policy": distill.id}, "judge ← distill")
-    cell = Cell(0, {"target_demos": 4, "sim_demos": 8, "alpha": 0.5, "alpha_label": "0.5",
-                    "strategy": "vanilla", "seed": 0}, {"distill": distill.id,
-                                                         "eval_distill": judge.id})
+    cell = Cell(0, CellCoords(target_demos=4, sim_demos=8, alpha=0.5, alpha_label="0.5"),
+                {"distill": distill.id, "eval_distill": judge.id})
     record_plan(store, Plan(SWEEP, [cell], {distill.id: distill, judge.id: judge}),
                 recipe_text=f"name: {SWEEP}\n")
     folder = store.layout.artifact_dir("distill", distill.id)

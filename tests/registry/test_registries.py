@@ -213,9 +213,9 @@ def test_the_schema_lists_the_registered_names() -> None:
     text = json.dumps(schema)
     defs = schema["$defs"]
     assert defs["PolicySection"]["properties"]["strategy"]["enum"] == STRATEGIES.names()
-    expert = defs["DatasetSpec"]["properties"]["expert"]
+    expert = defs["DataSettings"]["properties"]["expert"]
     assert EXPERTS.names() == expert["enum"]
-    assert set(preset_names()) <= set(defs["DatasetSpec"]["properties"]["env"]["examples"])
+    assert set(preset_names()) <= set(defs["DataSettings"]["properties"]["env"]["examples"])
     assert "train" in defs["ExtraTask"]["properties"]["kind"]["examples"]
     committed = json.loads((ROOT / "docs" / "recipe.schema.json").read_text())
     assert committed["$defs"]["PolicySection"]["properties"]["strategy"]["enum"] == \

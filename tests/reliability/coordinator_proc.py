@@ -30,7 +30,7 @@ def make_plan(n_tasks: int, steps: int, step_s: float) -> Plan:
                        f"leaf {i}") for i in range(n_tasks)]
     final = TaskSpec("fsteps", 1, {"steps": 1, "step_s": 0.0, "tag": "final"},
                      {f"in{i}": leaf.id for i, leaf in enumerate(leaves)}, "final")
-    return Plan("faults", [Cell(0, {}, {"final": final.id})], {t.id: t for t in [*leaves, final]})
+    return Plan("faults", [Cell(0, None, {"final": final.id})], {t.id: t for t in [*leaves, final]})
 
 
 def main() -> int:

@@ -53,7 +53,7 @@ def test_truncated_input_is_remade_not_consumed(store: Store) -> None:
     assert run_plan(store, Plan("first", [], {a.id: a}))[1] == 0
     good = _out(store, a).read_text()
     _out(store, a).write_text(good[: len(good) // 2])  # a torn write, a full disk, bit rot
-    _, code = run_plan(store, Plan("second", [Cell(0, {}, {"b": b.id})], {a.id: a, b.id: b}),
+    _, code = run_plan(store, Plan("second", [Cell(0, None, {"b": b.id})], {a.id: a, b.id: b}),
                        retries=0)
     assert code == 0
     assert _out(store, a).read_text() == good  # re-made
@@ -83,7 +83,7 @@ def test_input_check_names_the_corrupt_input(tmp_path: Path) -> None:
 def test_verify_finds_tampering_and_retry_force_remakes_with_dependents(
         monkeypatch, capsys, store: Store) -> None:  # type: ignore[no-untyped-def]
     a, b = _specs()
-    plan = Plan("tamper", [Cell(0, {}, {"b": b.id})], {a.id: a, b.id: b})
+    plan = Plan("tamper", [Cell(0, None, {"b": b.id})], {a.id: a, b.id: b})
     assert run_plan(store, plan)[1] == 0
     where = ("--store", str(store.layout.root))
     assert cli(monkeypatch, capsys, "verify", *where)[0] == 0

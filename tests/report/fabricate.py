@@ -98,7 +98,7 @@ def fabricate(store: Store, *, metrics: bool = True, videos: bool = True) -> Fab
     with store.session() as session:
         for cell in plan.cells:
             c = cell.coords
-            key = (c["sim_demos"], c["alpha_label"])
+            key = (c.sim_demos, c.alpha_label)
             eval_id, train_id = cell.tasks["eval"], cell.tasks["train"]
             made.trains[key], made.evals[key] = train_id, eval_id
             session.query(TaskModel).filter(TaskModel.id.in_([eval_id, train_id])).update(
@@ -112,7 +112,7 @@ def fabricate(store: Store, *, metrics: bool = True, videos: bool = True) -> Fab
             rows = []
             for checkpoint, wins in (("100", EARLY_SUCCESSES), ("200", SUCCESSES)):
                 for i in range(4):
-                    success = i < wins[c["alpha_label"]]
+                    success = i < wins[c.alpha_label]
                     row = {"checkpoint": checkpoint, "trial": i, "success": success,
                            "failure_reason": None if success else "timeout",
                            "position_error_m": 0.01 if success else 0.2,
@@ -125,7 +125,7 @@ def fabricate(store: Store, *, metrics: bool = True, videos: bool = True) -> Fab
             if metrics:
                 values = {("test_loss", 100): 0.5, ("test_loss", 200): 0.25,
                           ("action_mse", 100): 0.02, ("action_mse", 200): 0.01}
-                values.update({("train_loss", s): train_loss(c["alpha_label"], s)
+                values.update({("train_loss", s): train_loss(c.alpha_label, s)
                                for s in range(LOG_EVERY, 201, LOG_EVERY)})
                 upsert_metrics(session, train_id, values)
     return made

@@ -11,6 +11,7 @@ from cotrainctl.report.sections.behaviour import (
     drawn_policies,
 )
 from cotrainctl.report.sections.common import MAX_BEHAVIOUR_POLICIES
+from cotrainctl.settings.coords import CellCoords
 
 
 def _policy(target: int, sim: int, alpha: float | str, env: str, seed: int = 0) -> PolicyResult:
@@ -21,8 +22,8 @@ def _policy(target: int, sim: int, alpha: float | str, env: str, seed: int = 0) 
     return PolicyResult(
         policy_id=policy_id,
         eval_id=f"eval-{env}-{policy_id}",
-        cell={"target_demos": target, "sim_demos": sim, "alpha": value, "alpha_label": label,
-              "natural_alpha": natural, "strategy": "vanilla", "seed": seed, "eval_env": env},
+        coords=CellCoords(target_demos=target, sim_demos=sim, alpha=value, alpha_label=label,
+                          natural_alpha=natural, strategy="vanilla", seed=seed, eval_env=env),
         n_trials=200,
         n_success=100,
         behaviour_curves=[np.linspace(1.0, 0.1, 5)],
@@ -47,7 +48,7 @@ def test_the_fig_10_policy_is_drawn_in_both_environments_and_named_apart() -> No
     assert len(drawn) == MAX_BEHAVIOUR_POLICIES
     fig_10 = [p for p in drawn if (p.target_demos, p.sim_demos, p.alpha_label) ==
               (50, 2000, "natural")]
-    assert sorted(p.cell["eval_env"] for p in fig_10) == ["sim", "target"]
+    assert sorted(p.coords.eval_env for p in fig_10) == ["sim", "target"]
     assert all(not (p.is_sim_only or p.is_target_only) for p in drawn)  # baselines come last
     series = behaviour_series(results)
     assert "policy |D_T|=50 |D_S|=2000 α=natural vanilla in target" in series

@@ -15,6 +15,7 @@ from rich.console import Console
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.report import build_report, compare, headline_tables
 from cotrainctl.report.sections import build_sections
+from cotrainctl.settings.coords import CellCoords
 
 SECTION_TITLES = [
     "Overview",
@@ -110,14 +111,14 @@ def test_csv_tables_hold_the_numbers(full_report, synthetic):
     policy = next(
         p
         for p in synthetic.policies
-        if p.cell["target_demos"] == 50
-        and p.cell["sim_demos"] == 2000
-        and p.cell["alpha"] == 0.5
-        and p.cell["strategy"] == "vanilla"
+        if p.target_demos == 50
+        and p.sim_demos == 2000
+        and p.alpha == 0.5
+        and p.strategy == "vanilla"
         and not p.real
-        and p.cell.get("finetune") is None
-        and not p.cell["sim_shifts"]
-        and not p.cell.get("variant")
+        and p.finetune is None
+        and not p.sim_shifts
+        and not p.variant
     )
     assert int(row["n_success"]) == policy.n_success
     assert float(row["se"]) == pytest.approx(policy.se, rel=1e-5)
@@ -170,7 +171,7 @@ def _grid_only(n_trials: int = 50) -> SweepResults:
             PolicyResult(
                 policy_id=f"p{index}",
                 eval_id=f"e{index}",
-                cell={"target_demos": target, "sim_demos": sim, "alpha": alpha},
+                coords=CellCoords(target_demos=target, sim_demos=sim, alpha=alpha),
                 n_trials=n_trials,
                 n_success=int(rng.integers(0, n_trials)),
             )

@@ -7,12 +7,13 @@ import math
 
 from cotrainctl.analysis.results import PolicyResult, SweepResults
 from cotrainctl.report.sections.checkpoints import checkpoint_success_section
+from cotrainctl.settings.coords import CellCoords
 
 
 def _policy(per_checkpoint: dict[str, dict[str, int]], best: int) -> PolicyResult:
     n, successes = per_checkpoint[str(best)]["n"], per_checkpoint[str(best)]["successes"]
     return PolicyResult(policy_id="p" * 64, eval_id="e" * 64,
-                        cell={"alpha": 1.0, "target_demos": 300, "finetune": None},
+                        coords=CellCoords(alpha=1.0, target_demos=300),
                         n_trials=n, n_success=successes, best_checkpoint=best,
                         per_checkpoint=per_checkpoint, train_params={"seed": 0})
 

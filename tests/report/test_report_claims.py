@@ -15,6 +15,7 @@ from cotrainctl.report import build_report, figures, headline_tables
 from cotrainctl.report.sections import build_sections
 from cotrainctl.report.sections.common import TIE_TEXT
 from cotrainctl.report.sections.reproducibility import collect_environment
+from cotrainctl.settings.coords import CellCoords
 
 ENVIRONMENT = {"cotrainctl": "9.9.9", "torch threads": "7", "CPU count": "64"}
 
@@ -32,7 +33,7 @@ def _policy(
     return PolicyResult(
         f"p{index}",
         f"e{index}",
-        {"target_demos": target, "sim_demos": sim, "alpha": alpha, "seed": seed},
+        CellCoords(target_demos=target, sim_demos=sim, alpha=alpha, seed=seed),
         n_trials=trials,
         n_success=successes,
         training=training or {},
@@ -205,7 +206,7 @@ def test_training_environment_is_read_from_summary_or_policy_json():
     result = policy_result_from_eval(
         "p",
         "e",
-        {"alpha": 0.5},
+        CellCoords(alpha=0.5),
         {"best_checkpoint": "1000", "per_checkpoint": {"1000": {"n": 4, "successes": 1}}},
         training={"device": "cuda:0"},
     )

@@ -10,6 +10,7 @@ from cotrainctl.analysis.alpha import AlphaPoint, Pooled, alpha_cells
 from cotrainctl.analysis.comparisons import SweepCurve
 from cotrainctl.analysis.results import KnnResult, PolicyResult
 from cotrainctl.report import figures
+from cotrainctl.settings.coords import CellCoords
 
 
 def _policy(
@@ -21,7 +22,7 @@ def _policy(
         "alpha": alpha,
         "alpha_label": label or f"{alpha:g}",
     }
-    return PolicyResult(f"p{index}", f"e{index}", cell, n_trials=50, n_success=successes)
+    return PolicyResult(f"p{index}", f"e{index}", CellCoords(**cell), n_trials=50, n_success=successes)
 
 
 def test_alpha_curves_put_star_on_best_and_square_on_natural():

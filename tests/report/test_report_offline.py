@@ -16,6 +16,7 @@ from cotrainctl.analysis.table import Measure, Table
 from cotrainctl.report import build_report, figures, headline_tables
 from cotrainctl.report.sections import build_sections
 from cotrainctl.report.sections.common import NO_SIGNAL_NOTE
+from cotrainctl.settings.coords import CellCoords
 
 NATURAL = 10 / 510
 
@@ -42,7 +43,7 @@ def _policy(
     return PolicyResult(
         f"p{index}",
         f"e{index}",
-        cell,
+        CellCoords(**cell),
         n_trials=50,
         n_success=successes,
         best_checkpoint=1000,

@@ -34,7 +34,7 @@ def states(store: Store) -> dict[str, str]:
 def test_dag_runs_in_order_and_records_results(store: Store) -> None:
     a = TaskSpec("steps", 1, {"steps": 2, "step_s": 0.01, "tag": "a"}, {}, "a")
     b = TaskSpec("steps", 1, {"steps": 3, "step_s": 0.01, "tag": "b"}, {"x": a.id}, "b")
-    plan = Plan("dag", [Cell(0, {}, {"b": b.id})], {a.id: a, b.id: b})
+    plan = Plan("dag", [Cell(0, None, {"b": b.id})], {a.id: a, b.id: b})
     _, code = run_plan(store, plan)
     assert code == 0
     with store.session(readonly=True) as session:
@@ -196,7 +196,7 @@ def test_tasks_heading_longer_chains_start_first(store: Store) -> None:
     train1, train2 = spec("train1", {}), spec("train2", {})
     eval1, eval2 = spec("eval1", {"p": train1.id}), spec("eval2", {"p": train2.id})
     order = [train1, eval1, train2, eval2]
-    plan = Plan("order", [Cell(0, {}, {"eval": eval1.id}), Cell(1, {}, {"eval": eval2.id})],
+    plan = Plan("order", [Cell(0, None, {"eval": eval1.id}), Cell(1, None, {"eval": eval2.id})],
                 {t.id: t for t in order})
     record_plan(store, plan)
     runner = LocalRunner(LocalProfile(cpus=1, gpus=0))

@@ -38,8 +38,8 @@ def fabricate(store: Store) -> dict[tuple[int, str], str]:
         for cell in plan.cells:
             c = cell.coords
             eval_id, train_id = cell.tasks["eval"], cell.tasks["train"]
-            evals[(c["sim_demos"], c["alpha_label"])] = train_id
-            successes = {"natural": 3, "0.5": 2, "1": 1}[c["alpha_label"]]
+            evals[(c.sim_demos, c.alpha_label)] = train_id
+            successes = {"natural": 3, "0.5": 2, "1": 1}[c.alpha_label]
             session.query(TaskModel).filter(TaskModel.id.in_([eval_id, train_id])).update(
                 {"state": TaskState.SUCCEEDED}, synchronize_session=False)
             session.query(TaskModel).filter(TaskModel.id == eval_id).update(
@@ -58,9 +58,9 @@ def test_policies_carry_trials_metrics_and_coordinates(store: Store) -> None:
     with store.session(readonly=True) as session:
         results = load_sweep_results(session, "fab")
     assert len(results.policies) == 6 and not results.missing
-    by = {(p.cell["sim_demos"], p.cell["alpha_label"]): p for p in results.policies}
+    by = {(p.sim_demos, p.alpha_label): p for p in results.policies}
     natural = by[(100, "natural")]
-    assert natural.cell["alpha"] == pytest.approx(10 / 110)
+    assert natural.alpha == pytest.approx(10 / 110)
     assert (natural.n_trials, natural.n_success) == (4, 3)
     assert natural.failure_reasons == {"timeout": 1}
     assert natural.best_checkpoint == 200

@@ -18,7 +18,7 @@ def test_superseded_failures_are_not_the_sweeps_and_gc_removes_them(store: Store
     bad = TaskSpec("steps", 1, {"steps": 5, "step_s": 0.0, "fail_attempts": 9}, {"x": data.id},
                    "bad eval")
     behind = TaskSpec("steps", 1, {"steps": 1, "tag": "behind"}, {"x": bad.id}, "behind")
-    first = Plan("sw", [Cell(0, {}, {"data": data.id, "eval": bad.id})],
+    first = Plan("sw", [Cell(0, None, {"data": data.id, "eval": bad.id})],
                  {t.id: t for t in (data, bad, behind)})
     _, code = run_plan(store, first, retries=0)
     assert code == 1
@@ -28,7 +28,7 @@ def test_superseded_failures_are_not_the_sweeps_and_gc_removes_them(store: Store
     # the recipe is corrected and run again: a new plan, the data task shared
     good = TaskSpec("steps", 1, {"steps": 1, "step_s": 0.0, "tag": "good"}, {"x": data.id},
                     "good eval")
-    second = Plan("sw", [Cell(0, {}, {"data": data.id, "eval": good.id})],
+    second = Plan("sw", [Cell(0, None, {"data": data.id, "eval": good.id})],
                   {t.id: t for t in (data, good)})
     _, code = run_plan(store, second)
     assert code == 0

@@ -66,7 +66,7 @@ def test_input_rewritten_with_its_manifest_is_remade_not_consumed(
     good = (folder / "out.json").read_text()
     _rewrite_consistently(folder, 8 if keep_size_and_mtime else 908,
                           keep_size_and_mtime=keep_size_and_mtime)
-    _, code = run_plan(store, Plan("second", [Cell(0, {}, {"b": b.id})], {a.id: a, b.id: b}),
+    _, code = run_plan(store, Plan("second", [Cell(0, None, {"b": b.id})], {a.id: a, b.id: b}),
                        retries=0)
     assert code == 0
     assert (folder / "out.json").read_text() == good  # re-made

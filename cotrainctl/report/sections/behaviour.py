@@ -13,7 +13,7 @@ from cotrainctl.report.sections.common import MAX_BEHAVIOUR_POLICIES
 
 
 def _eval_env(policy: PolicyResult) -> str:
-    return str(policy.cell.get("eval_env") or policy.eval_params.get("env") or "")
+    return str(policy.coords.eval_env or policy.eval_params.get("env") or "")
 
 
 def _draw_order(policy: PolicyResult) -> tuple[object, ...]:

@@ -25,8 +25,8 @@ def _steps(policy: PolicyResult) -> list[tuple[int, int, int]]:
 
 
 def _label(policy: PolicyResult) -> str:
-    alpha = policy.cell.get("alpha")
-    seed = policy.train_params.get("seed", policy.cell.get("seed"))
+    alpha = policy.alpha
+    seed = policy.train_params.get("seed", policy.seed)
     return (f"{config_label(policy)} α={alpha} |D_T|={policy.target_demos} "
             f"|D_S|={policy.sim_demos if policy.sim_demos is not None else '-'} seed {seed} "
             f"({eval_name(policy.real)})")
