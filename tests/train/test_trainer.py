@@ -207,3 +207,36 @@ def test_compiled_loss_matches_eager(tmp_path, micro_config, train_data) -> None
     eager = Trainer(micro_config(), _config(), train_data, tmp_path / "eager")
     compiled = Trainer(micro_config(), _config(compile=True), train_data, tmp_path / "compiled")
     assert compiled.train_step() == pytest.approx(eager.train_step(), rel=1e-4)
+
+
+def _gradient_norms_at_each_step(trainer: Trainer) -> list[float]:
+    """Runs ``trainer`` and returns the global gradient norm its optimizer saw at each step."""
+    from cotrainctl.train.trainer import grad_norm
+
+    seen: list[float] = []
+    step = trainer.optimizer.step
+
+    def recording(*args, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(float(grad_norm(trainer.policy.parameters())))
+        return step(*args, **kwargs)
+
+    trainer.optimizer.step = recording  # type: ignore[method-assign]
+    trainer.run()
+    return seen
+
+
+# the spy wraps optimizer.step after the scheduler wrapped it, which torch warns of
+@pytest.mark.filterwarnings("ignore:Seems like `optimizer.step\\(\\)` has been overridden")
+def test_grad_clip_norm_bounds_every_gradient_the_optimizer_sees(tmp_path, micro_config,
+                                                                  train_data) -> None:
+    """``train.grad_clip_norm``: the optimizer steps on gradients of at most that global norm;
+    unclipped, the same training's gradients are larger, so the bound is the clipping's."""
+    free = _gradient_norms_at_each_step(
+        Trainer(micro_config(), _config(), train_data, tmp_path / "free"))
+    bound = 0.5 * min(free)
+    clipped = _gradient_norms_at_each_step(
+        Trainer(micro_config(), _config(grad_clip_norm=bound), train_data, tmp_path / "clip"))
+    assert len(free) == len(clipped) == 8
+    assert min(free) > bound
+    assert max(clipped) <= bound * (1 + 1e-5)
+    assert clipped[0] == pytest.approx(bound, rel=1e-5)  # the first step's gradients are the same
