@@ -110,7 +110,7 @@ def print_outcome(outcome: SweepOutcome) -> None:
     """One line: how the sweep ended, and what to do next."""
     summary = ", ".join(f"{n} {state}" for state, n in sorted(outcome.counts.items()))
     if outcome.store_error is not None:
-        from cotrainctl.runners.coordinator import store_fault_advice
+        from cotrainctl.runners.faults import store_fault_advice
 
         err.print(f"error: the store stayed unwritable for {outcome.store_patience_s:g} s "
                   f"({outcome.store_error}); running work was stopped: {summary}.\n"

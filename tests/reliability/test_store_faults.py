@@ -198,3 +198,15 @@ def test_the_cli_names_a_locked_store_and_its_fix_with_exit_code_4(
     assert "database is locked" in stderr and "fix: another process holds" in stderr
     with Store.open(store_dir).session(readonly=True) as session:
         assert session.scalar(select(TaskModel.id).limit(1)) is None  # nothing recorded
+
+
+def test_a_run_stopped_by_the_store_prints_its_cause_and_fix(capsys) -> None:
+    from cotrainctl.api import SweepOutcome
+    from cotrainctl.cli.execution import print_outcome
+
+    print_outcome(SweepOutcome("faults", Plan("faults", [], {}), counts={"succeeded": 1},
+                               store_error="database is locked", store_patience_s=2.0,
+                               exit_code=EXIT_STORE_UNAVAILABLE))
+    stderr = " ".join(capsys.readouterr().err.split())
+    assert "the store stayed unwritable for 2 s (database is locked)" in stderr
+    assert f"fix: {store_fault_advice('database is locked')}" in stderr
