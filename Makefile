@@ -30,6 +30,9 @@ test-hour: install
 lint: install
 	.venv/bin/ruff check cotrainctl tests bench
 	.venv/bin/mypy cotrainctl/recipe cotrainctl/plan cotrainctl/store cotrainctl/runners/coordinator.py \
+		cotrainctl/runners/coordinator_state.py cotrainctl/runners/coordinator_records.py \
+		cotrainctl/runners/claiming.py cotrainctl/runners/launching.py cotrainctl/runners/leases.py \
+		cotrainctl/runners/outcomes.py \
 		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/tasks/execute.py \
 		cotrainctl/runners/profile.py cotrainctl/runners/process.py cotrainctl/runners/faults.py \
 		cotrainctl/tasks/base.py cotrainctl/tasks/registry.py cotrainctl/roles.py
