@@ -53,11 +53,8 @@ def sweep_records(session: Any, sweep_name: str, artifacts: Path | None) -> list
     Raises:
         UsageError: no sweep of that name (the message lists the sweeps).
     """
-    from sqlalchemy import select
-
-    from cotrainctl.store.models import CellModel, CellTaskModel, MetricModel, TaskModel
-    from cotrainctl.store.queries import chunks, find_sweep
-    from cotrainctl.store.results import load_sweep_results, policy_roles
+    from cotrainctl.store.queries import find_sweep, kinds_of
+    from cotrainctl.store.results import load_sweep_results, metric_values, sweep_policy_tasks
     from cotrainctl.tasks.base import POLICY
     from cotrainctl.tasks.registry import kinds_producing
     from cotrainctl.train.trackers import (
@@ -68,50 +65,23 @@ def sweep_records(session: Any, sweep_name: str, artifacts: Path | None) -> list
     )
 
     sweep = find_sweep(session, sweep_name)
-    cells = list(session.scalars(select(CellModel).where(CellModel.sweep_id == sweep.id)
-                                 .order_by(CellModel.index)))
-    roles: dict[int, dict[str, str]] = defaultdict(dict)
-    kinds: dict[int, dict[str, str]] = defaultdict(dict)
-    for part in chunks([c.id for c in cells]):
-        for cell_id, role, task_id, kind in session.execute(
-                select(CellTaskModel.cell_id, CellTaskModel.role, CellTaskModel.task_id,
-                       TaskModel.kind)
-                .join(TaskModel, TaskModel.id == CellTaskModel.task_id)
-                .where(CellTaskModel.cell_id.in_(part))):
-            roles[cell_id][role] = task_id
-            kinds[cell_id][role] = kind
-    policy_kinds = kinds_producing(POLICY)
-    order: list[tuple[str, dict[str, Any]]] = []
-    for cell in cells:
-        for role in policy_roles(kinds[cell.id], policy_kinds):
-            task_id = roles[cell.id][role]
-            if all(task_id != t for t, _ in order):
-                order.append((task_id, dict(cell.coords)))
-    ids = [t for t, _ in order]
-    tasks: dict[str, Any] = {}
-    metrics: dict[str, dict[int, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
-    for part in chunks(ids):
-        tasks.update({t.id: t for t in session.scalars(
-            select(TaskModel).where(TaskModel.id.in_(part)))})
-        for task_id, name, step, value in session.execute(
-                select(MetricModel.task_id, MetricModel.name, MetricModel.step,
-                       MetricModel.value).where(MetricModel.task_id.in_(part))):
-            metrics[task_id][int(step)][_tag(name)] = float(value)
+    policies = sweep_policy_tasks(session, sweep.id, kinds_producing(POLICY))
+    metrics = metric_values(session, [task.id for task, _ in policies])
     evaluated: dict[str, list[Any]] = defaultdict(list)
     for policy in load_sweep_results(session, sweep.name, artifacts=artifacts).policies:
         evaluated[policy.policy_id].append(policy)
-    eval_kinds = dict(session.execute(select(TaskModel.id, TaskModel.kind).where(
-        TaskModel.id.in_([p.eval_id for ps in evaluated.values() for p in ps]))).all())
+    eval_kinds = {task_id: kind for kind, task_id in kinds_of(
+        session, [p.eval_id for ps in evaluated.values() for p in ps])}
     records = []
-    for task_id, coords in order:
-        task = tasks.get(task_id)
-        if task is None:
-            continue
+    for task, coords in policies:
+        task_id = task.id
         params = dict(task.params or {})
         coords = {**coords, "seed": params.get("seed", coords.get("seed"))}
         if task.kind == "finetune":
             coords["alpha"] = 1.0
-        scalars: dict[int, dict[str, float]] = {s: dict(v) for s, v in metrics[task_id].items()}
+        scalars: dict[int, dict[str, float]] = {
+            step: {_tag(name): value for name, value in values.items()}
+            for step, values in metrics.get(task_id, {}).items()}
         videos = []
         summary: dict[str, Any] = {"state": str(task.state)}
         last_step = max(scalars, default=None)

@@ -2,10 +2,10 @@
 
 Server-rendered pages (Starlette + Jinja2, inline SVG charts, a little vanilla JS that polls
 JSON endpoints) over the same store the coordinator writes. The app never writes: it opens
-read-only sessions on a connection that SQLite itself keeps read-only (``query_only``).
+read-only sessions on a connection that SQLite itself keeps read-only (``query_only``). The
+aggregate views the pages render (GROUP BY) are :mod:`cotrainctl.store.dashboard_queries`.
 
 - :mod:`cotrainctl.dashboard.config`: the typed settings and the bind rule (loopback, or a token).
-- :mod:`cotrainctl.dashboard.queries`: aggregate SQL views (GROUP BY) the pages render.
 - :mod:`cotrainctl.dashboard.svg`: line charts and parallel coordinates as inline SVG.
 - :mod:`cotrainctl.dashboard.templates`: the pages' Jinja2 templates, CSS and JS.
 - :mod:`cotrainctl.dashboard.app`: the Starlette app (routes, token check, artifact serving).

@@ -40,7 +40,6 @@ from typing import Any
 from urllib.parse import quote, urlencode
 
 from markupsafe import Markup, escape
-from sqlalchemy import event
 from starlette.applications import Starlette
 from starlette.datastructures import Headers
 from starlette.requests import Request
@@ -55,13 +54,16 @@ from starlette.responses import (
 from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from cotrainctl.dashboard import queries, svg
+from cotrainctl.dashboard import svg
 from cotrainctl.dashboard.config import DEFAULT_POLL_S
 from cotrainctl.dashboard.templates import CSS, JS, SHORT_STATE, environment
 from cotrainctl.errors import CotrainError
+from cotrainctl.store import dashboard_queries as queries
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskState
 from cotrainctl.store.queries import running_tasks
+from cotrainctl.tasks.base import ANALYSIS, POLICY
+from cotrainctl.tasks.registry import kinds_producing
 
 TOKEN_COOKIE = "cotrainctl_dashboard_token"
 SECURITY_HEADERS = {
@@ -78,20 +80,6 @@ POLL_COST_FACTOR = 5.0
 RUNNING_SHOWN = 50
 #: loss-like metrics drawn on the policy page's first chart
 LOSS_METRICS = ("train_loss", "test_loss")
-
-
-def make_read_only(db: Store) -> None:
-    """Have SQLite refuse every write on the dashboard's connections (``PRAGMA query_only``)."""
-    if not db.is_sqlite:
-        return
-
-    @event.listens_for(db.read_engine, "connect")
-    def _query_only(dbapi_conn, _record) -> None:  # type: ignore[no-untyped-def]
-        cursor = dbapi_conn.cursor()
-        cursor.execute("PRAGMA query_only=ON")
-        cursor.close()
-
-    db.read_engine.dispose()  # connections opened before this listener are closed
 
 
 class TokenGate:
@@ -376,8 +364,9 @@ class Dashboard:
                                 low_n=queries.LOW_N_TRIALS)
         self.reports = ReportCache()
         self.timings = queries.TimingCache()
-        self.outputs = queries.KindOutputs.from_registry()
-        make_read_only(db)
+        #: the kinds that produce policies and analyses (``TaskKind.produces``)
+        self.outputs = queries.KindOutputs(kinds_producing(POLICY), kinds_producing(ANALYSIS))
+        db.make_reads_query_only()
 
     # -- helpers ---------------------------------------------------------------------------------
     def render(self, template: str, **context: Any) -> str:

@@ -545,6 +545,20 @@ class Store:
         finally:
             session.close()
 
+    def make_reads_query_only(self) -> None:
+        """Have SQLite refuse every write on the read-only sessions' connections (``PRAGMA
+        query_only``), as the dashboard wants; connections opened before are closed."""
+        if not self.is_sqlite:
+            return
+
+        @event.listens_for(self.read_engine, "connect")
+        def _query_only(dbapi_conn, _record) -> None:  # type: ignore[no-untyped-def]
+            cursor = dbapi_conn.cursor()
+            cursor.execute("PRAGMA query_only=ON")
+            cursor.close()
+
+        self.read_engine.dispose()
+
     def dispose(self) -> None:
         self.engine.dispose()
         self.read_engine.dispose()

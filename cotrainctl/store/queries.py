@@ -31,20 +31,6 @@ from cotrainctl.store.models import (
     table,
 )
 
-#: names that moved to :mod:`cotrainctl.store.writes`, still importable from here
-_MOVED_WRITES = ("reset_for_retry", "invalidate_tasks", "force_retry", "cancel_tasks",
-                 "update_sweep_labels", "check_tag", "TAG_PATTERN", "NOTE_MAX_CHARS")
-
-
-def __getattr__(name: str) -> Any:
-    """Old callers imported a few writes from here; they live in ``store.writes`` now."""
-    if name in _MOVED_WRITES:
-        from cotrainctl.store import writes
-
-        return getattr(writes, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 CHUNK = 900  # stays under SQLite's bound-parameter limit
 
 
@@ -93,17 +79,31 @@ class RunningTask:
         return {**asdict(self), "done": self.done, "total": self.total, "info": self.info}
 
 
+def _running_query() -> Any:
+    """Running tasks joined with their open attempts, as :class:`RunningTask` columns."""
+    tasks, attempts = table(TaskModel), table(AttemptModel)
+    return (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number.label("attempt"),
+                   attempts.c.started_at, attempts.c.heartbeat_at, attempts.c.progress,
+                   attempts.c.external_id, attempts.c.external_state, attempts.c.runner)
+            .select_from(tasks.join(attempts, attempts.c.task_id == tasks.c.id))
+            .where(tasks.c.state == TaskState.RUNNING, attempts.c.ended_at.is_(None)))
+
+
 def running_tasks(session: Session, sweep_id: int, limit: int = 20) -> list[RunningTask]:
     """The running tasks of a sweep with their open attempts, oldest first, at most ``limit``."""
     tasks, links, attempts = table(TaskModel), table(SweepTaskModel), table(AttemptModel)
-    query = (select(tasks.c.id, tasks.c.kind, tasks.c.label, attempts.c.number.label("attempt"),
-                    attempts.c.started_at, attempts.c.heartbeat_at, attempts.c.progress,
-                    attempts.c.external_id, attempts.c.external_state, attempts.c.runner)
-             .select_from(tasks.join(attempts, attempts.c.task_id == tasks.c.id))
-             .where(tasks.c.state == TaskState.RUNNING, attempts.c.ended_at.is_(None),
-                    tasks.c.id.in_(select(links.c.task_id).where(links.c.sweep_id == sweep_id)))
+    query = (_running_query()
+             .where(tasks.c.id.in_(select(links.c.task_id).where(links.c.sweep_id == sweep_id)))
              .order_by(attempts.c.started_at).limit(limit))
     return [RunningTask(**row._mapping) for row in session.execute(query)]
+
+
+def running_task(session: Session, task_id: str) -> RunningTask | None:
+    """``task_id`` with its open attempt (the latest one) while it runs; else None."""
+    tasks, attempts = table(TaskModel), table(AttemptModel)
+    row = session.execute(_running_query().where(tasks.c.id == task_id)
+                          .order_by(attempts.c.number.desc()).limit(1)).first()
+    return RunningTask(**row._mapping) if row is not None else None
 
 
 @dataclass

@@ -347,3 +347,41 @@ def training_datasets(session: Session, name: str) -> dict[str, str]:
         if role not in best or (size, task_id) > best[role]:
             best[role] = (size, task_id)
     return {role: task_id for role, (_, task_id) in best.items()}
+
+
+def sweep_policy_tasks(session: Session, sweep_id: int, policy_kinds: Collection[str],
+                       ) -> list[tuple[TaskModel, dict[str, Any]]]:
+    """Each policy task of a sweep's cells (:func:`policy_roles`) with the coordinates of the
+    first cell that names it, in cell order."""
+    cells = list(session.scalars(select(CellModel).where(CellModel.sweep_id == sweep_id)
+                                 .order_by(CellModel.index)))
+    roles: dict[int, dict[str, str]] = defaultdict(dict)
+    kinds: dict[int, dict[str, str]] = defaultdict(dict)
+    for part in chunks([c.id for c in cells]):
+        for cell_id, role, task_id, kind in session.execute(
+                select(CellTaskModel.cell_id, CellTaskModel.role, CellTaskModel.task_id,
+                       TaskModel.kind)
+                .join(TaskModel, TaskModel.id == CellTaskModel.task_id)
+                .where(CellTaskModel.cell_id.in_(part))):
+            roles[cell_id][role] = task_id
+            kinds[cell_id][role] = kind
+    order: dict[str, dict[str, Any]] = {}
+    for cell in cells:
+        for role in policy_roles(kinds[cell.id], policy_kinds):
+            order.setdefault(roles[cell.id][role], dict(cell.coords))
+    tasks: dict[str, TaskModel] = {}
+    for part in chunks(list(order)):
+        tasks.update({t.id: t for t in session.scalars(
+            select(TaskModel).where(TaskModel.id.in_(part)))})
+    return [(tasks[task_id], coords) for task_id, coords in order.items() if task_id in tasks]
+
+
+def metric_values(session: Session, task_ids: list[str]) -> dict[str, dict[int, dict[str, float]]]:
+    """task id → step → metric name → value, every metric the tasks recorded."""
+    values: dict[str, dict[int, dict[str, float]]] = defaultdict(lambda: defaultdict(dict))
+    for part in chunks(task_ids):
+        for task_id, name, step, value in session.execute(
+                select(MetricModel.task_id, MetricModel.name, MetricModel.step,
+                       MetricModel.value).where(MetricModel.task_id.in_(part))):
+            values[task_id][int(step)][name] = float(value)
+    return values

@@ -14,8 +14,8 @@ from starlette.testclient import TestClient
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
 from cotrainctl.dashboard import create_app
-from cotrainctl.dashboard.queries import combined_state, estimate_eta
 from cotrainctl.errors import StoreError
+from cotrainctl.store.dashboard_queries import combined_state, estimate_eta
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_metrics, upsert_trials
 from cotrainctl.tasks.execute import write_manifest

@@ -18,7 +18,7 @@ from starlette.testclient import TestClient
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
 from cotrainctl.dashboard import create_app
-from cotrainctl.dashboard.queries import LOW_N_TRIALS
+from cotrainctl.store.dashboard_queries import LOW_N_TRIALS
 from cotrainctl.store.db import Store
 from cotrainctl.store.events import upsert_metrics, upsert_trials
 from tests.dashboard.conftest import SWEEP, FakeSweep

@@ -18,8 +18,7 @@ from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import AttemptModel, TaskModel, TaskState
-from cotrainctl.store.queries import reset_for_retry
-from cotrainctl.store.writes import record_plan
+from cotrainctl.store.writes import record_plan, reset_for_retry
 from tests.reliability.helpers import run_plan
 
 

@@ -6,8 +6,6 @@ import ast
 import sys
 from pathlib import Path
 
-import pytest
-
 from cotrainctl.plan.builder import Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.store.db import Store
@@ -18,25 +16,44 @@ from cotrainctl.store.writes import cancel_tasks, record_plan, reset_for_retry
 ROOT = Path(__file__).resolve().parents[2] / "cotrainctl"
 #: modules outside store/ that may build SQL, and why
 SQL_ALLOWED = {
-    "dashboard/queries.py": "read-only aggregates of the dashboard",
-    "tasks/alpha_search.py": "the Optuna study's own database (never task state)",
     "testing/conformance/store.py": "the conformance suite inspects the schema",
 }
-SQL_BUILDERS = {"text", "insert", "update", "delete"}
+#: what a module outside store/ may import of SQLAlchemy: its exception types
+SQLALCHEMY_OUTSIDE_STORE = {"sqlalchemy.exc"}
 
 
-def test_no_module_outside_the_store_builds_sql() -> None:
+def sqlalchemy_imports(root: Path) -> list[str]:
+    """Every import of SQLAlchemy (its exceptions aside) in a module of ``root`` outside
+    ``store/`` and :data:`SQL_ALLOWED`, one ``path:line: module`` each."""
     found = []
-    for path in sorted(ROOT.rglob("*.py")):
-        rel = path.relative_to(ROOT).as_posix()
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
         if rel.startswith("store/") or rel in SQL_ALLOWED:
             continue
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("sqlalchemy"):
-                names = {a.name for a in node.names} & SQL_BUILDERS
-                if names:
-                    found.append(f"{rel}:{node.lineno}: {', '.join(sorted(names))}")
-    assert found == []
+            if isinstance(node, ast.ImportFrom) and not node.level:
+                modules = [node.module or ""]
+            elif isinstance(node, ast.Import):
+                modules = [alias.name for alias in node.names]
+            else:
+                continue
+            for module in modules:
+                if module.split(".")[0] == "sqlalchemy" and module not in SQLALCHEMY_OUTSIDE_STORE:
+                    found.append(f"{rel}:{node.lineno}: {module}")
+    return found
+
+
+def test_no_module_outside_the_store_builds_sql() -> None:
+    assert sqlalchemy_imports(ROOT) == []
+
+
+def test_the_sql_check_finds_a_planted_query(tmp_path: Path) -> None:
+    (tmp_path / "store").mkdir()
+    (tmp_path / "store" / "reads.py").write_text("from sqlalchemy import select\n")
+    (tmp_path / "cli.py").write_text("import os\nfrom sqlalchemy.exc import OperationalError\n"
+                                     "def f():\n    from sqlalchemy import func, select\n")
+    (tmp_path / "web.py").write_text("import sqlalchemy.orm\n")
+    assert sqlalchemy_imports(tmp_path) == ["cli.py:4: sqlalchemy", "web.py:1: sqlalchemy.orm"]
 
 
 def _store(tmp_path: Path) -> tuple[Store, TaskSpec, TaskSpec]:
@@ -59,15 +76,6 @@ def test_cancel_then_retry(tmp_path: Path) -> None:
         assert task_state(session, other.id) == TaskState.CANCELLED
         assert failed_task_ids(session) == []
     store.dispose()
-
-
-def test_old_import_paths_still_name_the_writes() -> None:
-    from cotrainctl.store import queries, writes
-
-    assert queries.reset_for_retry is writes.reset_for_retry
-    assert queries.cancel_tasks is writes.cancel_tasks
-    with pytest.raises(AttributeError):
-        queries.no_such_name  # noqa: B018
 
 
 def test_record_real_trials_from_the_cli_is_stored_once(tmp_path: Path, monkeypatch,

@@ -1,4 +1,5 @@
-"""Read-only views of the store for the dashboard's pages, built from aggregate queries.
+"""Read-only views of the store for the dashboard's pages (:mod:`cotrainctl.dashboard`),
+built from aggregate queries.
 
 Every function takes a read-only session and runs a fixed, small number of statements
 whatever the sweep's size (``GROUP BY`` counts, one join per table): a sweep of thousands of
@@ -39,7 +40,9 @@ from cotrainctl.store.models import (
     TrialModel,
     table,
 )
+from cotrainctl.store.queries import running_task
 from cotrainctl.store.results import REAL_EVAL_KIND, policy_roles
+from cotrainctl.workdir import read_manifest
 
 #: files of an eval task's manifest shown as videos
 VIDEO_SUFFIXES = (".gif", ".mp4", ".webm")
@@ -120,6 +123,23 @@ class Rate:
     def to_json(self) -> dict[str, Any]:
         return {"successes": self.successes, "n_trials": self.n_trials, "rate": self.rate,
                 "smoothed_rate": self.smoothed, "se": self.se, "low_n": self.low_n}
+
+
+class TrialCounts:
+    """What a tile and a checkpoint row share: ``successes`` of ``n_trials``, as a
+    :class:`Rate`."""
+
+    successes: int
+    n_trials: int
+
+    @property
+    def rate(self) -> Rate:
+        return Rate(self.successes, self.n_trials)
+
+    @property
+    def success_rate(self) -> float | None:
+        """The observed rate s/n."""
+        return self.rate.rate
 
 
 # -- the sweeps page ----------------------------------------------------------------------------
@@ -352,7 +372,7 @@ def sweep_summaries(session: Session, name: str | None = None,
 
 # -- a sweep's cell grid ------------------------------------------------------------------------
 @dataclass
-class Tile:
+class Tile(TrialCounts):
     """One policy of a cell: where it stands and how well it does so far."""
 
     cell: int
@@ -363,14 +383,6 @@ class Tile:
     n_trials: int = 0
     successes: int = 0
     checkpoint: str | None = None
-
-    @property
-    def rate(self) -> Rate:
-        return Rate(self.successes, self.n_trials)
-
-    @property
-    def success_rate(self) -> float | None:
-        return self.rate.rate
 
     def to_json(self) -> dict[str, Any]:
         rate = self.rate
@@ -459,18 +471,12 @@ def checkpoint_counts(session: Session, eval_ids: Select[Any] | list[str]
 @dataclass(frozen=True)
 class KindOutputs:
     """The task kinds the pages tell apart: those that produce policies, and those that
-    produce analyses (which read a policy through their ``policy`` input, as evaluations do)."""
+    produce analyses (which read a policy through their ``policy`` input, as evaluations do).
+    The dashboard reads them from the task registry (``TaskKind.produces``)."""
 
     policies: frozenset[str]
     analyses: frozenset[str]
 
-    @classmethod
-    def from_registry(cls) -> KindOutputs:
-        """What the registered kinds declare they produce (``TaskKind.produces``)."""
-        from cotrainctl.tasks.base import ANALYSIS, POLICY
-        from cotrainctl.tasks.registry import kinds_producing
-
-        return cls(kinds_producing(POLICY), kinds_producing(ANALYSIS))
 
 
 def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
@@ -670,7 +676,7 @@ def find_sweep_id(session: Session, name: str) -> int | None:
 
 # -- a policy's page ----------------------------------------------------------------------------
 @dataclass
-class CheckpointRow:
+class CheckpointRow(TrialCounts):
     """One evaluated checkpoint of a policy: offline action MSE and success with SE."""
 
     eval_id: str
@@ -682,15 +688,6 @@ class CheckpointRow:
     action_mse_se: float | None
     test_loss: float | None
     real: bool
-
-    @property
-    def rate(self) -> Rate:
-        return Rate(self.successes, self.n_trials)
-
-    @property
-    def success_rate(self) -> float | None:
-        """The observed rate s/n."""
-        return self.rate.rate
 
     @property
     def smoothed_rate(self) -> float | None:
@@ -820,17 +817,11 @@ def policy_view(session: Session, layout: StoreLayout, task_id: str,
         if info.state == TaskState.SUCCEEDED:
             info.videos = manifest_videos(layout, info.kind, info.id)[:VIDEOS_SHOWN]
     running = None
-    if task.state == TaskState.RUNNING:
-        attempt = session.execute(
-            select(attempts_t.c.number, attempts_t.c.started_at, attempts_t.c.heartbeat_at,
-                   attempts_t.c.progress)
-            .where(attempts_t.c.task_id == task_id, attempts_t.c.ended_at.is_(None))
-            .order_by(attempts_t.c.number.desc()).limit(1)).first()
-        if attempt is not None:
-            progress = attempt.progress or {}
-            running = {"attempt": attempt.number, "started_at": attempt.started_at,
-                       "heartbeat_at": attempt.heartbeat_at, "done": progress.get("done"),
-                       "total": progress.get("total"), "info": progress.get("info") or {}}
+    attempt = running_task(session, task_id) if task.state == TaskState.RUNNING else None
+    if attempt is not None:
+        running = {"attempt": attempt.attempt, "started_at": attempt.started_at,
+                   "heartbeat_at": attempt.heartbeat_at, "done": attempt.done,
+                   "total": attempt.total, "info": attempt.info}
     return PolicyView(task.id, task.kind, task.label or "", task.state, dict(task.params or {}),
                       sweeps, series, checkpoints, evals, trials, running, task.updated_at)
 
@@ -842,8 +833,6 @@ def task_kind(session: Session, task_id: str) -> str | None:
 
 def manifest_files(layout: StoreLayout, kind: str, task_id: str) -> dict[str, dict[str, Any]]:
     """path → {sha256, bytes} of a published task's ``MANIFEST.json`` ({} when unpublished)."""
-    from cotrainctl.tasks.execute import read_manifest
-
     manifest = read_manifest(layout.artifact_dir(kind, task_id))
     return dict(manifest["files"]) if manifest is not None else {}
 
