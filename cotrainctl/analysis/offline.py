@@ -121,7 +121,7 @@ class OfflinePoint:
         natural: True at the natural α.
         values: One per policy (seed).
         stand_still: The stand-still baseline recorded with those policies (action MSE only;
-            empty for the test loss and in older stores).
+            empty for the test loss and where not recorded).
     """
 
     alpha: float
@@ -154,7 +154,7 @@ class OfflinePoint:
     def se(self) -> float:
         """The SE shown with the mean: over seeds with two or more, else the window SE.
 
-        NaN for a single seed without a recorded window SE (older stores).
+        NaN for a single seed without a recorded window SE.
         """
         return self.seed_se if len(self.values) > 1 else self.window_se
 
@@ -199,7 +199,7 @@ class OfflinePoint:
         """True when the mean is not below the stand-still baseline by more than 2 SE.
 
         None when there is no baseline, or when the mean is below it but there is no SE to
-        judge by how much (a single seed of an older store).
+        judge by how much (a single seed without a window SE).
         """
         margin = self.stand_still_margin
         if margin is None:

@@ -151,7 +151,7 @@ def offline_alpha_figure(cells: Sequence[OfflineCell], title: str, ylabel: str) 
     """An offline metric vs α, one panel per |D_T|, one line per |D_S|; ★ lowest, ■ natural α.
 
     Bars are ± SE over seeds where a cell and α have several, else ± the window SE recorded
-    with the metric (none for older stores). Where the cells carry the stand-still baseline
+    with the metric (none where it was not recorded). Where the cells carry the stand-still baseline
     (action MSE), it is a dashed horizontal line in the colour of its |D_S|. The y axis is
     logarithmic when the values (baselines included) span more than :data:`LOG_SPAN` times.
     """

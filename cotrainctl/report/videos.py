@@ -42,11 +42,6 @@ TRACK_TEXT = (
     "error (limit 1.5 cm) and angle error (limit 3.5°) to the goal, and the pusher's distance "
     "to its home (limit 4 cm), green where met and red where not."
 )
-FINAL_TEXT = (
-    "{count} of these evaluations did not record the criteria per frame (older stores): their "
-    "strip shows the slider's position and angle error when the trial ended, and the pusher's "
-    "distance to home as not recorded."
-)
 
 
 def _badness(video: RolloutVideo) -> float:
@@ -76,15 +71,10 @@ def _outcome(video: RolloutVideo) -> str:
 
 
 def frame_lines(video: RolloutVideo) -> list[list[tuple[str, bool | None]]]:
-    """The criteria text per frame from the recorded track, or one entry with the errors at
-    the end of the trial where no track was recorded."""
-    track = video.track
+    """The criteria text per frame, from the track the eval recorded with the video."""
     names = ("position_error_m", "angle_error_rad", "home_error_m")
-    if track and all(track.get(n) for n in names):
-        return [criteria_lines(*values) for values in zip(*(track[n] for n in names),
-                                                          strict=False)]
-    lines = criteria_lines(video.position_error_m, video.angle_error_rad, None)
-    return [[(f"at the end: {text}", holds) for text, holds in lines]]
+    return [criteria_lines(*values)
+            for values in zip(*(video.track.get(n, []) for n in names), strict=False)]
 
 
 def _policy_title(policy: PolicyResult) -> str:
@@ -125,11 +115,9 @@ def videos_section(results: SweepResults) -> Section:
         section.missing.append(f"{len(policies) - MAX_VIDEO_POLICIES} more policies have videos "
                                f"(the report carries the first {MAX_VIDEO_POLICIES})")
         policies = policies[:MAX_VIDEO_POLICIES]
-    without_track = 0
     for policy in policies:
         title = _policy_title(policy)
         picks = pick_rollouts(policy.videos)
-        without_track += any(not video.track for _, video in picks)
         for pick, video in picks:
             label = f"{pick}: trial {video.trial}, {_outcome(video)}"
             section.videos.append(VideoItem(
@@ -140,8 +128,6 @@ def videos_section(results: SweepResults) -> Section:
                 heading=label,
             ))
     section.text.append(TRACK_TEXT)
-    if without_track:
-        section.text.append(FINAL_TEXT.format(count=without_track))
     return section
 
 

@@ -90,7 +90,7 @@ def log_tail(path: str, lines: int = LOG_TAIL_LINES) -> str:
 @dataclass(frozen=True)
 class ResolvedLayout(TaskPaths):
     """The store's artifact, work and log folders, resolved once: a path per task is then a
-    join, not a ``realpath`` (four per task were a third of the scheduler's own time)."""
+    join, not a ``realpath`` (four per task would be a third of the scheduler's own time)."""
 
     artifacts: Path
     work: Path

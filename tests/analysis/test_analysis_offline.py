@@ -140,7 +140,7 @@ def test_seed_spread_takes_precedence_over_window_se(make_policy):
 
 def test_without_window_se_a_single_seed_stays_untested(make_policy):
     policies = [_windowed(make_policy, 0.25, 0.30, 0.01), _windowed(make_policy, 0.5, 0.1, 0.01)]
-    policies[1].action_mse_se_curve = {}  # an older store's policy
+    policies[1].action_mse_se_curve = {}  # a policy without window SEs
     (cell,) = offline_cells(policies, "action_mse")
     assert math.isnan(cell.points[1].se) and cell.points[1].se_source is None
     assert cell.se_basis is None and cell.verdict == "untested"
@@ -168,7 +168,7 @@ def test_stand_still_flag(make_policy):
     assert loss.stand_still is None and loss.no_better_than_still == ()
 
 
-def test_older_stores_have_no_baseline_and_no_flag(make_policy):
+def test_policies_without_a_baseline_have_no_flag(make_policy):
     policies = [
         _with_mse(make_policy(10, 500, 0.25, 30), curve={5: 0.3}),
         _with_mse(make_policy(10, 500, 0.5, 30), curve={5: 0.2}),

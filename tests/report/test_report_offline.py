@@ -112,7 +112,7 @@ def test_offline_table_compares_last_checkpoints_and_averages_seeds():
     # 0.25 / 0.5 at the last checkpoint (the chosen checkpoints would give 0.3 / 0.4 = 0.75)
     assert values["cotrained / target-only"] == pytest.approx(0.5)
     assert values["step"] == "2000"
-    # an old store: no window SE, no stand-still baseline
+    # no window SE, no stand-still baseline recorded
     assert values["stand-still"] == "not recorded"
     assert values["no better than standing still"] == "not recorded"
     assert values["± over"] == "2 seeds; not recorded for the rest"
@@ -136,11 +136,9 @@ def test_offline_test_loss_table_and_csv(tmp_path):
         ("action_mse", "0.5"),
         ("test_loss", "0.5"),
     ]
-    # an old store: the new metrics are absent, and the section says so
+    # no window SEs recorded: the section says so
     assert files.missing["offline"] == [
-        "window SE not recorded for 5 policies (older store): a single seed of theirs has no "
-        "interval",
-        "stand-still baseline not recorded for 5 policies (older store)",
+        "window SE not recorded for 5 policies: a single seed of theirs has no interval",
     ]
 
 
@@ -430,9 +428,9 @@ def test_intervals_and_baseline_reach_the_csv_and_the_terminal(tmp_path):
     assert values["± over"] == "test windows, 1 seed"
 
 
-def test_an_old_store_policy_beside_new_ones_renders(tmp_path):
+def test_a_policy_without_window_se_beside_others_renders(tmp_path):
     results = _windowed_sweep(0.15)
-    # an older store's policy at a new α, the runner-up: no window SE, no stand-still baseline
+    # a policy at a new α, the runner-up, without window SE or stand-still baseline
     results.policies.append(_policy(9, 10, 500, 0.75, 5, {2000: 0.17}, 0.17))
     again = SweepResults.from_dict(results.to_dict())
     files = build_report(again, tmp_path, formats=("md", "html", "csv"))
@@ -444,12 +442,10 @@ def test_an_old_store_policy_beside_new_ones_renders(tmp_path):
     # the runner-up has no SE: the difference cannot be judged
     assert row["best α"] == "untested (1 seed)"
     assert files.missing["offline"] == [
-        "window SE not recorded for 1 policies (older store): a single seed of theirs has no "
-        "interval",
-        "stand-still baseline not recorded for 1 policies (older store)",
+        "window SE not recorded for 1 policies: a single seed of theirs has no interval",
     ]
-    old_only = SweepResults(name="old", policies=[_policy(0, 10, 500, 0.5, 3, {5: 0.2})])
-    files = build_report(old_only, tmp_path / "old", formats=("md", "html", "csv"))
-    row = _row(_table(old_only, "offline_action_mse"), **{"|D_T|": 10})
+    no_se_only = SweepResults(name="no-se", policies=[_policy(0, 10, 500, 0.5, 3, {5: 0.2})])
+    files = build_report(no_se_only, tmp_path / "no-se", formats=("md", "html", "csv"))
+    row = _row(_table(no_se_only, "offline_action_mse"), **{"|D_T|": 10})
     assert (row["stand-still"], row["± over"]) == ("not recorded", "not recorded")
     assert "not recorded" in files.markdown.read_text()

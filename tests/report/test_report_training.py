@@ -160,24 +160,6 @@ def test_a_sweep_without_recorded_videos_says_so(store: Store) -> None:
         "found in the store's artifacts"]
 
 
-def test_an_older_store_without_tracks_overlays_the_final_errors(store: Store) -> None:
-    from cotrainctl.report.videos import frame_lines, pick_rollouts
-
-    made = fabricate(store)
-    results = _load(store)
-    filmed = results.policy(made.trains[FILMED])
-    assert filmed is not None
-    for video in filmed.videos:
-        video.track = {}
-    picks = pick_rollouts(filmed.videos)
-    assert [name for name, _ in picks] == ["best", "worst"]
-    lines = frame_lines(picks[1][1])
-    assert len(lines) == 1 and lines[0][0][0].startswith("at the end: slider position error")
-    assert lines[0][2] == ("at the end: pusher to home: not recorded (limit 4 cm)", None)
-    section = _section(results, "rollout-videos")
-    assert any("did not record the criteria per frame" in t for t in section.text)
-
-
 def test_the_eval_task_records_the_criteria_of_every_video_frame(tmp_path: Path) -> None:
     from cotrainctl.tasks.registry import register
     from tests.tasks.test_eval_task import PARAMS, ToyEvalTask, events, run

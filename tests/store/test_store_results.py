@@ -92,7 +92,7 @@ def test_window_ses_and_the_stand_still_baseline_reach_the_policies(store: Store
         0.02, 0.04, 0.003)
     assert policy.test_loss_se_curve == {100: 0.05, 200: 0.02}
     assert policy.stand_still_mse_curve == {200: 0.04}
-    # the other policies come from an older store: nothing recorded, nothing invented
+    # the other policies recorded none of them: nothing invented
     old = by[trains[(100, "natural")]]
     assert old.action_mse_se is None and old.stand_still_mse is None
     assert old.stand_still_mse_curve == {} and old.action_mse_se_curve == {}

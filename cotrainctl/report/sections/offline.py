@@ -43,7 +43,7 @@ OFFLINE_SE_NOTE = (
     "SE recorded with the metric (the SE of the mean over the held-out target test windows, one "
     "seed); the '± over' column says which. The window SE ignores the variance between "
     "training seeds, so it is a lower bound on the real uncertainty. No ± where neither was "
-    "recorded (older stores)."
+    "recorded."
 )
 OFFLINE_TIE_NOTE = (
     "★ lowest value of the cell (lower is better) where it is below the runner-up by more than "
@@ -313,22 +313,8 @@ def _offline_missing(by_metric: Mapping[str, list[OfflineCell]]) -> list[str]:
     no_se = sorted({v.policy_id for v in every if v.se is None})
     if no_se:
         missing.append(
-            f"window SE not recorded for {len(no_se)} policies (older store): a single seed of "
-            "theirs has no interval"
-        )
-    mse = by_metric.get("action_mse", [])
-    policies = {v.policy_id for cell in mse for v in cell.values}
-    with_still = {
-        v.policy_id
-        for cell in mse
-        for p in [*cell.points, *([cell.target_only] if cell.target_only else [])]
-        for v in p.values
-        if p.stand_still
-    }
-    if mse and len(with_still) < len(policies):
-        missing.append(
-            f"stand-still baseline not recorded for {len(policies - with_still)} policies "
-            "(older store)"
+            f"window SE not recorded for {len(no_se)} policies: a single seed of theirs has no "
+            "interval"
         )
     return missing
 
