@@ -329,15 +329,11 @@ def _record(ctx: TaskContext, outcomes: list[TrialOutcome]) -> None:
                          "n_trials": outcome.n_trials, "fixed": outcome.fixed})
 
 
-_LIGHT = Resources(cpus=1, memory_gb=1.0, time_min=10)
-
-
 # -- the kinds ------------------------------------------------------------------------------------
 class _StudyTask(TaskKind):
     """What the study's bookkeeping kinds share: one light slot, one unit of work."""
 
-    def resources(self, params: TaskParams) -> Resources:
-        return _LIGHT
+    slot = Resources(cpus=1, memory_gb=1.0, time_min=10)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:

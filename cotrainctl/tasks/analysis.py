@@ -38,6 +38,7 @@ from cotrainctl.tasks.base import (
     TaskKind,
     TaskParams,
     TaskResult,
+    device_gpus,
 )
 from cotrainctl.tasks.dataset_view import open_dataset
 
@@ -99,8 +100,7 @@ class KnnParams(TaskParams):
 
 
 def _analysis_resources(device: str, time_min: int) -> Resources:
-    gpus = 1 if device.startswith("cuda") else 0
-    return Resources(cpus=2, gpus=gpus, memory_gb=8.0, time_min=time_min)
+    return Resources(cpus=2, gpus=device_gpus(device), memory_gb=8.0, time_min=time_min)
 
 
 def load_latest_policy(ctx: TaskContext, device: str) -> Any:

@@ -54,6 +54,12 @@ class Resources(BaseModel):
     time_min: int = 60
 
 
+def device_gpus(device: str) -> int:
+    """The GPUs a task on torch device ``device`` asks for: one on CUDA (``cuda``,
+    ``cuda:1``), none elsewhere."""
+    return 1 if device.startswith("cuda") else 0
+
+
 @dataclass(frozen=True)
 class WorkEstimate:
     """How much work one task is, for cost forecasts (``cotrainctl cost``).
@@ -174,6 +180,8 @@ class TaskKind(ABC):
     version: ClassVar[int] = 1
     Params: ClassVar[type[TaskParams]]
     produces: ClassVar[frozenset[str]] = frozenset()
+    #: what one task of the kind asks for whatever its params (the default :meth:`resources`)
+    slot: ClassVar[Resources] = Resources()
 
     @classmethod
     def params_of(cls, params: TaskParams, expected: type[P] | None = None) -> P:
@@ -194,8 +202,9 @@ class TaskKind(ABC):
         return cls.Params.model_validate(dict(values)).model_dump(mode="json", exclude_unset=True)
 
     def resources(self, params: TaskParams) -> Resources:
-        """Resources one task of this kind needs. Runner profiles may override per kind."""
-        return Resources()
+        """Resources one task of this kind needs: its :attr:`slot`, unless the kind computes
+        them from ``params``. Runner profiles may override per kind."""
+        return self.slot
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:

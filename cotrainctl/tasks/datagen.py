@@ -74,13 +74,13 @@ class DatagenParams(GeneratorParams):
 
 
 class DatagenTask(TaskKind):
+    """One shard of a generator's demonstrations, written as the episodes finish."""
+
     name = "datagen"
     version = 3
     produces = frozenset({DATASET})
     Params = DatagenParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return Resources(cpus=1, memory_gb=2.0, time_min=120)
+    slot = Resources(cpus=1, memory_gb=2.0, time_min=120)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:

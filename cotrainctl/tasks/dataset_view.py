@@ -40,13 +40,13 @@ class DatasetViewParams(TaskParams):
 
 
 class DatasetViewTask(TaskKind):
+    """The first N episodes of a generator's shards as one dataset: a manifest, no copy."""
+
     name = "dataset"
     version = 1
     produces = frozenset({DATASET})
     Params = DatasetViewParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return Resources(cpus=1, memory_gb=0.5, time_min=5)
+    slot = Resources(cpus=1, memory_gb=0.5, time_min=5)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:

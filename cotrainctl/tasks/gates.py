@@ -89,8 +89,7 @@ class StopParams(TaskParams):
 class _GateTask(TaskKind):
     """What the gates share: one small slot, one unit of work, no batching group."""
 
-    def resources(self, params: TaskParams) -> Resources:
-        return Resources(cpus=1, memory_gb=0.5, time_min=5)
+    slot = Resources(cpus=1, memory_gb=0.5, time_min=5)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:

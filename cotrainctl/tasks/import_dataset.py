@@ -61,13 +61,13 @@ class ImportParams(TaskParams):
 
 
 class ImportTask(TaskKind):
+    """Register an external episode store (zarr, in place or copied; LeRobot, converted)."""
+
     name = "import"
     version = 1
     produces = frozenset({DATASET})
     Params = ImportParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return Resources(cpus=1, memory_gb=2.0, time_min=60)
+    slot = Resources(cpus=1, memory_gb=2.0, time_min=60)
 
     def run(self, params: TaskParams, ctx: TaskContext) -> TaskResult:
         params = self.params_of(params, ImportParams)

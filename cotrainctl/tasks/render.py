@@ -58,13 +58,13 @@ class RenderParams(GeneratorParams):
 
 
 class RenderTask(TaskKind):
+    """Render a source shard's stored states in a visually shifted scenario."""
+
     name = "render"
     version = 1
     produces = frozenset({DATASET})
     Params = RenderParams
-
-    def resources(self, params: TaskParams) -> Resources:
-        return Resources(cpus=1, memory_gb=2.0, time_min=60)
+    slot = Resources(cpus=1, memory_gb=2.0, time_min=60)
 
     def estimate(self, params: TaskParams, inputs: Mapping[str, Mapping[str, Any]],
                  ) -> WorkEstimate:
