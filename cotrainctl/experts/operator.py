@@ -22,7 +22,6 @@ does (a shortest clear path), with a little hand noise on every command.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +30,7 @@ from cotrainctl.experts.planner import (
     ANGLE_SCALE_RAD,
     POSITION_SCALE_M,
     Roadmap,
-    home_waypoints,
-    noisy_goal,
+    WaypointExpert,
     pose_cost,
     rotate,
     stroke_waypoints,
@@ -81,38 +79,23 @@ class _Stroke:
     step_m: float
 
 
-class OperatorExpert:
+class OperatorExpert(WaypointExpert):
     """A person's translate–turn–tap strategy; same interface as :class:`PlannerExpert`."""
 
     name = "operator"
 
     def __init__(self, settings: OperatorStrategySettings | None = None) -> None:
-        self.settings = settings or OperatorStrategySettings()
-        self._queue: deque[np.ndarray] = deque()
+        self.settings: OperatorStrategySettings = settings or OperatorStrategySettings()
+        super().__init__()
         self._look = 0
-        self._going_home = False
-        self._gave_up = False
-        self.pushes = 0
         self.phases: list[str] = []
         self._last: np.ndarray | None = None
-
-    @property
-    def gave_up(self) -> bool:
-        return self._gave_up
 
     def reset(self, model: QuasiStaticModel, goal: np.ndarray, home: np.ndarray,
               rng: np.random.Generator) -> None:
         """Start an episode: the operator's own idea of the goal, an empty plan."""
-        s = self.settings
-        self.model = model
-        self.goal = noisy_goal(goal, rng, s.final_noise_m, s.final_noise_rad)
-        self.home = np.asarray(home, float)
-        self.rng = rng
-        self._queue.clear()
+        super().reset(model, goal, home, rng)
         self._look = 0
-        self._going_home = False
-        self._gave_up = False
-        self.pushes = 0
         self.phases = []
         self._last = None
 
@@ -231,13 +214,3 @@ class OperatorExpert:
         s = self.settings
         self._queue.extend(stroke_waypoints(pusher, stroke.travel, stroke.push, stroke.step_m,
                                             s.travel_step_m, s.retreat_m))
-
-    def _go_home(self, slider: np.ndarray, pusher: np.ndarray) -> None:
-        s = self.settings
-        points = home_waypoints(self.model, slider, pusher, self.home, s.clearance_m,
-                                s.ring_nodes, s.travel_step_m)
-        if points is None:
-            self._gave_up = True
-            return
-        self._going_home = True
-        self._queue.extend(points)

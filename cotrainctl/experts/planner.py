@@ -25,6 +25,7 @@ import heapq
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -248,17 +249,28 @@ def plan_push(model: QuasiStaticModel, slider: np.ndarray, pusher: np.ndarray,
     return None
 
 
-class PlannerExpert:
-    """Closed-loop push planner; call :meth:`reset` per episode, then :meth:`act` per step.
+class WaypointSettings(Protocol):
+    """What :class:`WaypointExpert` reads of an expert's settings."""
 
-    ``act`` returns the next pusher position, or None when the episode is finished (slider at
-    its noisy goal and the pusher back home) or the planner gave up.
-    """
+    @property
+    def final_noise_m(self) -> float: ...
+    @property
+    def final_noise_rad(self) -> float: ...
+    @property
+    def clearance_m(self) -> float: ...
+    @property
+    def ring_nodes(self) -> int: ...
+    @property
+    def travel_step_m(self) -> float: ...
 
-    name = "planner"
 
-    def __init__(self, settings: PlannerSettings | None = None) -> None:
-        self.settings = settings or PlannerSettings()
+class WaypointExpert:
+    """What the planner and the operator model share: a queue of pusher waypoints towards the
+    episode's noisy goal, the count of pushes, and the way home around the slider."""
+
+    settings: WaypointSettings
+
+    def __init__(self) -> None:
         self._queue: deque[np.ndarray] = deque()
         self._going_home = False
         self._gave_up = False
@@ -266,12 +278,13 @@ class PlannerExpert:
 
     @property
     def gave_up(self) -> bool:
-        """True when the planner stopped without reaching its goal."""
+        """True when the expert stopped without reaching its goal."""
         return self._gave_up
 
     def reset(self, model: QuasiStaticModel, goal: np.ndarray, home: np.ndarray,
               rng: np.random.Generator) -> None:
-        """Start an episode: draw the final-pose noise, clear the plan."""
+        """Start an episode: draw the final-pose noise (the expert's own idea of the goal),
+        clear the plan."""
         s = self.settings
         self.model = model
         self.goal = noisy_goal(goal, rng, s.final_noise_m, s.final_noise_rad)
@@ -281,6 +294,30 @@ class PlannerExpert:
         self._going_home = False
         self._gave_up = False
         self.pushes = 0
+
+    def _go_home(self, slider: np.ndarray, pusher: np.ndarray) -> None:
+        s = self.settings
+        points = home_waypoints(self.model, slider, pusher, self.home, s.clearance_m,
+                                s.ring_nodes, s.travel_step_m)
+        if points is None:
+            self._gave_up = True
+            return
+        self._going_home = True
+        self._queue.extend(points)
+
+
+class PlannerExpert(WaypointExpert):
+    """Closed-loop push planner; call :meth:`reset` per episode, then :meth:`act` per step.
+
+    ``act`` returns the next pusher position, or None when the episode is finished (slider at
+    its noisy goal and the pusher back home) or the planner gave up.
+    """
+
+    name = "planner"
+
+    def __init__(self, settings: PlannerSettings | None = None) -> None:
+        self.settings: PlannerSettings = settings or PlannerSettings()
+        super().__init__()
 
     @property
     def idle(self) -> bool:
@@ -316,13 +353,3 @@ class PlannerExpert:
         self.pushes += 1
         self._queue.extend(stroke_waypoints(pusher, push.travel, push.push, push.step_m,
                                             s.travel_step_m, s.retreat_m))
-
-    def _go_home(self, slider: np.ndarray, pusher: np.ndarray) -> None:
-        s = self.settings
-        points = home_waypoints(self.model, slider, pusher, self.home, s.clearance_m,
-                                s.ring_nodes, s.travel_step_m)
-        if points is None:
-            self._gave_up = True
-            return
-        self._going_home = True
-        self._queue.extend(points)
