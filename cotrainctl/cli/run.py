@@ -25,6 +25,10 @@ OverridesArg = Annotated[list[str] | None, typer.Argument(
 StoreOpt = Annotated[str | None, typer.Option(
     "--store", help="Store folder, or a database URL such as "
     "postgresql+psycopg://user@host/cotrain (default: ./store).")]
+#: the guard of the commands that delete or overwrite (``store.guards.EMPTY_STORE_FLAG``)
+EmptyStoreOkOpt = Annotated[bool, typer.Option(
+    "--i-know-the-store-is-empty",
+    help="Act although the database has no sweeps while the folder holds outputs.")]
 
 
 def plan_recipe(loaded: LoadedRecipe, *, require_data: bool = False) -> Plan:

@@ -8,7 +8,7 @@ import typer
 from rich.markup import escape
 
 from cotrainctl.cli.common import err, out, print_json
-from cotrainctl.cli.run import StoreOpt
+from cotrainctl.cli.run import EmptyStoreOkOpt, StoreOpt
 from cotrainctl.errors import UsageError
 
 store_app = typer.Typer(help="Store maintenance: migrations, locations, disk space.",
@@ -108,10 +108,7 @@ def du(sweep: Annotated[str | None, typer.Argument(help="Only this sweep.")] = N
 def gc(keep: Annotated[str | None, typer.Option(
            "--keep", help="'chosen': also remove checkpoints no evaluation chose.")] = None,
        yes: Annotated[bool, typer.Option("--yes", help="Remove (default: dry run).")] = False,
-       empty_ok: Annotated[bool, typer.Option(
-           "--i-know-the-store-is-empty",
-           help="Act although the database has no sweeps while the folder holds outputs.")]
-       = False,
+       empty_ok: EmptyStoreOkOpt = False,
        store: StoreOpt = None,
        as_json: Annotated[bool, typer.Option("--json", help=(
            "Print one JSON object instead: dry_run, bytes (what the plan frees), reasons "

@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 
 from cotrainctl.cli.common import err, out
-from cotrainctl.cli.run import StoreOpt
+from cotrainctl.cli.run import EmptyStoreOkOpt, StoreOpt
 from cotrainctl.errors import UsageError
 
 sweep_app = typer.Typer(help="Archive, delete and restore sweeps.", no_args_is_help=True)
@@ -52,10 +52,7 @@ def tag(sweep: Annotated[str, typer.Argument(help="Sweep name.")],
 def delete(name: Annotated[str, typer.Argument(help="Sweep name.")],
            yes: Annotated[bool, typer.Option("--yes", help="Delete (default: dry run).")]
            = False,
-           empty_ok: Annotated[bool, typer.Option(
-               "--i-know-the-store-is-empty",
-               help="Act although the database has no sweeps while the folder holds outputs.")]
-           = False,
+           empty_ok: EmptyStoreOkOpt = False,
            store: StoreOpt = None) -> None:
     """Delete a sweep: its rows, published outputs, work folders, logs and report.
 
@@ -101,10 +98,7 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
             = False,
             force: Annotated[bool, typer.Option("--force", help="Replace an existing file.")]
             = False,
-            empty_ok: Annotated[bool, typer.Option(
-               "--i-know-the-store-is-empty",
-               help="Act although the database has no sweeps while the folder holds outputs.")]
-           = False,
+            empty_ok: EmptyStoreOkOpt = False,
             store: StoreOpt = None) -> None:
     """Write a sweep's rows (JSON) and published outputs to a tarball for sweep restore.
 
@@ -145,10 +139,7 @@ def archive(name: Annotated[str, typer.Argument(help="Sweep name.")],
 @sweep_app.command()
 def restore(archive_file: Annotated[Path, typer.Argument(
                 help="A tarball written by cotrainctl sweep archive.")],
-            empty_ok: Annotated[bool, typer.Option(
-               "--i-know-the-store-is-empty",
-               help="Act although the database has no sweeps while the folder holds outputs.")]
-           = False,
+            empty_ok: EmptyStoreOkOpt = False,
             store: StoreOpt = None) -> None:
     """Load an archived sweep into this store (tasks it already has are kept as they are)."""
     from cotrainctl.recipe.checks import sweep_name_problem
