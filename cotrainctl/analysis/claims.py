@@ -120,26 +120,32 @@ def _gain_trials(cell: AlphaCell) -> list[int]:
 
 
 # -- a. cotraining beats target-only ----------------------------------------------------------
+def _difference_evidence(scope: str, text: str, difference: Difference,
+                         variances: Sequence[float], trials: Sequence[int]) -> Evidence:
+    """A difference of success rates as evidence: its verdict by the separation rule (``text``
+    gets its 2 SE), and while undecided the trials per policy that would decide it."""
+    verdict = verdict_of(difference)
+    needed, count = trials_needed(verdict, variances, difference.value, trials)
+    return Evidence(
+        scope=scope,
+        verdict=verdict,
+        text=f"{text} (2 SE = {SEPARATION_FACTOR * difference.se:.3f})",
+        estimate=difference.value,
+        se=difference.se,
+        needed=needed,
+        needed_count=count,
+    )
+
+
 def _beats_evidence(cell: AlphaCell) -> Evidence:
     best, base = cell.best_cotrained, cell.target_only
     assert best is not None and base is not None
     gain = _gain(cell)
-    verdict = verdict_of(gain)
-    needed, count = trials_needed(
-        verdict, _gain_variances(cell), gain.value, (best.pooled.n_trials, base.n_trials)
-    )
-    text = (
+    return _difference_evidence(
+        f"|D_T|={cell.target_demos}, |D_S|={cell.sim_demos}",
         f"best cotrained α={best.alpha_label}: {rate_text(best.pooled)} vs target-only "
-        f"{rate_text(base)}; Δ = {signed(gain)} (2 SE = {SEPARATION_FACTOR * gain.se:.3f})"
-    )
-    return Evidence(
-        scope=f"|D_T|={cell.target_demos}, |D_S|={cell.sim_demos}",
-        verdict=verdict,
-        text=text,
-        estimate=gain.value,
-        se=gain.se,
-        needed=needed,
-        needed_count=count,
+        f"{rate_text(base)}; Δ = {signed(gain)}",
+        gain, _gain_variances(cell), (best.pooled.n_trials, base.n_trials),
     )
 
 
@@ -162,26 +168,12 @@ def _shrink_evidence(small: AlphaCell, large: AlphaCell) -> Evidence:
     shrink = Difference(
         small_gain.value - large_gain.value, difference_se(small_gain.se, large_gain.se)
     )
-    verdict = verdict_of(shrink)
-    needed, count = trials_needed(
-        verdict,
-        _gain_variances(small) + _gain_variances(large),
-        shrink.value,
-        _gain_trials(small) + _gain_trials(large),
-    )
-    text = (
+    return _difference_evidence(
+        f"|D_S|={small.sim_demos}, |D_T| {small.target_demos} → {large.target_demos}",
         f"gain at |D_T|={small.target_demos}: {signed(small_gain)}; at "
-        f"|D_T|={large.target_demos}: {signed(large_gain)}; shrinks by {signed(shrink)} "
-        f"(2 SE = {SEPARATION_FACTOR * shrink.se:.3f})"
-    )
-    return Evidence(
-        scope=f"|D_S|={small.sim_demos}, |D_T| {small.target_demos} → {large.target_demos}",
-        verdict=verdict,
-        text=text,
-        estimate=shrink.value,
-        se=shrink.se,
-        needed=needed,
-        needed_count=count,
+        f"|D_T|={large.target_demos}: {signed(large_gain)}; shrinks by {signed(shrink)}",
+        shrink, _gain_variances(small) + _gain_variances(large),
+        _gain_trials(small) + _gain_trials(large),
     )
 
 
