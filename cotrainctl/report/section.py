@@ -66,6 +66,12 @@ class Section:
     always_shown: bool = False
     videos: list[VideoItem] = field(default_factory=list)
 
+    def lacking(self, reason: str) -> Section:
+        """The section with ``reason`` added to what the sweep lacks for it (a builder's early
+        return when there is nothing to show)."""
+        self.missing.append(reason)
+        return self
+
     @property
     def has_content(self) -> bool:
         """True when the section shows a table, a figure or verbatim text."""

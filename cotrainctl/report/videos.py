@@ -107,8 +107,7 @@ def videos_section(results: SweepResults) -> Section:
     )
     policies = [p for p in results.policies if p.videos and not p.real]
     if not policies:
-        section.missing.append(_missing_text(results))
-        return section
+        return section.lacking(_missing_text(results))
     policies.sort(key=lambda p: (config_label(p) != "vanilla", config_label(p),
                                  p.target_demos or 0, p.sim_demos or 0, p.alpha, p.seed))
     if len(policies) > MAX_VIDEO_POLICIES:

@@ -33,8 +33,7 @@ def compute_section(results: SweepResults) -> Section:
               "end and evaluated with every trial)."],
     )
     if not results.compute:
-        section.missing.append("no tasks recorded for this sweep")
-        return section
+        return section.lacking("no tasks recorded for this sweep")
     summary = compute_summary(results.compute)
     section.tables.append(_hours_table(summary))
     if not summary.adaptive:

@@ -44,9 +44,8 @@ def checkpoint_success_section(results: SweepResults) -> Section:
     curves = [(p, _steps(p)) for p in {p.eval_id: p for p in results.policies}.values()]
     curves = [(p, rows) for p, rows in curves if len(rows) >= 2]
     if not curves:
-        section.missing.append("no evaluation ran two or more checkpoints (eval.checkpoints: "
+        return section.lacking("no evaluation ran two or more checkpoints (eval.checkpoints: "
                                "all with prune: none evaluates every one)")
-        return section
     shown = curves[:MAX_CURVES]
     if len(curves) > len(shown):
         section.text.append(f"The first {len(shown)} of {len(curves)} such evaluations; "

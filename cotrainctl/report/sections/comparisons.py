@@ -159,8 +159,7 @@ def shifts_section(results: SweepResults) -> Section:
     )
     curves = shift_curves(results.policies)
     if not curves:
-        section.missing.append("no policies trained on shifted sim data or gap variants")
-        return section
+        return section.lacking("no policies trained on shifted sim data or gap variants")
     section.tables.append(sweep_curve_table(curves, "shifts", "Distribution shifts", "level"))
     section.figures.append(
         FigureItem(
@@ -221,15 +220,13 @@ def real_vs_sim_section(results: SweepResults) -> Section:
     )
     real = [p for p in results.policies if p.real]
     if not real:
-        section.missing.append("no real-world evaluations recorded")
-        return section
+        return section.lacking("no real-world evaluations recorded")
     pairs = real_vs_sim_pairs(results.policies)
     if not pairs:
-        section.missing.append(
+        return section.lacking(
             f"{len(real)} real-world evaluations, none with a simulated evaluation of the same "
             "configuration, sizes and α"
         )
-        return section
     section.tables.append(
         Table(
             name="real_vs_sim",
@@ -281,8 +278,7 @@ def alpha_search_section(results: SweepResults, cells: list[AlphaCell]) -> Secti
         ],
     )
     if not results.alpha_searches:
-        section.missing.append("no Optuna α searches (recipe `alpha: {search: optuna}`)")
-        return section
+        return section.lacking("no Optuna α searches (recipe `alpha: {search: optuna}`)")
     comparisons = search_comparisons(results.alpha_searches, cells)
     rows = []
     for comparison in comparisons:

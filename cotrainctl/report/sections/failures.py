@@ -23,8 +23,7 @@ def failures_section(results: SweepResults) -> Section:
     )
     with_reasons = [p for p in results.policies if p.failure_reasons]
     if not with_reasons:
-        section.missing.append("no failure reasons recorded")
-        return section
+        return section.lacking("no failure reasons recorded")
     reasons = sorted({r for p in with_reasons for r in p.failure_reasons})
     totals: dict[tuple, list[int]] = {}
     seeds: dict[tuple, set[str]] = defaultdict(set)

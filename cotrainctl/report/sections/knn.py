@@ -25,8 +25,7 @@ def knn_section(results: SweepResults) -> Section:
         ],
     )
     if not results.knn:
-        section.missing.append("no kNN attributions (add knn to the recipe's `analysis:` block)")
-        return section
+        return section.lacking("no kNN attributions (add knn to the recipe's `analysis:` block)")
     section.tables.append(
         Table(
             name="knn",

@@ -341,11 +341,10 @@ def offline_section(results: SweepResults) -> Section:
     )
     by_metric = {m: offline_cells(results.policies, m, where=is_primary) for m in OFFLINE_METRICS}
     if not any(by_metric.values()):
-        section.missing.append(
+        return section.lacking(
             "no cotrained policy (|D_T| > 0 and |D_S| > 0) has a held-out target action MSE or "
             "test loss recorded"
         )
-        return section
     rows: list[list[object]] = []
     for metric, cells in by_metric.items():
         if not cells:

@@ -20,8 +20,7 @@ def probes_section(results: SweepResults) -> Section:
         ],
     )
     if not results.probes:
-        section.missing.append("no probe results (add probes to the recipe's `analysis:` block)")
-        return section
+        return section.lacking("no probe results (add probes to the recipe's `analysis:` block)")
     names = {p.policy_id: policy_name(results, p.policy_id) for p in results.probes}
     section.tables.append(
         Table(

@@ -30,7 +30,6 @@ def recipe_section(results: SweepResults) -> Section:
             )
         return section
     if not recipe:
-        section.missing.append("the recipe was not recorded with the sweep")
-        return section
+        return section.lacking("the recipe was not recorded with the sweep")
     section.code = yaml.safe_dump(recipe, sort_keys=False, allow_unicode=True)
     return section

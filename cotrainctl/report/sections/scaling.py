@@ -140,8 +140,7 @@ def plateaus_section(results: SweepResults, cells: list[AlphaCell]) -> Section:
     )
     curves = plateau_curves(cells, results.policies)
     if not curves:
-        section.missing.append("no cotrained cells evaluated")
-        return section
+        return section.lacking("no cotrained cells evaluated")
     single = defaultdict(list)
     for curve in curves:
         if len(curve.sim_demos) < 2:

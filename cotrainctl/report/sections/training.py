@@ -210,14 +210,12 @@ def training_section(results: SweepResults) -> Section:
     )
     runs = training_runs(results)
     if not runs:
-        section.missing.append("no evaluated policy yet, so no training curves to draw")
-        return section
+        return section.lacking("no evaluated policy yet, so no training curves to draw")
     with_curves = [r for r in runs if r.policy.train_loss_curve or r.policy.test_loss_curve]
     lacking = [r for r in runs if not r.policy.train_loss_curve]
     if not with_curves:
-        section.missing.append(f"none of the {len(runs)} evaluated policies has training metrics "
+        return section.lacking(f"none of the {len(runs)} evaluated policies has training metrics "
                                "(train_loss, test_loss) in the store")
-        return section
     if lacking:
         section.missing.append(f"{len(lacking)} of {len(runs)} policies: {NO_TRAIN_LOSS}")
     section.tables.append(_summary_table(with_curves))
@@ -226,9 +224,8 @@ def training_section(results: SweepResults) -> Section:
     for config, cells in _grouped(with_curves).items():
         for start in range(0, len(cells), MAX_PANELS):
             if drawn >= MAX_FIGURES:
-                section.missing.append("more configurations than figures drawn; every curve is "
+                return section.lacking("more configurations than figures drawn; every curve is "
                                        "in training_curves.csv")
-                return section
             part = cells[start:start + MAX_PANELS]
             suffix = f" ({start // MAX_PANELS + 1})" if len(cells) > MAX_PANELS else ""
             section.figures.append(FigureItem(
