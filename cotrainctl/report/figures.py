@@ -216,6 +216,21 @@ def _label_sizes(axis: Axes, sizes: Sequence[int]) -> None:
     axis.xaxis.set_minor_formatter(NullFormatter())
 
 
+def _finish_rate_axis(axis: Axes, sizes: Sequence[int] | None, xlabel: str, ylabel: str,
+                      title: str) -> None:
+    """A success rate against numbers of demos: log x (ticked at ``sizes`` when given), the
+    rate's range on y, grid, legend and title."""
+    axis.set_xscale("log")
+    if sizes is not None:
+        _label_sizes(axis, sizes)
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel(ylabel)
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3, which="both")
+    axis.legend(fontsize=7)
+    axis.set_title(title)
+
+
 def plateau_figure(curves: Sequence[PlateauCurve], title: str) -> Figure:
     """Best-α success vs |D_S| (log x), one line per |D_T|, target-only levels dashed."""
     figure = new_figure(width=5.6, height=3.8)
@@ -238,14 +253,9 @@ def plateau_figure(curves: Sequence[PlateauCurve], title: str) -> Figure:
         base = curve.target_only.get(curve.target_demos)
         if base is not None and base.n_trials:
             axis.axhline(base.success, color=colour, linestyle="--", linewidth=1)
-    axis.set_xscale("log")
-    _label_sizes(axis, sorted({n for curve in curves for n in curve.sim_demos}))
-    axis.set_xlabel("|D_S| (sim demos)")
-    axis.set_ylabel("best-α success rate")
-    axis.set_ylim(-0.02, 1.02)
-    axis.grid(alpha=0.3, which="both")
-    axis.legend(fontsize=7)
-    axis.set_title(f"{title}   (dashed: target-only)")
+    _finish_rate_axis(axis, sorted({n for curve in curves for n in curve.sim_demos}),
+                      "|D_S| (sim demos)", "best-α success rate",
+                      f"{title}   (dashed: target-only)")
     return figure
 
 
@@ -288,14 +298,8 @@ def equivalent_data_figure(curves: Sequence[PlateauCurve], title: str) -> Figure
             linestyle="none",
             label=f"best cotrained, |D_T|={curve.target_demos}: {prefix}×{best.multiplier:.1f}",
         )
-    axis.set_xscale("log")
-    _label_sizes(axis, sorted({*sizes, *(c.target_demos for c in curves)}))
-    axis.set_xlabel("|D_T| (target demos)")
-    axis.set_ylabel("success rate")
-    axis.set_ylim(-0.02, 1.02)
-    axis.grid(alpha=0.3, which="both")
-    axis.legend(fontsize=7)
-    axis.set_title(f"{title}: equivalent target data")
+    _finish_rate_axis(axis, sorted({*sizes, *(c.target_demos for c in curves)}),
+                      "|D_T| (target demos)", "success rate", f"{title}: equivalent target data")
     return figure
 
 
@@ -659,11 +663,5 @@ def compare_best_figure(series: dict[str, list[PlateauCurve]]) -> Figure:
                 capsize=2,
                 label=f"{name}: |D_T|={curve.target_demos}",
             )
-    axis.set_xscale("log")
-    axis.set_xlabel("|D_S|")
-    axis.set_ylabel("best-α success rate")
-    axis.set_ylim(-0.02, 1.02)
-    axis.grid(alpha=0.3, which="both")
-    axis.legend(fontsize=7)
-    axis.set_title("Best-α success, side by side")
+    _finish_rate_axis(axis, None, "|D_S|", "best-α success rate", "Best-α success, side by side")
     return figure
