@@ -101,10 +101,7 @@ class DatagenTask(TaskKind):
         from cotrainctl.sim.scenario import load_scenario
 
         scenario = load_scenario(params.env, shifts=dict(params.shifts))
-        work_store = ctx.workdir / STORE_NAME
-        final_store = ctx.output_dir / STORE_NAME
-        if final_store.exists() and not work_store.exists():  # moved, then interrupted
-            os.replace(final_store, work_store)
+        work_store = resume_shard_store(ctx)
         first = params.shard * params.shard_size
         stream = stream_key(params.stream or params.env)
         writer = EpisodeWriter(work_store, provenance(params, scenario.name), mode="a")
@@ -140,11 +137,7 @@ class DatagenTask(TaskKind):
         stats = summarize(state, params)
         for name in ("planned", "rejected", "mean_length", "mean_path_length_m"):
             ctx.metric(name, float(stats[name]))
-        final_store.parent.mkdir(parents=True, exist_ok=True)
-        if final_store.exists():
-            shutil.rmtree(final_store)
-        os.replace(work_store, final_store)
-        (ctx.output_dir / STATS_FILE).write_text(json.dumps(stats, indent=2))
+        publish_shard_store(ctx, stats)
         return TaskResult({k: stats[k] for k in ("episodes", "planned", "rejected",
                                                  "mean_length", "mean_path_length_m")})
 
@@ -162,9 +155,11 @@ def episode_stream(seed: int, stream: int, episode: int, attempt: int = 0) -> li
     return [seed, stream, episode] if attempt == 0 else [seed, stream, episode, attempt]
 
 
-def provenance(params: DatagenParams, scenario_name: str) -> dict[str, Any]:
+def provenance(params: GeneratorParams, scenario_name: str,
+               generator: str | None = None) -> dict[str, Any]:
     """The attributes every generated store carries; ``code_version`` is the package version
-    and git commit (:mod:`cotrainctl.version`, imported here so that planning runs no git)."""
+    and git commit (:mod:`cotrainctl.version`, imported here so that planning runs no git);
+    ``generator`` the kind and version that wrote it (default: this one)."""
     from cotrainctl.version import code_version
 
     first = params.shard * params.shard_size
@@ -173,7 +168,26 @@ def provenance(params: DatagenParams, scenario_name: str) -> dict[str, Any]:
             "stream": params.stream or params.env, "shard": params.shard,
             "shard_size": params.shard_size, "episodes": [first, first + params.shard_size],
             "image_size": params.image_size, "code_version": code_version(),
-            "generator": f"datagen/v{DatagenTask.version}"}
+            "generator": generator or f"datagen/v{DatagenTask.version}"}
+
+
+def resume_shard_store(ctx: TaskContext) -> Path:
+    """The shard's store in the workdir, written as its episodes finish; one that an
+    interrupted attempt already moved into the outputs comes back first."""
+    work_store, final_store = ctx.workdir / STORE_NAME, ctx.output_dir / STORE_NAME
+    if final_store.exists() and not work_store.exists():  # moved, then interrupted
+        os.replace(final_store, work_store)
+    return work_store
+
+
+def publish_shard_store(ctx: TaskContext, stats: dict[str, Any]) -> None:
+    """Move the finished store from the workdir into the outputs, ``stats.json`` beside it."""
+    final_store = ctx.output_dir / STORE_NAME
+    final_store.parent.mkdir(parents=True, exist_ok=True)
+    if final_store.exists():
+        shutil.rmtree(final_store)
+    os.replace(ctx.workdir / STORE_NAME, final_store)
+    (ctx.output_dir / STATS_FILE).write_text(json.dumps(stats, indent=2))
 
 
 def summarize(state: dict[str, Any], params: DatagenParams) -> dict[str, Any]:

@@ -21,8 +21,6 @@ finish (a killed task resumes after the last one); at the end the store moves to
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from collections.abc import Mapping
 from typing import Any
 
@@ -44,8 +42,11 @@ from cotrainctl.tasks.datagen import (
     STORE_NAME,
     GeneratorParams,
     episode_stream,
+    publish_shard_store,
+    resume_shard_store,
     stream_key,
 )
+from cotrainctl.tasks.datagen import provenance as generator_provenance
 
 #: arrays copied from the source unchanged (everything but the camera images)
 COPIED_KEYS: tuple[str, ...] = ("state", "slider_state", "action", "target")
@@ -87,10 +88,7 @@ class RenderTask(TaskKind):
         if source_data.n_episodes != params.shard_size:
             raise TaskError(f"render: source shard {source.task_id[:12]} holds "
                             f"{source_data.n_episodes} episodes, expected {params.shard_size}")
-        work_store = ctx.workdir / STORE_NAME
-        final_store = ctx.output_dir / STORE_NAME
-        if final_store.exists() and not work_store.exists():  # moved, then interrupted
-            os.replace(final_store, work_store)
+        work_store = resume_shard_store(ctx)
         writer = EpisodeWriter(work_store, provenance(params, scenario.name, source.task_id),
                                mode="a")
         first = params.shard * params.shard_size
@@ -108,11 +106,7 @@ class RenderTask(TaskKind):
         finally:
             env.close()
         stats = _stats(source.path / STATS_FILE, source.task_id, params)
-        final_store.parent.mkdir(parents=True, exist_ok=True)
-        if final_store.exists():
-            shutil.rmtree(final_store)
-        os.replace(work_store, final_store)
-        (ctx.output_dir / STATS_FILE).write_text(json.dumps(stats, indent=2))
+        publish_shard_store(ctx, stats)
         ctx.metric("episodes", float(params.shard_size))
         return TaskResult({"episodes": params.shard_size, "rendered_from": source.task_id,
                            "planned": 0})
@@ -146,15 +140,8 @@ def replay_reset(scenario: Any, seed: int, stream: int, episode: int,
 
 def provenance(params: RenderParams, scenario_name: str, source_id: str) -> dict[str, Any]:
     """The attributes of a rendered store: a datagen store's, plus where its states came from."""
-    from cotrainctl.version import code_version
-
-    first = params.shard * params.shard_size
-    return {"env": params.env, "scenario": scenario_name, "shifts": dict(params.shifts),
-            "expert": params.expert, "seed": params.seed,
-            "stream": params.stream or params.env, "shard": params.shard,
-            "shard_size": params.shard_size, "episodes": [first, first + params.shard_size],
-            "image_size": params.image_size, "code_version": code_version(),
-            "generator": f"render/v{RenderTask.version}", "rendered_from": source_id}
+    return {**generator_provenance(params, scenario_name, f"render/v{RenderTask.version}"),
+            "rendered_from": source_id}
 
 
 def _stats(source_stats: Any, source_id: str, params: RenderParams) -> dict[str, Any]:
