@@ -434,14 +434,14 @@ class AlphaSearchResult:
     """An Optuna α search for one (|D_T|, |D_S|) cell.
 
     Attributes:
-        target_demos: |D_T| of the cell.
-        sim_demos: |D_S| of the cell.
+        target_demos: |D_T| of the cell (None for an imported dataset of unknown size).
+        sim_demos: |D_S| of the cell (the same).
         trials: The finished trials, in the order they ran.
         study_name: Name of the Optuna study, for reference.
     """
 
-    target_demos: int
-    sim_demos: int
+    target_demos: int | None
+    sim_demos: int | None
     trials: list[AlphaSearchTrial]
     study_name: str = ""
 
@@ -463,8 +463,8 @@ class AlphaSearchResult:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AlphaSearchResult:
         return cls(
-            target_demos=int(data["target_demos"]),
-            sim_demos=int(data["sim_demos"]),
+            target_demos=_int_or_none(data.get("target_demos")),
+            sim_demos=_int_or_none(data.get("sim_demos")),
             study_name=str(data.get("study_name", "")),
             trials=[
                 AlphaSearchTrial(

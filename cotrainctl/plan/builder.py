@@ -499,7 +499,7 @@ class PlanBuilder:
                                           params_json)
 
     def coordinates(self, cell: CellConfig, n_target: int | None, n_sim: int | None,
-                    finetune_variant: str | None) -> dict[str, Any]:
+                    finetune_variant: str | None) -> CellCoords:
         """:func:`coordinates` with the cell's shifts in canonical form."""
         coords = coordinates(cell, n_target, n_sim, finetune_variant)
         datasets = cell.datasets

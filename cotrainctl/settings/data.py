@@ -57,9 +57,11 @@ class GeneratorSettings(Settings):
     def _expert(cls, value: str | None) -> str | None:
         if value is None:
             return None
-        from cotrainctl.registry import load_path
+        from cotrainctl.registry import Registry, load_path
 
-        return known(load_path(EXPERT_NAMES), value)
+        experts = load_path(EXPERT_NAMES)
+        assert isinstance(experts, Registry)
+        return known(experts, value)
 
     def resolved_expert(self) -> str:
         """The expert named, else the env's: the planner in sim, teleoperation elsewhere."""
