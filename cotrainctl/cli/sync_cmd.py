@@ -73,12 +73,14 @@ def sweep_records(session: Any, sweep_name: str, artifacts: Path | None) -> list
     eval_kinds = {task_id: kind for kind, task_id in kinds_of(
         session, [p.eval_id for ps in evaluated.values() for p in ps])}
     records = []
-    for task, coords in policies:
+    for task, cell in policies:
         task_id = task.id
         params = dict(task.params or {})
-        coords = {**coords, "seed": params.get("seed", coords.get("seed"))}
-        if task.kind == "finetune":
-            coords["alpha"] = 1.0
+        # the run's coordinates: its cell's, with the policy's own seed (a finetune trains on
+        # the target data alone, α = 1)
+        coords = {**{key: getattr(cell, key) for key in TAG_KEYS},
+                  "seed": params.get("seed", cell.seed),
+                  **({"alpha": 1.0} if task.kind == "finetune" else {})}
         scalars: dict[int, dict[str, float]] = {
             step: {_tag(name): value for name, value in values.items()}
             for step, values in metrics.get(task_id, {}).items()}

@@ -58,6 +58,7 @@ from cotrainctl.dashboard import svg
 from cotrainctl.dashboard.config import DEFAULT_POLL_S
 from cotrainctl.dashboard.templates import CSS, JS, SHORT_STATE, environment
 from cotrainctl.errors import CotrainError
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.store import dashboard_queries as queries
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import TaskState
@@ -211,13 +212,11 @@ def _hue(rate: float) -> str:
     return f"hsl({round(120 * rate)},62%,42%)"
 
 
-def _tile_label(coords: dict[str, Any], tile: queries.Tile) -> str:
-    alpha = coords.get("alpha_label", coords.get("alpha"))
-    seed = coords.get("seed")
-    strategy = coords.get("strategy")
-    return (f"cell {tile.cell} {tile.role}: α={alpha} |D_T|={coords.get('target_demos')} "
-            f"|D_S|={coords.get('sim_demos')}"
-            + (f" {strategy}" if strategy else "") + (f" seed {seed}" if seed is not None else ""))
+def _tile_label(coords: CellCoords | None, tile: queries.Tile) -> str:
+    if coords is None:
+        return f"cell {tile.cell} {tile.role}"
+    return (f"cell {tile.cell} {tile.role}: α={coords.alpha_text} |D_T|={coords.target_demos} "
+            f"|D_S|={coords.sim_demos} {coords.strategy} seed {coords.seed}")
 
 
 def tiles_html(grid: queries.Grid, indices: list[int]) -> Markup:

@@ -337,7 +337,7 @@ evaluated; n/a when not recorded there). A line links to its policy. The chart a
 <th class="text">strategy</th><th>s/n</th><th>success</th><th>± SE</th><th>checkpoint</th><th>action MSE</th><th>test loss</th></tr>
 {% for c in cells %}{% set r = c.tile.rate %}<tr><td class="num">{{ c.cell }}</td><td class="text"><a href="/policies/{{ c.tile.policy_id }}">{{ c.tile.policy_id[:12] }}</a></td>
 <td class="num">{{ c.coords.target_demos }}</td><td class="num">{{ c.coords.sim_demos }}</td>
-<td class="num">{{ c.coords.alpha_label if c.coords.alpha_label is not none else c.coords.alpha }}</td><td class="num">{{ c.coords.seed if c.coords.seed is not none else '-' }}</td>
+<td class="num">{{ c.coords.alpha_text }}</td><td class="num">{{ c.coords.seed }}</td>
 <td class="text">{{ c.coords.strategy or '-' }}</td>
 <td class="num">{{ r.counts if c.tile.n_trials else '-' }}{% if r.low_n %} <span class="lown">low n</span>{% endif %}</td>
 <td class="num">{{ percent(r.rate) if r.rate is not none else '-' }}</td><td class="num">{{ percent(r.se) if r.se is not none else '-' }}</td>

@@ -26,6 +26,7 @@ from sqlalchemy.sql import Select
 
 from cotrainctl.analysis.stats import smoothed_rate, weighting_se
 from cotrainctl.roles import TRAIN_ROLE, evaluation_role
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.store.db import StoreLayout
 from cotrainctl.store.models import (
     AttemptModel,
@@ -408,7 +409,8 @@ class Grid:
 
     alphas: list[str]
     rows: list[GridRow]
-    cells: dict[int, dict[str, Any]]  # cell index → coords
+    #: cell index → its coordinates (None for a cell that trains no policy)
+    cells: dict[int, CellCoords | None]
     tiles: dict[int, list[Tile]]  # cell index → its policies (train, finetune)
 
     def to_json(self) -> dict[str, Any]:
@@ -437,18 +439,18 @@ def combined_state(states: list[str]) -> str:
     return TaskState.PENDING
 
 
-def _alpha_text(coords: dict[str, Any]) -> str:
-    label = coords.get("alpha_label")
-    if label is not None:
-        return str(label)
-    alpha = coords.get("alpha")
-    return "-" if alpha is None else f"{float(alpha):.3g}"
+def _alpha_text(coords: CellCoords | None) -> str:
+    if coords is None:
+        return "-"
+    return coords.alpha_label if coords.alpha_label is not None else f"{coords.alpha:.3g}"
 
 
-def row_label(coords: dict[str, Any]) -> str:
+def row_label(coords: CellCoords | None) -> str:
     """|D_T|, |D_S| and every other axis the sweep varies except α."""
-    parts = [f"|D_T|={coords.get('target_demos', '-')}", f"|D_S|={coords.get('sim_demos', '-')}"]
-    for key, value in sorted((coords.get("axes") or {}).items()):
+    if coords is None:
+        return "|D_T|=- |D_S|=-"
+    parts = [f"|D_T|={coords.target_demos}", f"|D_S|={coords.sim_demos}"]
+    for key, value in sorted(coords.axes.items()):
         if "alpha" in key or key.endswith(("demos", ".demos")):
             continue
         parts.append(f"{key.rsplit('.', 1)[-1]}={value}")
@@ -482,7 +484,8 @@ class KindOutputs:
 def sweep_grid(session: Session, sweep_id: int, outputs: KindOutputs) -> Grid:
     """The cell grid of one sweep, with each policy's state and success so far (3 queries):
     a tile per policy of a cell (:func:`cotrainctl.store.results.policy_roles`)."""
-    cells = {int(index): coords for index, coords in session.execute(
+    cells = {int(index): CellCoords.from_json(coords) if coords else None
+             for index, coords in session.execute(
         select(cells_t.c.index, cells_t.c.coords).where(cells_t.c.sweep_id == sweep_id)
         .order_by(cells_t.c.index))}
     sweep_cells = select(cells_t.c.id).where(cells_t.c.sweep_id == sweep_id)
@@ -540,7 +543,7 @@ MAX_OVERLAY = 40
 PARALLEL_METRICS = ("action_mse", "test_loss")
 
 
-def policy_label(coords: dict[str, Any], role: str) -> str:
+def policy_label(coords: CellCoords | None, role: str) -> str:
     """A short name of a cell's policy: α, then its grid row's label (|D_T|, |D_S| and the
     other axes the sweep varies), e.g. ``α=0.5 |D_T|=10 |D_S|=100 seed=1``; ``(finetune)``
     for a finetuned policy."""
@@ -625,19 +628,22 @@ class CellFigures:
     values while no checkpoint is evaluated)."""
 
     cell: int
-    coords: dict[str, Any]
+    coords: CellCoords | None
     tile: Tile
     label: str
     metrics: dict[str, float | None]
     step: int | None
 
     def to_json(self) -> dict[str, Any]:
+        coords = self.coords
         return {"cell": self.cell, "label": self.label, "policy_id": self.tile.policy_id,
-                "target_demos": self.coords.get("target_demos"),
-                "sim_demos": self.coords.get("sim_demos"), "alpha": self.coords.get("alpha"),
-                "alpha_label": _alpha_text(self.coords), "seed": self.coords.get("seed"),
-                "strategy": self.coords.get("strategy"), "checkpoint": self.tile.checkpoint,
-                "step": self.step, **self.tile.rate.to_json(), **self.metrics}
+                "target_demos": coords.target_demos if coords else None,
+                "sim_demos": coords.sim_demos if coords else None,
+                "alpha": coords.alpha if coords else None,
+                "alpha_label": _alpha_text(coords), "seed": coords.seed if coords else None,
+                "strategy": coords.strategy if coords else None,
+                "checkpoint": self.tile.checkpoint, "step": self.step,
+                **self.tile.rate.to_json(), **self.metrics}
 
 
 def _at_step(points: list[tuple[int, float]], step: int | None) -> float | None:

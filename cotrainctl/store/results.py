@@ -353,9 +353,9 @@ def training_datasets(session: Session, name: str) -> dict[str, str]:
 
 
 def sweep_policy_tasks(session: Session, sweep_id: int, policy_kinds: Collection[str],
-                       ) -> list[tuple[TaskModel, dict[str, Any]]]:
+                       ) -> list[tuple[TaskModel, CellCoords]]:
     """Each policy task of a sweep's cells (:func:`policy_roles`) with the coordinates of the
-    first cell that names it, in cell order."""
+    first cell that names it, in cell order (cells without coordinates train no policy)."""
     cells = list(session.scalars(select(CellModel).where(CellModel.sweep_id == sweep_id)
                                  .order_by(CellModel.index)))
     roles: dict[int, dict[str, str]] = defaultdict(dict)
@@ -368,10 +368,13 @@ def sweep_policy_tasks(session: Session, sweep_id: int, policy_kinds: Collection
                 .where(CellTaskModel.cell_id.in_(part))):
             roles[cell_id][role] = task_id
             kinds[cell_id][role] = kind
-    order: dict[str, dict[str, Any]] = {}
+    order: dict[str, CellCoords] = {}
     for cell in cells:
+        if not cell.coords:
+            continue
+        coords = CellCoords.from_json(cell.coords)
         for role in policy_roles(kinds[cell.id], policy_kinds):
-            order.setdefault(roles[cell.id][role], dict(cell.coords))
+            order.setdefault(roles[cell.id][role], coords)
     tasks: dict[str, TaskModel] = {}
     for part in chunks(list(order)):
         tasks.update({t.id: t for t in session.scalars(

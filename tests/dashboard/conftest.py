@@ -21,6 +21,7 @@ from cotrainctl.plan.builder import Cell, Plan
 from cotrainctl.plan.spec import TaskSpec
 from cotrainctl.runners.coordinator import Coordinator
 from cotrainctl.runners.local import LocalProfile, LocalRunner
+from cotrainctl.settings.coords import CellCoords
 from cotrainctl.store.db import Store
 from cotrainctl.store.models import Base
 from cotrainctl.store.writes import record_plan
@@ -47,9 +48,9 @@ def make_sweep(name: str = SWEEP, sim_demos: Sequence[int] = (10, 20),
         ev = TaskSpec("steps", 1, {"steps": 2, "step_s": 0.01, "tag": f"eval {name} {index}",
                                    "fail_attempts": 9 if index == fail_eval else 0},
                       {"policy": train.id}, f"eval ← train α={alpha} |D_S|={demos}")
-        coords = {"target_demos": 4, "sim_demos": demos, "alpha": alpha,
-                  "alpha_label": f"{alpha:g}", "strategy": "vanilla", "seed": 0,
-                  "axes": {"datasets.sim.demos": demos, "train.alpha": alpha}}
+        coords = CellCoords(target_demos=4, sim_demos=demos, alpha=alpha,
+                            alpha_label=f"{alpha:g}",
+                            axes={"datasets.sim.demos": demos, "train.alpha": alpha})
         cells.append(Cell(index, coords, {"train": train.id, "eval": ev.id}))
         tasks[train.id], tasks[ev.id] = train, ev
         trains.append(train.id)

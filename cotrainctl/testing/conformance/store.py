@@ -97,7 +97,7 @@ def leaves_plan(n_tasks: int, steps: int, step_s: float, name: str = "conformanc
                        f"leaf {i}") for i in range(n_tasks)]
     final = TaskSpec("steps", 1, {"steps": 1, "step_s": 0.0, "tag": "final"},
                      {f"in{i}": leaf.id for i, leaf in enumerate(leaves)}, "final")
-    return Plan(name, [Cell(0, {}, {"final": final.id})], {t.id: t for t in [*leaves, final]})
+    return Plan(name, [Cell(0, None, {"final": final.id})], {t.id: t for t in [*leaves, final]})
 
 
 def noop_plan(n_tasks: int, name: str = "race") -> Plan:
