@@ -21,14 +21,14 @@ import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, model_validator
 
 from cotrainctl.errors import TaskError
-from cotrainctl.experts import EXPERTS
 from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.settings.data import GeneratorSettings
 from cotrainctl.tasks.base import (
     DATASET,
     Resources,
@@ -46,26 +46,20 @@ STATS_FILE = "stats.json"
 MAX_ATTEMPTS = 20
 
 
-class GeneratorParams(TaskParams):
-    """One shard of a generator: scenario, shifts, expert, seed and stream (shared by the
-    ``datagen`` kind, which plans and renders, and ``render``, which re-renders states)."""
+class GeneratorParams(TaskParams, GeneratorSettings):
+    """One shard of a generator (:class:`~cotrainctl.settings.data.GeneratorSettings`, with
+    the expert and image size the planner resolved), shared by the ``datagen`` kind, which
+    plans and renders, and ``render``, which re-renders states."""
 
-    env: str
-    shifts: dict[str, Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
-                      | str] = Field(default_factory=dict)
-    #: a name in :data:`cotrainctl.experts.EXPERTS`
-    expert: str
-    seed: int = Field(ge=0, le=2**31 - 1)
     shard: int = Field(ge=0, le=1_000_000)
-    shard_size: int = Field(ge=1, le=1_000_000)
-    image_size: int = Field(default=96, ge=8, le=1024)
-    #: name of the random stream (default: the env name); equal streams and seeds share episodes
-    stream: str | None = None
 
-    @field_validator("expert")
-    @classmethod
-    def _expert(cls, value: str) -> str:
-        return EXPERTS.check(value)
+    @model_validator(mode="after")
+    def _resolved(self) -> GeneratorParams:
+        missing = [name for name in ("expert", "image_size") if getattr(self, name) is None]
+        if missing:
+            raise ValueError(f"a generator shard needs {' and '.join(missing)} (the planner "
+                             "resolves them from the recipe)")
+        return self
 
 
 class DatagenParams(GeneratorParams):

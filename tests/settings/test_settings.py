@@ -23,11 +23,14 @@ from cotrainctl.settings import (
     CellCoords,
     DataSettings,
     EvalSettings,
+    GeneratorSettings,
     PolicySettings,
     PolicyShape,
     TrainSettings,
 )
+from cotrainctl.tasks.datagen import DatagenParams, GeneratorParams
 from cotrainctl.tasks.eval import EvalParams
+from cotrainctl.tasks.render import RenderParams
 from cotrainctl.tasks.train import FinetuneParams, TrainParams
 from cotrainctl.train.config import TrainerConfig
 
@@ -37,7 +40,7 @@ CONSUMERS: dict[type[BaseModel], tuple[type[BaseModel], ...]] = {
     PolicySettings: (PolicySection, TrainParams),
     PolicyShape: (PolicySettings, FinetuneParams),
     EvalSettings: (EvalParams,),
-    DataSettings: (),
+    GeneratorSettings: (DataSettings, GeneratorParams, DatagenParams, RenderParams),
 }
 PACKAGES = ("settings", "recipe", "tasks", "train", "plan", "evaluate")
 
