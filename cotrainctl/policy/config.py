@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, ClassVar, Literal, Self, get_args
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Self, get_args
 
 # domain labels used throughout training and evaluation (defined in cotrainctl.domains)
 from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha  # noqa: F401
@@ -153,12 +153,13 @@ class StrategyConfig:
         return self
 
 
+@dataclass(frozen=True)
 class _ChunkPolicyConfig(ABC):
-    """What the policy configs share (mixed into each frozen dataclass; it adds no fields).
+    """What the policy configs share: the fields of their size, observations and cameras
+    (first in every config, in this order) and the checks below.
 
-    A subclass declares ``preset``, ``observations``, ``image_size``, ``crop_size``,
-    ``cameras``, ``resnet_width``, ``n_obs_steps``, ``horizon``, ``n_action_steps`` and
-    ``strategy`` as fields, and sets the class attributes below.
+    A subclass declares ``n_obs_steps``, ``horizon``, ``n_action_steps`` and ``strategy`` as
+    fields, and sets the class attributes below.
     """
 
     #: how error messages name the config (``unknown {label} field(s)``)
@@ -171,16 +172,17 @@ class _ChunkPolicyConfig(ABC):
     _min_feature_side: ClassVar[int] = 1
     _small_crop: ClassVar[str] = "policy.crop_size {crop} is too small for a ResNet18"
 
-    preset: str
-    observations: str
-    image_size: int
-    crop_size: int
-    cameras: tuple[str, ...]
-    resnet_width: int
-    n_obs_steps: int
-    horizon: int
-    n_action_steps: int
-    strategy: StrategyConfig
+    preset: str = "tiny"
+    observations: ObservationMode = "pixels"
+    image_size: int = 48
+    crop_size: int = 42
+    cameras: tuple[str, ...] = CAMERAS
+    resnet_width: int = 16
+    if TYPE_CHECKING:  # declared by each subclass, after its own fields
+        n_obs_steps: int
+        horizon: int
+        n_action_steps: int
+        strategy: StrategyConfig
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
@@ -352,12 +354,6 @@ class PolicyConfig(_ChunkPolicyConfig):
         "policy.crop_size {crop} leaves a 1x1 ResNet18 feature map (the trunk downsamples "
         "32x), where spatial softmax is constant; use crop_size >= 33 (image_size >= 38)")
 
-    preset: str = "tiny"
-    observations: ObservationMode = "pixels"
-    image_size: int = 48
-    crop_size: int = 42
-    cameras: tuple[str, ...] = CAMERAS
-    resnet_width: int = 16
     keypoints: int = 16
     encoder: str = "resnet18"
     slider_aux_weight: float = 0.0
@@ -524,12 +520,6 @@ class ActConfig(_ChunkPolicyConfig):
         "n_encoder_layers", "n_decoder_layers", "n_vae_encoder_layers", "latent_dim",
         "n_obs_steps", "horizon", "n_action_steps")
 
-    preset: str = "tiny"
-    observations: ObservationMode = "pixels"
-    image_size: int = 48
-    crop_size: int = 42
-    cameras: tuple[str, ...] = CAMERAS
-    resnet_width: int = 16
     dim_model: int = 64
     n_heads: int = 4
     dim_feedforward: int = 256
