@@ -126,26 +126,28 @@ def print_forecast(result: Forecast, source: str) -> None:
     check_gpu_slots(result)
 
 
+def cost(recipe: RecipeArg, overrides: OverridesArg = None, runner: RunnerOpt = None,
+         store: StoreOpt = None,
+         as_json: Annotated[bool, typer.Option("--json", help=COST_JSON_HELP)] = False,
+         ) -> None:
+    """Forecast what a recipe still costs: CPU- and GPU-hours per kind and the wall time.
+
+    Task speeds are fitted from the tasks this store already finished (per kind and per
+    preset, observations, device, …); kinds or settings it has not run yet use priors.
+    Tasks the store holds as succeeded cost nothing. Reads the store, never changes it.
+    Exit code 2 when GPU tasks meet a runner without GPU slots (with --json: after the
+    document).
+    """
+    from cotrainctl.recipe.loader import load_recipe
+
+    plan = plan_recipe(load_recipe(recipe, overrides or []))
+    result, source = plan_forecast(plan, store, runner)
+    if as_json:
+        print_json(forecast_json(result, source))
+        check_gpu_slots(result)
+        return
+    print_forecast(result, source)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    def cost(recipe: RecipeArg, overrides: OverridesArg = None, runner: RunnerOpt = None,
-             store: StoreOpt = None,
-             as_json: Annotated[bool, typer.Option("--json", help=COST_JSON_HELP)] = False,
-             ) -> None:
-        """Forecast what a recipe still costs: CPU- and GPU-hours per kind and the wall time.
-
-        Task speeds are fitted from the tasks this store already finished (per kind and per
-        preset, observations, device, …); kinds or settings it has not run yet use priors.
-        Tasks the store holds as succeeded cost nothing. Reads the store, never changes it.
-        Exit code 2 when GPU tasks meet a runner without GPU slots (with --json: after the
-        document).
-        """
-        from cotrainctl.recipe.loader import load_recipe
-
-        plan = plan_recipe(load_recipe(recipe, overrides or []))
-        result, source = plan_forecast(plan, store, runner)
-        if as_json:
-            print_json(forecast_json(result, source))
-            check_gpu_slots(result)
-            return
-        print_forecast(result, source)
+    app.command()(cost)

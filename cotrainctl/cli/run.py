@@ -112,146 +112,150 @@ def plan_json(plan: Plan, forecast: dict[str, object]) -> dict[str, object]:
             "tasks": dict(sorted(plan.counts().items())), "forecast": forecast}
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    def validate(recipe: RecipeArg, overrides: Annotated[list[str] | None, typer.Argument(
-                     help="More recipe files, then overrides applied to each, e.g. "
-                          "b.yaml train.steps=500.", show_default=False)] = None,
-                 json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")]
-                 = False) -> None:
-        """Check recipes: YAML, schema, sweep axes, the scenarios they name, the task graph.
+def validate(recipe: RecipeArg, overrides: Annotated[list[str] | None, typer.Argument(
+                 help="More recipe files, then overrides applied to each, e.g. "
+                      "b.yaml train.steps=500.", show_default=False)] = None,
+             json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")]
+             = False) -> None:
+    """Check recipes: YAML, schema, sweep axes, the scenarios they name, the task graph.
 
-        Touches no store. Several recipe files are checked one after another, with the same
-        overrides. Bad input: one line per problem (file:line: field: message, got value), exit
-        code 2 after every file was checked.
-        """
-        from cotrainctl.recipe.loader import is_override, load_recipe
+    Touches no store. Several recipe files are checked one after another, with the same
+    overrides. Bad input: one line per problem (file:line: field: message, got value), exit
+    code 2 after every file was checked.
+    """
+    from cotrainctl.recipe.loader import is_override, load_recipe
 
-        extra = [item for item in overrides or [] if not is_override(item)]
-        settings = [item for item in overrides or [] if is_override(item)]
-        failed: list[str] = []
-        summaries = []
-        for path in [recipe, *map(Path, extra)]:
-            try:
-                plan = plan_recipe(load_recipe(path, settings))
-            except RecipeError as exc:
-                if not extra:
-                    raise
-                err.print(f"error: {path}:\n{exc}", markup=False, highlight=False)
-                failed.append(str(path))
-                continue
-            summaries.append({"recipe": str(path), "name": plan.name, "cells": len(plan.cells),
-                              "tasks": dict(plan.counts())})
-            if not json_out:
-                out.print(f"ok {path}: sweep {plan.name}, {len(plan.cells)} cells, "
-                          f"{len(plan.tasks)} tasks ("
-                          + ", ".join(f"{n} {k}" for k, n in sorted(plan.counts().items()))
-                          + ")", markup=False, highlight=False)
-        if json_out:
-            out.print_json(json.dumps(summaries[0] if not extra else summaries))
-        if failed:
-            raise UsageError(f"{len(failed)} of {len(extra) + 1} recipes have problems: "
-                             + ", ".join(failed))
+    extra = [item for item in overrides or [] if not is_override(item)]
+    settings = [item for item in overrides or [] if is_override(item)]
+    failed: list[str] = []
+    summaries = []
+    for path in [recipe, *map(Path, extra)]:
+        try:
+            plan = plan_recipe(load_recipe(path, settings))
+        except RecipeError as exc:
+            if not extra:
+                raise
+            err.print(f"error: {path}:\n{exc}", markup=False, highlight=False)
+            failed.append(str(path))
+            continue
+        summaries.append({"recipe": str(path), "name": plan.name, "cells": len(plan.cells),
+                          "tasks": dict(plan.counts())})
+        if not json_out:
+            out.print(f"ok {path}: sweep {plan.name}, {len(plan.cells)} cells, "
+                      f"{len(plan.tasks)} tasks ("
+                      + ", ".join(f"{n} {k}" for k, n in sorted(plan.counts().items()))
+                      + ")", markup=False, highlight=False)
+    if json_out:
+        out.print_json(json.dumps(summaries[0] if not extra else summaries))
+    if failed:
+        raise UsageError(f"{len(failed)} of {len(extra) + 1} recipes have problems: "
+                         + ", ".join(failed))
 
-    @app.command()
-    def run(recipe: Annotated[Path | None, typer.Argument(
-                help="Recipe YAML file.", show_default=False)] = None,
-            overrides: OverridesArg = None,
-            runner: Annotated[Path | None, typer.Option(
-                "--runner",
-                help="Runner profile (default: runners/local.yaml if present, else local).")]
-            = None,
-            store: StoreOpt = None,
-            dry_run: Annotated[bool, typer.Option(
-                "--dry-run", help="Print cells and task graph, then exit.")] = False,
-            as_json: Annotated[bool, typer.Option(
-                "--json", help="With --dry-run: print one JSON object instead: name, cells "
-                "(each with cell and its coordinates: target_demos, sim_demos, alpha, "
-                "alpha_label, strategy, seed, axes, …), tasks (counts by kind) and forecast "
-                "(as cost --json prints it).")] = False,
-            resume: Annotated[str | None, typer.Option(
-                "--resume", help="Resume a recorded sweep by name (no recipe needed).")] = None,
-            tracker: Annotated[list[str] | None, typer.Option(
-                "--tracker", help="Experiment tracker the trainings also log to: tensorboard, "
-                "mlflow or wandb (repeat it, or a,b; 'none' for none). Default: "
-                "$COTRAINCTL_TRACKERS, else the runner profile's trackers. Files go to each "
-                "training's work folder; task ids do not change. See docs/tracking.md.",
-                show_default=False)] = None,
-            ) -> None:
-        """Plan a recipe, record it in the store, run its tasks; resume-safe.
 
-        Running the same recipe again skips finished tasks and continues interrupted ones from
-        their checkpoints. Exit codes: 0 all succeeded, 1 a task failed, 2 bad input (nothing
-        is written), 4 the store stayed locked or its disk full (work stopped; run again to
-        resume), 130 interrupted (Ctrl-C).
+def run(recipe: Annotated[Path | None, typer.Argument(
+            help="Recipe YAML file.", show_default=False)] = None,
+        overrides: OverridesArg = None,
+        runner: Annotated[Path | None, typer.Option(
+            "--runner",
+            help="Runner profile (default: runners/local.yaml if present, else local).")]
+        = None,
+        store: StoreOpt = None,
+        dry_run: Annotated[bool, typer.Option(
+            "--dry-run", help="Print cells and task graph, then exit.")] = False,
+        as_json: Annotated[bool, typer.Option(
+            "--json", help="With --dry-run: print one JSON object instead: name, cells "
+            "(each with cell and its coordinates: target_demos, sim_demos, alpha, "
+            "alpha_label, strategy, seed, axes, …), tasks (counts by kind) and forecast "
+            "(as cost --json prints it).")] = False,
+        resume: Annotated[str | None, typer.Option(
+            "--resume", help="Resume a recorded sweep by name (no recipe needed).")] = None,
+        tracker: Annotated[list[str] | None, typer.Option(
+            "--tracker", help="Experiment tracker the trainings also log to: tensorboard, "
+            "mlflow or wandb (repeat it, or a,b; 'none' for none). Default: "
+            "$COTRAINCTL_TRACKERS, else the runner profile's trackers. Files go to each "
+            "training's work folder; task ids do not change. See docs/tracking.md.",
+            show_default=False)] = None,
+        ) -> None:
+    """Plan a recipe, record it in the store, run its tasks; resume-safe.
 
-        Experiment trackers (--tracker tensorboard, mlflow, wandb) are checked first: an
-        unknown name or a tracker whose package is not installed is exit code 2 before
-        anything runs.
-        """
-        from cotrainctl.api import run_sweep, run_trackers
-        from cotrainctl.cli.execution import execute_plan
-        from cotrainctl.recipe.loader import load_recipe_text
-        from cotrainctl.store.db import Store
+    Running the same recipe again skips finished tasks and continues interrupted ones from
+    their checkpoints. Exit codes: 0 all succeeded, 1 a task failed, 2 bad input (nothing
+    is written), 4 the store stayed locked or its disk full (work stopped; run again to
+    resume), 130 interrupted (Ctrl-C).
 
-        if (recipe is None) == (resume is None):
-            raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
-        if as_json and not dry_run:
-            raise UsageError("<command line>: --json goes with --dry-run")
-        if tracker:
-            run_trackers(tracker)  # refused before the store is read
-        source: Path | LoadedRecipe
-        settings = list(overrides or [])
-        if recipe is not None:
-            source = recipe
-        else:
-            from cotrainctl.store.queries import find_sweep
+    Experiment trackers (--tracker tensorboard, mlflow, wandb) are checked first: an
+    unknown name or a tracker whose package is not installed is exit code 2 before
+    anything runs.
+    """
+    from cotrainctl.api import run_sweep, run_trackers
+    from cotrainctl.cli.execution import execute_plan
+    from cotrainctl.recipe.loader import load_recipe_text
+    from cotrainctl.store.db import Store
 
-            db = Store.open(store, create=False)
-            with db.session(readonly=True) as session:
-                sweep = find_sweep(session, str(resume))
-                text, recipe_path, saved = sweep.recipe_text, sweep.recipe_path, sweep.overrides
-            # the recorded text again, with the recorded overrides and then the new ones
-            source = load_recipe_text(text, recipe_path or str(resume))
-            settings = [*saved, *settings]
-        if dry_run:
-            from cotrainctl.cli.cost import plan_forecast, print_forecast
+    if (recipe is None) == (resume is None):
+        raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
+    if as_json and not dry_run:
+        raise UsageError("<command line>: --json goes with --dry-run")
+    if tracker:
+        run_trackers(tracker)  # refused before the store is read
+    source: Path | LoadedRecipe
+    settings = list(overrides or [])
+    if recipe is not None:
+        source = recipe
+    else:
+        from cotrainctl.store.queries import find_sweep
 
-            outcome = run_sweep(source, overrides=settings, dry_run=True, trackers=tracker)
-            print_warnings(outcome.warnings)
-            if as_json:
-                from cotrainctl.cli.common import print_json
-                from cotrainctl.cli.cost import check_gpu_slots, forecast_json
+        db = Store.open(store, create=False)
+        with db.session(readonly=True) as session:
+            sweep = find_sweep(session, str(resume))
+            text, recipe_path, saved = sweep.recipe_text, sweep.recipe_path, sweep.overrides
+        # the recorded text again, with the recorded overrides and then the new ones
+        source = load_recipe_text(text, recipe_path or str(resume))
+        settings = [*saved, *settings]
+    if dry_run:
+        from cotrainctl.cli.cost import plan_forecast, print_forecast
 
-                forecast = plan_forecast(outcome.plan, store, runner)
-                print_json(plan_json(outcome.plan, forecast_json(*forecast)))
-                check_gpu_slots(forecast[0])
-                raise typer.Exit(0)
-            print_plan(outcome.plan)
-            print_forecast(*plan_forecast(outcome.plan, store, runner))
+        outcome = run_sweep(source, overrides=settings, dry_run=True, trackers=tracker)
+        print_warnings(outcome.warnings)
+        if as_json:
+            from cotrainctl.cli.common import print_json
+            from cotrainctl.cli.cost import check_gpu_slots, forecast_json
+
+            forecast = plan_forecast(outcome.plan, store, runner)
+            print_json(plan_json(outcome.plan, forecast_json(*forecast)))
+            check_gpu_slots(forecast[0])
             raise typer.Exit(0)
-        code = execute_plan(source, overrides=settings, runner_path=runner,
-                            store_location=store, trackers=tracker)
-        raise typer.Exit(code)
+        print_plan(outcome.plan)
+        print_forecast(*plan_forecast(outcome.plan, store, runner))
+        raise typer.Exit(0)
+    code = execute_plan(source, overrides=settings, runner_path=runner,
+                        store_location=store, trackers=tracker)
+    raise typer.Exit(code)
 
-    @app.command()
-    def schema(output: Annotated[Path | None, typer.Option(
-                   "-o", "--output", help="Write the JSON Schema here (default: stdout).")] = None,
-               docs: Annotated[Path | None, typer.Option(
-                   "--docs", help="Also write the Markdown recipe reference here.")] = None,
-               ) -> None:
-        """Write the recipe JSON Schema (for editor autocompletion) and the recipe reference."""
-        from cotrainctl.recipe.schema import recipe_json_schema, recipe_reference_markdown
 
-        text = json.dumps(recipe_json_schema(), indent=2) + "\n"
-        if output is None:
-            typer.echo(text, nl=False)
-        else:
-            output.write_text(text)
-            err.print(f"wrote {output}")
-        if docs is not None:
-            docs.write_text(recipe_reference_markdown())
-            err.print(f"wrote {docs}")
+def schema(output: Annotated[Path | None, typer.Option(
+               "-o", "--output", help="Write the JSON Schema here (default: stdout).")] = None,
+           docs: Annotated[Path | None, typer.Option(
+               "--docs", help="Also write the Markdown recipe reference here.")] = None,
+           ) -> None:
+    """Write the recipe JSON Schema (for editor autocompletion) and the recipe reference."""
+    from cotrainctl.recipe.schema import recipe_json_schema, recipe_reference_markdown
+
+    text = json.dumps(recipe_json_schema(), indent=2) + "\n"
+    if output is None:
+        typer.echo(text, nl=False)
+    else:
+        output.write_text(text)
+        err.print(f"wrote {output}")
+    if docs is not None:
+        docs.write_text(recipe_reference_markdown())
+        err.print(f"wrote {docs}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(validate)
+    app.command()(run)
+    app.command()(schema)
 
 
 __all__ = ["register", "plan_recipe", "print_plan", "plan_json", "EXIT_USAGE"]
