@@ -42,11 +42,37 @@ def _version(module: str) -> str | None:
         return None
 
 
+#: the instruction sets that decide which CPU kernels torch and oneDNN run
+ISA_FLAGS = ("avx2", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile", "amx_bf16")
+
+
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU as ``/proc/cpuinfo`` names it: model name, family/model/stepping and the
+    instruction sets of :data:`ISA_FLAGS` it has (``cpuinfo``: that file's text; read when
+    None). A virtual machine often names only the vendor ("AMD EPYC"): the family and the
+    flags still tell two CPUs apart. ``unknown CPU`` where the file is absent."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return platform.processor() or platform.machine() or "unknown CPU"
+    fields: dict[str, str] = {}
+    for line in cpuinfo.split("\n\n", 1)[0].splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or "unknown CPU"
+    ident = "/".join(fields[k] for k in ("cpu family", "model", "stepping") if k in fields)
+    flags = set(fields.get("flags", "").split())
+    have = [flag for flag in ISA_FLAGS if flag in flags]
+    return (f"{name}" + (f" (family/model/stepping {ident})" if ident else "")
+            + (f", {' '.join(have)}" if have else ""))
+
+
 def machine() -> dict[str, Any]:
     """The machine a figure was measured on: cores, load average, versions, torch threads."""
     info: dict[str, Any] = {
         "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "host_cpu": platform.processor() or platform.machine(),
+        "host_cpu": cpu_model(),
         "cores": os.cpu_count(),
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "python": platform.python_version(),
@@ -59,6 +85,7 @@ def machine() -> dict[str, Any]:
         import torch
 
         info["torch_threads"] = torch.get_num_threads()
+        info["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
         info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     return info
 
@@ -75,12 +102,14 @@ def machine_line(info: dict[str, Any] | None = None) -> str:
     load = "/".join(f"{x:.2f}" for x in info["load_average"])
     code = info.get("code") or "commit not recorded (measured before 2026-12-24)"
     parts = [info["date"], f"code {code}" if info.get("code") else code,
-             f"{info['cores']} cores", f"load {load} (1/5/15 min)", f"python {info['python']}"]
+             f"CPU {info.get('host_cpu') or 'unknown'}", f"{info['cores']} cores", f"load {load} (1/5/15 min)", f"python {info['python']}"]
     for key in ("torch", "drake"):
         if info.get(key):
             parts.append(f"{key} {info[key]}")
     if "torch_threads" in info:
         parts.append(f"{info['torch_threads']} torch threads")
+    if info.get("torch_cpu_capability"):
+        parts.append(f"torch kernels {info['torch_cpu_capability']}")
     if info.get("cuda"):
         parts.append(str(info["cuda"]))
     return ", ".join(parts)
