@@ -25,7 +25,6 @@ Usage: python bench/bench_policy_profile.py [--rounds 5] [--steps 20] [--trials 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
 import sys
 import tempfile
@@ -108,7 +107,7 @@ def training_rows(trainer: Any, rounds: int, steps: int) -> tuple[list[Row], dic
             replica.step(plain)
 
     def bf16() -> None:
-        trainer.config = dataclasses.replace(fp32_config, bf16=True)
+        trainer.config = fp32_config.replace(bf16=True)
         try:
             ours()
         finally:

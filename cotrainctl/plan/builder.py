@@ -66,13 +66,10 @@ PLANNER_SECONDS_PER_DEMO = 2.39
 #: lowers it. Checked as the graph grows, so planning stops (bounded memory) as soon as a plan
 #: passes it; the cells are capped before expansion (:data:`cotrainctl.recipe.grid.MAX_CELLS`)
 MAX_TASKS = 1_000_000
-#: the finetune params named only when not their default: every training setting but those
-#: the first plans named (steps, lr, batch size, checkpoints, seed, device), and the parent's
-#: preset and observations
-FINETUNE_NAMED_WHEN_SET = (
-    *(name for name in TrainSettings.model_fields
-      if name not in ("steps", "lr", "batch_size", "checkpoints", "seed", "device")),
-    "preset", "observations")
+#: the training settings a finetune takes from its recipe's ``train``: its batch size, seed and
+#: device, and every knob added since the first plans (named only when set); the optimisation
+#: itself (weight decay, warm-up) and bf16/compile keep the finetune's own defaults
+FINETUNE_FROM_TRAIN = ("batch_size", "seed", "device", *TrainSettings.named_when_set)
 MAX_TASKS_ENV = "COTRAINCTL_MAX_TASKS"
 
 
@@ -457,17 +454,16 @@ class PlanBuilder:
                 # the paper finetunes from the checkpoint the evaluation chose
                 **({"selection": roles["eval"]} if "eval" in roles else {}),
             }
-            # the training's settings, with the finetune's steps, lr and checkpoints; those
-            # a finetune did not always name are named when not their default
             ft_params = kind_params("finetune", {
-                **cell.train.planned(),
+                **{name: getattr(cell.train, name) for name in FINETUNE_FROM_TRAIN},
                 "steps": finetune.steps,
                 "lr": cell.train.lr * finetune.lr_scale,
                 "checkpoints": finetune.checkpoints,
                 # the parent's model (its resources); named when not the default paper/pixels
                 "preset": cell.policy.preset,
                 "observations": cell.policy.observations,
-            }, when_set=FINETUNE_NAMED_WHEN_SET, what=f"cell {cell.index}: finetune")
+            }, when_set=("preset", "observations", *TrainSettings.named_when_set),
+                what=f"cell {cell.index}: finetune")
             roles["finetune"] = self._add(
                 "finetune", ft_params, ft_inputs, f"finetune ({variant}) {train_label}"
             )

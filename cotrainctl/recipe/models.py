@@ -16,6 +16,7 @@ from cotrainctl.policy.config import STRATEGIES, check_alpha
 from cotrainctl.settings.common import (
     MAX_CHECKPOINTS,
     MAX_DEMOS,
+    MAX_LR,
     MAX_SECONDS,
     MAX_SEED,
     MAX_STEPS,
@@ -29,13 +30,17 @@ from cotrainctl.settings.common import (
 from cotrainctl.settings.data import DataSettings
 from cotrainctl.settings.evaluation import EvalSettings
 from cotrainctl.settings.policy import PolicySettings
+from cotrainctl.settings.sweep import (
+    MAX_SEARCH_TRIALS,
+    PromotionSettings,
+    SearchSettings,
+    StoppingSettings,
+)
 from cotrainctl.settings.train import TrainSettings
 
-MAX_SEARCH_TRIALS = 1_000  # α search trials (each one trains a policy)
 MAX_LR_SCALE = 10.0
 MAX_KNN_K = 10_000
 MAX_KNN_TAU = 1e6
-MAX_FACTOR = 1000.0  # the adaptive eta and margin
 MAX_RETRIES = 100
 #: a sweep name names folders of the store: ``reports/<name>`` and, for a comparison,
 #: ``reports/<a>-vs-<b>`` (2 × 100 + 4 characters, below the 255 a file name may have)
@@ -164,18 +169,14 @@ class ReportSection(Strict):
                               "the paper fits them (the intervals then resample policies).")
 
 
-class AlphaSearch(Strict):
+class AlphaSearch(SearchSettings):
     """``sweep: {alpha: {search: optuna, trials: 6}}``: search α per cell instead of a grid."""
 
     search: Literal["optuna"]
-    trials: int = Field(gt=0, le=MAX_SEARCH_TRIALS,
-                        description="Policies trained per cell by the search (beside "
-                                    "the α = 0 and α = 1 baselines it reuses).")
     parallel: int = Field(1, gt=0, le=MAX_SEARCH_TRIALS,
                           description="Trials asked per batch, trained and evaluated "
                                       "as parallel tasks; the search runs "
                                       "ceil(trials / parallel) batches.")
-    seed: int = Field(0, ge=0, le=MAX_SEED, description="Seed of the TPE sampler.")
 
     def batches(self) -> list[tuple[int, int]]:
         """(first slot, size) of each batch."""
@@ -191,34 +192,13 @@ class AlphaCondition(Strict):
     when: dict[str, list[Any]]
 
 
-class AdaptiveStop(Strict):
+class AdaptiveStop(StoppingSettings):
     """``sweep.adaptive.stop``: evaluate in rounds and stop the α that cannot be a cell's best."""
 
-    rule: Literal["bayesian", "sequential"] = Field(
-        "bayesian",
-        description="bayesian: stop an α whose P(p_α > p_best) falls below `threshold`; "
-                    "sequential: an anytime-valid test of the best against each other α, "
-                    "stopping an α once its comparison is decided against it or cannot be "
-                    "decided by the cap, with family-wise error `error` per cell "
-                    "(docs/adaptive.md).")
-    threshold: float = Field(
-        0.02, gt=0, lt=0.5, allow_inf_nan=False,
-        description="rule bayesian: an α whose posterior probability of beating the cell's "
-                    "best, P(p_α > p_best), falls below this after a round runs no more "
-                    "trials; a cell whose best is alone is decided.")
-    error: float = Field(
-        0.05, gt=0, lt=0.5, allow_inf_nan=False,
-        description="rule sequential: the probability, per cell, that any comparison of the "
-                    "truly best α with another goes wrong (the worse declared better, or "
-                    "either at equal rates).")
     rounds: list[Trials] = Field(
         default_factory=lambda: [25, 25, 50],
         description="Trials per round, scaled to eval.trials (the cap), as eval.rounds are. "
                     "Default [25, 25, 50]; for rule sequential eight equal rounds.")
-    best_to_cap: bool = Field(
-        True, description="A decided cell's best α runs on to the cap (its rate keeps the "
-                          "full grid's precision for plateau verdicts); false stops it too.")
-
     @model_validator(mode="after")
     def _rule_fields(self) -> AdaptiveStop:
         unused = {"bayesian": "error", "sequential": "threshold"}[self.rule]
@@ -234,7 +214,7 @@ class AdaptiveStop(Strict):
         return list(self.rounds)
 
 
-class AdaptiveSection(Strict):
+class AdaptiveSection(PromotionSettings):
     """``sweep.adaptive``: successive halving over α per family and Bayesian or sequential
     stopping per cell (docs/adaptive.md)."""
 
@@ -242,18 +222,6 @@ class AdaptiveSection(Strict):
         min_length=1,
         description="Where training is judged: fractions of train.steps (< 1) or step counts "
                     "(whole numbers >= 1), increasing; the last rung is train.steps itself.")
-    keep: Literal["eta", "can_be_best"] = Field(
-        "eta", description="eta: keep the best 1/eta of the α at each rung; can_be_best: keep "
-                           "every α within `margin` standard errors of the best signal.")
-    eta: float = Field(1.5, gt=1, le=MAX_FACTOR, allow_inf_nan=False,
-                       description="Reduction factor of the eta rule: the best "
-                                   "⌈n/eta⌉ of the ranked α go on.")
-    margin: float = Field(2.0, gt=0, le=MAX_FACTOR, allow_inf_nan=False,
-                          description="Standard errors of the can_be_best rule.")
-    signal: Literal["action_mse", "test_loss"] = Field(
-        "action_mse", description="Rank signal (lower is better) on the cell's test windows "
-                                  "(action_mse in m², test_loss on the normalizer every α of "
-                                  "the cell shares); α = 0 and 1 are always kept.")
     stop: AdaptiveStop | None = Field(
         default_factory=AdaptiveStop, description="Stopping of evaluations per cell (Bayesian or "
                                                   "sequential); null evaluates every α with "
@@ -428,6 +396,14 @@ class Recipe(Strict):
                                  "name with 'as'")
             known.add(task.role)
         return tasks
+
+    @model_validator(mode="after")
+    def _finetune_lr(self) -> Recipe:
+        if self.finetune is not None and self.train.lr * self.finetune.lr_scale > MAX_LR:
+            raise ValueError(f"finetune.lr_scale: the finetuning lr, train.lr × lr_scale = "
+                             f"{self.train.lr:g} × {self.finetune.lr_scale:g}, must be <= "
+                             f"{MAX_LR:g}, as every lr")
+        return self
 
     @model_validator(mode="after")
     def _adaptive_needs(self) -> Recipe:

@@ -44,6 +44,16 @@ class Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def require_given(model: BaseModel, names: tuple[str, ...], what: str) -> None:
+    """ValueError naming the fields of ``names`` that ``model`` was not given: a carrier of a
+    concern whose maker must state them (a task's params, the trainer's config) even though
+    the recipe's section has defaults for them."""
+    missing = [name for name in names if name not in model.model_fields_set]
+    if missing:
+        raise ValueError(f"{what} needs {', '.join(missing)}: give them (the planner always "
+                         f"does)")
+
+
 def choices(registry: Registry[Any] | str, extra: dict[str, Any] | None = None) -> Any:
     """``json_schema_extra`` listing a registry's names as the field's ``enum`` (``registry``
     may be a ``"module:attribute"`` path to a registry or to a function returning the names,

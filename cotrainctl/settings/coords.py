@@ -73,8 +73,3 @@ class CellCoords:
     def alpha_text(self) -> str:
         """The α as reports write it: ``natural`` or the number (``0.5``)."""
         return self.alpha_label or f"{self.alpha:g}"
-
-    @property
-    def is_target_only(self) -> bool:
-        """Trained on target data alone (α = 1 or no sim data)."""
-        return self.alpha >= 1.0 or not self.sim_demos

@@ -440,9 +440,7 @@ def combined_state(states: list[str]) -> str:
 
 
 def _alpha_text(coords: CellCoords | None) -> str:
-    if coords is None:
-        return "-"
-    return coords.alpha_label if coords.alpha_label is not None else f"{coords.alpha:.3g}"
+    return "-" if coords is None else coords.alpha_text
 
 
 def row_label(coords: CellCoords | None) -> str:
@@ -604,7 +602,7 @@ def overlay_curves(session: Session, grid: Grid, tiles: list[Tile], metric: str
         counts = {}
     curves = []
     for tile in tiles:
-        label = policy_label(grid.cells.get(tile.cell, {}), tile.role)
+        label = policy_label(grid.cells.get(tile.cell), tile.role)
         own = series.get(tile.policy_id or "", {})
         if metric != "success":
             curves.append(OverlayCurve(tile, label, list(own.get(metric, []))))

@@ -208,11 +208,10 @@ def load_sweep_results(session: Session, name: str, *,
                             note=sweep.note or "")
     unfinished: Counter[str] = Counter()
     for cell_id, cell in cells.items():
-        if not cell.coords:
-            continue  # a cell of tasks that train and evaluate no policy: nothing to read
         cell_roles = roles[cell_id]
-        coords = CellCoords.from_json(cell.coords)
-        for policy_role, eval_role in pairs.get(cell_id, []):
+        # a cell without coordinates trains and evaluates no policy
+        coords = CellCoords.from_json(cell.coords) if cell.coords else None
+        for policy_role, eval_role in pairs.get(cell_id, []) if coords is not None else []:
             finetune = coords.finetune_variant if policy_role == FINETUNE_ROLE else None
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
@@ -240,7 +239,9 @@ def load_sweep_results(session: Session, name: str, *,
                 policy.train_params = train_params
                 results.policies.append(policy)
         _analysis_results(results, cell_roles, tasks)
-        _alpha_search_result(results, coords, tasks.get(cell_roles.get("alpha_search", "")))
+        if coords is not None:
+            _alpha_search_result(results, coords,
+                                 tasks.get(cell_roles.get("alpha_search", "")))
     results.compute = task_compute(session, sweep.id)
     if unfinished:
         results.missing.append("evaluations not finished: " + ", ".join(

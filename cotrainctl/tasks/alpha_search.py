@@ -54,6 +54,7 @@ from pydantic import Field
 
 from cotrainctl.errors import TaskError
 from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.settings.sweep import SearchSettings
 from cotrainctl.store.studies import (
     STORE_URL_ENV,
     display_url,
@@ -91,18 +92,12 @@ STUDY_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
 
 # -- params ---------------------------------------------------------------------------------------
-class SearchParams(TaskParams):
-    """What both kinds share.
-
-    Attributes:
-        study: the Optuna study's name (one per searched cell; the planner derives it).
-        seed: seed of the TPE sampler (re-seeded per slot, :func:`trial_seed`).
-        trials: α values the whole search proposes (beside the two baselines).
-    """
+class SearchParams(TaskParams, SearchSettings):
+    """What both kinds share: the search's trials and sampler seed (re-seeded per slot,
+    :func:`trial_seed`), and ``study``, the Optuna study's name (one per searched cell; the
+    planner derives it)."""
 
     study: str = Field(pattern=STUDY_PATTERN, max_length=200)
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    trials: int = Field(ge=1, le=1_000)
 
 
 class AskParams(SearchParams):

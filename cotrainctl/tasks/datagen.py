@@ -28,6 +28,7 @@ from pydantic import Field, model_validator
 
 from cotrainctl.errors import TaskError
 from cotrainctl.fsutil import atomic_write_json
+from cotrainctl.settings.common import require_given
 from cotrainctl.settings.data import GeneratorSettings
 from cotrainctl.tasks.base import (
     DATASET,
@@ -55,10 +56,11 @@ class GeneratorParams(TaskParams, GeneratorSettings):
 
     @model_validator(mode="after")
     def _resolved(self) -> GeneratorParams:
-        missing = [name for name in ("expert", "image_size") if getattr(self, name) is None]
-        if missing:
-            raise ValueError(f"a generator shard needs {' and '.join(missing)} (the planner "
-                             "resolves them from the recipe)")
+        # the planner resolves the expert and the image size and states the rest
+        require_given(self, ("env", "expert", "seed", "shard_size", "image_size"),
+                      "a generator shard")
+        if self.expert is None or self.image_size is None:
+            raise ValueError("a generator shard needs an expert and an image size, not null")
         return self
 
 

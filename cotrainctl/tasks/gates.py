@@ -28,11 +28,12 @@ import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import Field, model_validator
 
 from cotrainctl.errors import TaskError
+from cotrainctl.settings.sweep import PromotionSettings, StoppingSettings
 from cotrainctl.tasks.base import (
     Resources,
     TaskContext,
@@ -53,18 +54,14 @@ TRIAL_LOG = "trials.jsonl"
 
 
 # -- the gates ---------------------------------------------------------------------------
-class SelectParams(TaskParams):
-    """One rung's promotion rule (``sweep.adaptive``)."""
+class SelectParams(TaskParams, PromotionSettings):
+    """One rung's promotion rule (``sweep.adaptive``), after ``at_step`` steps."""
 
     rung: int = Field(ge=0, le=1_000_000)
     at_step: int = Field(gt=0, le=10_000_000)
-    signal: Literal["action_mse", "test_loss"] = "action_mse"
-    keep: Literal["eta", "can_be_best"] = "eta"
-    eta: float = Field(2.0, gt=1, le=1000.0, allow_inf_nan=False)
-    margin: float = Field(2.0, gt=0, le=1000.0, allow_inf_nan=False)
 
 
-class StopParams(TaskParams):
+class StopParams(TaskParams, StoppingSettings):
     """One evaluation round's stopping rule: ``bayesian`` (``threshold``) or ``sequential``
     (``error``, with ``cap``, the evaluation's trials)."""
 
@@ -72,11 +69,7 @@ class StopParams(TaskParams):
     after_trials: int = Field(gt=0, le=1_000_000)
     #: the α of inputs ``a0``, ``a1``, … in order
     alphas: list[Annotated[float, Field(ge=0.0, le=1.0)]] = Field(min_length=1)
-    rule: Literal["bayesian", "sequential"] = "bayesian"
-    threshold: float = Field(0.02, gt=0, lt=0.5, allow_inf_nan=False)
-    error: float = Field(0.05, gt=0, lt=0.5, allow_inf_nan=False)
     cap: int | None = Field(None, gt=0, le=1_000_000)
-    best_to_cap: bool = True
 
     @model_validator(mode="after")
     def _cap(self) -> StopParams:

@@ -33,6 +33,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from cotrainctl.errors import TaskError
 from cotrainctl.policy.config import check_alpha
+from cotrainctl.settings.common import require_given
 from cotrainctl.settings.policy import PolicySettings, PolicyShape
 from cotrainctl.settings.train import TrainSettings
 from cotrainctl.tasks.base import (
@@ -79,6 +80,10 @@ class FieldBounds(TaskParams):
         return self
 
 
+#: what a train or finetune task's maker must state (the recipe's defaults are not theirs)
+GIVEN = ("steps", "batch_size", "lr")
+
+
 class TrainParams(TaskParams, TrainSettings, PolicySettings):
     """Params of one cotraining run (one cell of a sweep, one seed): the training and policy
     settings (:mod:`cotrainctl.settings`), the mixing ratio, the strategy's weights as the
@@ -109,6 +114,11 @@ class TrainParams(TaskParams, TrainSettings, PolicySettings):
         return value if value is None else check_alpha(value)
 
     @model_validator(mode="after")
+    def _given(self) -> TrainParams:
+        require_given(self, GIVEN, "a train task")
+        return self
+
+    @model_validator(mode="after")
     def _one_alpha(self) -> TrainParams:
         if (self.alpha is None) == (self.alpha_from is None):
             raise ValueError("give alpha (a number in [0, 1]) or alpha_from ('ask:<slot>'), "
@@ -121,6 +131,11 @@ class FinetuneParams(TaskParams, TrainSettings, PolicyShape):
     """Params of finetuning a trained policy on the target data: the training settings (its lr
     is the recipe's lr × the finetune's ``lr_scale``) and the parent policy's shape (what the
     finetune asks of a runner)."""
+
+    @model_validator(mode="after")
+    def _given(self) -> FinetuneParams:
+        require_given(self, GIVEN, "a finetune task")
+        return self
 
 
 def step_seconds(preset: str, device: str, batch_size: int, observations: str = "pixels"

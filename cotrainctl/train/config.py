@@ -7,7 +7,7 @@ from typing import Any
 from pydantic import Field, model_validator
 
 from cotrainctl.domains import check_alpha
-from cotrainctl.settings.common import Device
+from cotrainctl.settings.common import Device, require_given
 from cotrainctl.settings.train import TrainSettings
 
 __all__ = ["Device", "TrainerConfig"]
@@ -43,6 +43,7 @@ class TrainerConfig(TrainSettings):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainerConfig:
+        require_given(self, ("steps", "batch_size", "lr"), "a trainer config")
         if self.checkpoints > self.steps:
             raise ValueError(f"train.checkpoints ({self.checkpoints}) must be <= train.steps "
                              f"({self.steps})")
@@ -52,10 +53,15 @@ class TrainerConfig(TrainSettings):
         return self
 
     @classmethod
-    def of(cls, settings: TrainSettings, **trainer: Any) -> TrainerConfig:
+    def of(cls, settings: TrainSettings, **values: Any) -> TrainerConfig:
         """The config of a training with ``settings`` (a task's params, or any model that is
-        :class:`TrainSettings`) and the trainer's own values ``trainer`` (``alpha``, …)."""
-        return cls(**settings.planned(), **trainer)
+        :class:`TrainSettings`) and ``values``: the trainer's own (``alpha``, …) or settings
+        that replace those of ``settings``."""
+        return cls(**{**settings.planned(), **values})
+
+    def replace(self, **changes: Any) -> TrainerConfig:
+        """This config with ``changes``, validated as a new one (``model_copy`` is not)."""
+        return type(self).model_validate({**self.model_dump(), **changes})
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")

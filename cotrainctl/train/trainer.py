@@ -178,7 +178,8 @@ class Trainer:
                  on_progress: ProgressCallback | None = None,
                  on_metric: MetricCallback | None = None, init_from: Path | None = None,
                  tracker: Tracker | None = None, normalizer: Normalizer | None = None) -> None:
-        self.config = config
+        # validated again: a config changed with ``model_copy`` was not
+        self.config = TrainerConfig.model_validate(config.model_dump())
         self.data = data
         self.root = Path(workdir) / "checkpoints"
         self.data_ids = dict(data_ids or {})

@@ -135,7 +135,9 @@ def test_a_registered_expert_is_accepted_by_recipes_and_datagen(registered) -> N
     from cotrainctl.experts.planner import PlannerExpert
 
     assert isinstance(new_expert("planner_twin"), PlannerExpert)
-    with pytest.raises(ValueError, match="unknown expert 'nobody'; known: operator, planner"):
+    # the same message as a recipe's: both validate through GeneratorSettings
+    with pytest.raises(ValueError, match=r"must be one of 'operator', 'planner', 'planner_twin', "
+                                         r"'teleop' \(registered expert names\), got 'nobody'"):
         get_kind("datagen").Params.model_validate(
             {"env": "sim", "expert": "nobody", "seed": 0, "shard": 0, "shard_size": 1})
 

@@ -15,10 +15,19 @@ import pytest
 from pydantic import BaseModel
 
 import cotrainctl
+from cotrainctl.errors import RecipeError
 from cotrainctl.plan.builder import build_plan
 from cotrainctl.recipe.grid import expand
 from cotrainctl.recipe.loader import load_recipe
-from cotrainctl.recipe.models import DatasetSpec, EvalSection, PolicySection, TrainSection
+from cotrainctl.recipe.models import (
+    AdaptiveSection,
+    AdaptiveStop,
+    AlphaSearch,
+    DatasetSpec,
+    EvalSection,
+    PolicySection,
+    TrainSection,
+)
 from cotrainctl.settings import (
     CellCoords,
     DataSettings,
@@ -28,8 +37,11 @@ from cotrainctl.settings import (
     PolicyShape,
     TrainSettings,
 )
+from cotrainctl.settings.sweep import PromotionSettings, SearchSettings, StoppingSettings
+from cotrainctl.tasks.alpha_search import SearchParams
 from cotrainctl.tasks.datagen import DatagenParams, GeneratorParams
 from cotrainctl.tasks.eval import EvalParams
+from cotrainctl.tasks.gates import SelectParams, StopParams
 from cotrainctl.tasks.render import RenderParams
 from cotrainctl.tasks.train import FinetuneParams, TrainParams
 from cotrainctl.train.config import TrainerConfig
@@ -41,6 +53,42 @@ CONSUMERS: dict[type[BaseModel], tuple[type[BaseModel], ...]] = {
     PolicyShape: (PolicySettings, FinetuneParams),
     EvalSettings: (EvalParams,),
     GeneratorSettings: (DataSettings, GeneratorParams, DatagenParams, RenderParams),
+    PromotionSettings: (AdaptiveSection, SelectParams),
+    StoppingSettings: (AdaptiveStop, StopParams),
+    SearchSettings: (AlphaSearch, SearchParams),
+}
+#: field names that several models declare, each meaning something else in each (why), or,
+#: where it is the same setting, why it is not one model's yet
+SAME_NAME: dict[str, str] = {
+    "alpha": "the recipe's α may be 'natural'; the planner resolves it per cell into the train "
+             "task's number (or an α search slot), which the trainer's config takes",
+    "batch_size": "the training's batch, and the probe and kNN tasks' inference batches",
+    "cfg_weight": "the evaluation's guidance weight, and the one a training's offline metrics "
+                  "sample with (0: unguided; the planner never sets it)",
+    "checkpoints": "checkpoints a training (or a finetune, its own) saves, and which of them an "
+                   "evaluation rolls out ('all' or 'latest')",
+    "demos": "a training dataset's size, and the test set's",
+    "device": "where a training, an evaluation, a probe and a kNN task run",
+    "env": "the environment demonstrations are generated in, and the one policies are "
+           "evaluated in",
+    "image_size": "the rendered image side, the policy's input side, and the side an "
+                  "evaluation, an import or a kNN rollout resizes to",
+    "inputs": "a recipe's extra task names cell roles; a work item, the input task ids",
+    "kind": "a recipe's extra task, and a work item of the scheduler",
+    "params": "a recipe's extra task's params as written, and a work item's as planned",
+    "path": "an imported training dataset, an imported test set, and the import task's source",
+    "rollouts": "the same setting: the recipe's analysis.rollouts is the kNN task's rollouts; "
+                "the recipe names its k and tau knn_k and knn_tau, so the section cannot be "
+                "the kind's params without renaming one of them (and the kNN task ids)",
+    "rounds": "an evaluation's pruning rounds, and an adaptive sweep's stopping rounds",
+    "seed": "the seed of a generator, an evaluation's initial conditions, a training, a "
+            "test set, an α search's sampler, a probe's split and a kNN task's rollouts",
+    "shifts": "the shifts of generated data, and those of the evaluation",
+    "steps": "a training's steps, and a finetune's own",
+    "time_limit_s": "the same setting: a kNN task rolls out with its cell's evaluation time "
+                    "limit, which the planner copies (the kind predates the settings and "
+                    "keeps its ids)",
+    "trials": "an evaluation's trials, and an α search's (policies trained)",
 }
 PACKAGES = ("settings", "recipe", "tasks", "train", "plan", "evaluate")
 
@@ -77,6 +125,19 @@ def test_no_model_declares_a_field_again_that_a_base_declares() -> None:
     assert clashes == []
 
 
+def test_a_field_name_two_models_declare_is_listed_with_its_reason() -> None:
+    """No setting is declared in two models unless :data:`SAME_NAME` says why: a name in two
+    models means two things there, or is a known, explained leftover."""
+    declared: dict[str, set[str]] = {}
+    for model in _models():
+        for name in _declared(model):
+            declared.setdefault(name, set()).add(model.__qualname__)
+    twice = {name: sorted(models) for name, models in declared.items() if len(models) > 1}
+    assert sorted(set(twice) - set(SAME_NAME)) == [], {n: twice[n] for n in twice
+                                                        if n not in SAME_NAME}
+    assert sorted(set(SAME_NAME) - set(twice)) == []  # the list keeps up with the code
+
+
 @pytest.mark.parametrize("concern", list(CONSUMERS), ids=lambda c: c.__name__)
 def test_every_model_that_carries_a_concern_is_that_concern(concern) -> None:
     """The recipe section, the task params and the trainer's config get a concern's fields by
@@ -85,7 +146,10 @@ def test_every_model_that_carries_a_concern_is_that_concern(concern) -> None:
         assert issubclass(consumer, concern), consumer
         assert not _declared(consumer) & set(concern.model_fields), consumer
         for name, field in concern.model_fields.items():
-            assert consumer.model_fields[name].default == field.default, (consumer, name)
+            theirs = consumer.model_fields[name]
+            assert theirs.get_default(call_default_factory=True) == \
+                field.get_default(call_default_factory=True), (consumer, name)
+            assert theirs.metadata == field.metadata, (consumer, name)
 
 
 def test_the_recipe_sections_are_the_settings() -> None:
@@ -93,6 +157,14 @@ def test_the_recipe_sections_are_the_settings() -> None:
     assert set(TrainSection.model_fields) - set(TrainSettings.model_fields) == \
         {"alpha", "normalizer"}
     assert set(PolicySection.model_fields) - set(PolicySettings.model_fields) == {"loss_weight"}
+
+
+def test_a_finetune_lr_above_the_cap_is_refused_where_the_recipe_sets_it(tmp_path) -> None:
+    path = tmp_path / "ft.yaml"
+    path.write_text(RECIPE % ", lr: 2" + "finetune: {lr_scale: 10, steps: 10}\n")
+    with pytest.raises(RecipeError, match=r"finetune.lr_scale: the finetuning lr, train.lr × "
+                                          r"lr_scale = 2 × 10, must be <= 10"):
+        load_recipe(path)
 
 
 def test_models_that_are_combined_share_no_field() -> None:

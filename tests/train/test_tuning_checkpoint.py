@@ -92,7 +92,7 @@ def test_a_checkpoint_without_the_record_keeps_the_defaults(trained: Trainer) ->
 
 def test_a_resumed_run_keeps_its_kernels_on_both_copies(trained: Trainer, micro_config,  # type: ignore[no-untyped-def]
                                                         train_data, tmp_path: Path) -> None:
-    resumed = Trainer(micro_config(), _config().model_copy(update={"steps": 3}),
+    resumed = Trainer(micro_config(), _config().replace(steps=3),
                       train_data, tmp_path / "run")
     assert resumed.resume()
     assert resumed.tuning == trained.tuning
