@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field, fields
-from typing import TYPE_CHECKING, Any, ClassVar, Literal, Self, get_args
+from typing import Any, ClassVar, Literal, Self, get_args
 
 # domain labels used throughout training and evaluation (defined in cotrainctl.domains)
 from cotrainctl.domains import SIM_DOMAIN, TARGET_DOMAIN, check_alpha  # noqa: F401
@@ -154,12 +154,24 @@ class StrategyConfig:
 
 
 @dataclass(frozen=True)
-class _ChunkPolicyConfig(ABC):
-    """What the policy configs share: the fields of their size, observations and cameras
-    (first in every config, in this order) and the checks below.
+class VisionFields:
+    """The fields every policy config starts with, in this order: its preset, what it observes,
+    and its cameras (image and crop side, which cameras, the ResNet's width)."""
 
-    A subclass declares ``n_obs_steps``, ``horizon``, ``n_action_steps`` and ``strategy`` as
-    fields, and sets the class attributes below.
+    preset: str = "tiny"
+    observations: ObservationMode = "pixels"
+    image_size: int = 48
+    crop_size: int = 42
+    cameras: tuple[str, ...] = CAMERAS
+    resnet_width: int = 16
+
+
+class _ChunkPolicyConfig(ABC):
+    """What the policy configs share (mixed into each frozen dataclass; it adds no fields).
+
+    A subclass is a dataclass over :class:`VisionFields`, declares ``n_obs_steps``,
+    ``horizon``, ``n_action_steps`` and ``strategy`` as fields, and sets the class attributes
+    below.
     """
 
     #: how error messages name the config (``unknown {label} field(s)``)
@@ -172,17 +184,16 @@ class _ChunkPolicyConfig(ABC):
     _min_feature_side: ClassVar[int] = 1
     _small_crop: ClassVar[str] = "policy.crop_size {crop} is too small for a ResNet18"
 
-    preset: str = "tiny"
-    observations: ObservationMode = "pixels"
-    image_size: int = 48
-    crop_size: int = 42
-    cameras: tuple[str, ...] = CAMERAS
-    resnet_width: int = 16
-    if TYPE_CHECKING:  # declared by each subclass, after its own fields
-        n_obs_steps: int
-        horizon: int
-        n_action_steps: int
-        strategy: StrategyConfig
+    preset: str
+    observations: str
+    image_size: int
+    crop_size: int
+    cameras: tuple[str, ...]
+    resnet_width: int
+    n_obs_steps: int
+    horizon: int
+    n_action_steps: int
+    strategy: StrategyConfig
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
@@ -302,7 +313,7 @@ class _ChunkPolicyConfig(ABC):
 
 
 @dataclass(frozen=True)
-class PolicyConfig(_ChunkPolicyConfig):
+class PolicyConfig(_ChunkPolicyConfig, VisionFields):
     """Architecture, horizons and diffusion schedule of one diffusion policy.
 
     Attributes:
@@ -477,7 +488,7 @@ ACT_STRATEGIES: tuple[str, ...] = ("vanilla", "one_hot")
 
 
 @dataclass(frozen=True)
-class ActConfig(_ChunkPolicyConfig):
+class ActConfig(_ChunkPolicyConfig, VisionFields):
     """Architecture and horizons of one ACT policy (action chunking transformer with a CVAE).
 
     ACT (Zhao et al. 2023, as LeRobot implements it) encodes the observation as tokens — one

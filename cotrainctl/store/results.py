@@ -212,6 +212,7 @@ def load_sweep_results(session: Session, name: str, *,
         # a cell without coordinates trains and evaluates no policy
         coords = CellCoords.from_json(cell.coords) if cell.coords else None
         for policy_role, eval_role in pairs.get(cell_id, []) if coords is not None else []:
+            assert coords is not None
             finetune = coords.finetune_variant if policy_role == FINETUNE_ROLE else None
             policy_id, eval_id = cell_roles[policy_role], cell_roles[eval_role]
             eval_task = tasks[eval_id]
