@@ -29,6 +29,9 @@ class TrainSettings(Settings):
     #: fields a task's params name only when they differ from their default: those added after
     #: the first plans were shipped, so that those plans keep their task ids
     named_when_set: ClassVar[tuple[str, ...]] = ("log_every", "grad_clip_norm")
+    #: fields a task's params and the trainer's config must be given: the defaults here are
+    #: the recipe's, not a default of one training
+    given: ClassVar[tuple[str, ...]] = ("steps", "batch_size", "lr")
 
     steps: int = Field(60_000, gt=0, le=MAX_STEPS,
                        description="Optimizer steps (same for every data size).")

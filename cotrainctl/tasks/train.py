@@ -80,10 +80,6 @@ class FieldBounds(TaskParams):
         return self
 
 
-#: what a train or finetune task's maker must state (the recipe's defaults are not theirs)
-GIVEN = ("steps", "batch_size", "lr")
-
-
 class TrainParams(TaskParams, TrainSettings, PolicySettings):
     """Params of one cotraining run (one cell of a sweep, one seed): the training and policy
     settings (:mod:`cotrainctl.settings`), the mixing ratio, the strategy's weights as the
@@ -115,7 +111,7 @@ class TrainParams(TaskParams, TrainSettings, PolicySettings):
 
     @model_validator(mode="after")
     def _given(self) -> TrainParams:
-        require_given(self, GIVEN, "a train task")
+        require_given(self, TrainSettings.given, "a train task")
         return self
 
     @model_validator(mode="after")
@@ -134,7 +130,7 @@ class FinetuneParams(TaskParams, TrainSettings, PolicyShape):
 
     @model_validator(mode="after")
     def _given(self) -> FinetuneParams:
-        require_given(self, GIVEN, "a finetune task")
+        require_given(self, TrainSettings.given, "a finetune task")
         return self
 
 

@@ -43,7 +43,7 @@ class TrainerConfig(TrainSettings):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainerConfig:
-        require_given(self, ("steps", "batch_size", "lr"), "a trainer config")
+        require_given(self, TrainSettings.given, "a trainer config")
         if self.checkpoints > self.steps:
             raise ValueError(f"train.checkpoints ({self.checkpoints}) must be <= train.steps "
                              f"({self.steps})")

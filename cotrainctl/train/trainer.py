@@ -309,12 +309,13 @@ class Trainer:
         loss, denoising, embedding = self._loss_fn(batch, domains)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        norm = None  # the gradients' global norm before any clipping
+        if self.config.grad_clip_norm is not None:
+            norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(),
+                                                  self.config.grad_clip_norm, foreach=True)
         if self.tracker is not None and self.is_log_step(self.step + 1):
             self._step_lr = float(self.optimizer.param_groups[0]["lr"])
-            self._grad_norm = grad_norm(self.policy.parameters())
-        if self.config.grad_clip_norm is not None:
-            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.config.grad_clip_norm,
-                                           foreach=True)
+            self._grad_norm = norm if norm is not None else grad_norm(self.policy.parameters())
         self.optimizer.step()
         self.scheduler.step()
         self.ema.update(self.policy)
