@@ -36,7 +36,7 @@ lint: install
 		cotrainctl/runners/local.py cotrainctl/runners/base.py cotrainctl/tasks/execute.py \
 		cotrainctl/runners/profile.py cotrainctl/runners/process.py cotrainctl/runners/faults.py \
 		cotrainctl/tasks/base.py cotrainctl/tasks/registry.py cotrainctl/roles.py \
-		cotrainctl/settings cotrainctl/train/config.py
+		cotrainctl/settings cotrainctl/train/config.py cotrainctl/train/memory.py
 
 bench: install
 	for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

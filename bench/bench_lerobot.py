@@ -1,7 +1,10 @@
 """Training and inference speed of cotrainctl against LeRobot's own DiffusionPolicy, in one run.
 
-Both run in one process, on the same torch and the same number of threads, alternating A/B
-``--rounds`` times after one warm-up call each:
+Each side runs in its own process, as each project's training runs: cotrainctl's trainer in this
+one (its process keeps the memory a step frees, ``cotrainctl.train.memory``), LeRobot's in a
+child process with the C library's defaults, as ``lerobot-train`` runs. Both use the same torch
+and the same number of threads and take turns, ``--rounds`` times after one warm-up call each;
+only one side computes at a time (the other waits on a pipe):
 
 * training samples/s — LeRobot: its preprocessor (normalization) on one pre-made batch, then
   ``lerobot.scripts.lerobot_train.update_policy`` (forward, backward through an ``Accelerator``
@@ -10,6 +13,13 @@ Both run in one process, on the same torch and the same number of threads, alter
   ``Trainer.optimizer_step`` *including* drawing and cropping its batch from memory (as
   ``bench/bench_train.py`` times it) and, in a second row, the same step on the same pre-made
   batch LeRobot gets (no loading on either side);
+* the same-batch row with each side taking ``--rounds`` consecutive steps at a time (two blocks
+  each) instead of one: each side's steps then follow its own, as in a training that runs
+  alone; on this kind of virtual machine the page faults of a process with the C library's
+  defaults cost more right after another process has computed;
+* the same-batch row once more against a second LeRobot process that keeps its freed memory
+  the way cotrainctl's trainer does (``retain_freed_memory``): how much of the ratio the
+  allocator setting gives and how much the step's own code;
 * DDIM-10 latency of one observation — LeRobot: ``reset`` + preprocessor + ``select_action``
   (which generates a chunk on an empty action queue) + postprocessor, in ``eval`` mode;
   cotrainctl: its EMA policy's ``predict_action`` and a copy tuned for batch 1.
@@ -51,10 +61,15 @@ Usage: python bench/bench_lerobot.py [--configs paper96,paper64] [--rounds 3] [-
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
+import multiprocessing
 import statistics
 import sys
 import tempfile
+import time
+import traceback
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -67,6 +82,9 @@ SKIP_LINE = ("bench_lerobot: skipped, LeRobot's DiffusionPolicy is not importabl
 #: the configurations of bench_train.py whose vision trunk is a standard ResNet18 (width 64)
 CONFIGS = ("paper96", "paper64")
 REFERENCE = "LeRobot 0.4.4 DiffusionPolicy"
+REFERENCE_RETAINED = "LeRobot 0.4.4 DiffusionPolicy, freed memory retained as cotrainctl's"
+#: seconds a LeRobot process may take to build its policy or to answer one call
+REPLY_TIMEOUT_S = 900.0
 
 
 def lerobot_missing() -> str | None:
@@ -199,8 +217,110 @@ class LeRobotRun:
         return self.postprocessor(action)
 
 
+class RemoteLeRobot:
+    """A :class:`LeRobotRun` in a process of its own (``spawn``), called over a pipe.
+
+    ``retain`` makes that process keep its freed memory as cotrainctl's trainer does; without
+    it the process has the C library's allocator defaults, as ``lerobot-train`` has.
+    """
+
+    def __init__(self, pc: Any, raw: dict[str, Any], *, threads: int, retain: bool) -> None:
+        context = multiprocessing.get_context("spawn")
+        self.conn, child = context.Pipe()
+        arrays = {key: value.numpy() for key, value in raw.items()}
+        self.process = context.Process(target=_lerobot_process,
+                                       args=(child, pc, arrays, threads, retain), daemon=True)
+        self.process.start()
+        child.close()
+        self.last_loss = float("nan")
+        try:
+            self.params, self.allocator = self._reply()
+        except BaseException:
+            self.close()
+            raise
+
+    def _reply(self) -> Any:
+        if not self.conn.poll(REPLY_TIMEOUT_S):
+            raise RuntimeError(f"the LeRobot process did not answer in {REPLY_TIMEOUT_S:.0f} s")
+        try:
+            kind, value = self.conn.recv()
+        except EOFError:
+            self.process.join(timeout=10)
+            raise RuntimeError("the LeRobot process ended without an answer (exit code "
+                               f"{self.process.exitcode})") from None
+        if kind == "error":
+            raise RuntimeError(f"the LeRobot process failed:\n{value}")
+        return value
+
+    def train_step(self) -> None:
+        self.conn.send("train")
+        self.last_loss = self._reply()
+
+    def predict(self) -> None:
+        self.conn.send("predict")
+        self._reply()
+
+    def close(self) -> None:
+        """Stop the process (asked first, terminated if it does not end within a minute)."""
+        try:
+            if self.process.is_alive():
+                self.conn.send("stop")
+        except OSError:  # it closed its end already (it failed, and said so)
+            pass
+        self.process.join(timeout=60)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join()
+        self.conn.close()
+
+
+def _lerobot_process(conn: Any, pc: Any, arrays: dict[str, Any], threads: int,
+                     retain: bool) -> None:
+    """The child side of :class:`RemoteLeRobot`: build the run, then answer calls until stop."""
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+        allocator = "system"
+        if retain:
+            from cotrainctl.train.memory import retain_freed_memory
+
+            allocator = retain_freed_memory(force=True)
+        run = LeRobotRun(pc, {key: torch.from_numpy(value) for key, value in arrays.items()})
+        conn.send(("ok", (sum(p.numel() for p in run.policy.parameters()), allocator)))
+        while (what := conn.recv()) != "stop":
+            if what == "train":
+                run.train_step()
+                conn.send(("ok", run.last_loss))
+            else:
+                run.predict()
+                conn.send(("ok", None))
+    except Exception:  # the parent raises it with the child's traceback
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
 # -- the bench ---------------------------------------------------------------------------------
-def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
+def in_blocks(a: Callable[[], object], b: Callable[[], object], rounds: int
+              ) -> tuple[list[float], list[float]]:
+    """Seconds per call of ``a`` and ``b``, ``rounds`` consecutive calls of one, then of the
+    other, twice (one warm-up call each first; the first call of each block is not counted)."""
+    a()
+    b()
+    times_a: list[float] = []
+    times_b: list[float] = []
+    for _ in range(2):
+        for fn, times in ((a, times_a), (b, times_b)):
+            fn()
+            for _ in range(rounds):
+                start = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - start)
+    return times_a, times_b
+
+
+def bench_config(name: str, rounds: int, threads: int) -> tuple[list[Any], str]:
     import numpy as np
     from _common import Row
     from bench_train import alternate, build_trainer, latency_rows, setups
@@ -213,27 +333,39 @@ def bench_config(name: str, rounds: int) -> tuple[list[Any], str]:
         pc = trainer.policy_config
         batch, domains = trainer.next_batch()
         raw = lerobot_batch(batch, pc)
-        theirs_run = LeRobotRun(pc, raw)
-        b = setup.batch_size
-        ours, theirs = alternate(trainer.optimizer_step, theirs_run.train_step, rounds)
-        rows = [Row(f"training samples/s, {setup.label}", REFERENCE,
-                    b / statistics.median(theirs), b / statistics.median(ours), "samples/s",
-                    extra={"config": name, "ours_s": ours, "lerobot_s": theirs})]
-        fixed = copy.copy(trainer)  # the same trainer state, drawing the pre-made batch
-        fixed.next_batch = lambda: (batch, domains)  # type: ignore[method-assign]
-        ours, theirs = alternate(fixed.optimizer_step, theirs_run.train_step, rounds)
-        rows.append(Row(f"training samples/s, same pre-made batch, {setup.label}", REFERENCE,
-                        b / statistics.median(theirs), b / statistics.median(ours),
-                        "samples/s", extra={"config": name, "ours_s": ours,
-                                            "lerobot_s": theirs}))
-        one = trainer.test_windows.sample(np.array([0]), data_keys(pc))
-        rows += latency_rows(trainer, one, theirs_run.predict, REFERENCE, setup.label, rounds,
-                             {"config": name})
-        params = sum(p.numel() for p in theirs_run.policy.parameters())
-        ours_params = sum(p.numel() for p in trainer.policy.parameters())
-        note = (f"{name}: parameters LeRobot {params / 1e6:.2f} M, cotrainctl "
-                f"{ours_params / 1e6:.2f} M; cotrainctl start-up {startup_s:.1f} s (tuning "
-                f"included); last LeRobot loss {theirs_run.last_loss:.3f}")
+        with contextlib.ExitStack() as processes:
+            theirs_run = RemoteLeRobot(pc, raw, threads=threads, retain=False)
+            processes.callback(theirs_run.close)
+            retained_run = RemoteLeRobot(pc, raw, threads=threads, retain=True)
+            processes.callback(retained_run.close)
+            b = setup.batch_size
+            extra = {"config": name, "allocator": trainer.allocator}
+            ours, theirs = alternate(trainer.optimizer_step, theirs_run.train_step, rounds)
+            rows = [Row(f"training samples/s, {setup.label}", REFERENCE,
+                        b / statistics.median(theirs), b / statistics.median(ours), "samples/s",
+                        extra={**extra, "ours_s": ours, "lerobot_s": theirs})]
+            fixed = copy.copy(trainer)  # the same trainer state, drawing the pre-made batch
+            fixed.next_batch = lambda: (batch, domains)  # type: ignore[method-assign]
+            ours, theirs = in_blocks(fixed.optimizer_step, theirs_run.train_step, rounds)
+            rows.append(Row(f"training samples/s, same pre-made batch, {rounds} steps of one "
+                            f"side at a time, {setup.label}", REFERENCE,
+                            b / statistics.median(theirs), b / statistics.median(ours),
+                            "samples/s", extra={**extra, "ours_s": ours, "lerobot_s": theirs}))
+            for reference, run in ((REFERENCE, theirs_run), (REFERENCE_RETAINED, retained_run)):
+                ours, theirs = alternate(fixed.optimizer_step, run.train_step, rounds)
+                rows.append(Row(f"training samples/s, same pre-made batch, {setup.label}",
+                                reference, b / statistics.median(theirs),
+                                b / statistics.median(ours), "samples/s",
+                                extra={**extra, "ours_s": ours, "lerobot_s": theirs,
+                                       "lerobot_allocator": run.allocator}))
+            one = trainer.test_windows.sample(np.array([0]), data_keys(pc))
+            rows += latency_rows(trainer, one, theirs_run.predict, REFERENCE, setup.label,
+                                 rounds, {"config": name})
+            ours_params = sum(p.numel() for p in trainer.policy.parameters())
+            note = (f"{name}: parameters LeRobot {theirs_run.params / 1e6:.2f} M, cotrainctl "
+                    f"{ours_params / 1e6:.2f} M; cotrainctl start-up {startup_s:.1f} s (tuning "
+                    f"included), allocator {trainer.allocator}; last LeRobot loss "
+                    f"{theirs_run.last_loss:.3f}")
         return rows, note
 
 
@@ -263,14 +395,17 @@ def main() -> int:
     rows, notes = [], []
     for name in names:
         print(f"… {name}", file=sys.stderr, flush=True)
-        config_rows, note = bench_config(name, args.rounds)
+        config_rows, note = bench_config(name, args.rounds, args.threads)
         rows += config_rows
         notes.append(note)
     versions = ", ".join(f"{p} {_version(p)}" for p in ("lerobot", "torch", "torchvision",
                                                         "diffusers", "accelerate"))
     emit("lerobot", rows, "\n".join(notes + [
         f"Versions: {versions}; {args.threads} torch threads; medians of {args.rounds} "
-        "alternating rounds after one warm-up call each.",
+        "alternating rounds after one warm-up call each (the row of consecutive steps: of two "
+        f"blocks of {args.rounds} steps per side, each after one uncounted step); LeRobot in "
+        "processes of its own (one with the C library's allocator defaults, one keeping freed "
+        "memory as cotrainctl's trainer does).",
         "LeRobot's step is its preprocessor + `update_policy` on one pre-made batch; cotrainctl's "
         "first row includes drawing and cropping its batch from memory, its second reuses the "
         "batch LeRobot gets. Remaining differences: see the docstring of bench/bench_lerobot.py."]))

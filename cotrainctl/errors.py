@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 
 #: exit code when the store stayed unwritable (locked by another process, disk full): running
@@ -27,6 +28,16 @@ class UsageError(CotrainError):
 
     exit_code = 2
     permanent = True
+
+
+def env_choice(name: str, choices: tuple[str, ...]) -> str:
+    """``$name``, stripped and lower-cased: the first of ``choices`` when unset or empty, and a
+    :class:`UsageError` naming the variable, the allowed values and the value otherwise."""
+    value = os.environ.get(name, "").strip().lower() or choices[0]
+    if value not in choices:
+        raise UsageError(f"${name} must be one of {', '.join(choices)}; "
+                         f"got {os.environ[name]!r}")
+    return value
 
 
 class RecipeError(UsageError):

@@ -53,8 +53,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from cotrainctl.errors import UsageError
 from cotrainctl.fsutil import atomic_write_text
+from cotrainctl.policy.tuning_mode import MODE_ENV, MODES, tuning_mode  # noqa: F401 (public here)
 
 #: an alternative must be this much faster than the default to be chosen
 MARGIN = 0.05
@@ -78,21 +78,6 @@ _CACHE: dict[tuple[Any, ...], str] = {}
 #: environment variable naming the on-disk cache of choices (empty: no disk cache)
 CACHE_ENV = "COTRAINCTL_TUNING_CACHE"
 _DISK: dict[str, str] | None = None
-#: environment variable choosing what :func:`tune` does for a shape no cache knows
-MODE_ENV = "COTRAINCTL_TUNING"
-#: the values of :data:`MODE_ENV` (the first is the default)
-MODES: tuple[str, ...] = ("measure", "defaults", "off")
-
-
-def tuning_mode() -> str:
-    """``$COTRAINCTL_TUNING``: ``measure`` (unset or empty), ``defaults`` or ``off``."""
-    value = os.environ.get(MODE_ENV, "").strip().lower() or MODES[0]
-    if value not in MODES:
-        raise UsageError(f"${MODE_ENV} must be one of {', '.join(MODES)}; "
-                         f"got {os.environ[MODE_ENV]!r}")
-    return value
-
-
 def now() -> float:
     """The clock the tuning times its runs with (seconds)."""
     return time.perf_counter()

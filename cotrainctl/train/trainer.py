@@ -54,6 +54,7 @@ from cotrainctl.train.checkpoint import (
 )
 from cotrainctl.train.config import TrainerConfig
 from cotrainctl.train.ema import EMA
+from cotrainctl.train.memory import allocator_state, release_freed_memory, retain_freed_memory
 from cotrainctl.train.state import (
     load_optimizer_state,
     load_scheduler_state,
@@ -192,6 +193,10 @@ class Trainer:
         self._step_lr = float("nan")
         self._grad_norm: torch.Tensor | None = None
         self.device = resolve_device(config.device)
+        #: what :func:`~cotrainctl.train.memory.retain_freed_memory` did for this process (the
+        #: CPU's activations are reused from step to step instead of page-faulted in again)
+        self.allocator = retain_freed_memory() if self.device.type == "cpu" \
+            else allocator_state()
         init = read_checkpoint(init_from) if init_from is not None else None
         self.policy_config = (init.config if init else policy_config).validate()
         self._check_images(self.policy_config)
@@ -380,6 +385,7 @@ class Trainer:
             elif self.step % self.config.save_every == 0:
                 self.save(milestone=False)
         self._read_losses()
+        release_freed_memory()  # the heap's peak goes back to the kernel between trainings
         return TrainResult(self.root, sorted(milestones), dict(self.metrics), self._shown_loss)
 
     def _emit(self, name: str, value: float, step: int) -> None:

@@ -54,6 +54,22 @@ def test_dry_run_prints_graph_and_writes_nothing(monkeypatch, capsys, recipe: Pa
     assert not store.exists()
 
 
+@pytest.mark.parametrize("variable, value, message", [
+    ("COTRAINCTL_MALLOC", "jemalloc",
+     "$COTRAINCTL_MALLOC must be one of retain, system; got 'jemalloc'"),
+    ("COTRAINCTL_TUNING", "fast",
+     "$COTRAINCTL_TUNING must be one of measure, defaults, off; got 'fast'"),
+])
+def test_a_bad_environment_setting_is_exit_2_before_the_store_is_made(  # type: ignore[no-untyped-def]
+        monkeypatch, capsys, recipe: Path, tmp_path: Path, variable: str, value: str,
+        message: str) -> None:
+    store = tmp_path / "store"
+    monkeypatch.setenv(variable, value)
+    code, _, err = cli(monkeypatch, capsys, "run", str(recipe), "--store", str(store))
+    assert code == 2 and message in err
+    assert "Traceback" not in err and not store.exists()
+
+
 @pytest.mark.parametrize("change, message", [
     ("train: {steps: 10}", "train.steps: must be greater than 0, got -1"),
     ("policy: {preset: tiny}", "policy.preset: must be 'tiny', 'small' or 'paper', got 'big'"),

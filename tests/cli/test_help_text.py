@@ -118,9 +118,12 @@ def test_reflow_keeps_paragraphs_lists_and_verbatim_blocks() -> None:
         "\b\nkept   as\nis", "Items:\n- one\n- two"]
 
 
-def test_shell_completion_is_offered() -> None:
+def test_shell_completion_is_offered(monkeypatch: pytest.MonkeyPatch) -> None:
     result = CliRunner().invoke(APP, ["--help"], env={"COLUMNS": str(WIDTH)})
     assert "--install-completion" in result.output and "--show-completion" in result.output
-    shown = CliRunner().invoke(APP, ["--show-completion", "bash"])
+    # the shell named on the command line rather than detected from the parent processes:
+    # a run under nohup or a service has no shell above it (Typer's own switch for its tests)
+    monkeypatch.setenv("_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION", "1")
+    shown = CliRunner().invoke(build_app(), ["--show-completion", "bash"])
     assert shown.exit_code == 0
     assert "complete -o default -F _cotrainctl_completion cotrainctl" in shown.output

@@ -1,0 +1,88 @@
+"""Keep the memory one training step frees for the next one (glibc's allocator).
+
+A pixel policy's training step makes and drops the same large activations every step: the
+ResNet stem's output of a batch-64 step on two 84² cameras is 58 MB per camera, and so are the
+normalized copy and the gradients of the max-pool, the ReLU and the GroupNorm behind it. With
+glibc's defaults a block above the mmap threshold (at most 32 MB while glibc adjusts it by
+itself) gets a fresh ``mmap`` and is unmapped on free, and the heap's top is trimmed once more
+than twice the threshold is free, so the kernel zeroes and faults in such blocks again and
+again (``ru_minflt`` counts them).
+
+:func:`retain_freed_memory` raises both thresholds to :data:`RETAIN_BYTES` for the process
+(``mallopt``: ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD``): blocks up to 1 GiB come from the
+heap, whose free memory stays for the next step, and larger ones (a dataset, a checkpoint) are
+still mapped and returned on free. glibc keeps a thread's blocks in a heap of its own of at most
+64 MB, so this helps the main thread (where the step and its autograd run) and smaller blocks
+of other threads. The numbers do not change: the same kernels run on the same values.
+
+The heap keeps its peak while the process lives: :func:`release_freed_memory`
+(``malloc_trim``) gives its free pages back, which :meth:`Trainer.run` does when it returns
+and a pooled worker does after each task. ``$COTRAINCTL_MALLOC`` = ``system`` keeps glibc's
+defaults. On a C library other than glibc (macOS, musl) nothing is changed; an allocator
+preloaded in glibc's place (jemalloc, tcmalloc) ignores these calls.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import platform
+
+from cotrainctl.errors import env_choice
+
+MODE_ENV = "COTRAINCTL_MALLOC"
+#: the values of :data:`MODE_ENV` (the first is the default)
+MODES: tuple[str, ...] = ("retain", "system")
+#: blocks up to this size come from the heap, and this much free memory stays at its top
+RETAIN_BYTES = 1 << 30
+#: ``mallopt`` parameter numbers (glibc's ``malloc.h``)
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+
+#: what :func:`retain_freed_memory` did in this process: None until it has acted
+_applied: str | None = None
+
+
+def malloc_mode() -> str:
+    """``$COTRAINCTL_MALLOC``: ``retain`` (unset or empty) or ``system``."""
+    return env_choice(MODE_ENV, MODES)
+
+
+def _glibc() -> ctypes.CDLL | None:
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return None
+    try:
+        return ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+
+
+def allocator_state() -> str:
+    """``"retained"`` once :func:`retain_freed_memory` has acted in this process, ``"system"``
+    otherwise (or ``"unavailable"`` where it could not)."""
+    return _applied or "system"
+
+
+def retain_freed_memory(*, force: bool = False) -> str:
+    """Make glibc keep freed memory for reuse (at most once per process); say what holds.
+
+    Returns ``"retained"`` (now or earlier in this process: it is not undone), ``"system"``
+    (``$COTRAINCTL_MALLOC`` asked for glibc's defaults; ``force`` ignores it) or
+    ``"unavailable"`` (not glibc, or ``mallopt`` refused).
+    """
+    global _applied
+    if _applied is not None:
+        return _applied
+    if not force and malloc_mode() == "system":
+        return "system"
+    libc = _glibc()
+    ok = libc is not None and libc.mallopt(M_MMAP_THRESHOLD, RETAIN_BYTES) == 1 \
+        and libc.mallopt(M_TRIM_THRESHOLD, RETAIN_BYTES) == 1
+    _applied = "retained" if ok else "unavailable"
+    return _applied
+
+
+def release_freed_memory() -> bool:
+    """Give the free memory of glibc's heaps back to the kernel (``malloc_trim(0)``); True if
+    any was given back. Nothing happens unless :func:`retain_freed_memory` retained it."""
+    libc = _glibc() if _applied == "retained" else None
+    return bool(libc is not None and libc.malloc_trim(0))

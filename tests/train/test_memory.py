@@ -1,0 +1,141 @@
+"""The trainer's process keeps the memory a step frees (glibc), so large activations are not
+page-faulted in again at every step; ``$COTRAINCTL_MALLOC=system`` keeps glibc's defaults.
+
+Each check runs in a fresh interpreter: the setting is process-wide and cannot be undone, and
+the page faults are counted by the kernel (``ru_minflt``), not timed."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from cotrainctl.errors import UsageError
+from cotrainctl.train import memory
+
+pytestmark = pytest.mark.skipif(
+    platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
+    reason="the allocator setting is glibc's")
+
+#: allocate, touch and free a 64 MB tensor (above glibc's own largest mmap threshold) five times
+#: after ten warm-up rounds (the heap's first free blocks are a little short of an aligned
+#: request; after a few rounds they have merged); print the minor page faults of the five
+SCRIPT = textwrap.dedent("""
+    import resource, sys
+    import torch
+    from cotrainctl.train.memory import retain_freed_memory
+    print(retain_freed_memory() if sys.argv[1] == "apply" else "untouched")
+    def faults():
+        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(10):
+        torch.ones(1 << 24)
+    before = faults()
+    for _ in range(5):
+        block = torch.ones(1 << 24)  # 64 MB, every page written
+        del block
+    print(faults() - before)
+""")
+#: faults of five 64 MB blocks at the least: one per 2 MB huge page (where transparent huge
+#: pages are always on), 90 % of them
+FIVE_BLOCKS_MIN_FAULTS = int(0.9 * 5 * (64 << 20) / (2 << 20))
+
+
+def clean_env(**values: str) -> dict[str, str]:
+    """This environment without the allocator settings a user may have exported."""
+    env = {key: value for key, value in os.environ.items()
+           if key != memory.MODE_ENV and not key.startswith("MALLOC_")
+           and key != "GLIBC_TUNABLES"}
+    return {**env, **values}
+
+
+def run_script(mode: str, **env: str) -> tuple[str, int]:
+    out = subprocess.run([sys.executable, "-c", SCRIPT, mode], capture_output=True, text=True,
+                         env=clean_env(**env), check=True).stdout.split()
+    return out[0], int(out[1])
+
+
+def test_retained_memory_is_reused_where_glibc_faults_it_in_afresh() -> None:
+    said, faults_default = run_script("none")
+    assert said == "untouched"
+    assert faults_default >= FIVE_BLOCKS_MIN_FAULTS  # every block faulted in again
+    said, faults_retained = run_script("apply")
+    assert said == "retained"
+    assert faults_retained * 20 <= faults_default
+    said, faults_system = run_script("apply", COTRAINCTL_MALLOC="system")
+    assert said == "system"
+    assert faults_system >= FIVE_BLOCKS_MIN_FAULTS
+
+
+#: retain, keep a freed 256 MB block in the heap, then give it back; print resident MB
+RELEASE_SCRIPT = textwrap.dedent("""
+    import torch
+    from cotrainctl.train.memory import release_freed_memory, retain_freed_memory
+    def resident_mb():
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * 4096 / 2**20
+    print(retain_freed_memory())
+    base = resident_mb()
+    block = torch.ones(1 << 26)  # 256 MB
+    del block
+    kept = resident_mb()
+    print(kept - base, release_freed_memory(), kept - resident_mb())
+""")
+
+
+def test_released_memory_goes_back_to_the_kernel() -> None:
+    out = subprocess.run([sys.executable, "-c", RELEASE_SCRIPT], capture_output=True,
+                         text=True, env=clean_env(), check=True).stdout.split()
+    assert out[0] == "retained"
+    kept, released, given_back = float(out[1]), out[2], float(out[3])
+    assert kept > 200  # the freed block stayed resident
+    assert released == "True" and given_back > 200
+
+
+def test_an_unknown_mode_is_refused_with_the_value_and_the_choices(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(memory.MODE_ENV, "jemalloc")
+    with pytest.raises(UsageError, match=r"COTRAINCTL_MALLOC must be one of retain, system; "
+                                         r"got 'jemalloc'"):
+        memory.malloc_mode()
+
+
+#: three training steps of a tiny pixel policy on synthetic episodes (default kernels, one
+#: thread); prints the allocator setting and the losses exactly
+TRAIN_SCRIPT = textwrap.dedent("""
+    import sys, tempfile
+    from pathlib import Path
+    import torch
+    torch.set_num_threads(1)
+    from cotrainctl.data.episodes import EpisodeDataset
+    from cotrainctl.data.sequence import WindowData
+    from cotrainctl.policy.config import PolicyConfig
+    from cotrainctl.testing.datasets import write_synthetic_dataset
+    from cotrainctl.train.config import TrainerConfig
+    from cotrainctl.train.trainer import TrainData, Trainer, data_keys
+    root = Path(tempfile.mkdtemp())
+    config = PolicyConfig.from_preset("tiny", image_size=40, down_dims=(32, 64), keypoints=8,
+                                      diffusion_step_embed_dim=32)
+    store = write_synthetic_dataset(root / "episodes.zarr", 2, image_size=40, seed=0)
+    windows = WindowData.from_dataset(EpisodeDataset.open(store), data_keys(config))
+    train = TrainerConfig(steps=3, batch_size=8, lr=1e-3, device="cpu", tune=False,
+                          checkpoints=1)
+    trainer = Trainer(config, train, TrainData(test=windows, target=windows), root / "work")
+    losses = [float(trainer.optimizer_step()) for _ in range(3)]
+    print(trainer.allocator, *[loss.hex() for loss in losses])
+""")
+
+
+def test_retaining_memory_changes_no_number_of_a_training() -> None:
+    runs = {}
+    for mode in ("retain", "system"):
+        out = subprocess.run([sys.executable, "-c", TRAIN_SCRIPT], capture_output=True,
+                             text=True, env=clean_env(COTRAINCTL_MALLOC=mode),
+                             check=True).stdout.split()
+        runs[out[0]] = out[1:]
+    assert set(runs) == {"retained", "system"}
+    assert runs["retained"] == runs["system"]  # bit for bit: the same kernels, the same values
+    assert len(set(runs["retained"])) == 3  # the weights moved
