@@ -351,7 +351,12 @@ def bench_config(name: str, rounds: int, threads: int) -> tuple[list[Any], str]:
                             f"side at a time, {setup.label}", REFERENCE,
                             b / statistics.median(theirs), b / statistics.median(ours),
                             "samples/s", extra={**extra, "ours_s": ours, "lerobot_s": theirs}))
-            for reference, run in ((REFERENCE, theirs_run), (REFERENCE_RETAINED, retained_run)):
+            # where the C library could not keep the memory (not glibc), the second process is
+            # LeRobot with the defaults again, and its row is named so
+            retained_label = REFERENCE_RETAINED if retained_run.allocator == "retained" else \
+                f"{REFERENCE}, a second process (freed memory not retained: " \
+                f"{retained_run.allocator})"
+            for reference, run in ((REFERENCE, theirs_run), (retained_label, retained_run)):
                 ours, theirs = alternate(fixed.optimizer_step, run.train_step, rounds)
                 rows.append(Row(f"training samples/s, same pre-made batch, {setup.label}",
                                 reference, b / statistics.median(theirs),

@@ -186,6 +186,16 @@ def run_trackers(trackers: Sequence[str] | None, runner: Runner | None = None) -
         raise UsageError(f"<command line>: {error}") from None
 
 
+def check_run_environment() -> None:
+    """Refuse a ``$COTRAINCTL_MALLOC`` or ``$COTRAINCTL_TUNING`` that is none of its values
+    (:class:`~cotrainctl.errors.UsageError`, exit 2): every training of the run reads them."""
+    from cotrainctl.policy.tuning_mode import tuning_mode
+    from cotrainctl.train.memory import malloc_mode
+
+    malloc_mode()
+    tuning_mode()
+
+
 def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
               store: str | Path | Store | None = None,
               profile: str | Path | Runner | None = None,
@@ -208,7 +218,8 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
 
     Running the same recipe again skips finished tasks and resumes interrupted ones. With
     ``dry_run`` nothing is opened or written: the outcome carries the plan only. Bad input
-    (recipe, overrides, profile) raises before the store is opened or written.
+    (recipe, overrides, profile, a bad ``$COTRAINCTL_MALLOC`` or ``$COTRAINCTL_TUNING``)
+    raises before the store is opened or written.
     """
     from cotrainctl.runners.base import Runner
     from cotrainctl.runners.coordinator import Coordinator
@@ -217,6 +228,7 @@ def run_sweep(recipe: str | Path | Recipe | LoadedRecipe, *,
     from cotrainctl.store.writes import record_plan
     from cotrainctl.train.trackers import SWEEP_ENV, TRACKERS_ENV
 
+    check_run_environment()
     loaded, recipe_path = load(recipe, overrides)
     plan, warnings = plan_loaded(loaded, require_data=not dry_run)
     if dry_run:

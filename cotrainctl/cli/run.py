@@ -187,12 +187,10 @@ def run(recipe: Annotated[Path | None, typer.Argument(
     unknown name or a tracker whose package is not installed is exit code 2 before
     anything runs, as is a $COTRAINCTL_MALLOC or $COTRAINCTL_TUNING that is none of its values.
     """
-    from cotrainctl.api import run_sweep, run_trackers
+    from cotrainctl.api import check_run_environment, run_sweep, run_trackers
     from cotrainctl.cli.execution import execute_plan
-    from cotrainctl.policy.tuning_mode import tuning_mode
     from cotrainctl.recipe.loader import load_recipe_text
     from cotrainctl.store.db import Store
-    from cotrainctl.train.memory import malloc_mode
 
     if (recipe is None) == (resume is None):
         raise UsageError("give a RECIPE file or --resume SWEEP (one of them)")
@@ -200,8 +198,7 @@ def run(recipe: Annotated[Path | None, typer.Argument(
         raise UsageError("<command line>: --json goes with --dry-run")
     if tracker:
         run_trackers(tracker)  # refused before the store is read
-    malloc_mode()  # what the trainings read from the environment: a bad value is refused here
-    tuning_mode()
+    check_run_environment()  # what the trainings read from the environment: refused here
     source: Path | LoadedRecipe
     settings = list(overrides or [])
     if recipe is not None:

@@ -51,6 +51,7 @@ from pydantic import BaseModel, ValidationError
 from cotrainctl.errors import CotrainError, PermanentTaskError, UsageError, permanent_line
 from cotrainctl.tasks.base import InputArtifact, Resources, TaskContext
 from cotrainctl.tasks.registry import get_kind
+from cotrainctl.train.memory import release_freed_memory
 from cotrainctl.workdir import (  # noqa: F401  (re-exported: the execution's file contract)
     EXEC_LOCK,
     FENCE_FILE,
@@ -429,7 +430,10 @@ def run_inline(kind: str, params: dict[str, Any], root: Path | str, *, task_id: 
                     artifact_dir=str(root / "artifacts" / kind / task_id),
                     log_path=str(root / "logs" / f"{task_id}.log"),
                     resources=Resources(cpus=cpus))
-    _execute(item, require_manifests=False)
+    try:
+        _execute(item, require_manifests=False)
+    finally:
+        release_freed_memory()  # what the task's heap kept is not held by the caller
     return Path(item.artifact_dir)
 
 

@@ -11,21 +11,28 @@ again (``ru_minflt`` counts them).
 :func:`retain_freed_memory` raises both thresholds to :data:`RETAIN_BYTES` for the process
 (``mallopt``: ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD``): blocks up to 1 GiB come from the
 heap, whose free memory stays for the next step, and larger ones (a dataset, a checkpoint) are
-still mapped and returned on free. glibc keeps a thread's blocks in a heap of its own of at most
-64 MB, so this helps the main thread (where the step and its autograd run) and smaller blocks
-of other threads. The numbers do not change: the same kernels run on the same values.
+still mapped and returned on free. glibc 2.34 and older refuse an mmap threshold above 32 MiB;
+there no block is mapped on its own instead (``M_MMAP_MAX`` = 0), so every block comes from the
+heap. glibc keeps a thread's blocks in a heap of its own of at most 64 MB, so this helps the
+main thread (where the step and its autograd run) and smaller blocks of other threads. The
+numbers do not change: the same kernels run on the same values. The trainer applies it to CPU
+trainings only (a GPU's activations are not in the C library's heap).
 
 The heap keeps its peak while the process lives: :func:`release_freed_memory`
-(``malloc_trim``) gives its free pages back, which :meth:`Trainer.run` does when it returns
-and a pooled worker does after each task. ``$COTRAINCTL_MALLOC`` = ``system`` keeps glibc's
-defaults. On a C library other than glibc (macOS, musl) nothing is changed; an allocator
-preloaded in glibc's place (jemalloc, tcmalloc) ignores these calls.
+(``malloc_trim``) gives its free pages back, which :meth:`Trainer.run` does when it ends
+(returning or raising), :func:`~cotrainctl.tasks.execute.run_inline` after its task and a
+pooled worker after each task. ``$COTRAINCTL_MALLOC`` = ``system`` keeps glibc's defaults. On a
+C library other than glibc (macOS, musl), or with another allocator loaded in glibc's place
+(jemalloc, tcmalloc, mimalloc: these ignore the calls), nothing is changed and the state is
+``"unavailable"``.
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import platform
+from pathlib import Path
 
 from cotrainctl.errors import env_choice
 
@@ -37,6 +44,9 @@ RETAIN_BYTES = 1 << 30
 #: ``mallopt`` parameter numbers (glibc's ``malloc.h``)
 M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
+M_MMAP_MAX = -4
+#: allocators that take malloc's place when loaded (``LD_PRELOAD``) and ignore ``mallopt``
+OTHER_ALLOCATORS = ("jemalloc", "tcmalloc", "mimalloc", "hoard")
 
 #: what :func:`retain_freed_memory` did in this process: None until it has acted
 _applied: str | None = None
@@ -47,13 +57,31 @@ def malloc_mode() -> str:
     return env_choice(MODE_ENV, MODES)
 
 
+def _other_allocator(maps: Path = Path("/proc/self/maps")) -> str | None:
+    """The name of an allocator loaded in glibc's place (``LD_PRELOAD``, or mapped into this
+    process), or None."""
+    names = os.environ.get("LD_PRELOAD", "")
+    try:
+        names += maps.read_text(errors="replace")
+    except OSError:
+        pass
+    return next((name for name in OTHER_ALLOCATORS if f"lib{name}" in names), None)
+
+
 def _glibc() -> ctypes.CDLL | None:
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return None
+    if _other_allocator() is not None:
+        return None
     try:
-        return ctypes.CDLL("libc.so.6")
+        libc = ctypes.CDLL("libc.so.6")
     except OSError:
         return None
+    libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    libc.mallopt.restype = ctypes.c_int
+    libc.malloc_trim.argtypes = [ctypes.c_size_t]
+    libc.malloc_trim.restype = ctypes.c_int
+    return libc
 
 
 def allocator_state() -> str:
@@ -75,10 +103,16 @@ def retain_freed_memory(*, force: bool = False) -> str:
     if not force and malloc_mode() == "system":
         return "system"
     libc = _glibc()
-    ok = libc is not None and libc.mallopt(M_MMAP_THRESHOLD, RETAIN_BYTES) == 1 \
+    ok = libc is not None and _keep_freed_blocks(libc) \
         and libc.mallopt(M_TRIM_THRESHOLD, RETAIN_BYTES) == 1
     _applied = "retained" if ok else "unavailable"
     return _applied
+
+
+def _keep_freed_blocks(libc: ctypes.CDLL) -> bool:
+    """Blocks up to :data:`RETAIN_BYTES` from the heap; where glibc refuses that threshold
+    (2.34 and older: at most 32 MiB), no block mapped on its own."""
+    return libc.mallopt(M_MMAP_THRESHOLD, RETAIN_BYTES) == 1 or libc.mallopt(M_MMAP_MAX, 0) == 1
 
 
 def release_freed_memory() -> bool:

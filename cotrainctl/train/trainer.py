@@ -353,9 +353,17 @@ class Trainer:
         """
         self.resume()
         milestones = set(self.config.checkpoint_steps())
+        end = self.config.steps if until is None else min(until, self.config.steps)
+        try:
+            self._train_to(end, milestones)
+        finally:  # the heap's peak goes back to the kernel between trainings
+            release_freed_memory()
+        return TrainResult(self.root, sorted(milestones), dict(self.metrics), self._shown_loss)
+
+    def _train_to(self, end: int, milestones: set[int]) -> None:
+        """The loop of :meth:`run`: steps, logs, evaluations and checkpoints up to ``end``."""
         started, first_step = time.perf_counter(), self.step
         interval = (started, self.step)  # when and at which step the log interval began
-        end = self.config.steps if until is None else min(until, self.config.steps)
         while self.step < end:
             self._pending_losses.append(self.optimizer_step())
             if self.step == first_step + 1:
@@ -385,8 +393,6 @@ class Trainer:
             elif self.step % self.config.save_every == 0:
                 self.save(milestone=False)
         self._read_losses()
-        release_freed_memory()  # the heap's peak goes back to the kernel between trainings
-        return TrainResult(self.root, sorted(milestones), dict(self.metrics), self._shown_loss)
 
     def _emit(self, name: str, value: float, step: int) -> None:
         if self.on_metric is not None:

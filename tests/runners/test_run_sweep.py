@@ -60,6 +60,18 @@ def test_bad_input_raises_before_the_store_is_created(tmp_path: Path) -> None:
     assert not (tmp_path / "store").exists()
 
 
+@pytest.mark.parametrize("variable, value", [("COTRAINCTL_MALLOC", "jemalloc"),
+                                             ("COTRAINCTL_TUNING", "fast")])
+def test_a_bad_environment_setting_raises_before_the_store_is_created(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, variable: str, value: str) -> None:
+    from cotrainctl import run_sweep
+
+    monkeypatch.setenv(variable, value)
+    with pytest.raises(UsageError, match=rf"\${variable} must be one of .*; got '{value}'"):
+        run_sweep(_recipe(tmp_path), store=tmp_path / "store")
+    assert not (tmp_path / "store").exists()
+
+
 @pytest.mark.slow
 def test_run_sweep_records_and_runs_every_task(tmp_path: Path) -> None:
     """A real (tiny) sweep: every task succeeds once, the store holds the sweep, its tasks, one

@@ -11,13 +11,14 @@ import platform
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
 from cotrainctl.errors import UsageError
 from cotrainctl.train import memory
 
-pytestmark = pytest.mark.skipif(
+glibc_only = pytest.mark.skipif(
     platform.system() != "Linux" or platform.libc_ver()[0] != "glibc",
     reason="the allocator setting is glibc's")
 
@@ -27,8 +28,18 @@ pytestmark = pytest.mark.skipif(
 SCRIPT = textwrap.dedent("""
     import resource, sys
     import torch
-    from cotrainctl.train.memory import retain_freed_memory
-    print(retain_freed_memory() if sys.argv[1] == "apply" else "untouched")
+    from cotrainctl.train import memory
+    if sys.argv[1] == "old-glibc":  # glibc <= 2.34 refuses an mmap threshold above 32 MiB
+        real = memory._glibc
+        class OldGlibc:
+            def __init__(self, libc):
+                self.libc = libc
+            def mallopt(self, parameter, value):
+                if parameter == memory.M_MMAP_THRESHOLD and value > 32 << 20:
+                    return 0
+                return self.libc.mallopt(parameter, value)
+        memory._glibc = lambda: OldGlibc(real())
+    print("untouched" if sys.argv[1] == "none" else memory.retain_freed_memory())
     def faults():
         return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(10):
@@ -47,8 +58,8 @@ FIVE_BLOCKS_MIN_FAULTS = int(0.9 * 5 * (64 << 20) / (2 << 20))
 def clean_env(**values: str) -> dict[str, str]:
     """This environment without the allocator settings a user may have exported."""
     env = {key: value for key, value in os.environ.items()
-           if key != memory.MODE_ENV and not key.startswith("MALLOC_")
-           and key != "GLIBC_TUNABLES"}
+           if key not in (memory.MODE_ENV, "GLIBC_TUNABLES", "LD_PRELOAD")
+           and not key.startswith("MALLOC_")}
     return {**env, **values}
 
 
@@ -58,13 +69,20 @@ def run_script(mode: str, **env: str) -> tuple[str, int]:
     return out[0], int(out[1])
 
 
+@glibc_only
 def test_retained_memory_is_reused_where_glibc_faults_it_in_afresh() -> None:
     said, faults_default = run_script("none")
     assert said == "untouched"
+    if faults_default == 0:
+        pytest.skip("this kernel counts no minor page faults (ru_minflt)")
     assert faults_default >= FIVE_BLOCKS_MIN_FAULTS  # every block faulted in again
     said, faults_retained = run_script("apply")
     assert said == "retained"
     assert faults_retained * 20 <= faults_default
+    # where glibc refuses the 1 GiB threshold, no block is mapped on its own: the same reuse
+    said, faults_old_glibc = run_script("old-glibc")
+    assert said == "retained"
+    assert faults_old_glibc * 20 <= faults_default
     said, faults_system = run_script("apply", COTRAINCTL_MALLOC="system")
     assert said == "system"
     assert faults_system >= FIVE_BLOCKS_MIN_FAULTS
@@ -72,11 +90,12 @@ def test_retained_memory_is_reused_where_glibc_faults_it_in_afresh() -> None:
 
 #: retain, keep a freed 256 MB block in the heap, then give it back; print resident MB
 RELEASE_SCRIPT = textwrap.dedent("""
+    import resource
     import torch
     from cotrainctl.train.memory import release_freed_memory, retain_freed_memory
     def resident_mb():
         with open("/proc/self/statm") as statm:
-            return int(statm.read().split()[1]) * 4096 / 2**20
+            return int(statm.read().split()[1]) * resource.getpagesize() / 2**20
     print(retain_freed_memory())
     base = resident_mb()
     block = torch.ones(1 << 26)  # 256 MB
@@ -86,6 +105,7 @@ RELEASE_SCRIPT = textwrap.dedent("""
 """)
 
 
+@glibc_only
 def test_released_memory_goes_back_to_the_kernel() -> None:
     out = subprocess.run([sys.executable, "-c", RELEASE_SCRIPT], capture_output=True,
                          text=True, env=clean_env(), check=True).stdout.split()
@@ -103,10 +123,51 @@ def test_an_unknown_mode_is_refused_with_the_value_and_the_choices(
         memory.malloc_mode()
 
 
+class RefusingLibc:
+    """A C library whose ``mallopt`` refuses everything and that must never be trimmed."""
+
+    def mallopt(self, parameter: int, value: int) -> int:
+        return 0
+
+    def malloc_trim(self, pad: int) -> int:
+        raise AssertionError("malloc_trim called where nothing was retained")
+
+
+def test_nothing_is_changed_or_released_where_glibc_cannot_keep_memory(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(memory.MODE_ENV, raising=False)
+    monkeypatch.setattr(memory, "_applied", None)
+    monkeypatch.setattr(memory, "_glibc", lambda: None)  # not glibc, or another allocator
+    assert memory.retain_freed_memory() == "unavailable"
+    assert memory.allocator_state() == "unavailable"
+    monkeypatch.setattr(memory, "_glibc", RefusingLibc)
+    assert memory.release_freed_memory() is False  # not retained: malloc_trim is not called
+    monkeypatch.setattr(memory, "_applied", None)
+    assert memory.retain_freed_memory() == "unavailable"  # every mallopt refused
+    monkeypatch.setattr(memory, "_applied", None)
+    monkeypatch.setenv(memory.MODE_ENV, "system")
+    assert memory.retain_freed_memory() == "system" and memory.allocator_state() == "system"
+    assert memory.release_freed_memory() is False
+
+
+def test_an_allocator_loaded_in_glibcs_place_is_recognized(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    maps = tmp_path / "maps"
+    maps.write_text("7f00-7f01 r-xp 0 08:01 1 /usr/lib/x86_64-linux-gnu/libc.so.6\n")
+    monkeypatch.delenv("LD_PRELOAD", raising=False)
+    assert memory._other_allocator(maps) is None
+    monkeypatch.setenv("LD_PRELOAD", "/usr/lib/x86_64-linux-gnu/libjemalloc.so.2")
+    assert memory._other_allocator(maps) == "jemalloc"
+    monkeypatch.delenv("LD_PRELOAD")
+    maps.write_text("7f00-7f01 r-xp 0 08:01 1 /usr/lib/libtcmalloc_minimal.so.4\n")
+    assert memory._other_allocator(maps) == "tcmalloc"
+    assert memory._other_allocator(tmp_path / "absent") is None
+
+
 #: three training steps of a tiny pixel policy on synthetic episodes (default kernels, one
 #: thread); prints the allocator setting and the losses exactly
 TRAIN_SCRIPT = textwrap.dedent("""
-    import sys, tempfile
+    import sys
     from pathlib import Path
     import torch
     torch.set_num_threads(1)
@@ -116,7 +177,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
     from cotrainctl.testing.datasets import write_synthetic_dataset
     from cotrainctl.train.config import TrainerConfig
     from cotrainctl.train.trainer import TrainData, Trainer, data_keys
-    root = Path(tempfile.mkdtemp())
+    root = Path(sys.argv[1])
     config = PolicyConfig.from_preset("tiny", image_size=40, down_dims=(32, 64), keypoints=8,
                                       diffusion_step_embed_dim=32)
     store = write_synthetic_dataset(root / "episodes.zarr", 2, image_size=40, seed=0)
@@ -129,10 +190,12 @@ TRAIN_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_retaining_memory_changes_no_number_of_a_training() -> None:
+@glibc_only
+def test_retaining_memory_changes_no_number_of_a_training(tmp_path: Path) -> None:
     runs = {}
     for mode in ("retain", "system"):
-        out = subprocess.run([sys.executable, "-c", TRAIN_SCRIPT], capture_output=True,
+        out = subprocess.run([sys.executable, "-c", TRAIN_SCRIPT, str(tmp_path / mode)],
+                             capture_output=True,
                              text=True, env=clean_env(COTRAINCTL_MALLOC=mode),
                              check=True).stdout.split()
         runs[out[0]] = out[1:]
