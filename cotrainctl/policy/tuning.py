@@ -78,6 +78,8 @@ _CACHE: dict[tuple[Any, ...], str] = {}
 #: environment variable naming the on-disk cache of choices (empty: no disk cache)
 CACHE_ENV = "COTRAINCTL_TUNING_CACHE"
 _DISK: dict[str, str] | None = None
+
+
 def now() -> float:
     """The clock the tuning times its runs with (seconds)."""
     return time.perf_counter()

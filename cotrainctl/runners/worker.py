@@ -71,7 +71,6 @@ def serve() -> None:
     import cotrainctl.version  # noqa: F401
     from cotrainctl.tasks.execute import WorkItem, execute
     from cotrainctl.tasks.registry import load_plugins
-    from cotrainctl.train.memory import release_freed_memory
 
     load_plugins()
     answers.write(json.dumps({"ready": os.getpid()}) + "\n")
@@ -95,7 +94,6 @@ def serve() -> None:
         sys.stderr.flush()
         os.dup2(devnull, 1)
         os.dup2(devnull, 2)
-        release_freed_memory()  # what a task's heap kept is not held into the next task
         answers.write(json.dumps(answer) + "\n")
 
 

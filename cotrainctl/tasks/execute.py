@@ -374,7 +374,16 @@ def _params_valid(item: WorkItem) -> bool:
 
 def _execute(item: WorkItem, *, require_manifests: bool = True) -> dict[str, Any]:
     """:func:`execute` without the classification of failures (``run_inline`` raises the
-    task's own exceptions)."""
+    task's own exceptions). However the task ends, the memory its heap kept goes back to the
+    kernel (:func:`~cotrainctl.train.memory.release_freed_memory`): a pooled worker, a Slurm
+    job or a notebook does not hold it into what it runs next."""
+    try:
+        return _run_task(item, require_manifests=require_manifests)
+    finally:
+        release_freed_memory()
+
+
+def _run_task(item: WorkItem, *, require_manifests: bool) -> dict[str, Any]:
     artifact_dir = Path(item.artifact_dir)
     done = read_finished(artifact_dir)
     if done is not None and not verify_manifest(artifact_dir):
@@ -430,10 +439,7 @@ def run_inline(kind: str, params: dict[str, Any], root: Path | str, *, task_id: 
                     artifact_dir=str(root / "artifacts" / kind / task_id),
                     log_path=str(root / "logs" / f"{task_id}.log"),
                     resources=Resources(cpus=cpus))
-    try:
-        _execute(item, require_manifests=False)
-    finally:
-        release_freed_memory()  # what the task's heap kept is not held by the caller
+    _execute(item, require_manifests=False)
     return Path(item.artifact_dir)
 
 

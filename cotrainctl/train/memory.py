@@ -20,9 +20,10 @@ trainings only (a GPU's activations are not in the C library's heap).
 
 The heap keeps its peak while the process lives: :func:`release_freed_memory`
 (``malloc_trim``) gives its free pages back, which :meth:`Trainer.run` does when it ends
-(returning or raising), :func:`~cotrainctl.tasks.execute.run_inline` after its task and a
-pooled worker after each task. ``$COTRAINCTL_MALLOC`` = ``system`` keeps glibc's defaults. On a
-C library other than glibc (macOS, musl), or with another allocator loaded in glibc's place
+(returning or raising), and the task execution after every task, however it ends (a pooled
+worker's, a Slurm job's, :func:`~cotrainctl.tasks.execute.run_inline`'s).
+``$COTRAINCTL_MALLOC`` = ``system`` keeps glibc's defaults. On a C library other than glibc
+(macOS, musl), or with another allocator loaded in glibc's place
 (jemalloc, tcmalloc, mimalloc: these ignore the calls), nothing is changed and the state is
 ``"unavailable"``.
 """
@@ -30,6 +31,7 @@ C library other than glibc (macOS, musl), or with another allocator loaded in gl
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import platform
 from pathlib import Path
@@ -68,7 +70,10 @@ def _other_allocator(maps: Path = Path("/proc/self/maps")) -> str | None:
     return next((name for name in OTHER_ALLOCATORS if f"lib{name}" in names), None)
 
 
+@functools.cache
 def _glibc() -> ctypes.CDLL | None:
+    """glibc's own library, looked up once per process; None off glibc or where another
+    allocator takes malloc's place."""
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return None
     if _other_allocator() is not None:

@@ -202,3 +202,14 @@ def test_retaining_memory_changes_no_number_of_a_training(tmp_path: Path) -> Non
     assert set(runs) == {"retained", "system"}
     assert runs["retained"] == runs["system"]  # bit for bit: the same kernels, the same values
     assert len(set(runs["retained"])) == 3  # the weights moved
+
+
+def test_every_executed_task_gives_the_heap_back_however_it_ends(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from cotrainctl.tasks import execute
+
+    releases: list[int] = []
+    monkeypatch.setattr(execute, "release_freed_memory", lambda: releases.append(1) or True)
+    with pytest.raises(UsageError, match="unknown task kind"):
+        execute.run_inline("no-such-kind", {}, tmp_path)  # fails inside the execution
+    assert releases == [1]
